@@ -1,0 +1,124 @@
+"""The run's time series: a preallocated recorder, and its CSV form (written once at the end).
+
+Both the in-process simulation and the plant node record with it, so a distributed run and a
+``simulate`` run produce the same file. Rows are steps k (time t_k = k·dt_s, the state at t_k and the
+command held over [t_k, t_k+1)); per-zone columns are named ``<zone>.<field>``.
+
+Shapes: numeric per-zone fields are (n_steps, n_zones); ``t_s``/``t_out_c`` are (n_steps,).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["NUM_FIELDS", "STR_FIELDS", "Recorder", "read_csv"]
+
+NUM_FIELDS: tuple[str, ...] = (
+    "t_room_c",
+    "setpoint_c",
+    "occupancy",
+    "t_supply_c",
+    "v",
+    "shift",
+    "v_min",
+    "v_max",
+    "active",
+    "stale",
+    "failsafe",
+    "compute_s",
+)
+STR_FIELDS: tuple[str, ...] = ("mode", "qp_status")
+_INT_FIELDS = {"shift", "active", "stale", "failsafe"}
+
+
+@dataclass
+class Recorder:
+    """Preallocated arrays for ``n_steps`` steps of ``zones``."""
+
+    zones: tuple[str, ...]
+    n_steps: int
+    dt_s: float
+    t_s: np.ndarray = field(init=False)
+    t_out_c: np.ndarray = field(init=False)
+    num: dict[str, np.ndarray] = field(init=False)
+    text: dict[str, list[list[str]]] = field(init=False)
+    n_done: int = 0
+
+    def __post_init__(self) -> None:
+        n, nz = self.n_steps, len(self.zones)
+        self.t_s = np.arange(n) * self.dt_s
+        self.t_out_c = np.full(n, np.nan)
+        self.num = {f: np.full((n, nz), np.nan) for f in NUM_FIELDS}
+        self.text = {f: [[""] * nz for _ in range(n)] for f in STR_FIELDS}
+
+    def record(
+        self,
+        k: int,
+        t_out_c: float,
+        values: dict[str, Sequence[float]],
+        modes: Sequence[str],
+        qp_status: Sequence[str],
+    ) -> None:
+        """Store step k: ``values`` maps numeric field names to (n_zones,) sequences."""
+        self.t_out_c[k] = t_out_c
+        for name, vals in values.items():
+            self.num[name][k] = vals
+        self.text["mode"][k] = list(modes)
+        self.text["qp_status"][k] = list(qp_status)
+        self.n_done = max(self.n_done, k + 1)
+
+    def write_csv(self, path: Path) -> None:
+        """Write the recorded rows (0 … n_done−1) as CSV; floats with 10 significant digits."""
+        n = self.n_done
+        zones = self.zones
+        header = ["k", "t_s", "t_out_c"]
+        for z in zones:
+            header += [f"{z}.{f}" for f in NUM_FIELDS] + [f"{z}.{f}" for f in STR_FIELDS]
+        fmt_parts = ["%d", "%.10g", "%.10g"]
+        per_zone = ["%d" if f in _INT_FIELDS else "%.12g" for f in NUM_FIELDS] + ["%s"] * len(STR_FIELDS)
+        fmt_parts += per_zone * len(zones)
+        fmt = ",".join(fmt_parts) + "\n"
+        num = np.stack([self.num[f][:n] for f in NUM_FIELDS], axis=2)  # (n, nz, n_fields)
+        num_int = {i for i, f in enumerate(NUM_FIELDS) if f in _INT_FIELDS}
+        with path.open("w", newline="") as fh:
+            fh.write(",".join(header) + "\n")
+            for k in range(n):
+                row: list[object] = [k, self.t_s[k], self.t_out_c[k]]
+                for zi in range(len(zones)):
+                    vals = num[k, zi]
+                    row += [
+                        (int(x) if not math.isnan(x) else -1) if i in num_int else x
+                        for i, x in enumerate(vals)
+                    ]
+                    row += [self.text[f][k][zi] for f in STR_FIELDS]
+                fh.write(fmt % tuple(row))
+
+
+def read_csv(
+    path: Path,
+) -> tuple[tuple[str, ...], np.ndarray, np.ndarray, dict[str, np.ndarray], dict[str, list[list[str]]]]:
+    """Read a time-series CSV back: (zones, t_s (n,), t_out_c (n,), numeric fields (n, nz), text fields)."""
+    with path.open(newline="") as fh:
+        reader = csv.reader(fh)
+        header = next(reader)
+        rows = list(reader)
+    zones: list[str] = []
+    for h in header[3:]:
+        z = h.rsplit(".", 1)[0]
+        if z not in zones:
+            zones.append(z)
+    col = {h: i for i, h in enumerate(header)}
+    t_s = np.array([float(r[1]) for r in rows])
+    t_out = np.array([float(r[2]) for r in rows])
+    num = {
+        f: np.array([[float(r[col[f"{z}.{f}"]]) for z in zones] for r in rows]).reshape(len(rows), len(zones))
+        for f in NUM_FIELDS
+    }
+    text = {f: [[r[col[f"{z}.{f}"]] for z in zones] for r in rows] for f in STR_FIELDS}
+    return tuple(zones), t_s, t_out, num, text

@@ -1,0 +1,100 @@
+"""The ``zonempc`` command line (typer).
+
+Sub-commands: ``scenarios`` (list / show built-ins), ``simulate`` (whole building in one process).
+Bad input (a broken scenario file, an unknown name) ends with a one-line message on stderr and exit
+code 1, never a traceback.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from building.errors import ScenarioError
+from building.scenario import DEFAULT_SCENARIO, Scenario, load_scenario
+from orchestrator.cli_scenarios import scenarios_app
+
+app = typer.Typer(
+    help="Decoupled GPC room-temperature control of an office building over Eclipse Zenoh.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+)
+app.add_typer(scenarios_app, name="scenarios", help="List the built-in scenarios, or print one as TOML.")
+
+ScenarioArg = Annotated[
+    str,
+    typer.Argument(help="Scenario: a built-in name (see `zonempc scenarios`) or a path to a TOML file."),
+]
+OutOpt = Annotated[Path | None, typer.Option("--out", help="Run directory (default runs/<scenario>-<time>).")]
+
+
+def fail(msg: str) -> typer.Exit:
+    typer.echo(f"error: {msg}", err=True)
+    return typer.Exit(code=1)
+
+
+def load_or_exit(scenario: str) -> Scenario:
+    try:
+        return load_scenario(scenario)
+    except ScenarioError as exc:
+        raise fail(str(exc)) from None
+
+
+def default_out(scn: Scenario, command: str) -> Path:
+    return Path("runs") / f"{scn.name}-{command}-{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+class Progress:
+    """A progress line on stderr (a bar when interactive, a few lines otherwise)."""
+
+    def __init__(self, total: int, label: str) -> None:
+        self.total = max(total, 1)
+        self.label = label
+        self.t0 = time.perf_counter()
+        self.tty = sys.stderr.isatty()
+        self.last_pct = -1
+
+    def __call__(self, done: int) -> None:
+        pct = int(100 * done / self.total)
+        if not self.tty and pct // 25 == self.last_pct // 25 and done < self.total:
+            return
+        if pct == self.last_pct and done < self.total:
+            return
+        self.last_pct = pct
+        el = time.perf_counter() - self.t0
+        rate = done / el if el > 0 else 0.0
+        bar = "#" * (pct // 4) + "-" * (25 - pct // 4)
+        end = "\n" if (done >= self.total or not self.tty) else "\r"
+        sys.stderr.write(
+            f"{self.label} [{bar}] {pct:3d}% {done}/{self.total} steps, {rate:,.0f} steps/s{end}"
+        )
+        sys.stderr.flush()
+
+
+@app.command()
+def simulate(scenario: ScenarioArg = DEFAULT_SCENARIO, out: OutOpt = None) -> None:
+    """Run the whole building in one process and write timeseries.csv, kpis.json and the KPI table."""
+    from orchestrator.kpi import kpi_table
+    from orchestrator.results import write_run
+    from orchestrator.simulate import simulate as run_sim
+
+    scn = load_or_exit(scenario)
+    out = out or default_out(scn, "simulate")
+    t0 = time.perf_counter()
+    res = run_sim(scn, progress=Progress(scn.n_steps, f"simulate {scn.name}"))
+    wall = time.perf_counter() - t0
+    kpis = write_run(out, scn, res.recorder, {"command": "simulate", "controller": "gpc", "wall_s": wall})
+    typer.echo(kpi_table(kpis))
+    typer.echo(f"{scn.n_steps} steps in {wall:.2f} s; results in {out}")
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,160 @@
+"""Generalized Predictive Control of one zone: CARIMA model with a measured disturbance (eq. 6–8, 11).
+
+Numpy only: no Zenoh, no clock. One control step is three calls:
+
+1. ``prepare(y, v_forecast)``: take the new measurement y(k) and the disturbance forecast
+   v(k) … v(k+n_pred−1); build the free response plus the known disturbance effect (``base``), and
+   decide the eq. 11 mode (Λu = 0 while a future disturbance increment is in the horizon and for n_pred
+   steps after the last one).
+2. ``solve(w)`` (any number of times): the unconstrained receding-horizon law of eq. 8,
+   Δu_f = K (w − base), K = (GᵀΛyG + Λu)⁻¹GᵀΛy, and the predicted trajectory ŷ = G Δu_f + base.
+3. ``commit(u)``: the input actually applied at k (after any clipping) enters the past.
+
+Shapes: trajectories over the horizon are (n_pred,); move sequences (n_ctrl,); candidate sets
+(n_pred, n_cand) with candidates in columns.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from zone_controller.carima import Carima, Prediction, prediction_matrices
+
+__all__ = ["Gpc", "GpcTuning", "gain_matrix"]
+
+_DIST_EPS = 1e-9  # a disturbance increment smaller than this is "no disturbance" (eq. 11 detection)
+
+
+@dataclass(frozen=True, slots=True)
+class GpcTuning:
+    """Horizons and weights; the defaults are the paper's (N1 = 1, N2 = 20, Nu = 20, λy = 50, λu = 80)."""
+
+    n_pred: int = 20
+    n_ctrl: int = 20
+    lambda_y: float = 50.0
+    lambda_u: float = 80.0
+    disturbance_comp: bool = True
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.n_ctrl <= self.n_pred:
+            raise ValueError(f"need 1 <= n_ctrl <= n_pred, got n_ctrl={self.n_ctrl}, n_pred={self.n_pred}")
+        if self.lambda_y <= 0 or self.lambda_u < 0:
+            raise ValueError(f"need lambda_y > 0 and lambda_u >= 0, got {self.lambda_y}, {self.lambda_u}")
+
+
+def gain_matrix(g: np.ndarray, lambda_y: float, lambda_u: float) -> np.ndarray:
+    """K = (GᵀΛyG + Λu)⁻¹ GᵀΛy (n_ctrl, n_pred); with λu = 0 the least-squares inverse of G."""
+    if lambda_u == 0.0:
+        return np.linalg.pinv(g)
+    hess = lambda_y * g.T @ g + lambda_u * np.eye(g.shape[1])
+    return np.linalg.solve(hess, lambda_y * g.T)
+
+
+class Gpc:
+    """Unconstrained GPC with disturbance compensation; see the module docstring for the call order."""
+
+    def __init__(self, model: Carima, tuning: GpcTuning | None = None) -> None:
+        self.model = model
+        self.tuning = tuning or GpcTuning()
+        t = self.tuning
+        self.pred: Prediction = prediction_matrices(model, t.n_pred, t.n_ctrl)
+        self.k_normal = gain_matrix(self.pred.g, t.lambda_y, t.lambda_u)
+        self.k_dist = gain_matrix(self.pred.g, t.lambda_y, 0.0) if t.disturbance_comp else self.k_normal
+        self._has_v = bool(np.any(model.d != 0.0))
+        # past, newest first
+        self.y_hist = np.zeros(model.na + 1)
+        self.du_hist = np.zeros(model.nb + model.nk)
+        self.dv_hist = np.zeros(model.nd + model.nkv)
+        self.u_prev = 0.0
+        self.v_prev = 0.0
+        self.hold = 0  # steps left with Λu = 0 after the last detected disturbance increment
+        self.base = np.zeros(t.n_pred)
+        self.dv_fut = np.zeros(t.n_pred)
+        self.dist_seen = False
+        self.dist_mode = False
+        self._v_now = 0.0
+        self._started = False
+
+    # -- state ---------------------------------------------------------------------------------
+    def reset(self, y: float, u: float, v: float) -> None:
+        """Start from steady state: constant past output y, input u, disturbance v."""
+        self.y_hist[:] = y
+        self.du_hist[:] = 0.0
+        self.dv_hist[:] = 0.0
+        self.u_prev = float(u)
+        self.v_prev = float(v)
+        self.hold = 0
+        self._started = True
+
+    @property
+    def gain(self) -> np.ndarray:
+        """The gain matrix K in force for this step (n_ctrl, n_pred)."""
+        return self.k_dist if self.dist_mode else self.k_normal
+
+    @property
+    def lambda_u_now(self) -> float:
+        return 0.0 if self.dist_mode else self.tuning.lambda_u
+
+    def prepare(self, y: float, v_forecast: np.ndarray) -> np.ndarray:
+        """Take y(k) and v(k … k+n_pred−1) (n_pred,); return base = free response + disturbance (n_pred,)."""
+        if not self._started:
+            self.reset(y, self.u_prev, float(v_forecast[0]))
+        self.y_hist[1:] = self.y_hist[:-1]
+        self.y_hist[0] = y
+        n = self.tuning.n_pred
+        p = self.pred
+        base = p.s @ self.y_hist
+        if self.du_hist.size:
+            base += p.h @ self.du_hist
+        if self._has_v:
+            dv = self.dv_fut
+            dv[0] = v_forecast[0] - self.v_prev
+            dv[1:] = np.diff(v_forecast[:n])
+            base += p.v @ dv
+            if self.dv_hist.size:
+                base += p.w @ self.dv_hist
+            self.dist_seen = bool(np.any(np.abs(dv) > _DIST_EPS))
+        else:
+            self.dv_fut[0] = v_forecast[0] - self.v_prev
+            self.dist_seen = False
+        self._v_now = float(v_forecast[0])
+        self.dist_mode = self.tuning.disturbance_comp and (self.dist_seen or self.hold > 0)
+        self.base = base
+        return base
+
+    def solve(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Unconstrained law for the future setpoint w(k+1 … k+n_pred) (n_pred,).
+
+        Returns
+        -------
+        du : (n_ctrl,) ndarray     future moves Δu(k …)
+        y_pred : (n_pred,) ndarray predicted output ŷ(k+1 …)
+        """
+        du = self.gain @ (w - self.base)
+        return du, self.pred.g @ du + self.base
+
+    def solve_many(self, w_cand: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Vectorised ``solve``: candidate setpoints in columns (n_pred, n_cand).
+
+        Returns du (n_ctrl, n_cand) and y_pred (n_pred, n_cand).
+        """
+        du = self.gain @ (w_cand - self.base[:, None])
+        return du, self.pred.g @ du + self.base[:, None]
+
+    def commit(self, u: float) -> None:
+        """Record the input u(k) actually applied (after clipping) and close the step."""
+        du0 = u - self.u_prev
+        if self.du_hist.size:
+            self.du_hist[1:] = self.du_hist[:-1]
+            self.du_hist[0] = du0
+        if self.dv_hist.size:
+            self.dv_hist[1:] = self.dv_hist[:-1]
+            self.dv_hist[0] = self.dv_fut[0]
+        self.u_prev = float(u)
+        self.v_prev = self._v_now
+        if self.dist_seen:
+            self.hold = self.tuning.n_pred
+        elif self.hold > 0:
+            self.hold -= 1
