@@ -1,0 +1,272 @@
+"""Time profiles (setpoints, occupancy, gains, weather) and the compiled per-step series of a scenario.
+
+Time convention: ``t_s`` is seconds since the scenario start, and ``t_s = 0`` is Monday 00:00.
+Shapes: a profile maps ``(n,)`` times to ``(n,)`` values; a :class:`Series` has one row per step,
+``(n, )`` for building-wide signals and ``(n, n_zones)`` for per-zone signals (rows = time, columns in
+zone order).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from building.errors import ScenarioError
+
+if TYPE_CHECKING:
+    from building.scenario import Scenario
+
+__all__ = ["PROFILE_KINDS", "Profile", "Series", "compile_series", "profile_problem"]
+
+PROFILE_KINDS: tuple[str, ...] = ("constant", "steps", "daily", "weekly", "epw")
+
+_DAY_S = 86_400.0
+_HOUR_S = 3_600.0
+
+
+@dataclass(frozen=True, slots=True)
+class Profile:
+    """A scalar function of time.
+
+    Parameters
+    ----------
+    kind : str
+        ``"constant"``, ``"steps"``, ``"daily"``, ``"weekly"`` (``"epw"`` is reserved, not supported yet).
+    value : float
+        constant: the value.
+    initial : float
+        steps: the value before ``times_s[0]``.
+    times_s : tuple of float
+        steps: strictly increasing switching times [s]; the value is ``values[i]`` for ``t >= times_s[i]``.
+    values : tuple of float
+        steps: one value per switching time; daily: one value per entry of ``hours``.
+    hours : tuple of float
+        daily: strictly increasing hours of day in [0, 24]; linear interpolation, periodic over 24 h.
+    days : tuple of int
+        weekly: weekdays (0 = Monday) on which ``[start_h, end_h)`` is "in".
+    start_h, end_h : float
+        weekly: hours of day, ``0 <= start_h < end_h <= 24``.
+    value_in, value_out : float
+        weekly: the value inside / outside the weekly window.
+
+    Raises
+    ------
+    ScenarioError
+        if the fields are inconsistent for ``kind`` (see :func:`profile_problem`).
+    """
+
+    kind: str
+    value: float = 0.0
+    initial: float = 0.0
+    times_s: tuple[float, ...] = ()
+    values: tuple[float, ...] = ()
+    hours: tuple[float, ...] = ()
+    days: tuple[int, ...] = (0, 1, 2, 3, 4)
+    start_h: float = 8.0
+    end_h: float = 18.0
+    value_in: float = 1.0
+    value_out: float = 0.0
+
+    def __post_init__(self) -> None:
+        problem = profile_problem({f.name: getattr(self, f.name) for f in fields(self)})
+        if problem is not None:
+            raise ScenarioError(f"profile.{problem[0]}: {problem[1]}")
+
+    def sample(self, t_s: np.ndarray) -> np.ndarray:
+        """Evaluate the profile.
+
+        Parameters
+        ----------
+        t_s : (n,) array_like
+            times since the scenario start [s] (0 = Monday 00:00).
+
+        Returns
+        -------
+        (n,) float ndarray
+        """
+        t = np.asarray(t_s, dtype=float)
+        if self.kind == "constant":
+            return np.full(t.shape, self.value)
+        if self.kind == "steps":
+            levels = np.array((self.initial, *self.values))
+            return levels[np.searchsorted(np.array(self.times_s, dtype=float), t, side="right")]
+        if self.kind == "daily":
+            xp = list(self.hours)
+            fp = list(self.values)
+            if xp[0] > 0.0:  # wrap the last point of the previous day in front
+                xp.insert(0, self.hours[-1] - 24.0)
+                fp.insert(0, self.values[-1])
+            if xp[-1] < 24.0:  # and the first point of the next day behind
+                xp.append(self.hours[0] + 24.0)
+                fp.append(self.values[0])
+            hour = np.mod(t, _DAY_S) / _HOUR_S
+            return np.interp(hour, xp, fp)
+        if self.kind == "weekly":
+            day = np.mod(np.floor_divide(t, _DAY_S), 7).astype(int)
+            hour = np.mod(t, _DAY_S) / _HOUR_S
+            inside = np.isin(day, self.days) & (hour >= self.start_h) & (hour < self.end_h)
+            return np.where(inside, self.value_in, self.value_out)
+        raise ScenarioError(f"profile kind {self.kind!r} cannot be sampled")
+
+    def value_range(self) -> tuple[float, float]:
+        """Return ``(min, max)`` over all times (exact: every kind is piecewise constant or linear)."""
+        if self.kind == "constant":
+            return self.value, self.value
+        if self.kind == "steps":
+            levels = (self.initial, *self.values)
+        elif self.kind == "daily":
+            levels = self.values
+        else:
+            levels = (self.value_in, self.value_out)
+        return min(levels), max(levels)
+
+
+def _finite(xs: tuple[float, ...]) -> bool:
+    return all(math.isfinite(x) for x in xs)
+
+
+def _increasing(xs: tuple[float, ...]) -> bool:
+    return all(b > a for a, b in itertools.pairwise(xs))
+
+
+def profile_problem(p: Mapping[str, Any]) -> tuple[str, str] | None:
+    """Check the fields of a profile; return ``(field, problem)`` for the first problem, or None.
+
+    Parameters
+    ----------
+    p : mapping
+        every :class:`Profile` field name to its value (defaults filled in).
+    """
+    kind = p["kind"]
+    if kind not in PROFILE_KINDS:
+        return "kind", f"unknown profile kind {kind!r} (kinds: {', '.join(PROFILE_KINDS[:-1])})"
+    if kind == "epw":
+        return "kind", "profile kind 'epw' (weather files) is not supported yet"
+    for name in ("value", "initial", "start_h", "end_h", "value_in", "value_out"):
+        if not math.isfinite(p[name]):
+            return name, f"must be finite, got {p[name]!r}"
+    for name in ("times_s", "values", "hours"):
+        if not _finite(p[name]):
+            return name, "all entries must be finite"
+    if kind == "steps":
+        if len(p["values"]) != len(p["times_s"]):
+            return (
+                "values",
+                f"need one value per time: {len(p['times_s'])} times_s, {len(p['values'])} values",
+            )
+        if not _increasing(p["times_s"]):
+            return "times_s", f"times must be strictly increasing, got {list(p['times_s'])}"
+    elif kind == "daily":
+        if not p["hours"]:
+            return "hours", "need at least one point"
+        if len(p["values"]) != len(p["hours"]):
+            return "values", f"need one value per hour: {len(p['hours'])} hours, {len(p['values'])} values"
+        if any(not 0.0 <= h <= 24.0 for h in p["hours"]):
+            return "hours", f"hours of day must lie in [0, 24], got {list(p['hours'])}"
+        if not _increasing(p["hours"]):
+            return "hours", f"hours must be strictly increasing, got {list(p['hours'])}"
+    elif kind == "weekly":
+        if any(d not in range(7) for d in p["days"]):
+            return "days", f"weekdays are 0 (Monday) .. 6 (Sunday), got {list(p['days'])}"
+        if len(set(p["days"])) != len(p["days"]):
+            return "days", f"duplicate weekday in {list(p['days'])}"
+        if not 0.0 <= p["start_h"] < p["end_h"] <= 24.0:
+            return "end_h", f"need 0 <= start_h < end_h <= 24, got start_h={p['start_h']}, end_h={p['end_h']}"
+    return None
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True, slots=True)
+class Series:
+    """A scenario's inputs sampled at ``t_k = k * dt_s``, held over ``[t_k, t_k+1)``.
+
+    Rows are time (``k = 0 .. n_steps + n_extra - 1``), columns are zones in scenario order.
+    Arrays are read-only.
+
+    Attributes
+    ----------
+    t_s : (n,) ndarray
+        step start times [s].
+    t_out_c : (n,) ndarray
+        outdoor temperature: weather profile plus every outdoor step already started [°C].
+    setpoint_c : (n, n_zones) ndarray
+        room temperature setpoints [°C].
+    occupancy : (n, n_zones) ndarray
+        occupancy in [0, 1] (1 = occupied).
+    gains_w : (n, n_zones) ndarray
+        internal gains: gains profile + ``occupant_gain_w * occupancy`` [W].
+    facade_ua_w_per_k : (n, n_zones) ndarray
+        sum of the zone's facade U·A plus the ``ua_w_per_k`` of its open windows [W/K].
+    """
+
+    t_s: np.ndarray
+    t_out_c: np.ndarray
+    setpoint_c: np.ndarray
+    occupancy: np.ndarray
+    gains_w: np.ndarray
+    facade_ua_w_per_k: np.ndarray
+
+    @property
+    def n(self) -> int:
+        """Number of samples (rows)."""
+        return int(self.t_s.shape[0])
+
+
+def compile_series(scn: Scenario, n_extra: int = 0) -> Series:
+    """Sample every profile and event of a scenario on its step grid.
+
+    Parameters
+    ----------
+    scn : Scenario
+        a validated scenario.
+    n_extra : int
+        extra steps after the end (controllers look ``n_pred`` steps ahead), ``>= 0``.
+
+    Returns
+    -------
+    Series
+        with ``n = scn.n_steps + n_extra`` rows.
+    """
+    if n_extra < 0:
+        raise ValueError(f"n_extra must be >= 0, got {n_extra}")
+    n = scn.n_steps + n_extra
+    t_s = np.arange(n, dtype=float) * scn.dt_s
+
+    t_out_c = scn.t_out_c.sample(t_s)
+    for step in scn.outdoor_steps:
+        t_out_c = t_out_c + np.where(t_s >= step.t_s, step.delta_c, 0.0)
+
+    def per_zone(attr: str) -> np.ndarray:
+        cols = [getattr(z, attr).sample(t_s) for z in scn.zones]
+        return np.stack(cols, axis=1) if cols else np.zeros((n, 0))
+
+    setpoint_c = per_zone("setpoint_c")
+    occupancy = per_zone("occupancy")
+    occupant_gain_w = np.array([z.occupant_gain_w for z in scn.zones])
+    gains_w = per_zone("gains_w") + occupancy * occupant_gain_w
+
+    base_ua = np.zeros(len(scn.zones))
+    for f in scn.facades:
+        base_ua[scn.zone_index(f.zone)] += f.u_w_per_m2k * f.area_m2
+    facade_ua = np.tile(base_ua, (n, 1))
+    for w in scn.windows:
+        is_open = (t_s >= w.start_s) & (t_s < w.start_s + w.duration_s)
+        facade_ua[:, scn.zone_index(w.zone)] += np.where(is_open, w.ua_w_per_k, 0.0)
+
+    return Series(
+        t_s=_frozen(t_s),
+        t_out_c=_frozen(np.asarray(t_out_c, dtype=float)),
+        setpoint_c=_frozen(setpoint_c),
+        occupancy=_frozen(occupancy),
+        gains_w=_frozen(gains_w),
+        facade_ua_w_per_k=_frozen(facade_ua),
+    )

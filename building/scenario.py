@@ -1,0 +1,742 @@
+"""Scenario schema: dataclasses, the TOML parser with validation, and the built-in scenarios.
+
+A scenario is one TOML file (format: ``docs/scenario-format.md``). :func:`parse_scenario` validates it
+completely at this boundary; everything downstream may trust a :class:`Scenario`. Every problem raises
+:class:`~building.errors.ScenarioError` naming the source, the field path (``zones[1].airflow_m3_per_h``,
+0-based indices) and what is wrong.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import re
+import tomllib
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field, fields
+from importlib import resources
+from pathlib import Path
+from typing import Any, NoReturn
+
+from building.errors import ScenarioError
+from building.profiles import Profile, profile_problem
+
+__all__ = [
+    "DEFAULT_SCENARIO",
+    "Boundary",
+    "ControllerSettings",
+    "Facade",
+    "OutdoorStep",
+    "Physics",
+    "Profile",
+    "Scenario",
+    "Wall",
+    "Window",
+    "Zone",
+    "builtin_names",
+    "builtin_text",
+    "controller_problem",
+    "load_scenario",
+    "parse_scenario",
+]
+
+DEFAULT_SCENARIO = "paper-six-offices"
+
+NAME_RE = re.compile(r"[A-Za-z0-9_-]+")  # zone and scenario names become Zenoh key chunks
+FORECASTS = ("perfect", "persistent")
+CONTROLLER_KINDS = ("gpc", "pid")
+
+
+# --------------------------------------------------------------------------------------------- model
+
+
+@dataclass(frozen=True, slots=True)
+class Physics:
+    """Air properties."""
+
+    rho_kg_per_m3: float = 1.2  # air density
+    cp_j_per_kgk: float = 1005.0  # specific heat capacity of air
+
+
+def controller_problem(c: Mapping[str, Any]) -> tuple[tuple[str, ...], str] | None:
+    """Check controller settings; return ``(fields at fault, problem)`` for the first problem, or None.
+
+    Parameters
+    ----------
+    c : mapping
+        every :class:`ControllerSettings` field name to its value (defaults filled in).
+    """
+    if c["kind"] not in CONTROLLER_KINDS:
+        return ("kind",), f"unknown controller kind {c['kind']!r} (kinds: {', '.join(CONTROLLER_KINDS)})"
+    for name, value in c.items():
+        if isinstance(value, float) and not math.isfinite(value):
+            return (name,), f"must be finite, got {value!r}"
+    if c["n_pred"] < 1:
+        return ("n_pred",), f"need n_pred >= 1, got {c['n_pred']}"
+    if not 1 <= c["n_ctrl"] <= c["n_pred"]:
+        return (
+            "n_ctrl",
+            "n_pred",
+        ), f"need 1 <= n_ctrl <= n_pred, got n_ctrl={c['n_ctrl']}, n_pred={c['n_pred']}"
+    for name in ("lambda_y", "lambda_u", "delta_y", "delta_u"):
+        if c[name] < 0:
+            return (name,), f"must be >= 0, got {c[name]}"
+    for name in ("kc", "tc_s", "dt_supply_max_c", "dt_room_max_c"):
+        if c[name] is not None and c[name] <= 0:
+            return (name,), f"must be > 0, got {c[name]}"
+    if c["shift_candidates"] < 1:
+        return ("shift_candidates",), f"need shift_candidates >= 1, got {c['shift_candidates']}"
+    if c["t_supply_min_c"] >= c["t_supply_max_c"]:
+        return (
+            ("t_supply_min_c", "t_supply_max_c"),
+            f"need t_supply_min_c < t_supply_max_c, got {c['t_supply_min_c']} >= {c['t_supply_max_c']}",
+        )
+    return None
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerSettings:
+    """Per-zone controller settings.
+
+    The file's ``[controller]`` table gives defaults for all zones; ``[zones.controller]`` overrides them
+    key by key.
+
+    Raises
+    ------
+    ScenarioError
+        if the settings are inconsistent (see :func:`controller_problem`).
+    """
+
+    kind: str = "gpc"  # "gpc" | "pid"
+    n_pred: int = 20  # prediction horizon N2 [steps] (paper)
+    n_ctrl: int = 20  # control horizon Nu [steps] (paper), 1 <= n_ctrl <= n_pred
+    lambda_y: float = 50.0  # tracking weight (paper), >= 0
+    lambda_u: float = 80.0  # move-suppression weight (paper), >= 0
+    decoupling: bool = True  # eq. 4
+    tc_s: float | None = None  # decoupled time constant [s]; None: V/Q of the zone
+    kc: float = 1.0  # decoupled gain, > 0
+    disturbance_comp: bool = True  # eq. 11: lambda_u = 0 while a future disturbance increment is seen
+    shift: bool = False  # occupancy reference shift (eq. 15)
+    shift_candidates: int = 15  # number of shifted references (paper: 15)
+    delta_y: float = 1.0  # eq. 15 tracking weight, >= 0
+    delta_u: float = 0.1  # eq. 15 move weight, >= 0
+    t_supply_min_c: float = 15.0  # supply-air limits (paper: 15..35 °C)
+    t_supply_max_c: float = 35.0
+    dt_supply_max_c: float | None = None  # hard limit on |ΔTu| per step [K], > 0
+    dt_room_max_c: float | None = None  # soft limit on |Δy| per step [K], > 0
+
+    def __post_init__(self) -> None:
+        problem = controller_problem({f.name: getattr(self, f.name) for f in fields(self)})
+        if problem is not None:
+            raise ScenarioError(f"controller.{problem[0][0]}: {problem[1]}")
+
+
+_DEFAULT_GAINS = Profile("constant", value=0.0)
+_DEFAULT_SETPOINT = Profile("constant", value=21.0)
+_DEFAULT_OCCUPANCY = Profile("constant", value=0.0)
+
+
+@dataclass(frozen=True, slots=True)
+class Zone:
+    """One modelled zone (office)."""
+
+    name: str  # [A-Za-z0-9_-]+, unique
+    volume_m3: float  # air volume, > 0
+    airflow_m3_per_h: float  # supply air flow Q, > 0
+    t_init_c: float = 21.0  # initial room temperature
+    gains_w: Profile = _DEFAULT_GAINS  # unmeasured internal gains K [W]
+    occupant_gain_w: float = 0.0  # added to the gains while occupied [W], >= 0
+    setpoint_c: Profile = _DEFAULT_SETPOINT
+    occupancy: Profile = _DEFAULT_OCCUPANCY  # samples into [0, 1]
+    controller: ControllerSettings = ControllerSettings()
+
+
+@dataclass(frozen=True, slots=True)
+class Wall:
+    """A surface shared by two distinct modelled zones (dynamic coupling)."""
+
+    zones: tuple[str, str]
+    area_m2: float
+    u_w_per_m2k: float
+
+
+@dataclass(frozen=True, slots=True)
+class Boundary:
+    """A surface from a zone to an unmodelled space held at a fixed temperature."""
+
+    zone: str
+    area_m2: float
+    u_w_per_m2k: float
+    t_c: float
+
+
+@dataclass(frozen=True, slots=True)
+class Facade:
+    """Glass from a zone to outdoors (the measured disturbance path)."""
+
+    zone: str
+    area_m2: float
+    u_w_per_m2k: float
+
+
+@dataclass(frozen=True, slots=True)
+class OutdoorStep:
+    """Event: the outdoor temperature rises by ``delta_c`` for ``t >= t_s``."""
+
+    t_s: float
+    delta_c: float
+
+
+@dataclass(frozen=True, slots=True)
+class Window:
+    """Event: the zone's facade U·A rises by ``ua_w_per_k`` over ``[start_s, start_s + duration_s)``."""
+
+    zone: str
+    start_s: float
+    duration_s: float
+    ua_w_per_k: float
+
+
+@dataclass(frozen=True, slots=True)
+class Scenario:
+    """A validated scenario. Build it with :func:`load_scenario` or :func:`parse_scenario`."""
+
+    name: str
+    description: str
+    source: str  # file path or "builtin:NAME"
+    dt_s: float  # control / integration step, > 0
+    duration_s: float  # >= dt_s
+    physics: Physics
+    zones: tuple[Zone, ...]
+    walls: tuple[Wall, ...]
+    boundaries: tuple[Boundary, ...]
+    facades: tuple[Facade, ...]
+    t_out_c: Profile  # [weather]
+    outdoor_steps: tuple[OutdoorStep, ...]
+    windows: tuple[Window, ...]
+    forecast: str = "perfect"  # "perfect" | "persistent"
+    text: str = field(default="", repr=False)  # the TOML text it was parsed from
+
+    @property
+    def n_steps(self) -> int:
+        """Number of simulation steps, ``round(duration_s / dt_s)``."""
+        return round(self.duration_s / self.dt_s)
+
+    @property
+    def zone_names(self) -> tuple[str, ...]:
+        """Zone names in file order (the column order of every ``(n, n_zones)`` array)."""
+        return tuple(z.name for z in self.zones)
+
+    def zone_index(self, name: str) -> int:
+        """Column of zone ``name``; raises ``KeyError`` for an unknown zone."""
+        for i, z in enumerate(self.zones):
+            if z.name == name:
+                return i
+        raise KeyError(f"unknown zone {name!r} (zones: {', '.join(self.zone_names)})")
+
+    def neighbours(self, zone: str) -> tuple[str, ...]:
+        """Zones sharing a wall with ``zone``, in zone order."""
+        self.zone_index(zone)
+        linked = {w.zones[1] if w.zones[0] == zone else w.zones[0] for w in self.walls if zone in w.zones}
+        return tuple(n for n in self.zone_names if n in linked)
+
+
+# -------------------------------------------------------------------------------------------- parser
+
+_REQUIRED: Any = object()
+
+
+def _type_name(v: object) -> str:
+    if isinstance(v, bool):
+        return f"boolean ({str(v).lower()})"
+    if isinstance(v, int):
+        return f"integer ({v})"
+    if isinstance(v, float):
+        return f"float ({v})"
+    if isinstance(v, str):
+        return f"string ({v!r})"
+    if isinstance(v, list):
+        return "array"
+    if isinstance(v, dict):
+        return "table"
+    return type(v).__name__
+
+
+def _suggest(word: str, options: Iterable[str]) -> str:
+    close = difflib.get_close_matches(word, list(options), n=1, cutoff=0.6)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def _is_number(v: object) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+class _Table:
+    """A TOML table being read: typed getters that fail with the field path."""
+
+    def __init__(self, source: str, data: dict[str, Any], path: str, allowed: Iterable[str]) -> None:
+        self.source = source
+        self.data = data
+        self.path = path
+        allowed = tuple(allowed)
+        for key in data:
+            if key not in allowed:
+                self.fail(key, f"unknown key {key!r}{_suggest(key, allowed)} (allowed: {', '.join(allowed)})")
+
+    def at(self, key: str | int) -> str:
+        if isinstance(key, int):
+            return f"{self.path}[{key}]"
+        return f"{self.path}.{key}" if self.path else key
+
+    def fail(self, key: str | int | None, problem: str) -> NoReturn:
+        where = self.path if key is None else self.at(key)
+        raise ScenarioError(f"{self.source}: {where}: {problem}" if where else f"{self.source}: {problem}")
+
+    def get(self, key: str, default: Any = _REQUIRED) -> Any:
+        if key not in self.data:
+            if default is _REQUIRED:
+                self.fail(None, f"missing required key {key!r}")
+            return default
+        return self.data[key]
+
+    def number(self, key: str, default: Any = _REQUIRED, *, check: str = "") -> float:
+        v = self.get(key, default)
+        if v is None:
+            return v
+        return _check_number(self, key, v, check)
+
+    def integer(self, key: str, default: Any = _REQUIRED) -> int:
+        v = self.get(key, default)
+        if isinstance(v, bool) or not isinstance(v, int):
+            self.fail(key, f"expected an integer, got {_type_name(v)}")
+        return v
+
+    def boolean(self, key: str, default: Any = _REQUIRED) -> bool:
+        v = self.get(key, default)
+        if not isinstance(v, bool):
+            self.fail(key, f"expected a boolean (true/false), got {_type_name(v)}")
+        return v
+
+    def string(self, key: str, default: Any = _REQUIRED, *, choices: tuple[str, ...] = ()) -> str:
+        v = self.get(key, default)
+        if not isinstance(v, str):
+            self.fail(key, f"expected a string, got {_type_name(v)}")
+        if choices and v not in choices:
+            self.fail(key, f"unknown value {v!r}{_suggest(v, choices)} (one of: {', '.join(choices)})")
+        return v
+
+    def name(self, key: str) -> str:
+        v = self.string(key)
+        if not NAME_RE.fullmatch(v):
+            self.fail(key, f"{v!r} is not a valid name (letters, digits, '_' and '-' only)")
+        return v
+
+    def numbers(self, key: str, default: Any = _REQUIRED) -> tuple[float, ...]:
+        v = self.get(key, default)
+        if not isinstance(v, list | tuple):
+            self.fail(key, f"expected an array of numbers, got {_type_name(v)}")
+        sub = _Table(self.source, {}, self.at(key), ())
+        return tuple(_check_number(sub, i, x, "") for i, x in enumerate(v))
+
+    def integers(self, key: str, default: Any = _REQUIRED) -> tuple[int, ...]:
+        v = self.get(key, default)
+        if not isinstance(v, list | tuple):
+            self.fail(key, f"expected an array of integers, got {_type_name(v)}")
+        sub = _Table(self.source, {}, self.at(key), ())
+        for i, x in enumerate(v):
+            if isinstance(x, bool) or not isinstance(x, int):
+                sub.fail(i, f"expected an integer, got {_type_name(x)}")
+        return tuple(v)
+
+    def table(self, key: str, allowed: Iterable[str]) -> _Table | None:
+        if key not in self.data:
+            return None
+        v = self.data[key]
+        if not isinstance(v, dict):
+            self.fail(key, f"expected a table, got {_type_name(v)}")
+        return _Table(self.source, v, self.at(key), allowed)
+
+    def required_table(self, key: str, allowed: Iterable[str]) -> _Table:
+        t = self.table(key, allowed)
+        if t is None:
+            self.fail(key, f"missing required table [{self.at(key)}]")
+        return t
+
+    def tables(self, key: str, allowed: Iterable[str], *, required: bool = False) -> list[_Table]:
+        if key not in self.data:
+            if required:
+                self.fail(key, f"missing required array of tables [[{self.at(key)}]]")
+            return []
+        v = self.data[key]
+        if not isinstance(v, list):
+            self.fail(key, f"expected an array of tables [[{self.at(key)}]], got {_type_name(v)}")
+        allowed = tuple(allowed)
+        out = []
+        for i, item in enumerate(v):
+            if not isinstance(item, dict):
+                self.fail(key, f"item {i}: expected a table, got {_type_name(item)}")
+            out.append(_Table(self.source, item, f"{self.at(key)}[{i}]", allowed))
+        return out
+
+
+def _check_number(t: _Table, key: str | int, v: object, check: str) -> float:
+    if not _is_number(v):
+        t.fail(key, f"expected a number, got {_type_name(v)}")
+    x = float(v)  # type: ignore[arg-type]
+    if not math.isfinite(x):
+        t.fail(key, f"must be finite, got {x}")
+    if check == ">0" and x <= 0:
+        t.fail(key, f"must be > 0, got {v}")
+    if check == ">=0" and x < 0:
+        t.fail(key, f"must be >= 0, got {v}")
+    return x
+
+
+# keys of each table
+_TOP_KEYS = (
+    "scenario",
+    "physics",
+    "controller",
+    "weather",
+    "zones",
+    "walls",
+    "boundaries",
+    "facades",
+    "events",
+)
+_SCENARIO_KEYS = ("name", "description", "dt_s", "duration_s", "forecast")
+_PHYSICS_KEYS = ("rho_kg_per_m3", "cp_j_per_kgk")
+_ZONE_KEYS = (
+    "name",
+    "volume_m3",
+    "length_m",
+    "width_m",
+    "height_m",
+    "airflow_m3_per_h",
+    "t_init_c",
+    "occupant_gain_w",
+    "gains_w",
+    "setpoint_c",
+    "occupancy",
+    "controller",
+)
+_PROFILE_KEYS = {
+    "constant": ("kind", "value"),
+    "steps": ("kind", "initial", "times_s", "values"),
+    "daily": ("kind", "hours", "values"),
+    "weekly": ("kind", "days", "start_h", "end_h", "value_in", "value_out"),
+    "epw": ("kind", "file"),
+}
+_PROFILE_DEFAULTS: dict[str, Any] = {f.name: f.default for f in fields(Profile)}
+_CONTROLLER_DEFAULTS: dict[str, Any] = {f.name: f.default for f in fields(ControllerSettings)}
+_CONTROLLER_INTS = ("n_pred", "n_ctrl", "shift_candidates")
+_CONTROLLER_BOOLS = ("decoupling", "disturbance_comp", "shift")
+_EVENT_KEYS = {
+    "outdoor_step": ("kind", "t_s", "delta_c"),
+    "window": ("kind", "zone", "start_s", "duration_s", "ua_w_per_k"),
+}
+
+
+def _profile(parent: _Table, key: str, default: Profile | None) -> Profile:
+    """Read a profile: a bare number (constant) or a table with ``kind``; ``default=None``: required."""
+    if key not in parent.data:
+        if default is None:
+            parent.fail(None, f"missing required key {key!r}")
+        return default
+    v = parent.data[key]
+    if _is_number(v):
+        return Profile("constant", value=parent.number(key))
+    if not isinstance(v, dict):
+        parent.fail(key, f"expected a number or a profile table (with 'kind'), got {_type_name(v)}")
+    kind = v.get("kind")
+    if not isinstance(kind, str):
+        probe = _Table(parent.source, {}, parent.at(key), ())
+        if kind is None:
+            probe.fail(None, f"missing required key 'kind' (one of: {', '.join(_PROFILE_KEYS)})")
+        probe.fail("kind", f"expected a string, got {_type_name(kind)}")
+    if kind not in _PROFILE_KEYS:
+        _Table(parent.source, {}, parent.at(key), ()).fail(
+            "kind",
+            f"unknown profile kind {kind!r}{_suggest(kind, _PROFILE_KEYS)}"
+            f" (one of: {', '.join(_PROFILE_KEYS)})",
+        )
+    t = _Table(parent.source, v, parent.at(key), _PROFILE_KEYS[kind])
+    if kind == "epw":
+        t.fail("kind", "profile kind 'epw' (weather files) is not supported yet")
+    kw: dict[str, Any] = {"kind": kind}
+    if kind == "constant":
+        kw["value"] = t.number("value")
+    elif kind == "steps":
+        kw["initial"] = t.number("initial")
+        kw["times_s"] = t.numbers("times_s")
+        kw["values"] = t.numbers("values")
+    elif kind == "daily":
+        kw["hours"] = t.numbers("hours")
+        kw["values"] = t.numbers("values")
+    else:
+        kw["days"] = t.integers("days", _PROFILE_DEFAULTS["days"])
+        for name in ("start_h", "end_h", "value_in", "value_out"):
+            kw[name] = t.number(name, _PROFILE_DEFAULTS[name])
+    problem = profile_problem({**_PROFILE_DEFAULTS, **kw})
+    if problem is not None:
+        t.fail(problem[0], problem[1])
+    return Profile(**kw)
+
+
+def _controller_values(t: _Table | None) -> tuple[dict[str, Any], dict[str, str]]:
+    """Read a (possibly partial) controller table; return ``(values, path of each value)``."""
+    if t is None:
+        return {}, {}
+    values: dict[str, Any] = {}
+    for key in t.data:
+        if key == "kind":
+            values[key] = t.string(key, choices=CONTROLLER_KINDS)
+        elif key in _CONTROLLER_INTS:
+            values[key] = t.integer(key)
+        elif key in _CONTROLLER_BOOLS:
+            values[key] = t.boolean(key)
+        else:
+            values[key] = t.number(key)
+    return values, {key: t.at(key) for key in values}
+
+
+def _check_zone_ref(t: _Table, key: str | int, v: object, zone_names: tuple[str, ...]) -> str:
+    if not isinstance(v, str):
+        t.fail(key, f"expected a zone name (string), got {_type_name(v)}")
+    if v not in zone_names:
+        t.fail(key, f"unknown zone {v!r}{_suggest(v, zone_names)} (zones: {', '.join(zone_names)})")
+    return v
+
+
+def _zone(t: _Table, ctrl_values: dict[str, Any], ctrl_paths: dict[str, str]) -> Zone:
+    name = t.name("name")
+    dims = [k for k in ("length_m", "width_m", "height_m") if k in t.data]
+    if "volume_m3" in t.data:
+        if dims:
+            t.fail(dims[0], "give either volume_m3 or all of length_m, width_m, height_m, not both")
+        volume_m3 = t.number("volume_m3", check=">0")
+    elif dims:
+        sizes = [t.number(k, check=">0") for k in ("length_m", "width_m", "height_m") if k in t.data]
+        if len(sizes) < 3:
+            missing = next(k for k in ("length_m", "width_m", "height_m") if k not in t.data)
+            t.fail(
+                None,
+                f"missing required key {missing!r}"
+                f" (with {dims[0]} given, need all of length_m, width_m, height_m)",
+            )
+        volume_m3 = sizes[0] * sizes[1] * sizes[2]
+    else:
+        t.fail(None, "missing required key 'volume_m3' (or all of length_m, width_m, height_m)")
+    airflow = t.number("airflow_m3_per_h", check=">0")
+    occupancy = _profile(t, "occupancy", _DEFAULT_OCCUPANCY)
+    lo, hi = occupancy.value_range()
+    if lo < 0.0 or hi > 1.0:
+        t.fail("occupancy", f"occupancy must stay within [0, 1], got values in [{lo}, {hi}]")
+
+    own_values, own_paths = _controller_values(t.table("controller", _CONTROLLER_DEFAULTS))
+    values = {**_CONTROLLER_DEFAULTS, **ctrl_values, **own_values}
+    paths = {**ctrl_paths, **own_paths}
+    problem = controller_problem(values)
+    if problem is not None:
+        at_fault, text = problem
+        where = next((paths[f] for f in at_fault if f in paths), f"{t.path}.controller")
+        raise ScenarioError(f"{t.source}: {where}: {text}")
+
+    return Zone(
+        name=name,
+        volume_m3=volume_m3,
+        airflow_m3_per_h=airflow,
+        t_init_c=t.number("t_init_c", 21.0),
+        gains_w=_profile(t, "gains_w", _DEFAULT_GAINS),
+        occupant_gain_w=t.number("occupant_gain_w", 0.0, check=">=0"),
+        setpoint_c=_profile(t, "setpoint_c", _DEFAULT_SETPOINT),
+        occupancy=occupancy,
+        controller=ControllerSettings(**values),
+    )
+
+
+def parse_scenario(text: str, source: str) -> Scenario:
+    """Parse and validate a scenario from TOML text.
+
+    Parameters
+    ----------
+    text : str
+        the TOML document.
+    source : str
+        where it came from (a file path or ``"builtin:NAME"``); named in every error message.
+
+    Returns
+    -------
+    Scenario
+
+    Raises
+    ------
+    ScenarioError
+        on a TOML syntax error or the first invalid field.
+    """
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{source}: invalid TOML: {exc}") from exc
+    top = _Table(source, data, "", _TOP_KEYS)
+
+    head = top.required_table("scenario", _SCENARIO_KEYS)
+    name = head.name("name")
+    description = head.string("description", "")
+    dt_s = head.number("dt_s", check=">0")
+    duration_s = head.number("duration_s", check=">0")
+    if duration_s < dt_s:
+        head.fail("duration_s", f"must be >= dt_s ({dt_s}), got {duration_s}")
+    forecast = head.string("forecast", "perfect", choices=FORECASTS)
+
+    phys = top.table("physics", _PHYSICS_KEYS)
+    physics = (
+        Physics()
+        if phys is None
+        else Physics(
+            rho_kg_per_m3=phys.number("rho_kg_per_m3", Physics().rho_kg_per_m3, check=">0"),
+            cp_j_per_kgk=phys.number("cp_j_per_kgk", Physics().cp_j_per_kgk, check=">0"),
+        )
+    )
+
+    ctrl_values, ctrl_paths = _controller_values(top.table("controller", _CONTROLLER_DEFAULTS))
+
+    weather = top.required_table("weather", ("t_out_c",))
+    t_out_c = _profile(weather, "t_out_c", None)
+
+    zone_tables = top.tables("zones", _ZONE_KEYS, required=True)
+    if not zone_tables:
+        top.fail("zones", "need at least one zone")
+    zones: list[Zone] = []
+    first_seen: dict[str, int] = {}
+    for i, zt in enumerate(zone_tables):
+        zone = _zone(zt, ctrl_values, ctrl_paths)
+        if zone.name in first_seen:
+            zt.fail("name", f"duplicate zone name {zone.name!r} (also zones[{first_seen[zone.name]}])")
+        first_seen[zone.name] = i
+        zones.append(zone)
+    zone_names = tuple(z.name for z in zones)
+
+    walls: list[Wall] = []
+    pairs: dict[frozenset[str], int] = {}
+    for i, wt in enumerate(top.tables("walls", ("zones", "area_m2", "u_w_per_m2k"))):
+        pair = wt.get("zones")
+        if not isinstance(pair, list) or len(pair) != 2:
+            wt.fail("zones", f"expected an array of two zone names, got {_type_name(pair)}")
+        sub = _Table(source, {}, wt.at("zones"), ())
+        a = _check_zone_ref(sub, 0, pair[0], zone_names)
+        b = _check_zone_ref(sub, 1, pair[1], zone_names)
+        if a == b:
+            wt.fail("zones", f"a wall needs two distinct zones, got {a!r} twice")
+        key = frozenset((a, b))
+        if key in pairs:
+            wt.fail(
+                "zones", f"duplicate wall between {a!r} and {b!r} (also walls[{pairs[key]}]); merge the areas"
+            )
+        pairs[key] = i
+        walls.append(Wall((a, b), wt.number("area_m2", check=">0"), wt.number("u_w_per_m2k", check=">0")))
+
+    boundaries = tuple(
+        Boundary(
+            zone=_check_zone_ref(bt, "zone", bt.get("zone"), zone_names),
+            area_m2=bt.number("area_m2", check=">0"),
+            u_w_per_m2k=bt.number("u_w_per_m2k", check=">0"),
+            t_c=bt.number("t_c"),
+        )
+        for bt in top.tables("boundaries", ("zone", "area_m2", "u_w_per_m2k", "t_c"))
+    )
+    facades = tuple(
+        Facade(
+            zone=_check_zone_ref(ft, "zone", ft.get("zone"), zone_names),
+            area_m2=ft.number("area_m2", check=">0"),
+            u_w_per_m2k=ft.number("u_w_per_m2k", check=">0"),
+        )
+        for ft in top.tables("facades", ("zone", "area_m2", "u_w_per_m2k"))
+    )
+
+    outdoor_steps: list[OutdoorStep] = []
+    windows: list[Window] = []
+    raw_events = top.data.get("events", [])
+    event_tables = top.tables("events", {k for keys in _EVENT_KEYS.values() for k in keys})
+    for i, et in enumerate(event_tables):
+        kind = et.string("kind", choices=tuple(_EVENT_KEYS))
+        et = _Table(source, raw_events[i], et.path, _EVENT_KEYS[kind])  # re-check with the keys of this kind
+        if kind == "outdoor_step":
+            outdoor_steps.append(OutdoorStep(t_s=et.number("t_s", check=">=0"), delta_c=et.number("delta_c")))
+        else:
+            windows.append(
+                Window(
+                    zone=_check_zone_ref(et, "zone", et.get("zone"), zone_names),
+                    start_s=et.number("start_s", check=">=0"),
+                    duration_s=et.number("duration_s", check=">0"),
+                    ua_w_per_k=et.number("ua_w_per_k", check=">0"),
+                )
+            )
+
+    return Scenario(
+        name=name,
+        description=description,
+        source=source,
+        dt_s=dt_s,
+        duration_s=duration_s,
+        physics=physics,
+        zones=tuple(zones),
+        walls=tuple(walls),
+        boundaries=boundaries,
+        facades=facades,
+        t_out_c=t_out_c,
+        outdoor_steps=tuple(outdoor_steps),
+        windows=tuple(windows),
+        forecast=forecast,
+        text=text,
+    )
+
+
+# ----------------------------------------------------------------------------------------- built-ins
+
+
+def builtin_names() -> list[str]:
+    """Names of the built-in scenarios (``building/scenarios/*.toml``), sorted."""
+    root = resources.files("building.scenarios")
+    return sorted(p.name.removesuffix(".toml") for p in root.iterdir() if p.name.endswith(".toml"))
+
+
+def builtin_text(name: str) -> str:
+    """The TOML text of built-in scenario ``name``; raises ScenarioError for an unknown name."""
+    names = builtin_names()
+    if name not in names:
+        raise ScenarioError(
+            f"unknown built-in scenario {name!r}{_suggest(name, names)} (built-ins: {', '.join(names)})"
+        )
+    return resources.files("building.scenarios").joinpath(f"{name}.toml").read_text(encoding="utf-8")
+
+
+def load_scenario(path_or_name: str | Path) -> Scenario:
+    """Load a scenario from a ``.toml`` file or by built-in name.
+
+    A ``str`` without a path separator and without a ``.toml`` suffix that names a built-in loads the
+    built-in (``source = "builtin:NAME"``); anything else is read as a file path.
+
+    Raises
+    ------
+    ScenarioError
+        if the file does not exist or cannot be read (the message lists the built-ins), or is invalid.
+    """
+    if (
+        isinstance(path_or_name, str)
+        and "/" not in path_or_name
+        and not path_or_name.endswith(".toml")
+        and path_or_name in builtin_names()
+    ):
+        return parse_scenario(builtin_text(path_or_name), f"builtin:{path_or_name}")
+    path = Path(path_or_name)
+    if not path.is_file():
+        what = "is not a file" if path.exists() else "no such file"
+        raise ScenarioError(
+            f"{path}: {what}, and not a built-in scenario name (built-ins: {', '.join(builtin_names())})"
+        )
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"{path}: cannot read: {exc}") from exc
+    return parse_scenario(text, str(path))

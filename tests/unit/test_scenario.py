@@ -1,0 +1,354 @@
+"""Scenario format: built-ins load, the facade tuning reproduces eq. 10, and broken files fail with a path."""
+
+from __future__ import annotations
+
+import math
+import re
+import tomllib
+from pathlib import Path
+
+import pytest
+import typer
+from typer.testing import CliRunner
+
+from building.errors import ScenarioError
+from building.profiles import Profile
+from building.scenario import (
+    DEFAULT_SCENARIO,
+    ControllerSettings,
+    Scenario,
+    builtin_names,
+    builtin_text,
+    load_scenario,
+    parse_scenario,
+)
+from orchestrator.cli_scenarios import scenarios_app
+
+PAPER_D = 0.02384  # eq. 10 numerator
+OUTER = ("west", "east", "north", "above", "below")
+
+SMALL = """\
+[scenario]
+name = "small"
+description = "two zones"
+dt_s = 500.0
+duration_s = 3600.0
+
+[controller]
+n_pred = 10
+n_ctrl = 5
+
+[weather]
+t_out_c = 5.0
+
+[[zones]]
+name = "central"
+volume_m3 = 48.125
+airflow_m3_per_h = 100.0
+setpoint_c = { kind = "steps", initial = 21.0, times_s = [600.0, 1200.0], values = [22.0, 23.0] }
+
+[[zones]]
+name = "west"
+length_m = 5.5
+width_m = 2.5
+height_m = 3.5
+airflow_m3_per_h = 100.0
+
+[zones.controller]
+lambda_u = 10.0
+
+[[walls]]
+zones = ["central", "west"]
+area_m2 = 8.75
+u_w_per_m2k = 0.3
+
+[[boundaries]]
+zone = "central"
+area_m2 = 19.25
+u_w_per_m2k = 0.3
+t_c = 20.0
+
+[[facades]]
+zone = "west"
+area_m2 = 4.4
+u_w_per_m2k = 0.7594
+
+[[events]]
+kind = "outdoor_step"
+t_s = 1800.0
+delta_c = -10.0
+"""
+
+
+def test_small_text_parses() -> None:
+    s = parse_scenario(SMALL, "small.toml")
+    assert s.zone_names == ("central", "west")
+    assert s.n_steps == 7
+    assert s.zones[1].volume_m3 == pytest.approx(48.125)
+    assert s.zones[0].controller == ControllerSettings(n_pred=10, n_ctrl=5)
+    assert s.zones[1].controller.lambda_u == 10.0
+    assert s.zones[1].controller.n_pred == 10  # file default kept where the zone does not override
+    assert s.t_out_c == Profile("constant", value=5.0)
+    assert s.neighbours("central") == ("west",)
+    assert s.zone_index("west") == 1
+    assert s.text == SMALL
+    with pytest.raises(KeyError, match="nort"):
+        s.zone_index("nort")
+
+
+# ------------------------------------------------------------------------------------------ built-ins
+
+
+def test_default_is_builtin() -> None:
+    names = builtin_names()
+    assert DEFAULT_SCENARIO in names
+    assert {"paper-decoupling", "paper-disturbance", "paper-occupancy", "paper-constrained"} <= set(names)
+
+
+@pytest.mark.parametrize("name", builtin_names())
+def test_builtin_loads_and_round_trips(name: str) -> None:
+    s = load_scenario(name)
+    assert s.name == name
+    assert s.source == f"builtin:{name}"
+    assert s.description
+    assert "\n" not in s.description
+    assert builtin_text(name).startswith("#")
+    assert parse_scenario(builtin_text(name), "copy.toml") == parse_scenario(s.text, "copy.toml")
+    assert s.zone_names == ("central", *OUTER)
+    assert s.neighbours("central") == OUTER
+    assert s.zones[0].controller.tc_s == pytest.approx(1718.8)
+    assert -500.0 / math.log(0.7476) == pytest.approx(1718.8, abs=0.1)
+
+
+def _outer_disturbance_gain(s: Scenario, zone: str) -> float:
+    """d of the paper's eq. 10 by ZOH over one step of the decoupled zone, computed from the raw fields."""
+    z = s.zones[s.zone_index(zone)]
+    c = s.physics.rho_kg_per_m3 * s.physics.cp_j_per_kgk * z.volume_m3
+    ua_walls = sum(w.area_m2 * w.u_w_per_m2k for w in s.walls if zone in w.zones)
+    ua_bound = sum(b.area_m2 * b.u_w_per_m2k for b in s.boundaries if b.zone == zone)
+    ua_facade = sum(f.area_m2 * f.u_w_per_m2k for f in s.facades if f.zone == zone)
+    flow = s.physics.rho_kg_per_m3 * s.physics.cp_j_per_kgk * z.airflow_m3_per_h / 3600.0
+    alpha = (flow + ua_walls + ua_bound + ua_facade) / c
+    gamma = (1.0 - math.exp(-alpha * s.dt_s)) / alpha
+    return gamma * ua_facade / c
+
+
+@pytest.mark.parametrize("name", builtin_names())
+@pytest.mark.parametrize("zone", OUTER)
+def test_facade_reproduces_paper_disturbance_gain(name: str, zone: str) -> None:
+    s = load_scenario(name)
+    assert s.dt_s == 500.0
+    assert _outer_disturbance_gain(s, zone) == pytest.approx(PAPER_D, rel=1e-3)
+
+
+def test_load_file_and_missing_file(tmp_path: Path) -> None:
+    p = tmp_path / "small.toml"
+    p.write_text(SMALL)
+    s = load_scenario(p)
+    assert s.source == str(p)
+    assert load_scenario(str(p)).name == "small"
+    with pytest.raises(ScenarioError, match=r"nope\.toml: no such file.*paper-six-offices"):
+        load_scenario(tmp_path / "nope.toml")
+    with pytest.raises(ScenarioError, match=r"not a built-in.*paper-occupancy"):
+        load_scenario("no-such-scenario")
+
+
+# ------------------------------------------------------------------------------------- broken files
+
+
+def _mutate(old: str, new: str) -> str:
+    assert old in SMALL, old
+    return SMALL.replace(old, new, 1)
+
+
+BROKEN = [
+    pytest.param(
+        _mutate('zones = ["central", "west"]', 'zones = ["central", "wset"]'),
+        r"walls\[0\]\.zones\[1\]: unknown zone 'wset' \(did you mean 'west'\?\) \(zones: central, west\)",
+        id="unknown-zone-in-wall",
+    ),
+    pytest.param(
+        _mutate("area_m2 = 8.75", "area_m2 = -8.75"), r"walls\[0\]\.area_m2: must be > 0", id="neg-area"
+    ),
+    pytest.param(_mutate("dt_s = 500.0", "dt_s = 0"), r"scenario\.dt_s: must be > 0, got 0", id="dt-zero"),
+    pytest.param(
+        _mutate("airflow_m3_per_h = 100.0\nsetpoint_c", "setpoint_c"),
+        r"zones\[0\]: missing required key 'airflow_m3_per_h'",
+        id="missing-airflow",
+    ),
+    pytest.param(
+        _mutate("airflow_m3_per_h = 100.0\nsetpoint_c", "airflow_m3_per_hr = 100.0\nsetpoint_c"),
+        r"zones\[0\]\.airflow_m3_per_hr: unknown key 'airflow_m3_per_hr'"
+        r" \(did you mean 'airflow_m3_per_h'\?\)",
+        id="unknown-key",
+    ),
+    pytest.param(
+        _mutate("t_c = 20.0", "t_c = true"),
+        r"boundaries\[0\]\.t_c: expected a number, got boolean \(true\)",
+        id="bool-as-number",
+    ),
+    pytest.param(
+        _mutate("n_ctrl = 5", "n_ctrl = 11"),
+        r"controller\.n_ctrl: need 1 <= n_ctrl <= n_pred, got n_ctrl=11, n_pred=10",
+        id="n_ctrl>n_pred",
+    ),
+    pytest.param(
+        _mutate("lambda_u = 10.0", "n_ctrl = 12"),
+        r"zones\[1\]\.controller\.n_ctrl: need 1 <= n_ctrl <= n_pred",
+        id="zone-n_ctrl>n_pred",
+    ),
+    pytest.param(
+        _mutate("times_s = [600.0, 1200.0]", "times_s = [1200.0, 600.0]"),
+        r"zones\[0\]\.setpoint_c\.times_s: times must be strictly increasing",
+        id="times-not-increasing",
+    ),
+    pytest.param(
+        _mutate("values = [22.0, 23.0]", "values = [22.0]"),
+        r"zones\[0\]\.setpoint_c\.values: need one value per time",
+        id="steps-length-mismatch",
+    ),
+    pytest.param(_mutate("dt_s = 500.0", "dt_s = = 500.0"), r"invalid TOML: .*line 4", id="toml-syntax"),
+    pytest.param(
+        _mutate('name = "west"', 'name = "central"'),
+        r"zones\[1\]\.name: duplicate zone name 'central' \(also zones\[0\]\)",
+        id="duplicate-zone",
+    ),
+    pytest.param(
+        _mutate('zones = ["central", "west"]', 'zones = ["west", "west"]'),
+        r"walls\[0\]\.zones: a wall needs two distinct zones",
+        id="wall-same-zone",
+    ),
+    pytest.param(
+        SMALL + '\n[[walls]]\nzones = ["west", "central"]\narea_m2 = 1.0\nu_w_per_m2k = 0.3\n',
+        r"walls\[1\]\.zones: duplicate wall between 'west' and 'central' \(also walls\[0\]\)",
+        id="duplicate-wall",
+    ),
+    pytest.param(
+        _mutate("duration_s = 3600.0", "duration_s = 100.0"),
+        r"scenario\.duration_s: must be >= dt_s",
+        id="duration<dt",
+    ),
+    pytest.param(
+        _mutate("t_out_c = 5.0", "t_out_c = inf"), r"weather\.t_out_c: must be finite", id="non-finite"
+    ),
+    pytest.param(
+        _mutate("t_out_c = 5.0", 't_out_c = { kind = "daly", hours = [0.0], values = [1.0] }'),
+        r"weather\.t_out_c\.kind: unknown profile kind 'daly' \(did you mean 'daily'\?\)",
+        id="profile-kind",
+    ),
+    pytest.param(
+        _mutate("t_out_c = 5.0", 't_out_c = { kind = "daily", hours = [0.0, 25.0], values = [1.0, 2.0] }'),
+        r"weather\.t_out_c\.hours: hours of day must lie in \[0, 24\]",
+        id="daily-hours",
+    ),
+    pytest.param(
+        _mutate("t_out_c = 5.0", 't_out_c = { kind = "epw", file = "x.epw" }'),
+        r"weather\.t_out_c\.kind: .*not supported yet",
+        id="epw",
+    ),
+    pytest.param(
+        _mutate("n_ctrl = 5", "n_ctrl = 5\nt_supply_min_c = 30.0\nt_supply_max_c = 20.0"),
+        r"controller\.t_supply_min_c: need t_supply_min_c < t_supply_max_c",
+        id="supply-limits",
+    ),
+    pytest.param(
+        _mutate("n_ctrl = 5", "n_ctrl = 5\nlambda_y = -1.0"),
+        r"controller\.lambda_y: must be >= 0",
+        id="neg-lambda",
+    ),
+    pytest.param(
+        _mutate("n_ctrl = 5", "n_ctrl = 5.0"),
+        r"controller\.n_ctrl: expected an integer, got float \(5\.0\)",
+        id="float-as-int",
+    ),
+    pytest.param(
+        _mutate("setpoint_c = {", "occupancy = 2.0\nsetpoint_c = {"),
+        r"zones\[0\]\.occupancy: occupancy must stay within \[0, 1\]",
+        id="occupancy-range",
+    ),
+    pytest.param(_mutate("t_s = 1800.0", "t_s = -1.0"), r"events\[0\]\.t_s: must be >= 0", id="event-time"),
+    pytest.param(
+        _mutate('kind = "outdoor_step"', 'kind = "door"'),
+        r"events\[0\]\.kind: unknown value 'door'",
+        id="event-kind",
+    ),
+    pytest.param(
+        _mutate('[[facades]]\nzone = "west"', '[[facades]]\nzone = "nort"'),
+        r"facades\[0\]\.zone: unknown zone 'nort'",
+        id="unknown-zone-in-facade",
+    ),
+    pytest.param(
+        _mutate("volume_m3 = 48.125", "volume_m3 = 48.125\nheight_m = 3.0"),
+        r"zones\[0\]\.height_m: give either volume_m3 or",
+        id="volume-and-dims",
+    ),
+    pytest.param(
+        _mutate('name = "west"', 'name = "west wing"'),
+        r"zones\[1\]\.name: 'west wing' is not a valid name",
+        id="zone-name-chars",
+    ),
+    pytest.param(
+        SMALL.replace("[weather]\nt_out_c = 5.0\n", ""),
+        r"weather: missing required table \[weather\]",
+        id="no-weather",
+    ),
+    pytest.param(SMALL + "\n[extra]\nx = 1\n", r"extra: unknown key 'extra'", id="unknown-table"),
+]
+
+
+@pytest.mark.parametrize(("text", "pattern"), BROKEN)
+def test_broken_scenario_names_file_and_field(text: str, pattern: str) -> None:
+    with pytest.raises(ScenarioError, match=r"^broken\.toml: " + pattern):
+        parse_scenario(text, "broken.toml")
+
+
+def test_controller_settings_validate_directly() -> None:
+    with pytest.raises(ScenarioError, match=r"controller\.n_ctrl"):
+        ControllerSettings(n_pred=5, n_ctrl=6)
+    with pytest.raises(ScenarioError, match=r"controller\.tc_s: must be > 0"):
+        ControllerSettings(tc_s=0.0)
+
+
+# ----------------------------------------------------------------------------------------------- CLI
+
+
+def _cli() -> typer.Typer:
+    app = typer.Typer()
+    app.add_typer(scenarios_app, name="scenarios")
+    return app
+
+
+def test_cli_lists_every_builtin() -> None:
+    result = CliRunner().invoke(_cli(), ["scenarios"])
+    assert result.exit_code == 0, result.output
+    lines = result.output.splitlines()
+    for name in builtin_names():
+        (line,) = [ln for ln in lines if ln.split()[0] == name]
+        assert tomllib.loads(builtin_text(name))["scenario"]["description"] in line
+    assert re.search(rf"^{DEFAULT_SCENARIO} .*\(default\)$", result.output, re.MULTILINE)
+
+
+def test_cli_show_prints_parseable_toml() -> None:
+    result = CliRunner().invoke(_cli(), ["scenarios", "show", "paper-disturbance"])
+    assert result.exit_code == 0, result.output
+    assert result.stdout == builtin_text("paper-disturbance")
+    s = parse_scenario(result.stdout, "shown.toml")
+    assert s.outdoor_steps[0].delta_c == -10.0
+
+
+def test_cli_show_unknown_exits_1() -> None:
+    result = CliRunner().invoke(_cli(), ["scenarios", "show", "paper-six-ofices"])
+    assert result.exit_code == 1
+    assert "unknown built-in scenario 'paper-six-ofices'" in result.stderr
+    assert "paper-six-offices" in result.stderr
+    assert result.stdout == ""
+
+
+def test_docs_example_parses() -> None:
+    doc = (Path(__file__).parents[2] / "docs" / "scenario-format.md").read_text()
+    example = re.search(r"## Example\n\n```toml\n(.*?)```", doc, re.DOTALL)
+    assert example is not None
+    s = parse_scenario(example.group(1), "doc-example.toml")
+    assert s.zone_names == ("a", "b")
+    assert s.zones[1].controller.kind == "pid"
+    assert s.zones[0].controller.lambda_u == 40.0
