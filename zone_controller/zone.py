@@ -134,8 +134,16 @@ class ZoneLogic:
             self._started = True
         self.gpc.prepare(self.t_room_c, t_out_forecast_c)
 
-    def _setpoint(self) -> np.ndarray:
-        return self._w_rows[self.k + 1]
+    def replay(
+        self, k: int, t_room_c: float, t_nb_c: np.ndarray, t_out_forecast_c: np.ndarray, v_applied: float
+    ) -> None:
+        """Re-enter a past step from the plant's history without solving (resync after a restart).
+
+        ``v_applied`` is the input the zone's model saw at k: v with decoupling, Tu without.
+        Replaying steps 0 … k−1 in order rebuilds exactly the controller state of an uninterrupted run.
+        """
+        self.begin(k, t_room_c, t_nb_c, t_out_forecast_c)
+        self.gpc.commit(float(v_applied))
 
     def _solve(self) -> None:
         """Unconstrained solution, with the occupancy shift search when enabled (eq. 15)."""

@@ -1,0 +1,466 @@
+"""Zenoh session helper: configuration, opening, publishers, queue-feeding subscribers, liveliness.
+
+This is the only module of ``building`` that imports ``zenoh`` (the node files are the others).
+
+Environment variables (read by the CLIs and by the helpers named here):
+
+``ZONEMPC_CONNECT``
+    Comma-separated endpoints to connect to, e.g. ``tcp/10.0.0.5:7447,tcp/10.0.0.6:7447``
+    (``endpoints_from_env(ENV_CONNECT)``).
+``ZONEMPC_LISTEN``
+    Comma-separated endpoints to listen on (``endpoints_from_env(ENV_LISTEN)``).
+``ZENOH_CONFIG``
+    Path of a Zenoh JSON5 config file; ``make_config`` starts from it when no ``config_file`` is
+    given (explicit arguments are applied on top of it).
+``ZONEMPC_BUILDING``
+    Building name, the second chunk of every key (``building_from_env``).
+``RUST_LOG``
+    Zenoh's own log filter; ``open_session`` defaults it to ``error``.
+
+Threading rule (see docs/protocol.md): Zenoh callbacks only enqueue into a ``queue.Queue``; the
+node's main loop does the work and applies deadlines with ``Queue.get(timeout=...)``. Callback
+subscribers run on non-daemon threads: always close the session (``with open_session(cfg) as s:``)
+or the interpreter hangs at exit.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import queue
+import re
+import socket
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Final, Literal
+
+import zenoh
+
+from building import keys
+from building.messages import DropCounter
+
+__all__ = [
+    "ALIVE",
+    "ENV_BUILDING",
+    "ENV_CONNECT",
+    "ENV_LISTEN",
+    "ENV_ZENOH_CONFIG",
+    "GONE",
+    "BusError",
+    "QueueItem",
+    "building_from_env",
+    "declare_alive",
+    "declare_pub",
+    "endpoints_from_env",
+    "free_tcp_port",
+    "get_replies",
+    "make_config",
+    "open_session",
+    "split_endpoints",
+    "subscribe_liveliness_queue",
+    "subscribe_queue",
+    "wait_for_liveliness",
+]
+
+ENV_CONNECT: Final = "ZONEMPC_CONNECT"
+ENV_LISTEN: Final = "ZONEMPC_LISTEN"
+ENV_ZENOH_CONFIG: Final = "ZENOH_CONFIG"
+ENV_BUILDING: Final = "ZONEMPC_BUILDING"
+
+ALIVE: Final = b"alive"
+"""Payload item that ``subscribe_liveliness_queue`` enqueues when a token appears."""
+GONE: Final = b"gone"
+"""Payload item that ``subscribe_liveliness_queue`` enqueues when a token disappears."""
+
+QueueItem = tuple[str, str, bytes]
+"""What the subscriber helpers enqueue: ``(tag, key_expr, payload)``."""
+
+_log = logging.getLogger(__name__)
+
+_MODES: Final = ("client", "peer", "router")
+_PROTOCOLS: Final = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream", "unixpipe", "serial", "vsock")
+_HOST_PORT_PROTOCOLS: Final = ("tcp", "udp", "tls", "quic", "ws")
+_ENDPOINT_RE: Final = re.compile(r"(?P<proto>[a-z0-9-]+)/(?P<addr>[^?#]+)(\?[^#]*)?(#.*)?")
+_PRIORITIES: Final = {
+    "real_time": zenoh.Priority.REAL_TIME,
+    "data": zenoh.Priority.DATA,
+    "data_low": zenoh.Priority.DATA_LOW,
+}
+
+_log_initialised = False
+
+
+class BusError(RuntimeError):
+    """The Zenoh bus cannot be configured or reached (bad endpoint, unreadable file, no router)."""
+
+
+# --- configuration ---------------------------------------------------------------------------
+
+
+def split_endpoints(text: str | None) -> tuple[str, ...]:
+    """Split a comma-separated endpoint list (``"tcp/a:7447, tcp/b:7447"``); empty items are dropped."""
+    if not text:
+        return ()
+    return tuple(item.strip() for item in text.split(",") if item.strip())
+
+
+def endpoints_from_env(var: str = ENV_CONNECT) -> tuple[str, ...]:
+    """Endpoints listed in the environment variable ``var`` (``ZONEMPC_CONNECT`` by default)."""
+    return split_endpoints(os.environ.get(var))
+
+
+def building_from_env(default: str) -> str:
+    """The building name from ``ZONEMPC_BUILDING``, else ``default``; ``ValueError`` if invalid."""
+    return keys.check_name(os.environ.get(ENV_BUILDING) or default, "building")
+
+
+def _check_endpoint(endpoint: object, what: str) -> str:
+    if not isinstance(endpoint, str):
+        raise BusError(f"{what} endpoint must be a str, got {endpoint!r}")
+    m = _ENDPOINT_RE.fullmatch(endpoint.strip())
+    if m is None:
+        raise BusError(
+            f"bad {what} endpoint {endpoint!r}: expected <protocol>/<address>, e.g. tcp/127.0.0.1:7447"
+        )
+    proto, addr = m["proto"], m["addr"]
+    if proto not in _PROTOCOLS:
+        raise BusError(
+            f"bad {what} endpoint {endpoint!r}: unknown protocol {proto!r} ({', '.join(_PROTOCOLS)})"
+        )
+    if proto in _HOST_PORT_PROTOCOLS:
+        host, sep, port = addr.rpartition(":")
+        if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+            raise BusError(f"bad {what} endpoint {endpoint!r}: expected {proto}/<host>:<port 0..65535>")
+    return endpoint.strip()
+
+
+def _insert(cfg: zenoh.Config, key: str, value: object) -> None:
+    text = json.dumps(value)  # insert_json5 takes JSON5 *text*: '"client"', not 'client'
+    try:
+        cfg.insert_json5(key, text)
+    except zenoh.ZError as exc:
+        raise BusError(f"invalid zenoh config {key} = {text}: {exc}") from exc
+
+
+def make_config(
+    *,
+    mode: str | None = "client",
+    connect: Sequence[str] = (),
+    listen: Sequence[str] = (),
+    config_file: Path | None = None,
+    lease_ms: int | None = 1000,
+    multicast: bool | None = False,
+) -> zenoh.Config:
+    """Build a Zenoh configuration.
+
+    Starts from ``config_file`` if given, else from the file named by ``$ZENOH_CONFIG`` if set,
+    else from Zenoh's defaults; then applies the arguments on top (``None`` or an empty sequence
+    leaves the file's value).
+
+    Parameters
+    ----------
+    mode : {"client", "peer", "router"} or None
+        Session mode. Zone controllers are clients; the plant may embed the router.
+    connect, listen : sequence of str
+        Endpoints, e.g. ``["tcp/127.0.0.1:7447"]``; checked for the form ``<proto>/<address>``
+        and, for tcp/udp/tls/quic/ws, ``<host>:<port>``.
+    config_file : Path, optional
+        Zenoh JSON5 configuration file.
+    lease_ms : int or None
+        ``transport/link/tx/lease`` [ms]. The lease a node *announces* is what lets others see
+        it die after a hang (default 1000 ms → about 0.75 s; Zenoh's own default is 10 s).
+    multicast : bool or None
+        Multicast scouting; off by default (containers and CI often break it). Use explicit
+        ``connect`` endpoints instead. With ``mode="router"`` and multicast off, ``scouting/delay``
+        is set to 0 so that ``open()`` returns at once instead of after 0.5 s.
+
+    Returns
+    -------
+    zenoh.Config
+
+    Raises
+    ------
+    BusError
+        On a bad mode, endpoint or lease, or an unreadable or invalid configuration file.
+    """
+    source = "defaults"
+    try:
+        if config_file is not None:
+            path = Path(config_file)
+            source = str(path)
+            if not path.is_file():
+                raise BusError(f"zenoh config file {path} does not exist or is not a file")
+            cfg = zenoh.Config.from_file(str(path))
+        elif os.environ.get(ENV_ZENOH_CONFIG):
+            source = f"${ENV_ZENOH_CONFIG}={os.environ[ENV_ZENOH_CONFIG]}"
+            cfg = zenoh.Config.from_env()
+        else:
+            cfg = zenoh.Config()
+    except zenoh.ZError as exc:
+        raise BusError(f"cannot load zenoh config from {source}: {exc}") from exc
+
+    if mode is not None:
+        if mode not in _MODES:
+            raise BusError(f"bad zenoh mode {mode!r}: expected one of {', '.join(_MODES)}")
+        _insert(cfg, "mode", mode)
+    if isinstance(connect, str) or isinstance(listen, str):
+        raise BusError("connect/listen must be sequences of endpoints, not a str (use split_endpoints)")
+    if connect:
+        _insert(cfg, "connect/endpoints", [_check_endpoint(e, "connect") for e in connect])
+    if listen:
+        _insert(cfg, "listen/endpoints", [_check_endpoint(e, "listen") for e in listen])
+    if multicast is not None:
+        _insert(cfg, "scouting/multicast/enabled", bool(multicast))
+    if mode == "router" and multicast is False:
+        # A router's open() otherwise waits scouting/delay (500 ms in 1.10.2) for scouting
+        # results that cannot come with multicast off; explicit endpoints connect regardless.
+        _insert(cfg, "scouting/delay", 0)
+    if lease_ms is not None:
+        if isinstance(lease_ms, bool) or not isinstance(lease_ms, int) or lease_ms <= 0:
+            raise BusError(f"lease_ms must be a positive int, got {lease_ms!r}")
+        _insert(cfg, "transport/link/tx/lease", lease_ms)
+    return cfg
+
+
+def _cfg_get(cfg: zenoh.Config, key: str) -> object:
+    try:
+        return json.loads(cfg.get_json(key))
+    except Exception:  # a summary for an error message only
+        return "?"
+
+
+def open_session(cfg: zenoh.Config) -> zenoh.Session:
+    """Open a Zenoh session; use it as a context manager so it is always closed.
+
+    Raises
+    ------
+    BusError
+        When the session cannot be opened: a client whose router cannot be reached fails at
+        once, as does a listen endpoint that cannot be bound.
+    """
+    global _log_initialised
+    if not _log_initialised:
+        zenoh.init_log_from_env_or("error")
+        _log_initialised = True
+    try:
+        return zenoh.open(cfg)
+    except zenoh.ZError as exc:
+        raise BusError(
+            f"cannot open zenoh session (mode={_cfg_get(cfg, 'mode')}, "
+            f"connect={_cfg_get(cfg, 'connect/endpoints')}, listen={_cfg_get(cfg, 'listen/endpoints')}): "
+            f"{exc}. Is the router/plant running and the endpoint right?"
+        ) from exc
+
+
+def free_tcp_port(host: str = "127.0.0.1") -> int:
+    """Return a TCP port that is free on ``host`` right now (for tests and the orchestrator)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind((host, 0))
+        port: int = sock.getsockname()[1]
+        return port
+
+
+# --- publishing ------------------------------------------------------------------------------
+
+
+def declare_pub(
+    session: zenoh.Session,
+    key: str,
+    *,
+    priority: Literal["data", "real_time", "data_low"] = "data",
+    block: bool = True,
+) -> zenoh.Publisher:
+    """Declare a publisher with congestion control BLOCK and ``express=True``.
+
+    BLOCK because a lockstep message must never be dropped silently (DROP loses them when a
+    queue is full); express to send at once, without batching. Commands use
+    ``priority="real_time"`` so that a wedged DATA queue (a stuck subscriber) cannot delay them.
+
+    Parameters
+    ----------
+    session : zenoh.Session
+    key : str
+        Concrete key expression (from ``building.keys``).
+    priority : {"data", "real_time", "data_low"}
+        Zenoh priority; ``"data_low"`` is for best-effort streams such as telemetry.
+    block : bool
+        ``False`` selects congestion control DROP: for best-effort streams only (telemetry),
+        which must never stall the lockstep messages.
+    """
+    if priority not in _PRIORITIES:
+        raise ValueError(f"priority must be one of {', '.join(_PRIORITIES)}, got {priority!r}")
+    return session.declare_publisher(
+        key,
+        congestion_control=zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP,
+        priority=_PRIORITIES[priority],
+        express=True,
+    )
+
+
+def declare_alive(session: zenoh.Session, building: str, role: str, ident: str) -> zenoh.LivelinessToken:
+    """Declare the liveliness token ``keys.alive(building, role, ident)``.
+
+    Declare it *after* the node's subscribers and queryables: others treat the token as "ready".
+    """
+    return session.liveliness().declare_token(keys.alive(building, role, ident))
+
+
+# --- subscribing -----------------------------------------------------------------------------
+
+
+def _enqueue(q: queue.Queue[QueueItem], item: QueueItem, drops: DropCounter) -> None:
+    try:
+        q.put_nowait(item)
+    except queue.Full:
+        drops.drop("queue full", f"queue for {item[0]!r} is full; dropped a sample on {item[1]}")
+
+
+def subscribe_queue(
+    session: zenoh.Session,
+    key: str,
+    q: queue.Queue[QueueItem],
+    tag: str,
+    *,
+    drops: DropCounter | None = None,
+) -> zenoh.Subscriber[None]:
+    """Subscribe to ``key``; every PUT sample is enqueued as ``(tag, key_expr, payload_bytes)``.
+
+    The callback does nothing else (no decoding, no Zenoh calls). DELETE samples are ignored.
+    With a bounded queue that is full, the sample is dropped and counted in ``drops`` (never
+    blocking Zenoh's thread); an unbounded queue is the usual choice.
+
+    Returns
+    -------
+    zenoh.Subscriber
+        Keep a reference; it lives until undeclared or until the session closes.
+    """
+    counter = drops if drops is not None else DropCounter(_log)
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            _enqueue(q, (tag, str(sample.key_expr), sample.payload.to_bytes()), counter)
+
+    return session.declare_subscriber(key, on_sample)
+
+
+def subscribe_liveliness_queue(
+    session: zenoh.Session,
+    key: str,
+    q: queue.Queue[QueueItem],
+    tag: str,
+    *,
+    history: bool = True,
+    drops: DropCounter | None = None,
+) -> zenoh.Subscriber[None]:
+    """Subscribe to liveliness tokens on ``key``; enqueue ``(tag, token_key, ALIVE | GONE)``.
+
+    With ``history=True`` tokens that already exist arrive as ``ALIVE``. Feeding the same queue
+    as ``subscribe_queue`` gives one ordered event stream (commands and liveliness) to a loop.
+    """
+    counter = drops if drops is not None else DropCounter(_log)
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        state = ALIVE if sample.kind == zenoh.SampleKind.PUT else GONE
+        _enqueue(q, (tag, str(sample.key_expr), state), counter)
+
+    return session.liveliness().declare_subscriber(key, on_sample, history=history)
+
+
+def wait_for_liveliness(
+    session: zenoh.Session, key_expr: str, expected: set[str] | int, timeout_s: float
+) -> set[str]:
+    """Block until the expected liveliness tokens are up; return the set of alive token keys.
+
+    Parameters
+    ----------
+    session : zenoh.Session
+    key_expr : str
+        Tokens to watch, usually a wildcard such as ``keys.all_alive(building)``.
+    expected : set of str or int
+        Either the exact token keys that must all be alive, or a minimum number of tokens.
+    timeout_s : float
+        Deadline [s].
+
+    Returns
+    -------
+    set of str
+        Every token key alive on ``key_expr`` when the expectation was met (may include more
+        than ``expected``).
+
+    Raises
+    ------
+    TimeoutError
+        If the expectation is not met by the deadline; the message lists who is missing.
+    ValueError
+        If ``expected`` is neither a set of str nor an int >= 0.
+    """
+    if isinstance(expected, bool) or not isinstance(expected, int | set | frozenset):
+        raise ValueError(f"expected must be a set of keys or an int >= 0, got {expected!r}")
+    if isinstance(expected, int) and expected < 0:
+        raise ValueError(f"expected must be >= 0, got {expected}")
+
+    def met(alive: set[str]) -> bool:
+        if isinstance(expected, int):
+            return len(alive) >= expected
+        return expected <= alive
+
+    events: queue.Queue[tuple[str, bool]] = queue.Queue()
+    deadline = time.monotonic() + timeout_s
+    alive: set[str] = set()
+    sub = session.liveliness().declare_subscriber(
+        key_expr,
+        lambda s: events.put((str(s.key_expr), s.kind == zenoh.SampleKind.PUT)),
+        history=True,
+    )
+    try:
+        while not met(alive):
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                if isinstance(expected, int):
+                    need = f"at least {expected} token(s), saw {len(alive)}"
+                else:
+                    need = f"missing {sorted(expected - alive)}"
+                raise TimeoutError(
+                    f"liveliness on {key_expr!r} not reached after {timeout_s:g} s: {need}; "
+                    f"alive: {sorted(alive)}"
+                )
+            try:
+                key, is_put = events.get(timeout=remaining)
+            except queue.Empty:
+                continue
+            if is_put:
+                alive.add(key)
+            else:
+                alive.discard(key)
+        return alive
+    finally:
+        sub.undeclare()
+
+
+# --- queries ---------------------------------------------------------------------------------
+
+
+def get_replies(session: zenoh.Session, selector: str, *, timeout_s: float = 2.0) -> list[bytes]:
+    """Query ``selector`` (e.g. ``keys.history_selector(b, since)``) and return the OK payloads.
+
+    Returns ``[]`` when nothing answers (no queryable is a zero-reply answer, at once; right
+    after the queryable's process started its declaration may not have arrived yet, so wait
+    for its liveliness token first).
+
+    Raises
+    ------
+    BusError
+        If every reply is an error (e.g. ``"Timeout"``); the error payloads are in the message.
+    """
+    oks: list[bytes] = []
+    errors: list[str] = []
+    for reply in session.get(selector, timeout=timeout_s):
+        if reply.ok is not None:
+            oks.append(reply.ok.payload.to_bytes())
+        elif reply.err is not None:
+            errors.append(reply.err.payload.to_string())
+    if errors and not oks:
+        raise BusError(f"query {selector!r} failed: {'; '.join(errors)}")
+    return oks

@@ -1,0 +1,619 @@
+"""Wire messages of the zonempc protocol (msgpack), decoupled from the wire format.
+
+Every message is a frozen dataclass. ``to_bytes()`` encodes it as a msgpack map (the *envelope*)::
+
+    {"v": SCHEMA_VERSION, "type": "<type name>", "body": {<one entry per dataclass field>}}
+
+The fields live in ``body`` rather than beside ``v`` because ``Command`` has a field named ``v``
+(the decoupled input). Only plain ``int``/``float``/``str``/``list``/``dict`` go on the wire.
+
+``Cls.from_bytes(data, *, n_zones=None, n_pred=None)`` validates everything and raises
+``MessageError`` (a ``ValueError``) on any problem: not msgpack, not a map, wrong schema version,
+wrong type name, a missing field, a wrong type (``bool`` is not an ``int``; an ``int`` is accepted
+for a ``float`` field), a non-finite number, a negative step ``k`` or count, inconsistent or
+(when ``n_zones``/``n_pred`` are given) unexpected lengths. Unknown extra fields in ``body`` are
+ignored (additive changes keep the schema version; see docs/protocol.md).
+
+Constructors validate and normalise too: sequences (lists, tuples, 1-D numpy arrays) become tuples
+of plain ``float``/``str``, numpy scalars become ``float``/``int``. So
+``State(k=0, t_s=0.0, zones=names, t_room_c=np_array, t_out_forecast_c=np_array)`` is fine.
+
+Shapes: per-zone signals are ``(n_zones,)`` tuples in the order of ``zones``; horizons are
+``(n_pred,)`` tuples; ``History.rows`` is one ``HistoryRow`` per step, oldest first.
+Units: temperatures in °C (``_c``), times in seconds (``_s``).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, fields
+from numbers import Integral, Real
+from typing import Any, ClassVar, Final, Self, TypeVar
+
+import msgpack
+
+from building.errors import MessageError
+from building.keys import is_valid_name
+
+__all__ = [
+    "MESSAGE_TYPES",
+    "SCHEMA_VERSION",
+    "Command",
+    "DropCounter",
+    "History",
+    "HistoryRow",
+    "Message",
+    "MessageError",
+    "Plan",
+    "ScenarioReply",
+    "State",
+    "decode_any",
+    "try_decode",
+]
+
+SCHEMA_VERSION: Final = 1
+"""Version of the wire schema, sent as ``"v"`` in every envelope; receivers reject any other."""
+
+_log = logging.getLogger(__name__)
+
+
+# --- field coercion (shared by constructors and decoders) ------------------------------------
+
+
+def _fail(owner: str, name: str, problem: str) -> MessageError:
+    return MessageError(f"{owner}.{name}: {problem}")
+
+
+def _as_int(x: object, owner: str, name: str, *, min_value: int | None = 0) -> int:
+    if isinstance(x, bool) or not isinstance(x, Integral):
+        raise _fail(owner, name, f"expected int, got {type(x).__name__} {x!r:.60}")
+    value = int(x)
+    if min_value is not None and value < min_value:
+        raise _fail(owner, name, f"must be >= {min_value}, got {value}")
+    return value
+
+
+def _as_float(x: object, owner: str, name: str, *, min_value: float | None = None) -> float:
+    if isinstance(x, bool) or not isinstance(x, Real):
+        raise _fail(owner, name, f"expected float, got {type(x).__name__} {x!r:.60}")
+    value = float(x)
+    if not math.isfinite(value):
+        raise _fail(owner, name, f"must be finite, got {value}")
+    if min_value is not None and value < min_value:
+        raise _fail(owner, name, f"must be >= {min_value}, got {value}")
+    return value
+
+
+def _as_str(x: object, owner: str, name: str, *, nonempty: bool = False) -> str:
+    if not isinstance(x, str):
+        raise _fail(owner, name, f"expected str, got {type(x).__name__} {x!r:.60}")
+    if nonempty and not x:
+        raise _fail(owner, name, "must not be empty")
+    return x
+
+
+def _as_name(x: object, owner: str, name: str) -> str:
+    if not is_valid_name(x):
+        raise _fail(owner, name, f"expected a name of [A-Za-z0-9_-]+, got {x!r:.60}")
+    return x
+
+
+def _as_list(x: object, owner: str, name: str) -> list[Any]:
+    if isinstance(x, str | bytes | bytearray | Mapping) or not isinstance(x, Iterable):
+        raise _fail(owner, name, f"expected a list, got {type(x).__name__} {x!r:.60}")
+    if getattr(x, "ndim", 1) != 1:  # a numpy array must be 1-D
+        raise _fail(owner, name, f"expected a 1-D sequence, got shape {getattr(x, 'shape', '?')}")
+    return list(x)
+
+
+def _as_floats(x: object, owner: str, name: str, *, min_len: int = 0) -> tuple[float, ...]:
+    items = _as_list(x, owner, name)
+    if len(items) < min_len:
+        raise _fail(owner, name, f"expected at least {min_len} values, got {len(items)}")
+    return tuple(_as_float(v, owner, f"{name}[{i}]") for i, v in enumerate(items))
+
+
+def _as_strs(x: object, owner: str, name: str) -> tuple[str, ...]:
+    return tuple(_as_str(v, owner, f"{name}[{i}]") for i, v in enumerate(_as_list(x, owner, name)))
+
+
+def _as_names(x: object, owner: str, name: str, *, min_len: int = 1) -> tuple[str, ...]:
+    items = tuple(_as_name(v, owner, f"{name}[{i}]") for i, v in enumerate(_as_list(x, owner, name)))
+    if len(items) < min_len:
+        raise _fail(owner, name, f"expected at least {min_len} names, got {len(items)}")
+    if len(set(items)) != len(items):
+        raise _fail(owner, name, f"duplicate names in {items!r}")
+    return items
+
+
+def _check_len(owner: str, name: str, got: int, expected: int, what: str) -> None:
+    if got != expected:
+        raise _fail(owner, name, f"expected length {expected} ({what}), got {got}")
+
+
+def _set(obj: object, name: str, value: object) -> None:
+    object.__setattr__(obj, name, value)  # normalising a frozen dataclass in __post_init__
+
+
+# --- envelope ----------------------------------------------------------------------------------
+
+
+def _pack(type_name: str, body: dict[str, Any]) -> bytes:
+    data: bytes = msgpack.packb({"v": SCHEMA_VERSION, "type": type_name, "body": body}, use_bin_type=True)
+    return data
+
+
+def _open_envelope(data: object) -> tuple[str, dict[str, Any]]:
+    """Return ``(type name, body)`` of an encoded message, or raise ``MessageError``."""
+    if not isinstance(data, bytes | bytearray | memoryview):
+        raise MessageError(f"expected bytes, got {type(data).__name__}")
+    try:
+        doc = msgpack.unpackb(bytes(data), raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises ValueError, TypeError, StackError, ExtraData, ...
+        raise MessageError(f"not a msgpack document ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(doc, dict):
+        raise MessageError(f"expected a msgpack map, got {type(doc).__name__} {doc!r:.60}")
+    version = doc.get("v")
+    if isinstance(version, bool) or not isinstance(version, int) or version != SCHEMA_VERSION:
+        raise MessageError(f"unsupported schema version {version!r:.20} (this side speaks {SCHEMA_VERSION})")
+    type_name = doc.get("type")
+    if not isinstance(type_name, str) or type_name not in MESSAGE_TYPES:
+        raise MessageError(f"unknown message type {type_name!r:.40} (known: {', '.join(MESSAGE_TYPES)})")
+    body = doc.get("body")
+    if not isinstance(body, dict):
+        raise MessageError(f"{type_name}: expected a map in 'body', got {type(body).__name__}")
+    return type_name, body
+
+
+def _kwargs(cls: type, body: Mapping[str, Any]) -> dict[str, Any]:
+    """Pick the dataclass fields of ``cls`` from a decoded body; every field must be present."""
+    out: dict[str, Any] = {}
+    for f in fields(cls):
+        if f.name not in body:
+            raise MessageError(f"{cls.__name__}: missing field {f.name!r}")
+        out[f.name] = body[f.name]
+    return out
+
+
+class _Wire:
+    """Mixin: envelope encoding and decoding for the top-level messages."""
+
+    __slots__ = ()
+    TYPE: ClassVar[str]
+
+    def _body(self) -> dict[str, Any]:
+        return {f.name: _plain(getattr(self, f.name)) for f in fields(self)}  # type: ignore[arg-type]
+
+    @property
+    def type_name(self) -> str:
+        """The wire type name (``"state"``, ``"plan"``, ...)."""
+        return self.TYPE
+
+    def to_bytes(self) -> bytes:
+        """Encode as a msgpack envelope ``{"v", "type", "body"}``."""
+        return _pack(self.TYPE, self._body())
+
+    @classmethod
+    def from_bytes(cls, data: bytes, *, n_zones: int | None = None, n_pred: int | None = None) -> Self:
+        """Decode and validate a message of this type.
+
+        Parameters
+        ----------
+        data : bytes
+            The payload as received.
+        n_zones, n_pred : int, optional
+            Expected lengths, when the receiver knows them; what each one fixes is stated in the
+            class docstring ("Decoding"). ``None`` checks only internal consistency.
+
+        Raises
+        ------
+        MessageError
+            On any malformed or unexpected content (see the module docstring).
+        """
+        type_name, body = _open_envelope(data)
+        if type_name != cls.TYPE:
+            raise MessageError(f"expected a {cls.TYPE!r} message, got {type_name!r}")
+        msg = cls._from_body(body)
+        msg._check_lengths(n_zones, n_pred)
+        return msg
+
+    @classmethod
+    def _from_body(cls, body: Mapping[str, Any]) -> Self:
+        return cls(**_kwargs(cls, body))
+
+    def _check_lengths(self, n_zones: int | None, n_pred: int | None) -> None:
+        """Check lengths against the receiver's expectation (no-op unless overridden)."""
+
+
+def _plain(value: object) -> object:
+    if isinstance(value, tuple):
+        return [_plain(v) for v in value]
+    if isinstance(value, HistoryRow):
+        return value._body()
+    return value
+
+
+M = TypeVar("M", bound="_Wire")
+
+
+# --- messages ----------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class State(_Wire):
+    """Plant state at step ``k``; plant -> everyone, on ``keys.plant_state``.
+
+    Attributes
+    ----------
+    k : int
+        Step index, >= 0.
+    t_s : float
+        Time of step ``k`` [s] (simulation time, or wall time of a real building).
+    zones : tuple of str, (n_zones,)
+        Zone names; the order of every per-zone tuple.
+    t_room_c : tuple of float, (n_zones,)
+        Measured room temperatures at t_k [°C].
+    t_out_forecast_c : tuple of float, (n_forecast,), n_forecast >= 1
+        ``[0]`` is the outdoor temperature held over [t_k, t_k+1) [°C], then the forecast for
+        the following steps (``[j]`` held over [t_k+j, t_k+j+1)).
+
+    Decoding: ``n_zones`` fixes len(zones); ``n_pred`` is a *minimum* forecast length (a longer
+    forecast is fine: the receiver takes what its horizon needs).
+    """
+
+    TYPE: ClassVar[str] = "state"
+    k: int
+    t_s: float
+    zones: tuple[str, ...]
+    t_room_c: tuple[float, ...]
+    t_out_forecast_c: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        o = "State"
+        _set(self, "k", _as_int(self.k, o, "k"))
+        _set(self, "t_s", _as_float(self.t_s, o, "t_s"))
+        _set(self, "zones", _as_names(self.zones, o, "zones"))
+        _set(self, "t_room_c", _as_floats(self.t_room_c, o, "t_room_c"))
+        _check_len(o, "t_room_c", len(self.t_room_c), len(self.zones), "one per zone")
+        _set(self, "t_out_forecast_c", _as_floats(self.t_out_forecast_c, o, "t_out_forecast_c", min_len=1))
+
+    def _check_lengths(self, n_zones: int | None, n_pred: int | None) -> None:
+        if n_zones is not None:
+            _check_len("State", "zones", len(self.zones), n_zones, "n_zones")
+        if n_pred is not None and len(self.t_out_forecast_c) < n_pred:
+            raise _fail(
+                "State",
+                "t_out_forecast_c",
+                f"expected at least n_pred={n_pred} values, got {len(self.t_out_forecast_c)}",
+            )
+
+    @property
+    def t_out_c(self) -> float:
+        """Outdoor temperature held over [t_k, t_k+1) [°C] (``t_out_forecast_c[0]``)."""
+        return self.t_out_forecast_c[0]
+
+    def room(self, zone: str) -> float:
+        """Return the room temperature of ``zone`` [°C]; ``KeyError`` if it is not in ``zones``."""
+        try:
+            return self.t_room_c[self.zones.index(zone)]
+        except ValueError:
+            raise KeyError(zone) from None
+
+
+@dataclass(frozen=True, slots=True)
+class Plan(_Wire):
+    """One zone's predicted trajectory at step ``k``; zone -> neighbours, on ``keys.zone_plan``.
+
+    Attributes
+    ----------
+    zone : str
+        Sending zone (must equal the zone of the key it arrives on; receivers check).
+    k : int
+        Step of the ``State`` this plan answers, >= 0.
+    t_room_c : float
+        Room temperature the plan starts from (the measured T(k)) [°C].
+    t_pred_c : tuple of float, (n_pred,), n_pred >= 1
+        Predicted room temperature at k+1 .. k+n_pred [°C].
+
+    Decoding: ``n_pred`` fixes len(t_pred_c); ``n_zones`` is ignored.
+    """
+
+    TYPE: ClassVar[str] = "plan"
+    zone: str
+    k: int
+    t_room_c: float
+    t_pred_c: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        o = "Plan"
+        _set(self, "zone", _as_name(self.zone, o, "zone"))
+        _set(self, "k", _as_int(self.k, o, "k"))
+        _set(self, "t_room_c", _as_float(self.t_room_c, o, "t_room_c"))
+        _set(self, "t_pred_c", _as_floats(self.t_pred_c, o, "t_pred_c", min_len=1))
+
+    def _check_lengths(self, n_zones: int | None, n_pred: int | None) -> None:
+        if n_pred is not None:
+            _check_len("Plan", "t_pred_c", len(self.t_pred_c), n_pred, "n_pred")
+
+
+@dataclass(frozen=True, slots=True)
+class Command(_Wire):
+    """One zone's actuator command for step ``k``; zone -> plant, on ``keys.zone_command``.
+
+    Attributes
+    ----------
+    zone : str
+        Sending zone (must equal the zone of the key).
+    k : int
+        Step the command applies to (held over [t_k, t_k+1)), >= 0.
+    t_supply_c : float
+        Supply-air temperature Tu [°C] — the physical input.
+    v : float
+        Decoupled input v (eq. 4) [°C].
+    mode : str
+        Controller mode, non-empty: ``"gpc"``, ``"gpc-dist"`` (disturbance compensation on),
+        ``"pid"``, ``"failsafe"``, ...
+    shift : int
+        Occupancy reference shift chosen (eq. 15) [steps], >= 0.
+    qp_status : str
+        Solver outcome (``"unconstrained"``, ``"solved"``, ``"fallback"``, ...).
+    v_min, v_max : float
+        Limits on v for this step derived from the Tu limits [°C].
+    active : int
+        Bitmask of active constraints, >= 0.
+    stale : int
+        Number of neighbour plans that were stale (shifted old plans), >= 0.
+    compute_s : float
+        Controller compute time for this step [s], >= 0.
+
+    Decoding: ``n_zones`` and ``n_pred`` are ignored.
+    """
+
+    TYPE: ClassVar[str] = "command"
+    zone: str
+    k: int
+    t_supply_c: float
+    v: float
+    mode: str
+    shift: int
+    qp_status: str
+    v_min: float
+    v_max: float
+    active: int
+    stale: int
+    compute_s: float
+
+    def __post_init__(self) -> None:
+        o = "Command"
+        _set(self, "zone", _as_name(self.zone, o, "zone"))
+        _set(self, "k", _as_int(self.k, o, "k"))
+        _set(self, "t_supply_c", _as_float(self.t_supply_c, o, "t_supply_c"))
+        _set(self, "v", _as_float(self.v, o, "v"))
+        _set(self, "mode", _as_str(self.mode, o, "mode", nonempty=True))
+        _set(self, "shift", _as_int(self.shift, o, "shift"))
+        _set(self, "qp_status", _as_str(self.qp_status, o, "qp_status"))
+        _set(self, "v_min", _as_float(self.v_min, o, "v_min"))
+        _set(self, "v_max", _as_float(self.v_max, o, "v_max"))
+        _set(self, "active", _as_int(self.active, o, "active"))
+        _set(self, "stale", _as_int(self.stale, o, "stale"))
+        _set(self, "compute_s", _as_float(self.compute_s, o, "compute_s", min_value=0.0))
+
+
+@dataclass(frozen=True, slots=True)
+class HistoryRow:
+    """One recorded plant step inside ``History`` (not sent on its own).
+
+    Attributes
+    ----------
+    k : int
+        Step index, >= 0.
+    t_room_c : tuple of float, (n_zones,)
+        Room temperatures at t_k [°C].
+    t_out_c : float
+        Outdoor temperature held over [t_k, t_k+1) [°C].
+    t_supply_c : tuple of float, (n_zones,)
+        Supply-air temperatures applied over [t_k, t_k+1) [°C].
+    v : tuple of float, (n_zones,)
+        Decoupled inputs of the applied commands [°C].
+    mode : tuple of str, (n_zones,)
+        Mode of each applied command (``"failsafe"`` when the plant held an old one).
+    """
+
+    k: int
+    t_room_c: tuple[float, ...]
+    t_out_c: float
+    t_supply_c: tuple[float, ...]
+    v: tuple[float, ...]
+    mode: tuple[str, ...]
+
+    def __post_init__(self) -> None:
+        o = "HistoryRow"
+        _set(self, "k", _as_int(self.k, o, "k"))
+        _set(self, "t_room_c", _as_floats(self.t_room_c, o, "t_room_c", min_len=1))
+        _set(self, "t_out_c", _as_float(self.t_out_c, o, "t_out_c"))
+        _set(self, "t_supply_c", _as_floats(self.t_supply_c, o, "t_supply_c"))
+        _set(self, "v", _as_floats(self.v, o, "v"))
+        _set(self, "mode", _as_strs(self.mode, o, "mode"))
+        n = len(self.t_room_c)
+        for name in ("t_supply_c", "v", "mode"):
+            _check_len(o, name, len(getattr(self, name)), n, "len(t_room_c)")
+
+    def _body(self) -> dict[str, Any]:
+        return {f.name: _plain(getattr(self, f.name)) for f in fields(self)}
+
+
+@dataclass(frozen=True, slots=True)
+class History(_Wire):
+    """Reply of the ``keys.plant_history`` queryable: the recorded steps, for a resync.
+
+    Attributes
+    ----------
+    zones : tuple of str, (n_zones,)
+        Zone names, the order of every per-zone tuple in ``rows``.
+    rows : tuple of HistoryRow, (n_rows,)
+        Steps with strictly increasing ``k`` (may be empty).
+
+    Decoding: ``n_zones`` fixes len(zones) (and so every row's length); ``n_pred`` is ignored.
+    """
+
+    TYPE: ClassVar[str] = "history"
+    zones: tuple[str, ...]
+    rows: tuple[HistoryRow, ...]
+
+    def __post_init__(self) -> None:
+        o = "History"
+        _set(self, "zones", _as_names(self.zones, o, "zones"))
+        rows = _as_list(self.rows, o, "rows")
+        for i, row in enumerate(rows):
+            if not isinstance(row, HistoryRow):
+                raise _fail(o, f"rows[{i}]", f"expected HistoryRow, got {type(row).__name__}")
+            _check_len(o, f"rows[{i}]", len(row.t_room_c), len(self.zones), "one value per zone")
+            if i and row.k <= rows[i - 1].k:
+                raise _fail(o, f"rows[{i}].k", f"steps must increase, got {rows[i - 1].k} then {row.k}")
+        _set(self, "rows", tuple(rows))
+
+    @classmethod
+    def _from_body(cls, body: Mapping[str, Any]) -> History:
+        kw = _kwargs(cls, body)
+        rows = _as_list(kw["rows"], "History", "rows")
+        parsed = []
+        for i, row in enumerate(rows):
+            if not isinstance(row, dict):
+                raise _fail("History", f"rows[{i}]", f"expected a map, got {type(row).__name__}")
+            parsed.append(HistoryRow(**_kwargs(HistoryRow, row)))
+        return cls(zones=kw["zones"], rows=tuple(parsed))
+
+    def _check_lengths(self, n_zones: int | None, n_pred: int | None) -> None:
+        if n_zones is not None:
+            _check_len("History", "zones", len(self.zones), n_zones, "n_zones")
+
+
+@dataclass(frozen=True, slots=True)
+class ScenarioReply(_Wire):
+    """Reply of the ``keys.scenario`` queryable: the scenario a remote zone needs.
+
+    Attributes
+    ----------
+    name : str
+        Scenario name, non-empty.
+    toml : str
+        The full scenario as TOML text (parsed and validated by the receiver).
+
+    Decoding: ``n_zones`` and ``n_pred`` are ignored.
+    """
+
+    TYPE: ClassVar[str] = "scenario"
+    name: str
+    toml: str
+
+    def __post_init__(self) -> None:
+        _set(self, "name", _as_str(self.name, "ScenarioReply", "name", nonempty=True))
+        _set(self, "toml", _as_str(self.toml, "ScenarioReply", "toml"))
+
+
+Message = State | Plan | Command | History | ScenarioReply
+"""Any top-level message."""
+
+MESSAGE_TYPES: Final[dict[str, type[State | Plan | Command | History | ScenarioReply]]] = {
+    c.TYPE: c for c in (State, Plan, Command, History, ScenarioReply)
+}
+"""Type name on the wire -> message class."""
+
+
+def decode_any(data: bytes, *, n_zones: int | None = None, n_pred: int | None = None) -> Message:
+    """Decode a message of any type (dispatching on ``"type"``) and validate it.
+
+    Raises
+    ------
+    MessageError
+        On any malformed or unexpected content.
+    """
+    type_name, body = _open_envelope(data)
+    msg = MESSAGE_TYPES[type_name]._from_body(body)
+    msg._check_lengths(n_zones, n_pred)
+    return msg
+
+
+# --- drop accounting ---------------------------------------------------------------------------
+
+
+class DropCounter:
+    """Thread-safe count of dropped messages by reason; logs the first drop of each reason once.
+
+    The rule for every node: a bad or foreign message is dropped, counted and logged once, never
+    a crash. Callback threads and the main loop may call it concurrently.
+
+    Parameters
+    ----------
+    logger : logging.Logger, optional
+        Where the first drop of each reason is logged (WARNING). Defaults to this module's logger.
+
+    Examples
+    --------
+    >>> drops = DropCounter()
+    >>> drops.drop("bad plan", "Plan.k: must be >= 0, got -1")   # logs once, counts every time
+    1
+    >>> drops.counts()
+    {'bad plan': 1}
+    """
+
+    def __init__(self, logger: logging.Logger | None = None) -> None:
+        self._logger = logger or _log
+        self._lock = threading.Lock()
+        self._counts: dict[str, int] = {}
+        self._logged: set[str] = set()
+
+    def drop(self, reason: str, detail: str = "") -> int:
+        """Count one dropped message for ``reason``; return the new count for that reason."""
+        with self._lock:
+            n = self._counts.get(reason, 0) + 1
+            self._counts[reason] = n
+        self.log_once(reason, f"dropped message ({reason}){': ' + detail if detail else ''}")
+        return n
+
+    def log_once(self, reason: str, msg: str) -> bool:
+        """Log ``msg`` at WARNING the first time ``reason`` is seen; return whether it logged."""
+        with self._lock:
+            if reason in self._logged:
+                return False
+            self._logged.add(reason)
+        self._logger.warning("%s (further '%s' drops are only counted)", msg, reason)
+        return True
+
+    def count(self, reason: str) -> int:
+        """Number of drops recorded for ``reason``."""
+        with self._lock:
+            return self._counts.get(reason, 0)
+
+    def counts(self) -> dict[str, int]:
+        """Snapshot of all counts, by reason."""
+        with self._lock:
+            return dict(self._counts)
+
+    @property
+    def total(self) -> int:
+        """Total number of dropped messages."""
+        with self._lock:
+            return sum(self._counts.values())
+
+    def __repr__(self) -> str:
+        return f"DropCounter({self.counts()!r})"
+
+
+def try_decode(
+    cls: type[M],
+    data: bytes,
+    drops: DropCounter,
+    *,
+    n_zones: int | None = None,
+    n_pred: int | None = None,
+) -> M | None:
+    """Decode ``data`` as ``cls``; on ``MessageError`` count a drop ``"bad <type>"`` and return None."""
+    try:
+        return cls.from_bytes(data, n_zones=n_zones, n_pred=n_pred)
+    except MessageError as exc:
+        drops.drop(f"bad {cls.TYPE}", str(exc))
+        return None

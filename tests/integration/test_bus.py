@@ -1,0 +1,169 @@
+"""The bus helpers work over real Zenoh: a client exchanges a State with a router session in this
+process, liveliness is seen (and missing tokens time out with a clear message), queries answer,
+and configuration errors are reported as BusError."""
+
+from __future__ import annotations
+
+import queue
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from building import keys
+from building.bus import (
+    ALIVE,
+    GONE,
+    BusError,
+    QueueItem,
+    declare_alive,
+    declare_pub,
+    free_tcp_port,
+    get_replies,
+    make_config,
+    open_session,
+    split_endpoints,
+    subscribe_liveliness_queue,
+    subscribe_queue,
+    wait_for_liveliness,
+)
+from building.messages import History, HistoryRow, State
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
+
+B = "testbldg"
+
+
+@pytest.fixture
+def endpoint() -> str:
+    return f"tcp/127.0.0.1:{free_tcp_port()}"
+
+
+@pytest.fixture
+def router(endpoint: str) -> Iterator[zenoh.Session]:
+    with open_session(make_config(mode="router", listen=[endpoint])) as session:
+        yield session
+
+
+@pytest.fixture
+def client(router: zenoh.Session, endpoint: str) -> Iterator[zenoh.Session]:
+    with open_session(make_config(mode="client", connect=[endpoint])) as session:
+        yield session
+
+
+def test_state_router_to_client(router: zenoh.Session, client: zenoh.Session) -> None:
+    q: queue.Queue[QueueItem] = queue.Queue()
+    subscribe_queue(client, keys.plant_state(B), q, "state")
+    # The subscriber's declaration reaches the router asynchronously (zenoh-notes §7.9): the
+    # client declares a token after subscribing, and the router waits for it — no sleep.
+    token = declare_alive(client, B, "zone", "west")
+    wait_for_liveliness(router, keys.all_alive(B, "zone"), {keys.alive(B, "zone", "west")}, timeout_s=10)
+
+    pub = declare_pub(router, keys.plant_state(B))
+    sent = State(k=3, t_s=1500.0, zones=("west", "east"), t_room_c=(20.5, 21.0), t_out_forecast_c=(5.0, 4.5))
+    pub.put(sent.to_bytes())
+    tag, key, payload = q.get(timeout=10)
+    assert (tag, key) == ("state", keys.plant_state(B))
+    assert State.from_bytes(payload, n_zones=2) == sent
+    token.undeclare()
+
+
+def test_command_client_to_router_real_time(router: zenoh.Session, client: zenoh.Session) -> None:
+    q: queue.Queue[QueueItem] = queue.Queue()
+    subscribe_queue(router, keys.all_commands(B), q, "cmd")
+    # The router's subscriber is local to it, but the client learns of it asynchronously; wait
+    # until the client's publisher sees a match.
+    pub = declare_pub(client, keys.zone_command(B, "west"), priority="real_time")
+    listener_q: queue.Queue[bool] = queue.Queue()
+    listener = pub.declare_matching_listener(lambda status: listener_q.put(status.matching))
+    if not pub.matching_status.matching:
+        assert listener_q.get(timeout=10)
+    listener.undeclare()
+    pub.put(b"\x01payload")
+    tag, key, payload = q.get(timeout=10)
+    assert (tag, keys.zone_of(key), payload) == ("cmd", "west", b"\x01payload")
+
+
+def test_wait_for_liveliness_sees_and_times_out(router: zenoh.Session, client: zenoh.Session) -> None:
+    present = keys.alive(B, "zone", "west")
+    missing = keys.alive(B, "zone", "ghost")
+    with client.liveliness().declare_token(present):
+        assert present in wait_for_liveliness(router, keys.all_alive(B), 1, timeout_s=10)
+        with pytest.raises(TimeoutError, match=r"missing \['zonempc/testbldg/alive/zone/ghost'\]"):
+            wait_for_liveliness(router, keys.all_alive(B), {present, missing}, timeout_s=0.3)
+        with pytest.raises(TimeoutError, match=r"at least 2 token\(s\), saw 1"):
+            wait_for_liveliness(router, keys.all_alive(B), 2, timeout_s=0.3)
+
+
+def test_liveliness_queue_sees_put_and_delete(router: zenoh.Session, client: zenoh.Session) -> None:
+    q: queue.Queue[QueueItem] = queue.Queue()
+    subscribe_liveliness_queue(router, keys.all_alive(B, "zone"), q, "live")
+    token = declare_alive(client, B, "zone", "east")
+    assert q.get(timeout=10) == ("live", keys.alive(B, "zone", "east"), ALIVE)
+    token.undeclare()
+    assert q.get(timeout=10) == ("live", keys.alive(B, "zone", "east"), GONE)
+
+
+def test_history_query(router: zenoh.Session, client: zenoh.Session) -> None:
+    rows = tuple(
+        HistoryRow(k=k, t_room_c=(20.0 + k,), t_out_c=5.0, t_supply_c=(30.0,), v=(21.0,), mode=("gpc",))
+        for k in range(5)
+    )
+
+    def on_query(query: zenoh.Query) -> None:  # what the plant node will do
+        since = keys.parse_since(query.parameters)
+        reply = History(zones=("west",), rows=tuple(r for r in rows if r.k >= since))
+        query.reply(keys.plant_history(B), reply.to_bytes())
+
+    router.declare_queryable(keys.plant_history(B), on_query)
+    token = declare_alive(router, B, "plant", "sim")  # "ready" after the queryable (zenoh-notes §7.9)
+    wait_for_liveliness(client, keys.all_alive(B, "plant"), {keys.alive(B, "plant", "sim")}, timeout_s=10)
+    replies = get_replies(client, keys.history_selector(B, since=3), timeout_s=5)
+    assert len(replies) == 1
+    assert [r.k for r in History.from_bytes(replies[0], n_zones=1).rows] == [3, 4]
+    assert get_replies(client, keys.scenario(B), timeout_s=1) == []  # nobody serves it
+    token.undeclare()
+
+
+def test_client_without_router_fails_clearly() -> None:
+    cfg = make_config(mode="client", connect=[f"tcp/127.0.0.1:{free_tcp_port()}"])
+    with pytest.raises(BusError, match="cannot open zenoh session"):
+        open_session(cfg)
+
+
+@pytest.mark.parametrize(
+    "endpoint", ["foo", "tcp/127.0.0.1", "tcp/127.0.0.1:99999", "tcp/:7447", "smoke/1.2.3.4:7447", ""]
+)
+def test_bad_endpoint_is_bus_error(endpoint: str) -> None:
+    with pytest.raises(BusError, match="endpoint"):
+        make_config(connect=[endpoint])
+
+
+def test_config_errors(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    with pytest.raises(BusError, match="does not exist"):
+        make_config(config_file=tmp_path / "nope.json5")
+    broken = tmp_path / "broken.json5"
+    broken.write_text("{ mode: ")
+    with pytest.raises(BusError, match="cannot load zenoh config"):
+        make_config(config_file=broken)
+    with pytest.raises(BusError, match="mode"):
+        make_config(mode="server")
+    with pytest.raises(BusError, match="lease"):
+        make_config(lease_ms=0)
+    with pytest.raises(BusError, match="not a str"):
+        make_config(connect="tcp/127.0.0.1:7447")  # type: ignore[arg-type]
+
+    good = tmp_path / "router.json5"
+    good.write_text('{ mode: "router", listen: { endpoints: ["tcp/127.0.0.1:0"] } }')
+    monkeypatch.setenv("ZENOH_CONFIG", str(good))
+    cfg = make_config(mode=None, lease_ms=500)
+    assert cfg.get_json("mode") == '"router"'
+    assert cfg.get_json("listen/endpoints") == '["tcp/127.0.0.1:0"]'
+    assert cfg.get_json("transport/link/tx/lease") == "500"
+    assert cfg.get_json("scouting/multicast/enabled") == "false"
+
+
+def test_split_endpoints() -> None:
+    assert split_endpoints(" tcp/a:1, ,tcp/b:2 ") == ("tcp/a:1", "tcp/b:2")
+    assert split_endpoints(None) == ()
