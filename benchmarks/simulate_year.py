@@ -35,7 +35,8 @@ def main() -> None:
     n = scn.n_steps
     nz = len(scn.zones)
     print(f"scenario {scn.name}: {n} steps x {nz} zones")
-    print(f"simulate loop  : {t_sim:7.2f} s  ({n / t_sim:,.0f} steps/s, {1e6 * t_sim / n / nz:.1f} us per zone-step)")
+    per_zone_us = 1e6 * t_sim / n / nz
+    print(f"simulate loop  : {t_sim:7.2f} s  ({n / t_sim:,.0f} steps/s, {per_zone_us:.1f} us per zone-step)")
     print(f"write CSV+KPIs : {t_write:7.2f} s")
     print(f"total          : {t_sim + t_write:7.2f} s   target < 15 s  ratio {(t_sim + t_write) / 15:.2f}")
 

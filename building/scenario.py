@@ -78,7 +78,7 @@ def controller_problem(c: Mapping[str, Any]) -> tuple[tuple[str, ...], str] | No
             "n_ctrl",
             "n_pred",
         ), f"need 1 <= n_ctrl <= n_pred, got n_ctrl={c['n_ctrl']}, n_pred={c['n_pred']}"
-    for name in ("lambda_y", "lambda_u", "delta_y", "delta_u"):
+    for name in ("lambda_y", "lambda_u", "delta_y", "delta_u", "delta_y_unocc"):
         if c[name] < 0:
             return (name,), f"must be >= 0, got {c[name]}"
     for name in ("kc", "tc_s", "dt_supply_max_c", "dt_room_max_c"):
@@ -120,6 +120,9 @@ class ControllerSettings:
     shift_candidates: int = 15  # number of shifted references (paper: 15)
     delta_y: float = 1.0  # eq. 15 tracking weight, >= 0
     delta_u: float = 0.1  # eq. 15 move weight, >= 0
+    # weight of |ŷ − w| while unoccupied (our addition to eq. 15, 0 = the paper's J): arriving early
+    # costs energy, so among candidates that meet the occupied setpoint the latest wins
+    delta_y_unocc: float = 0.1
     t_supply_min_c: float = 15.0  # supply-air limits (paper: 15..35 °C)
     t_supply_max_c: float = 35.0
     dt_supply_max_c: float | None = None  # hard limit on |ΔTu| per step [K], > 0

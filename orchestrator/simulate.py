@@ -83,8 +83,7 @@ def simulate(
         fc = forecast_window(series, scn, k, n_pred_max)
         for zi, zl in enumerate(zones):
             zl.begin(k, t_room[zi], t_room[nb_idx[zi]], fc)
-        plans_prev_shifted = {z: (p.shifted() if p is not None else None) for z, p in plans_prev.items()}
-        plans = {zl.zone: zl.plan(plans_prev_shifted) for zl in zones}
+        plans = {zl.zone: zl.plan(plans_prev) for zl in zones}  # plans of k−1 are used shifted by one
         modes, qps = [], []
         for zi, zl in enumerate(zones):
             c = zl.command(plans)

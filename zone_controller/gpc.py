@@ -108,17 +108,15 @@ class Gpc:
         base = p.s @ self.y_hist
         if self.du_hist.size:
             base += p.h @ self.du_hist
-        if self._has_v:
-            dv = self.dv_fut
-            dv[0] = v_forecast[0] - self.v_prev
-            dv[1:] = np.diff(v_forecast[:n])
+        dv = self.dv_fut
+        dv[0] = v_forecast[0] - self.v_prev
+        dv[1:] = v_forecast[1:n] - v_forecast[: n - 1]
+        # eq. 11 detection; V Δv_f is only computed when there is an increment to act on
+        self.dist_seen = self._has_v and bool(dv.max() > _DIST_EPS or dv.min() < -_DIST_EPS)
+        if self.dist_seen:
             base += p.v @ dv
-            if self.dv_hist.size:
-                base += p.w @ self.dv_hist
-            self.dist_seen = bool(np.any(np.abs(dv) > _DIST_EPS))
-        else:
-            self.dv_fut[0] = v_forecast[0] - self.v_prev
-            self.dist_seen = False
+        if self._has_v and self.dv_hist.size:
+            base += p.w @ self.dv_hist
         self._v_now = float(v_forecast[0])
         self.dist_mode = self.tuning.disturbance_comp and (self.dist_seen or self.hold > 0)
         self.base = base

@@ -25,6 +25,8 @@ from building.scenario import ControllerSettings, Scenario
 from building.thermal import local_model, network_from_scenario
 from zone_controller.decoupling import Decoupler, coupled_model, known_input_per_step, make_decoupler
 from zone_controller.gpc import Gpc, GpcTuning
+from zone_controller.limits import LimitRhs, Limits
+from zone_controller.qp import QpSolver
 
 __all__ = ["NeighbourPlan", "ZoneCommand", "ZoneLogic"]
 
@@ -114,12 +116,47 @@ class ZoneLogic:
         self._du: np.ndarray = np.zeros(cs.n_ctrl)
         self._y_pred: np.ndarray = np.zeros(cs.n_pred)
         self._shift = 0
-        self._t0 = 0.0
+        self._busy_s = 0.0  # compute time of this step so far (begin + plan + command, not the waits)
+        # constraints (eq. 16–17): rows built once from the own model; the solver is built on first need
+        g = self.gpc.pred.g
+        if self.decoupler is not None:
+            d = self.decoupler
+            self.limits = Limits(
+                g,
+                d.e_v,
+                d.e_y,
+                d.e_nb,
+                d.f_nb,
+                cs.t_supply_min_c,
+                cs.t_supply_max_c,
+                cs.dt_supply_max_c,
+                cs.dt_room_max_c,
+            )
+        else:
+            self.limits = Limits(
+                g,
+                1.0,
+                0.0,
+                np.zeros(0),
+                np.zeros(0),
+                cs.t_supply_min_c,
+                cs.t_supply_max_c,
+                cs.dt_supply_max_c,
+                cs.dt_room_max_c,
+            )
+        self._qp: QpSolver | None = None
+        self._gty = 2.0 * cs.lambda_y * g.T  # q = 2 λy Gᵀ (base − w)
+        self._w_sel = np.zeros(cs.n_pred)
+        self._nb_traj = np.zeros((len(self.neighbours), cs.n_ctrl + 1))
+        self.t_supply_prev_c = float("nan")
+        self.qp_calls = 0
+        self.qp_fallbacks = 0
+        self.last_qp: object | None = None  # the last QpResult (tests read its duals)
 
     # ------------------------------------------------------------------------------------------
     def begin(self, k: int, t_room_c: float, t_nb_c: np.ndarray, t_out_forecast_c: np.ndarray) -> None:
         """Take the plant's state of step k; ``t_out_forecast_c`` holds T0(k … k+n_pred−1)."""
-        self._t0 = time.perf_counter()
+        t0 = time.perf_counter()
         self.k = k
         self.t_room_c = float(t_room_c)
         self.t_nb_c = np.asarray(t_nb_c, dtype=float)
@@ -131,24 +168,43 @@ class ZoneLogic:
             c0 = known_input_per_step(self.local, self.dt_s, self.t_nb_c, self.decoupler is not None)
             u0 = (m.a.sum() * t_room_c - m.d.sum() * v0 - c0) / m.b.sum()
             self.gpc.reset(t_room_c, u0, v0)
+            self.t_supply_prev_c = self._t_supply_of(u0)
             self._started = True
         self.gpc.prepare(self.t_room_c, t_out_forecast_c)
+        self._busy_s = time.perf_counter() - t0
 
     def replay(
-        self, k: int, t_room_c: float, t_nb_c: np.ndarray, t_out_forecast_c: np.ndarray, v_applied: float
+        self,
+        k: int,
+        t_room_c: float,
+        t_nb_c: np.ndarray,
+        t_out_forecast_c: np.ndarray,
+        v_applied: float,
+        t_supply_c: float | None = None,
     ) -> None:
         """Re-enter a past step from the plant's history without solving (resync after a restart).
 
-        ``v_applied`` is the input the zone's model saw at k: v with decoupling, Tu without.
-        Replaying steps 0 … k−1 in order rebuilds exactly the controller state of an uninterrupted run.
+        ``v_applied`` is the input the zone's model saw at k: v with decoupling, Tu without;
+        ``t_supply_c`` the supply air applied. Replaying steps 0 … k−1 in order rebuilds the
+        controller state of an uninterrupted run.
         """
         self.begin(k, t_room_c, t_nb_c, t_out_forecast_c)
         self.gpc.commit(float(v_applied))
+        if t_supply_c is not None:
+            self.t_supply_prev_c = float(t_supply_c)
+
+    # -- helpers -------------------------------------------------------------------------------
+    def _t_supply_of(self, u: float) -> float:
+        """Tu for input u at the start state, neighbours assumed steady (bumpless start only)."""
+        if self.decoupler is None:
+            return u
+        return self.decoupler.t_supply(u, self.t_room_c, self.t_nb_c, self._nb_zero)
 
     def _solve(self) -> None:
         """Unconstrained solution, with the occupancy shift search when enabled (eq. 15)."""
         if self.n_cand == 1:
-            self._du, self._y_pred = self.gpc.solve(self._w_rows[self.k + 1])
+            self._w_sel = self._w_rows[self.k + 1]
+            self._du, self._y_pred = self.gpc.solve(self._w_sel)
             self._shift = 0
             return
         cs = self.settings
@@ -157,48 +213,116 @@ class ZoneLogic:
         du, y_pred = self.gpc.solve_many(w_cand)
         w = w_cand[:, 0]
         gam = self._g_rows[k + 1]
-        cost = cs.delta_y * (np.abs(y_pred - w[:, None]) * gam[:, None]).sum(axis=0)
+        err = np.abs(y_pred - w[:, None])
+        cost = cs.delta_y * (err * gam[:, None]).sum(axis=0)
+        if cs.delta_y_unocc:
+            cost += cs.delta_y_unocc * (err * (1.0 - gam)[:, None]).sum(axis=0)
         cost += cs.delta_u * np.abs(du).sum(axis=0)
         s = int(np.argmin(cost))
         self._shift = s
+        self._w_sel = w_cand[:, s]
         self._du, self._y_pred = du[:, s], y_pred[:, s]
 
+    def _neighbour_traj(self, nb_plans: Mapping[str, NeighbourPlan | None] | None) -> int:
+        """Fill the neighbours' T(k), T̂(k+1 … k+n_c) (n_nb, n_c+1); return how many were stale/missing.
+
+        A plan of an earlier step k' < k is used shifted by k − k' (its last value held) and counts as
+        stale; a neighbour never heard of is assumed to stay at its measured temperature.
+        """
+        traj = self._nb_traj
+        n_c = traj.shape[1] - 1
+        stale = 0
+        k = self.k
+        for i, z in enumerate(self.neighbours):
+            p = nb_plans.get(z) if nb_plans is not None else None
+            traj[i, 0] = self.t_nb_c[i]
+            if p is None:
+                traj[i, 1:] = self.t_nb_c[i]
+                stale += 1
+                continue
+            off = k - p.k
+            pred = p.t_pred_c
+            if off == 0 and pred.shape[0] >= n_c:
+                traj[i, 1:] = pred[:n_c]
+            else:
+                seg = pred[off : off + n_c]
+                traj[i, 1 : 1 + seg.shape[0]] = seg
+                traj[i, 1 + seg.shape[0] :] = pred[-1]
+            stale += int(p.stale or off != 0)
+        return stale
+
+    def _qp_solver(self) -> QpSolver:
+        if self._qp is None:
+            cs = self.settings
+            g = self.gpc.pred.g
+            gtg = cs.lambda_y * g.T @ g
+            ridge = 1e-9 * np.eye(g.shape[1])
+            hess = {"normal": 2.0 * (gtg + cs.lambda_u * np.eye(g.shape[1])), "dist": 2.0 * (gtg + ridge)}
+            self._qp = QpSolver(hess, self.limits.a_hard, self.limits.a_soft)
+        return self._qp
+
+    def qp_for(self, r: LimitRhs) -> tuple[np.ndarray, str, float]:
+        """Solve the constrained step for the limits r (no skip test); returns (x, status, slack)."""
+        q = self._gty @ (self.gpc.base - self._w_sel)
+        lim = self.limits
+        res = self._qp_solver().solve(
+            "dist" if self.gpc.dist_mode else "normal", q, lim.b_hard(r), lim.b_soft(r)
+        )
+        self.qp_calls += 1
+        self.last_qp = res
+        if res.ok:
+            return res.x, res.status, res.slack
+        # defined fallback for every other status: the unconstrained first move clipped to the v-limits
+        self.qp_fallbacks += 1
+        lo, hi = self.limits.v_limits(r, self.t_supply_prev_c)
+        u_prev = self.gpc.u_prev
+        u = min(max(u_prev + self._du[0], lo), hi) if lo <= hi else u_prev
+        x = self._du.copy()
+        x[0] = u - u_prev
+        return x, f"fallback-{res.status}", 0.0
+
+    def _constrained(self, r: LimitRhs) -> tuple[np.ndarray, str, float]:
+        """The unconstrained moves when they meet every limit (solver skipped), else the QP's."""
+        if self.limits.feasible(self._du, r):
+            return self._du, "skipped", 0.0
+        return self.qp_for(r)
+
+    def limits_rhs(self, nb_plans: Mapping[str, NeighbourPlan | None] | None) -> tuple[LimitRhs, int]:
+        """The step's limit right-hand sides with the given neighbour plans, and the stale count."""
+        stale = self._neighbour_traj(nb_plans)
+        r = self.limits.rhs(
+            self.gpc.u_prev, self.t_supply_prev_c, self.t_room_c, self.gpc.base, self._nb_traj
+        )
+        return r, stale
+
+    # -- the two phases of a step --------------------------------------------------------------
     def plan(self, nb_plans: Mapping[str, NeighbourPlan | None] | None = None) -> NeighbourPlan:
-        """Step 2: solve and return this zone's plan of step k."""
+        """Step 2: solve with the neighbours' previous plans; return this zone's plan of step k."""
+        t0 = time.perf_counter()
         self._solve()
-        return NeighbourPlan(self.k, self.t_room_c, self._y_pred.copy())
+        r, _ = self.limits_rhs(nb_plans)
+        x, _, _ = self._constrained(r)
+        y_pred = self._y_pred if x is self._du else self.gpc.pred.g @ x + self.gpc.base
+        plan = NeighbourPlan(self.k, self.t_room_c, y_pred.copy())
+        self._busy_s += time.perf_counter() - t0
+        return plan
 
     def command(self, nb_plans: Mapping[str, NeighbourPlan | None] | None = None) -> ZoneCommand:
-        """Step 3: map v to Tu with the neighbours' plans of step k, commit, return the command."""
-        cs = self.settings
-        u = float(self.gpc.u_prev + self._du[0])
-        stale = 0
-        if self.decoupler is not None:
-            dt_nb = self._nb_zero
-            if nb_plans is not None and self.neighbours:
-                dt_nb = np.empty(len(self.neighbours))
-                for i, z in enumerate(self.neighbours):
-                    p = nb_plans.get(z)
-                    if p is None:
-                        dt_nb[i] = 0.0
-                        stale += 1
-                    else:
-                        dt_nb[i] = p.t_pred_c[0] - self.t_nb_c[i]
-                        stale += p.stale
-            off = self.decoupler.offset(self.t_room_c, self.t_nb_c, dt_nb)
-            e_v = self.decoupler.e_v
-            v_min = (cs.t_supply_min_c - off) / e_v
-            v_max = (cs.t_supply_max_c - off) / e_v
-        else:
-            v_min, v_max = cs.t_supply_min_c, cs.t_supply_max_c
-            off, e_v = 0.0, 1.0
-        active = 0
-        if u < v_min:
-            u, active = v_min, 1
-        elif u > v_max:
-            u, active = v_max, 2
-        t_supply = e_v * u + off
+        """Step 3: limits from the neighbours' plans of step k, re-solve if needed, map v to Tu, commit."""
+        t0 = time.perf_counter()
+        r, stale = self.limits_rhs(nb_plans)
+        x, status, slack = self._constrained(r)
+        lim = self.limits
+        u = float(self.gpc.u_prev + x[0])
+        v_min, v_max = lim.v_limits(r, self.t_supply_prev_c)
+        t_supply = lim.e_v * u + r.off0
+        # the hard limits hold exactly (a solver tolerance must not leak into the actuator)
+        if t_supply < lim.tu_min or t_supply > lim.tu_max:
+            t_supply = min(max(t_supply, lim.tu_min), lim.tu_max)
+            u = (t_supply - r.off0) / lim.e_v
+        active = lim.active(x, r, slack)
         self.gpc.commit(u)
+        self.t_supply_prev_c = t_supply
         mode = "gpc-dist" if self.gpc.dist_mode else "gpc"
         if self.decoupler is None:
             mode += "-nodec"
@@ -209,10 +333,10 @@ class ZoneLogic:
             v=u,
             mode=mode,
             shift=self._shift,
-            qp_status="skipped",
+            qp_status=status,
             v_min=v_min,
             v_max=v_max,
             active=active,
             stale=stale,
-            compute_s=time.perf_counter() - self._t0,
+            compute_s=self._busy_s + time.perf_counter() - t0,
         )

@@ -1,0 +1,204 @@
+"""Occupancy shift (eq. 15) and constrained GPC (eq. 16–17): paper Fig. 5–7 and QP properties.
+
+- Fig. 5/6: with the shift the room is within 0.2 K of the occupied setpoint within one step of
+  occupancy start; classic GPC (no shift) arrives late, with a measured error at occupancy start.
+- Fig. 7: with supply air limited to 15–24 °C, Tu never leaves [15, 24]; the v-limits move with the
+  neighbours' predictions exactly as the decoupling law says.
+- With no limit active the QP solution equals the unconstrained law to 1e-6.
+- Hypothesis: for random states, setpoints, disturbances and neighbour plans every returned move meets
+  the hard limits, and the QP solution satisfies its KKT conditions.
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from building.profiles import compile_series
+from building.scenario import Scenario, load_scenario
+from building.timeseries import Recorder
+from orchestrator.simulate import horizon_extra, simulate
+from zone_controller.zone import NeighbourPlan, ZoneLogic
+
+
+def run(scn: Scenario, **override: object) -> Recorder:
+    settings_ = {z.name: dc.replace(z.controller, **override) for z in scn.zones}
+    return simulate(scn, settings=settings_).recorder
+
+
+@pytest.fixture(scope="module")
+def occupancy_runs() -> tuple[Scenario, Recorder, Recorder]:
+    scn = load_scenario("paper-occupancy")
+    return scn, run(scn, shift=True), run(scn, shift=False)
+
+
+def _arrival(rec: Recorder, zi: int) -> list[tuple[int, float, int]]:
+    """For each occupancy start ks: (ks, error at ks, first step within 0.2 K of the occupied setpoint)."""
+    t = rec.num["t_room_c"][:, zi]
+    w = rec.num["setpoint_c"][:, zi]
+    occ = rec.num["occupancy"][:, zi]
+    out = []
+    for ks in np.flatnonzero(np.diff(occ) > 0) + 1:
+        lo = max(0, ks - 30)
+        within = np.flatnonzero(np.abs(t[lo : ks + 30] - w[ks]) <= 0.2) + lo
+        out.append((int(ks), float(t[ks] - w[ks]), int(within[0])))
+    return out
+
+
+def test_fig5_fig6_shift_reaches_setpoint_when_occupancy_starts(
+    occupancy_runs: tuple[Scenario, Recorder, Recorder],
+) -> None:
+    scn, with_shift, classic = occupancy_runs
+    checked = 0
+    for z in scn.zone_names:
+        zi = scn.zone_index(z)
+        if classic.num["occupancy"][:, zi].max() == 0:
+            continue
+        for (ks, err_s, first_s), (_, err_c, first_c) in zip(
+            _arrival(with_shift, zi), _arrival(classic, zi), strict=True
+        ):
+            assert ks - 1 <= first_s <= ks + 1, (z, ks, first_s)  # just in time, not early, not late
+            assert abs(err_s) <= 0.2
+            # classic GPC misses the window: measured 1.26 K short and 4 steps late on this scenario
+            assert err_c < -1.0, (z, err_c)
+            assert first_c >= ks + 3, (z, first_c)
+            checked += 1
+    assert checked >= 5
+    # the shift search really chose shifted references before occupancy
+    assert with_shift.num["shift"].max() >= 2
+    assert classic.num["shift"].max() == 0
+
+
+@pytest.fixture(scope="module")
+def constrained() -> tuple[Scenario, Recorder]:
+    scn = load_scenario("paper-constrained")
+    return scn, simulate(scn).recorder
+
+
+def test_fig7_supply_air_never_leaves_its_limits(constrained: tuple[Scenario, Recorder]) -> None:
+    scn, rec = constrained
+    tu = rec.num["t_supply_c"]
+    assert scn.zones[0].controller.t_supply_max_c == 24.0
+    assert tu.min() >= 15.0
+    assert tu.max() <= 24.0
+    # the limit was really reached (the QP worked for it), not avoided by a quiet scenario
+    assert np.isclose(tu.max(), 24.0)
+    statuses = [s for row in rec.text["qp_status"] for s in row]
+    assert statuses.count("Solved") + statuses.count("AlmostSolved") >= 10
+    assert not any(s.startswith("fallback") for s in statuses)
+    assert ((rec.num["active"].astype(int) & 2) > 0).sum() >= 5
+
+
+def test_fig7_v_limits_move_with_neighbour_predictions() -> None:
+    scn = load_scenario("paper-constrained")
+    se = compile_series(scn, horizon_extra(scn))
+    zi = scn.zone_index("central")
+    zl = ZoneLogic("central", scn, se.setpoint_c[:, zi], se.occupancy[:, zi])
+    t_nb = np.full(len(zl.neighbours), 21.0)
+    zl.begin(0, 21.0, t_nb, se.t_out_c[:20])
+    flat = {z: NeighbourPlan(0, 21.0, np.full(20, 21.0)) for z in zl.neighbours}
+    r0, _ = zl.limits_rhs(flat)
+    lo0, hi0 = zl.limits.v_limits(r0, zl.t_supply_prev_c)
+    # one neighbour predicts +1 K over the whole horizon (its current temperature unchanged)
+    moved = dict(flat)
+    n0 = zl.neighbours[0]
+    moved[n0] = NeighbourPlan(0, 21.0, np.full(20, 22.0))
+    r1, _ = zl.limits_rhs(moved)
+    lo1, hi1 = zl.limits.v_limits(r1, zl.t_supply_prev_c)
+    dec = zl.decoupler
+    assert dec is not None
+    # at the applied step only the in-step increment ΔT̂ moves the limit: Δoff0 = f_n · 1 K
+    assert hi1 - hi0 == pytest.approx(-dec.f_nb[0] / dec.e_v, abs=1e-12)
+    assert lo1 - lo0 == pytest.approx(-dec.f_nb[0] / dec.e_v, abs=1e-12)
+    assert abs(hi1 - hi0) > 1e-3
+    # later in the horizon the neighbour's level enters through e_n: c_j moves by e_n · 1 K (j ≥ 1)
+    assert np.allclose((r1.c - r0.c)[1:], dec.e_nb[0], atol=1e-12)
+
+
+def _zone_at_random_state(seed: int, **override: object) -> tuple[ZoneLogic, dict[str, NeighbourPlan]]:
+    scn = load_scenario("paper-constrained")
+    se = compile_series(scn, horizon_extra(scn))
+    zi = scn.zone_index("west")
+    cs = dc.replace(scn.zones[zi].controller, **override)
+    zl = ZoneLogic("west", scn, se.setpoint_c[:, zi], se.occupancy[:, zi], cs)
+    rng = np.random.default_rng(seed)
+    n_nb = len(zl.neighbours)
+    y = rng.uniform(17, 25)
+    t_nb = rng.uniform(17, 25, n_nb)
+    fc = 5 + np.cumsum(rng.choice([0.0, 0.0, 0.0, rng.uniform(-4, 4)], 20))
+    zl.begin(0, y, t_nb, fc)
+    zl.gpc.u_prev = rng.uniform(10, 30)
+    zl.t_supply_prev_c = rng.uniform(15, 24)
+    zl.gpc.prepare(y, fc)  # redo the free response from the randomised past
+    zl.k = int(rng.integers(0, 150))
+    plans = {
+        z: NeighbourPlan(zl.k, float(t_nb[i]), t_nb[i] + np.cumsum(rng.normal(0, 0.3, 20)))
+        for i, z in enumerate(zl.neighbours)
+    }
+    zl._solve()
+    return zl, plans
+
+
+def test_qp_equals_unconstrained_when_no_limit_is_active() -> None:
+    checked = 0
+    for seed in range(40):
+        zl, plans = _zone_at_random_state(seed, t_supply_min_c=-100.0, t_supply_max_c=200.0)
+        r, _ = zl.limits_rhs(plans)
+        assert zl.limits.feasible(zl._du, r)
+        x, status, _ = zl.qp_for(r)  # force the solver although it would be skipped
+        assert status in ("Solved", "AlmostSolved")
+        assert np.max(np.abs(x - zl._du)) < 1e-6
+        checked += 1
+    assert checked == 40
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    dtu=st.one_of(st.none(), st.floats(0.3, 3.0)),
+    dy=st.one_of(st.none(), st.floats(0.05, 1.0)),
+    lam_u=st.floats(0.0, 200.0),
+)
+def test_property_hard_limits_and_kkt(seed: int, dtu: float | None, dy: float | None, lam_u: float) -> None:
+    zl, plans = _zone_at_random_state(seed, dt_supply_max_c=dtu, dt_room_max_c=dy, lambda_u=lam_u)
+    # a previous supply air inside reach of the box keeps the hard limits satisfiable
+    r, _ = zl.limits_rhs(plans)
+    x, status, slack = zl.qp_for(r)
+    res = zl.last_qp
+    assert res is not None
+    if status in ("Solved", "AlmostSolved"):
+        qp = zl._qp_solver()
+        n = qp.n
+        mode = "dist" if zl.gpc.dist_mode else "normal"
+        hess = 2.0 * (zl.settings.lambda_y * zl.gpc.pred.g.T @ zl.gpc.pred.g)
+        if mode == "normal":
+            hess += 2.0 * zl.settings.lambda_u * np.eye(n)
+        q = zl._gty @ (zl.gpc.base - zl._w_sel)
+        z_full = np.concatenate([x, [slack]]) if qp.soft else x
+        p_full = np.zeros((qp.nz, qp.nz))
+        p_full[:n, :n] = hess
+        q_full = np.concatenate([q, [qp.rho1]]) if qp.soft else q
+        if qp.soft:
+            p_full[n, n] = 2 * qp.rho2
+        b = (
+            np.concatenate([zl.limits.b_hard(r), zl.limits.b_soft(r), [0.0]])
+            if qp.soft
+            else zl.limits.b_hard(r)
+        )
+        gap = b - qp.a @ z_full
+        scale = 1.0 + np.abs(q_full).max()
+        # primal feasibility, dual feasibility, stationarity, complementarity
+        assert gap.min() >= -1e-6
+        assert res.z.min() >= -1e-8
+        assert np.max(np.abs(p_full @ z_full + q_full + qp.a.T @ res.z)) <= 1e-5 * scale
+        assert np.max(np.abs(res.z * gap)) <= 1e-5 * scale
+    # whatever the status, the command applied meets the hard limits
+    tu_prev = zl.t_supply_prev_c
+    c = zl.command(plans)
+    assert 15.0 - 1e-9 <= c.t_supply_c <= 24.0 + 1e-9
+    if dtu is not None:
+        assert abs(c.t_supply_c - tu_prev) <= dtu + 1e-6

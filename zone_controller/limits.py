@@ -1,0 +1,232 @@
+"""Constraints of the GPC step (paper eq. 16–17) as linear inequalities in the moves x = Δu_f.
+
+Over the control horizon j = 0 … n_c−1 the supply-air temperature is, through the decoupling law,
+
+    Tu(k+j) = e_v v(k+j) + e_y ŷ(k+j) + Σ_n e_n T̂_n(k+j) + Σ_n f_n ΔT̂_n(k+j)
+            = (M x)_j + c_j,      M = e_v L + e_y G_sh,   c = e_v u(k−1) + e_y y_sh + nb_off
+
+with L the lower-triangular ones (v(k+j) = u(k−1) + Σ_{m≤j} x_m), G_sh the prediction rows shifted by
+one (ŷ(k) = y(k) is measured, ŷ(k+j) = (G x + base)_{j−1}), and nb_off the neighbours' part built from
+their published predicted trajectories. Without decoupling e_v = 1, e_y = 0 and there are no
+neighbours: Tu = u. So a supply-air limit is a limit on v that moves with the own prediction (linear in
+x) and the neighbours' predictions — what the controllers exchange.
+
+Hard (input) rows: Tu_min ≤ Tu ≤ Tu_max and |Tu(k+j) − Tu(k+j−1)| ≤ ΔTu_max (Tu(k−1) = the last
+applied). Soft (output) rows: |ŷ(k+j) − ŷ(k+j−1)| ≤ Δy_max + σ, j = 1 … n_pred.
+
+The matrices depend only on the zone's own model and are built once; each step builds the right-hand
+sides. Shapes are in each docstring.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "ACTIVE_LATER",
+    "ACTIVE_OUTPUT_RATE",
+    "ACTIVE_RATE",
+    "ACTIVE_TU_MAX",
+    "ACTIVE_TU_MIN",
+    "LimitRhs",
+    "Limits",
+]
+
+ACTIVE_TU_MIN = 1  # supply air at its minimum at the applied step
+ACTIVE_TU_MAX = 2  # supply air at its maximum at the applied step
+ACTIVE_RATE = 4  # |ΔTu| limit binding at the applied step
+ACTIVE_OUTPUT_RATE = 8  # soft output-rate limit binding (or relaxed) somewhere in the horizon
+ACTIVE_LATER = 16  # a hard limit binds later in the horizon
+
+_TOL = 1e-7  # [K] slack for "satisfies the limit" (skip test) and "binding" (active bits)
+
+
+class LimitRhs:
+    """The per-step data of the limits: Tu = M x + c with c (n_c,), plus what the rate rows need.
+
+    A plain slotted class (built twice per step on the hot path).
+    """
+
+    __slots__ = ("base", "c", "off0", "t_supply_prev_c", "y")
+
+    def __init__(
+        self, c: np.ndarray, y: float, base: np.ndarray, t_supply_prev_c: float, off0: float
+    ) -> None:
+        self.c = c
+        self.y = y  # y(k)
+        self.base = base  # (n_pred,) free response + known disturbance
+        self.t_supply_prev_c = t_supply_prev_c  # Tu(k−1)
+        self.off0 = off0  # Tu(k) = e_v v(k) + off0: the v-independent part at the applied step
+
+
+class Limits:
+    """Constraint rows of one zone's QP.
+
+    Parameters
+    ----------
+    g : (n_pred, n_ctrl) ndarray     prediction matrix G
+    e_v, e_y : float                 decoupling coefficients (1, 0 without decoupling)
+    e_nb, f_nb : (n_nb,) ndarray     neighbours' coefficients (empty without decoupling)
+    t_supply_min_c, t_supply_max_c : float
+    dt_supply_max_c : float or None  |ΔTu| per step
+    dt_room_max_c : float or None    |Δy| per step (soft)
+    """
+
+    def __init__(
+        self,
+        g: np.ndarray,
+        e_v: float,
+        e_y: float,
+        e_nb: np.ndarray,
+        f_nb: np.ndarray,
+        t_supply_min_c: float,
+        t_supply_max_c: float,
+        dt_supply_max_c: float | None = None,
+        dt_room_max_c: float | None = None,
+    ) -> None:
+        n_pred, n_c = g.shape
+        self.n_c, self.n_pred = n_c, n_pred
+        self.e_v, self.e_y = float(e_v), float(e_y)
+        self.e_nb = np.asarray(e_nb, dtype=float)
+        self.f_nb = np.asarray(f_nb, dtype=float)
+        self.tu_min, self.tu_max = float(t_supply_min_c), float(t_supply_max_c)
+        self.dtu = dt_supply_max_c
+        self.dy = dt_room_max_c
+        lower = np.tril(np.ones((n_c, n_c)))
+        g_sh = np.zeros((n_c, n_c))
+        g_sh[1:] = g[: n_c - 1]
+        self.m = self.e_v * lower + self.e_y * g_sh  # Tu = M x + c   (n_c, n_c)
+        diff_c = np.eye(n_c) - np.eye(n_c, k=-1)
+        self.dm = diff_c @ self.m  # ΔTu = DM x + (D c − Tu_prev e0)
+        rows = [self.m, -self.m]
+        if self.dtu is not None:
+            rows += [self.dm, -self.dm]
+        self.a_hard = np.vstack(rows)
+        if self.dy is not None:
+            diff_y = np.eye(n_pred) - np.eye(n_pred, k=-1)
+            self.dg = diff_y @ g  # Δŷ = DG x + (D base − y e0)
+            self.a_soft = np.vstack([self.dg, -self.dg])
+        else:
+            self.dg = np.zeros((0, n_c))
+            self.a_soft = np.zeros((0, n_c))
+        self._ef_nb = np.vstack([self.e_nb - self.f_nb, self.f_nb])  # (2, n_nb)
+        self._t_last: np.ndarray | None = None  # Tu trajectory of the last feasibility test
+        self._x_last: np.ndarray | None = None
+
+    def rhs(
+        self,
+        u_prev: float,
+        t_supply_prev_c: float,
+        y: float,
+        base: np.ndarray,
+        t_nb_traj_c: np.ndarray,
+    ) -> LimitRhs:
+        """The step's data.
+
+        Parameters
+        ----------
+        u_prev : float                 u(k−1) (v with decoupling)
+        t_supply_prev_c : float        Tu(k−1) actually applied
+        y : float                      y(k)
+        base : (n_pred,) ndarray       free response + known disturbance effect
+        t_nb_traj_c : (n_nb, n_c+1)    neighbours' T(k), T̂(k+1), …, T̂(k+n_c)
+        """
+        n_c = self.n_c
+        c = np.empty(n_c)
+        c[0] = y
+        c[1:] = base[: n_c - 1]
+        c *= self.e_y
+        c += self.e_v * u_prev
+        if self.e_nb.size:
+            # Σ e_n T̂_n(k+j) + f_n (T̂_n(k+j+1) − T̂_n(k+j))
+            both = self._ef_nb @ t_nb_traj_c  # (2, n_c+1)
+            c += both[0, :n_c]
+            c += both[1, 1:]
+        return LimitRhs(
+            c=c, y=y, base=base, t_supply_prev_c=t_supply_prev_c, off0=float(c[0] - self.e_v * u_prev)
+        )
+
+    def b_hard(self, r: LimitRhs) -> np.ndarray:
+        """Right-hand side of A_hard x ≤ b_hard (rows: Tu max, Tu min, ΔTu max, −ΔTu max)."""
+        c = r.c
+        parts = [self.tu_max - c, c - self.tu_min]
+        if self.dtu is not None:
+            d = np.empty(self.n_c)
+            d[0] = c[0] - r.t_supply_prev_c
+            d[1:] = c[1:] - c[:-1]
+            parts += [self.dtu - d, self.dtu + d]
+        return np.concatenate(parts)
+
+    def _dbase(self, r: LimitRhs) -> np.ndarray:
+        d = np.empty(self.n_pred)
+        d[0] = r.base[0] - r.y
+        d[1:] = r.base[1:] - r.base[:-1]
+        return d
+
+    def b_soft(self, r: LimitRhs) -> np.ndarray:
+        """Right-hand side of A_soft x − σ ≤ b_soft (rows: Δŷ ≤ Δy_max, −Δŷ ≤ Δy_max)."""
+        if self.dy is None:
+            return np.zeros(0)
+        d = self._dbase(r)
+        return np.concatenate([self.dy - d, self.dy + d])
+
+    def t_supply_traj(self, x: np.ndarray, r: LimitRhs) -> np.ndarray:
+        """Tu(k … k+n_c−1) (n_c,) for the moves x."""
+        return self.m @ x + r.c
+
+    def feasible(self, x: np.ndarray, r: LimitRhs) -> bool:
+        """Does the move sequence x (n_c,) satisfy every hard and soft limit (within _TOL)?"""
+        t = self.m @ x + r.c
+        self._t_last, self._x_last = t, x
+        if t.min() < self.tu_min - _TOL or t.max() > self.tu_max + _TOL:
+            return False
+        if self.dtu is not None:
+            if abs(t[0] - r.t_supply_prev_c) > self.dtu + _TOL:
+                return False
+            if np.abs(t[1:] - t[:-1]).max(initial=0.0) > self.dtu + _TOL:
+                return False
+        if self.dy is not None:
+            dy = self.dg @ x + self._dbase(r)
+            if np.abs(dy).max() > self.dy + _TOL:
+                return False
+        return True
+
+    def v_limits(self, r: LimitRhs, t_supply_prev_c: float) -> tuple[float, float]:
+        """The range of v(k) the hard limits allow at the applied step (box ∩ rate)."""
+        lo = (self.tu_min - r.off0) / self.e_v
+        hi = (self.tu_max - r.off0) / self.e_v
+        if self.dtu is not None:
+            lo = max(lo, (t_supply_prev_c - self.dtu - r.off0) / self.e_v)
+            hi = min(hi, (t_supply_prev_c + self.dtu - r.off0) / self.e_v)
+        return lo, hi
+
+    def active(self, x: np.ndarray, r: LimitRhs, slack: float = 0.0) -> int:
+        """Bitmask of binding limits (ACTIVE_*) for the move sequence x."""
+        tol = 10 * _TOL
+        t = self._t_last if (x is self._x_last and self._t_last is not None) else self.m @ x + r.c
+        if (
+            self.dtu is None
+            and self.dy is None
+            and t.min() > self.tu_min + tol
+            and t.max() < self.tu_max - tol
+        ):
+            return 0  # the common case: nothing near a limit
+        lo = t - self.tu_min <= tol
+        hi = self.tu_max - t <= tol
+        bits = (ACTIVE_TU_MIN if lo[0] else 0) | (ACTIVE_TU_MAX if hi[0] else 0)
+        later = bool(lo[1:].any() or hi[1:].any())
+        if self.dtu is not None:
+            d = np.empty(self.n_c)
+            d[0] = t[0] - r.t_supply_prev_c
+            d[1:] = t[1:] - t[:-1]
+            bind = self.dtu - np.abs(d) <= tol
+            if bind[0]:
+                bits |= ACTIVE_RATE
+            later = later or bool(bind[1:].any())
+        if later:
+            bits |= ACTIVE_LATER
+        if self.dy is not None:
+            dy = self.dg @ x + self._dbase(r)
+            if slack > _TOL or np.max(np.abs(dy)) >= self.dy - tol:
+                bits |= ACTIVE_OUTPUT_RATE
+        return bits
