@@ -18,7 +18,8 @@ from building.scenario import ControllerSettings, Scenario
 from building.thermal import network_from_scenario
 from building.timeseries import Recorder
 from plant_sim.thermal import CoupledPlant
-from zone_controller.zone import NeighbourPlan, ZoneLogic
+from zone_controller.factory import ZoneController, make_zone_controller
+from zone_controller.zone import NeighbourPlan
 
 __all__ = ["SimResult", "forecast_window", "make_zones", "simulate"]
 
@@ -44,11 +45,11 @@ def forecast_window(series: Series, scn: Scenario, k: int, n: int) -> np.ndarray
 
 def make_zones(
     scn: Scenario, series: Series, settings: dict[str, ControllerSettings] | None = None
-) -> list[ZoneLogic]:
-    """One ZoneLogic per zone, with optional per-zone settings overrides."""
+) -> list[ZoneController]:
+    """One controller per zone (GPC or PID by its settings), with optional per-zone overrides."""
     settings = settings or {}
     return [
-        ZoneLogic(z, scn, series.setpoint_c[:, i], series.occupancy[:, i], settings.get(z))
+        make_zone_controller(z, scn, series.setpoint_c[:, i], series.occupancy[:, i], settings.get(z))
         for i, z in enumerate(scn.zone_names)
     ]
 
@@ -57,16 +58,25 @@ def simulate(
     scn: Scenario,
     *,
     settings: dict[str, ControllerSettings] | None = None,
+    central: bool = False,
     progress: Callable[[int], None] | None = None,
     progress_every: int = 500,
 ) -> SimResult:
-    """Run ``scn`` in-process; ``progress(n)`` is called with the number of steps done every few steps."""
+    """Run ``scn`` in-process; ``progress(n)`` is called with the number of steps done every few steps.
+
+    ``central=True`` replaces the zone controllers by one centralised MPC (orchestrator.central).
+    """
     series = compile_series(scn, horizon_extra(scn))
     net = network_from_scenario(scn)
     names = scn.zone_names
     nz = len(names)
     plant = CoupledPlant(net, scn.dt_s, np.array([z.t_init_c for z in scn.zones]))
-    zones = make_zones(scn, series, settings)
+    if central:
+        from orchestrator.central import make_central_zones
+
+        zones: list = make_central_zones(scn, series.setpoint_c)
+    else:
+        zones = make_zones(scn, series, settings)
     idx = {z: i for i, z in enumerate(names)}
     nb_idx = [np.array([idx[n] for n in zl.neighbours], dtype=int) for zl in zones]
     n_pred_max = max(zl.n_pred for zl in zones)

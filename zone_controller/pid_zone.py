@@ -1,0 +1,134 @@
+"""The PID baseline behind the same per-zone interface as :class:`~zone_controller.zone.ZoneLogic`.
+
+PID acts on the supply-air temperature of the coupled plant directly (no decoupling), as practitioners
+run it: velocity form with anti-windup, filtered derivative (none with SIMC on a first-order model),
+the zone's supply-air limits and |ΔTu| limit, tuned by SIMC from the zone's own sampled first-order
+model (neighbours unmeasured): τ = −dt/ln a, K = b/(1 − a), θ = dt/2 (the ZOH half-sample delay),
+τc = max(θ, τ/2). An optional static outdoor feed-forward cancels the facade loss at steady state
+(setting ``pid_feedforward``).
+
+It still publishes a plan (its neighbours' decoupling may use it): the room temperature predicted by
+that first-order model with the supply air held, over the horizon.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+
+import numpy as np
+
+from building.scenario import ControllerSettings, Scenario
+from building.thermal import local_model, network_from_scenario
+from zone_controller.decoupling import coupled_model
+from zone_controller.pid import PidController, fopdt_from_discrete, pid_feedforward_gain, simc_tuning
+from zone_controller.zone import NeighbourPlan, ZoneCommand
+
+__all__ = ["PidZone"]
+
+
+class PidZone:
+    """PID controller of one zone; ``begin`` / ``plan`` / ``command`` as ZoneLogic."""
+
+    def __init__(
+        self,
+        zone: str,
+        scn: Scenario,
+        setpoint_c: np.ndarray,
+        occupancy: np.ndarray,
+        settings: ControllerSettings | None = None,
+    ) -> None:
+        self.zone = zone
+        cs = settings or scn.zones[scn.zone_index(zone)].controller
+        self.settings = cs
+        self.local = local_model(network_from_scenario(scn), zone)
+        self.neighbours = self.local.neighbours
+        self.n_pred = cs.n_pred
+        self.dt_s = scn.dt_s
+        m = coupled_model(self.local, scn.dt_s)
+        self.a, self.b, self.d = float(-m.a[1]), float(m.b[0]), float(m.d[0])
+        k_gain, tau_s, theta_s = fopdt_from_discrete(self.a, self.b, scn.dt_s)
+        self.tuning = simc_tuning(k_gain, tau_s, theta_s)
+        k_ff = 0.0
+        if getattr(cs, "pid_feedforward", False) and self.local.g_facade_w_per_k > 0:
+            k_ff = pid_feedforward_gain(
+                self.local.g_facade_w_per_k,
+                scn.physics.rho_kg_per_m3,
+                scn.physics.cp_j_per_kgk,
+                scn.zones[scn.zone_index(zone)].airflow_m3_per_h,
+            )
+        self.pid = PidController(
+            self.tuning,
+            scn.dt_s,
+            u_min=cs.t_supply_min_c,
+            u_max=cs.t_supply_max_c,
+            du_max=cs.dt_supply_max_c,
+            k_ff=k_ff,
+        )
+        self._w = setpoint_c
+        self.k = -1
+        self.t_room_c = float("nan")
+        self._t_out = 0.0
+        self._u = float("nan")
+        self._started = False
+        self._busy_s = 0.0
+        self._powers = self.a ** np.arange(1, cs.n_pred + 1)
+
+    def begin(self, k: int, t_room_c: float, t_nb_c: np.ndarray, t_out_forecast_c: np.ndarray) -> None:
+        t0 = time.perf_counter()
+        self.k = k
+        self.t_room_c = float(t_room_c)
+        self._t_out = float(t_out_forecast_c[0])
+        w = float(self._w[k])
+        if not self._started:
+            # bumpless: the supply air that holds the zone where it is (neighbours at their temperatures)
+            g = self.local
+            q_nb = float(np.asarray(g.g_neighbour_w_per_k) @ np.asarray(t_nb_c, dtype=float))
+            q = g.g_loss_w_per_k * t_room_c - g.g_facade_w_per_k * self._t_out - g.q_boundary_w - q_nb
+            u0 = min(max(q / g.g_flow_w_per_k, self.settings.t_supply_min_c), self.settings.t_supply_max_c)
+            self.pid.reset(t_room_c, w, u0, self._t_out)
+            self._started = True
+            self._u = u0
+        else:
+            self._u = self.pid.step(t_room_c, w, self._t_out)
+        self._busy_s = time.perf_counter() - t0
+
+    def replay(
+        self,
+        k: int,
+        t_room_c: float,
+        t_nb_c: np.ndarray,
+        t_out_forecast_c: np.ndarray,
+        v_applied: float,
+        t_supply_c: float | None = None,
+    ) -> None:
+        """Re-enter a past step (resync): run the PID on the recorded data, then hold the applied output."""
+        self.begin(k, t_room_c, t_nb_c, t_out_forecast_c)
+        applied = float(t_supply_c if t_supply_c is not None else v_applied)
+        self.pid.reset(t_room_c, float(self._w[k]), applied, self._t_out)
+        self._u = applied
+
+    def plan(self, nb_plans: Mapping[str, NeighbourPlan | None] | None = None) -> NeighbourPlan:
+        # first-order prediction with Tu held: y(j) = a^j y + (1 − a^j)(b u + d T0)/(1 − a)
+        ss = (self.b * self._u + self.d * self._t_out) / (1.0 - self.a)
+        pred = self._powers * self.t_room_c + (1.0 - self._powers) * ss
+        return NeighbourPlan(self.k, self.t_room_c, pred)
+
+    def command(self, nb_plans: Mapping[str, NeighbourPlan | None] | None = None) -> ZoneCommand:
+        cs = self.settings
+        u = self._u
+        active = (1 if u <= cs.t_supply_min_c else 0) | (2 if u >= cs.t_supply_max_c else 0)
+        return ZoneCommand(
+            zone=self.zone,
+            k=self.k,
+            t_supply_c=u,
+            v=u,
+            mode="pid",
+            shift=0,
+            qp_status="none",
+            v_min=cs.t_supply_min_c,
+            v_max=cs.t_supply_max_c,
+            active=active,
+            stale=0,
+            compute_s=self._busy_s,
+        )
