@@ -1,6 +1,7 @@
 """Time profiles (setpoints, occupancy, gains, weather) and the compiled per-step series of a scenario.
 
 Time convention: ``t_s`` is seconds since the scenario start, and ``t_s = 0`` is Monday 00:00.
+Weather files (kind ``"epw"``) are read by :mod:`building.weather`; the profile holds their hourly values.
 Shapes: a profile maps ``(n,)`` times to ``(n,)`` values; a :class:`Series` has one row per step,
 ``(n, )`` for building-wide signals and ``(n, n_zones)`` for per-zone signals (rows = time, columns in
 zone order).
@@ -11,7 +12,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -21,7 +22,15 @@ from building.errors import ScenarioError
 if TYPE_CHECKING:
     from building.scenario import Scenario
 
-__all__ = ["PROFILE_KINDS", "Profile", "Series", "compile_series", "profile_problem"]
+__all__ = [
+    "PROFILE_KINDS",
+    "Profile",
+    "Series",
+    "compile_series",
+    "forecast_window",
+    "horizon_extra",
+    "profile_problem",
+]
 
 PROFILE_KINDS: tuple[str, ...] = ("constant", "steps", "daily", "weekly", "epw")
 
@@ -36,7 +45,7 @@ class Profile:
     Parameters
     ----------
     kind : str
-        ``"constant"``, ``"steps"``, ``"daily"``, ``"weekly"`` (``"epw"`` is reserved, not supported yet).
+        ``"constant"``, ``"steps"``, ``"daily"``, ``"weekly"``, ``"epw"``.
     value : float
         constant: the value.
     initial : float
@@ -53,6 +62,14 @@ class Profile:
         weekly: hours of day, ``0 <= start_h < end_h <= 24``.
     value_in, value_out : float
         weekly: the value inside / outside the weekly window.
+    hourly : tuple of float
+        epw: values one hour apart, ``hourly[i]`` at ``t_s = hourly_t0_s + 3600 * i``; linear in between,
+        the first / last value held before / after them. Build it with
+        :func:`building.weather.dry_bulb_profile`. Not in the repr.
+    hourly_t0_s : float
+        epw: the scenario time of ``hourly[0]`` [s] (may be negative).
+    file : str
+        epw: where the values came from (a label; not used for sampling).
 
     Raises
     ------
@@ -71,6 +88,9 @@ class Profile:
     end_h: float = 18.0
     value_in: float = 1.0
     value_out: float = 0.0
+    hourly: tuple[float, ...] = field(default=(), repr=False)
+    hourly_t0_s: float = 0.0
+    file: str = ""
 
     def __post_init__(self) -> None:
         problem = profile_problem({f.name: getattr(self, f.name) for f in fields(self)})
@@ -111,6 +131,9 @@ class Profile:
             hour = np.mod(t, _DAY_S) / _HOUR_S
             inside = np.isin(day, self.days) & (hour >= self.start_h) & (hour < self.end_h)
             return np.where(inside, self.value_in, self.value_out)
+        if self.kind == "epw":
+            xp = self.hourly_t0_s + 3600.0 * np.arange(len(self.hourly))
+            return np.interp(t, xp, np.array(self.hourly))
         raise ScenarioError(f"profile kind {self.kind!r} cannot be sampled")
 
     def value_range(self) -> tuple[float, float]:
@@ -121,6 +144,8 @@ class Profile:
             levels = (self.initial, *self.values)
         elif self.kind == "daily":
             levels = self.values
+        elif self.kind == "epw":
+            levels = self.hourly
         else:
             levels = (self.value_in, self.value_out)
         return min(levels), max(levels)
@@ -144,13 +169,11 @@ def profile_problem(p: Mapping[str, Any]) -> tuple[str, str] | None:
     """
     kind = p["kind"]
     if kind not in PROFILE_KINDS:
-        return "kind", f"unknown profile kind {kind!r} (kinds: {', '.join(PROFILE_KINDS[:-1])})"
-    if kind == "epw":
-        return "kind", "profile kind 'epw' (weather files) is not supported yet"
-    for name in ("value", "initial", "start_h", "end_h", "value_in", "value_out"):
+        return "kind", f"unknown profile kind {kind!r} (kinds: {', '.join(PROFILE_KINDS)})"
+    for name in ("value", "initial", "start_h", "end_h", "value_in", "value_out", "hourly_t0_s"):
         if not math.isfinite(p[name]):
             return name, f"must be finite, got {p[name]!r}"
-    for name in ("times_s", "values", "hours"):
+    for name in ("times_s", "values", "hours", "hourly"):
         if not _finite(p[name]):
             return name, "all entries must be finite"
     if kind == "steps":
@@ -177,6 +200,12 @@ def profile_problem(p: Mapping[str, Any]) -> tuple[str, str] | None:
             return "days", f"duplicate weekday in {list(p['days'])}"
         if not 0.0 <= p["start_h"] < p["end_h"] <= 24.0:
             return "end_h", f"need 0 <= start_h < end_h <= 24, got start_h={p['start_h']}, end_h={p['end_h']}"
+    elif kind == "epw" and not p["hourly"]:
+        return (
+            "hourly",
+            "profile kind 'epw' needs the hourly values (build it with building.weather.dry_bulb_profile,"
+            ' or in a scenario with { kind = "epw", file = ..., start_month = ..., start_day = ... })',
+        )
     return None
 
 
@@ -270,3 +299,23 @@ def compile_series(scn: Scenario, n_extra: int = 0) -> Series:
         gains_w=_frozen(gains_w),
         facade_ua_w_per_k=_frozen(facade_ua),
     )
+
+
+def horizon_extra(scn: Scenario) -> int:
+    """Steps of schedule needed beyond the run: the longest horizon plus shift candidates (+2).
+
+    ``compile_series(scn, horizon_extra(scn))`` is what the in-process simulation, the plant node
+    and the zone node all compile, so every process sees the same schedules.
+    """
+    return max(z.controller.n_pred + z.controller.shift_candidates for z in scn.zones) + 2
+
+
+def forecast_window(series: Series, scn: Scenario, k: int, n: int) -> np.ndarray:
+    """Outdoor temperature the controllers see at step k: T0(k … k+n−1), perfect or persistent, (n,).
+
+    ``scn.forecast == "persistent"`` repeats the value held over [t_k, t_k+1); ``"perfect"`` reads the
+    compiled series ahead (it must have ``k + n`` rows: compile with ``horizon_extra``).
+    """
+    if scn.forecast == "persistent":
+        return np.full(n, series.t_out_c[k])
+    return series.t_out_c[k : k + n]

@@ -4,6 +4,10 @@ A scenario is one TOML file (format: ``docs/scenario-format.md``). :func:`parse_
 completely at this boundary; everything downstream may trust a :class:`Scenario`. Every problem raises
 :class:`~building.errors.ScenarioError` naming the source, the field path (``zones[1].airflow_m3_per_h``,
 0-based indices) and what is wrong.
+
+A weather profile ``{ kind = "epw", file = ... }`` is read while parsing (:mod:`building.weather`): ``file``
+is looked up relative to the directory of ``source`` (unless ``source`` is ``builtin:NAME``), then among
+the built-in weather files of ``building/scenarios/``; the profile keeps the file's hourly values.
 """
 
 from __future__ import annotations
@@ -20,6 +24,14 @@ from typing import Any, NoReturn
 
 from building.errors import ScenarioError
 from building.profiles import Profile, profile_problem
+from building.weather import (
+    EpwData,
+    builtin_epw_names,
+    dry_bulb_profile,
+    read_builtin_epw,
+    read_epw,
+    start_problem,
+)
 
 __all__ = [
     "DEFAULT_SCENARIO",
@@ -428,7 +440,7 @@ _PROFILE_KEYS = {
     "steps": ("kind", "initial", "times_s", "values"),
     "daily": ("kind", "hours", "values"),
     "weekly": ("kind", "days", "start_h", "end_h", "value_in", "value_out"),
-    "epw": ("kind", "file"),
+    "epw": ("kind", "file", "start_month", "start_day", "start_hour"),
 }
 _PROFILE_DEFAULTS: dict[str, Any] = {f.name: f.default for f in fields(Profile)}
 _CONTROLLER_DEFAULTS: dict[str, Any] = {f.name: f.default for f in fields(ControllerSettings)}
@@ -440,8 +452,45 @@ _EVENT_KEYS = {
 }
 
 
-def _profile(parent: _Table, key: str, default: Profile | None) -> Profile:
-    """Read a profile: a bare number (constant) or a table with ``kind``; ``default=None``: required."""
+def _epw_data(t: _Table, file: str) -> EpwData:
+    """Find and read weather file ``file`` for the profile table ``t`` (see the module docstring)."""
+    path = Path(file)
+    looked = []
+    if not t.source.startswith("builtin:"):
+        local = path if path.is_absolute() else Path(t.source).parent / path
+        looked.append(str(local))
+        if local.is_file():
+            try:
+                return read_epw(local)
+            except ScenarioError as exc:
+                t.fail("file", str(exc))
+    names = builtin_epw_names()
+    if file in names:
+        return read_builtin_epw(file)
+    looked.append(f"the built-in weather files ({', '.join(names)})")
+    t.fail(
+        "file", f"no such weather file {file!r}{_suggest(file, names)} (looked for {' and '.join(looked)})"
+    )
+
+
+def _epw_profile(t: _Table, duration_s: float) -> Profile:
+    file = t.string("file")
+    start = (t.integer("start_month"), t.integer("start_day"), t.integer("start_hour", 0))
+    epw = _epw_data(t, file)
+    problem = start_problem(epw, start, duration_s)
+    if problem is not None:
+        t.fail(problem[0], problem[1])
+    return dry_bulb_profile(epw, start, duration_s)
+
+
+def _profile(
+    parent: _Table, key: str, default: Profile | None, *, duration_s: float | None = None
+) -> Profile:
+    """Read a profile: a bare number (constant) or a table with ``kind``; ``default=None``: required.
+
+    ``duration_s`` (the scenario's) is given only for the weather, the one place kind ``"epw"`` is allowed;
+    the file must cover ``[0, duration_s]``.
+    """
     if key not in parent.data:
         if default is None:
             parent.fail(None, f"missing required key {key!r}")
@@ -465,7 +514,9 @@ def _profile(parent: _Table, key: str, default: Profile | None) -> Profile:
         )
     t = _Table(parent.source, v, parent.at(key), _PROFILE_KEYS[kind])
     if kind == "epw":
-        t.fail("kind", "profile kind 'epw' (weather files) is not supported yet")
+        if duration_s is None:
+            t.fail("kind", "profile kind 'epw' (a weather file) is only allowed for [weather] t_out_c")
+        return _epw_profile(t, duration_s)
     kw: dict[str, Any] = {"kind": kind}
     if kind == "constant":
         kw["value"] = t.number("value")
@@ -605,7 +656,7 @@ def parse_scenario(text: str, source: str) -> Scenario:
     ctrl_values, ctrl_paths = _controller_values(top.table("controller", _CONTROLLER_DEFAULTS))
 
     weather = top.required_table("weather", ("t_out_c",))
-    t_out_c = _profile(weather, "t_out_c", None)
+    t_out_c = _profile(weather, "t_out_c", None, duration_s=duration_s)
 
     zone_tables = top.tables("zones", _ZONE_KEYS, required=True)
     if not zone_tables:

@@ -68,7 +68,7 @@ def test_weekly_office_hours() -> None:
         ({"kind": "weekly", "days": (7,)}, "weekdays"),
         ({"kind": "weekly", "start_h": 18.0, "end_h": 8.0}, "start_h < end_h"),
         ({"kind": "hourly"}, "unknown profile kind"),
-        ({"kind": "epw"}, "not supported yet"),
+        ({"kind": "epw"}, "needs the hourly values"),
     ],
 )
 def test_invalid_profile(kwargs: dict[str, object], pattern: str) -> None:

@@ -242,8 +242,8 @@ BROKEN = [
         id="daily-hours",
     ),
     pytest.param(
-        _mutate("t_out_c = 5.0", 't_out_c = { kind = "epw", file = "x.epw" }'),
-        r"weather\.t_out_c\.kind: .*not supported yet",
+        _mutate("t_out_c = 5.0", 't_out_c = { kind = "epw", file = "x.epw", start_month = 1, start_day = 9 }'),
+        r"weather\.t_out_c\.file: no such weather file 'x\.epw'",
         id="epw",
     ),
     pytest.param(
