@@ -29,7 +29,7 @@ import logging
 import math
 import threading
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, fields
+from dataclasses import MISSING, dataclass, fields
 from numbers import Integral, Real
 from typing import Any, ClassVar, Final, Self, TypeVar
 
@@ -173,6 +173,8 @@ def _kwargs(cls: type, body: Mapping[str, Any]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for f in fields(cls):
         if f.name not in body:
+            if f.default is not MISSING:  # an optional field added later (same schema version)
+                continue
             raise MessageError(f"{cls.__name__}: missing field {f.name!r}")
         out[f.name] = body[f.name]
     return out
@@ -420,6 +422,10 @@ class HistoryRow:
         Decoupled inputs of the applied commands [°C].
     mode : tuple of str, (n_zones,)
         Mode of each applied command (``"failsafe"`` when the plant held an old one).
+    t_out_forecast_c : tuple of float, (n_forecast,), optional
+        The outdoor forecast the plant sent in ``State(k)`` (``[0] == t_out_c``), so that a
+        restarted controller replays exactly what it would have seen. Optional on the wire
+        (``()`` when absent: the receiver then assumes a persistent forecast).
     """
 
     k: int
@@ -428,6 +434,7 @@ class HistoryRow:
     t_supply_c: tuple[float, ...]
     v: tuple[float, ...]
     mode: tuple[str, ...]
+    t_out_forecast_c: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         o = "HistoryRow"
@@ -437,6 +444,7 @@ class HistoryRow:
         _set(self, "t_supply_c", _as_floats(self.t_supply_c, o, "t_supply_c"))
         _set(self, "v", _as_floats(self.v, o, "v"))
         _set(self, "mode", _as_strs(self.mode, o, "mode"))
+        _set(self, "t_out_forecast_c", _as_floats(self.t_out_forecast_c, o, "t_out_forecast_c"))
         n = len(self.t_room_c)
         for name in ("t_supply_c", "v", "mode"):
             _check_len(o, name, len(getattr(self, name)), n, "len(t_room_c)")

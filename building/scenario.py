@@ -93,11 +93,13 @@ def controller_problem(c: Mapping[str, Any]) -> tuple[tuple[str, ...], str] | No
     for name in ("lambda_y", "lambda_u", "delta_y", "delta_u", "delta_y_unocc"):
         if c[name] < 0:
             return (name,), f"must be >= 0, got {c[name]}"
-    for name in ("kc", "tc_s", "dt_supply_max_c", "dt_room_max_c"):
+    for name in ("kc", "tc_s", "dt_supply_max_c", "dt_room_max_c", "dist_threshold_c"):
         if c[name] is not None and c[name] <= 0:
             return (name,), f"must be > 0, got {c[name]}"
     if c["shift_candidates"] < 1:
         return ("shift_candidates",), f"need shift_candidates >= 1, got {c['shift_candidates']}"
+    if c["shift_delays"] < 0:
+        return ("shift_delays",), f"need shift_delays >= 0, got {c['shift_delays']}"
     if c["t_supply_min_c"] >= c["t_supply_max_c"]:
         return (
             ("t_supply_min_c", "t_supply_max_c"),
@@ -128,8 +130,14 @@ class ControllerSettings:
     tc_s: float | None = None  # decoupled time constant [s]; None: V/Q of the zone
     kc: float = 1.0  # decoupled gain, > 0
     disturbance_comp: bool = True  # eq. 11: lambda_u = 0 while a future disturbance increment is seen
+    # |ΔT0| per step [K] above which a forecast increment switches eq. 11 on (paper: any non-zero one);
+    # with hourly weather the forecast always moves, and "non-zero" would keep Λu = 0 for good
+    dist_threshold_c: float = 1e-9
     shift: bool = False  # occupancy reference shift (eq. 15)
     shift_candidates: int = 15  # number of shifted references (paper: 15)
+    # our extension of eq. 15: also candidates delayed by 1 … shift_delays steps, so a setpoint that
+    # falls when occupancy ends is not anticipated while the room is still occupied (paper: 0)
+    shift_delays: int = 0
     delta_y: float = 1.0  # eq. 15 tracking weight, >= 0
     delta_u: float = 0.1  # eq. 15 move weight, >= 0
     # weight of |ŷ − w| while unoccupied (our addition to eq. 15, 0 = the paper's J): arriving early
@@ -139,6 +147,10 @@ class ControllerSettings:
     t_supply_max_c: float = 35.0
     dt_supply_max_c: float | None = None  # hard limit on |ΔTu| per step [K], > 0
     dt_room_max_c: float | None = None  # soft limit on |Δy| per step [K], > 0
+    # the controller knows the scheduled occupant gains (occupant_gain_w x occupancy) and cancels them
+    # in the supply air (Tu -= q / (rho cp Q)); the paper leaves all gains to the integral action
+    gains_feedforward: bool = False
+    pid_feedforward: bool = False  # PID baseline only: static outdoor feed-forward (cancels facade loss)
 
     def __post_init__(self) -> None:
         problem = controller_problem({f.name: getattr(self, f.name) for f in fields(self)})
@@ -444,8 +456,8 @@ _PROFILE_KEYS = {
 }
 _PROFILE_DEFAULTS: dict[str, Any] = {f.name: f.default for f in fields(Profile)}
 _CONTROLLER_DEFAULTS: dict[str, Any] = {f.name: f.default for f in fields(ControllerSettings)}
-_CONTROLLER_INTS = ("n_pred", "n_ctrl", "shift_candidates")
-_CONTROLLER_BOOLS = ("decoupling", "disturbance_comp", "shift")
+_CONTROLLER_INTS = ("n_pred", "n_ctrl", "shift_candidates", "shift_delays")
+_CONTROLLER_BOOLS = ("decoupling", "disturbance_comp", "shift", "gains_feedforward", "pid_feedforward")
 _EVENT_KEYS = {
     "outdoor_step": ("kind", "t_s", "delta_c"),
     "window": ("kind", "zone", "start_s", "duration_s", "ua_w_per_k"),

@@ -38,7 +38,11 @@ class CentralMpc:
     """One MPC for the whole building; ``solve`` once per step with every zone's temperature."""
 
     def __init__(
-        self, scn: Scenario, setpoint_c: np.ndarray, settings: ControllerSettings | None = None
+        self,
+        scn: Scenario,
+        setpoint_c: np.ndarray,
+        occupancy: np.ndarray | None = None,
+        settings: ControllerSettings | None = None,
     ) -> None:
         cs = settings or scn.zones[0].controller
         self.settings = cs
@@ -96,6 +100,11 @@ class CentralMpc:
         )
         self._w = setpoint_c  # (n_total, n)
         self.inv_c = 1.0 / net.c_j_per_k
+        # scheduled occupant gains known to the controller when the zones' settings say so (as GPC)
+        self._q_sched: np.ndarray | None = None
+        if occupancy is not None and cs.gains_feedforward:
+            gain_w = np.array([z.occupant_gain_w for z in scn.zones])
+            self._q_sched = occupancy * gain_w  # (n_total, n)
         self.t_room_c = np.zeros(n)
         self.t_out_fc = np.zeros(n_pred)
         self.k_solved = -1
@@ -120,6 +129,8 @@ class CentralMpc:
         n, n_pred = self.n, self.n_pred
         t = self.t_room_c
         e_fc = self._e_known(self.t_out_fc[:n_pred])  # (n_pred, n)
+        if self._q_sched is not None:
+            e_fc = e_fc + self._q_sched[self.k : self.k + n_pred] * self.inv_c
         if self.tu_prev is None:
             # bumpless start: the supply air that holds the current temperatures with no gains
             rhs = t - self.phi @ t - self.gam_e @ e_fc[0]
@@ -206,9 +217,11 @@ class CentralZone:
         )
 
 
-def make_central_zones(scn: Scenario, setpoint_c: np.ndarray) -> list[CentralZone]:
-    """Per-zone proxies sharing one CentralMpc (``setpoint_c``: (n_total, n_zones))."""
-    central = CentralMpc(scn, setpoint_c)
+def make_central_zones(
+    scn: Scenario, setpoint_c: np.ndarray, occupancy: np.ndarray | None = None
+) -> list[CentralZone]:
+    """Per-zone proxies sharing one CentralMpc (schedules: (n_total, n_zones))."""
+    central = CentralMpc(scn, setpoint_c, occupancy)
     net = central.net
     out = []
     for i, z in enumerate(scn.zone_names):

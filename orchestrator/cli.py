@@ -16,6 +16,9 @@ import typer
 
 from building.errors import ScenarioError
 from building.scenario import DEFAULT_SCENARIO, Scenario, load_scenario
+from orchestrator.cli_compare import register as register_compare_commands
+from orchestrator.cli_compare import report_or_warn
+from orchestrator.cli_run import register as register_run_commands
 from orchestrator.cli_scenarios import scenarios_app
 
 app = typer.Typer(
@@ -24,11 +27,13 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 app.add_typer(scenarios_app, name="scenarios", help="List the built-in scenarios, or print one as TOML.")
+register_run_commands(app)  # run, plant, zone, router (orchestrator/cli_run.py)
 
 ScenarioArg = Annotated[
     str,
     typer.Argument(help="Scenario: a built-in name (see `zonempc scenarios`) or a path to a TOML file."),
 ]
+ReportOpt = Annotated[bool, typer.Option(help="Write the PNG/HTML report into the run directory.")]
 OutOpt = Annotated[Path | None, typer.Option("--out", help="Run directory (default runs/<scenario>-<time>).")]
 
 
@@ -76,7 +81,7 @@ class Progress:
 
 
 @app.command()
-def simulate(scenario: ScenarioArg = DEFAULT_SCENARIO, out: OutOpt = None) -> None:
+def simulate(scenario: ScenarioArg = DEFAULT_SCENARIO, out: OutOpt = None, report: ReportOpt = True) -> None:
     """Run the whole building in one process and write timeseries.csv, kpis.json and the KPI table."""
     from orchestrator.kpi import kpi_table
     from orchestrator.results import write_run
@@ -89,7 +94,14 @@ def simulate(scenario: ScenarioArg = DEFAULT_SCENARIO, out: OutOpt = None) -> No
     wall = time.perf_counter() - t0
     kpis = write_run(out, scn, res.recorder, {"command": "simulate", "controller": "gpc", "wall_s": wall})
     typer.echo(kpi_table(kpis))
+    if report:
+        html = report_or_warn(out)
+        if html is not None:
+            typer.echo(f"report: {html}")
     typer.echo(f"{scn.n_steps} steps in {wall:.2f} s; results in {out}")
+
+
+register_compare_commands(app)
 
 
 def main() -> None:

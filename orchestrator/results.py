@@ -18,10 +18,12 @@ from typing import Any
 import numpy as np
 
 from building.scenario import Scenario
-from building.timeseries import Recorder
+from building.timeseries import Recorder, read_csv
 from orchestrator.kpi import Trace, compute_kpis
 
-__all__ = ["kpis_of", "trace_of", "write_run"]
+__all__ = ["EVENT_WINDOW_S", "finish_run", "kpis_of", "recorder_from_csv", "trace_of", "write_run"]
+
+EVENT_WINDOW_S = 4 * 3600.0  # peak deviation and settling time are measured over 4 h after each event
 
 
 def trace_of(scn: Scenario, rec: Recorder) -> Trace:
@@ -45,7 +47,7 @@ def trace_of(scn: Scenario, rec: Recorder) -> Trace:
 
 
 def kpis_of(scn: Scenario, rec: Recorder) -> dict[str, Any]:
-    return compute_kpis(trace_of(scn, rec))
+    return compute_kpis(trace_of(scn, rec), window_s=EVENT_WINDOW_S)
 
 
 def write_run(out: Path, scn: Scenario, rec: Recorder, meta: dict[str, Any]) -> dict[str, Any]:
@@ -55,6 +57,45 @@ def write_run(out: Path, scn: Scenario, rec: Recorder, meta: dict[str, Any]) -> 
     kpis = kpis_of(scn, rec)
     (out / "kpis.json").write_text(json.dumps(kpis, indent=2) + "\n")
     if scn.text:
+        (out / "scenario.toml").write_text(scn.text)
+    info = {
+        "scenario": scn.name,
+        "source": scn.source,
+        "dt_s": scn.dt_s,
+        "n_steps": scn.n_steps,
+        "steps_done": rec.n_done,
+        "zones": list(scn.zone_names),
+        "python": platform.python_version(),
+        **meta,
+    }
+    (out / "run.json").write_text(json.dumps(info, indent=2) + "\n")
+    return kpis
+
+
+def recorder_from_csv(path: Path, dt_s: float) -> Recorder:
+    """A Recorder filled from a ``timeseries.csv`` written by ``Recorder.write_csv`` (all its rows)."""
+    zones, t_s, t_out, num, text = read_csv(path)
+    rec = Recorder(zones, len(t_s), dt_s)
+    rec.t_s = t_s
+    rec.t_out_c = t_out
+    for f, arr in num.items():
+        rec.num[f] = arr
+    for f, rows in text.items():
+        rec.text[f] = rows
+    rec.n_done = len(t_s)
+    return rec
+
+
+def finish_run(out: Path, scn: Scenario, meta: dict[str, Any]) -> dict[str, Any]:
+    """Complete a run directory whose ``timeseries.csv`` another process wrote (the plant node).
+
+    Reads the CSV back, computes the KPIs and writes ``kpis.json`` and ``run.json`` (and
+    ``scenario.toml`` if missing). Returns the KPIs.
+    """
+    rec = recorder_from_csv(out / "timeseries.csv", scn.dt_s)
+    kpis = kpis_of(scn, rec)
+    (out / "kpis.json").write_text(json.dumps(kpis, indent=2) + "\n")
+    if scn.text and not (out / "scenario.toml").exists():
         (out / "scenario.toml").write_text(scn.text)
     info = {
         "scenario": scn.name,

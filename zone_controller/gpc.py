@@ -36,6 +36,7 @@ class GpcTuning:
     lambda_y: float = 50.0
     lambda_u: float = 80.0
     disturbance_comp: bool = True
+    dist_threshold: float = 1e-9  # |Δv| above which a future increment counts as a disturbance (eq. 11)
 
     def __post_init__(self) -> None:
         if not 1 <= self.n_ctrl <= self.n_pred:
@@ -112,8 +113,10 @@ class Gpc:
         dv[0] = v_forecast[0] - self.v_prev
         dv[1:] = v_forecast[1:n] - v_forecast[: n - 1]
         # eq. 11 detection; V Δv_f is only computed when there is an increment to act on
-        self.dist_seen = self._has_v and bool(dv.max() > _DIST_EPS or dv.min() < -_DIST_EPS)
-        if self.dist_seen:
+        thr = self.tuning.dist_threshold
+        moving = self._has_v and bool(dv.max() > _DIST_EPS or dv.min() < -_DIST_EPS)
+        self.dist_seen = moving and bool(dv.max() > thr or dv.min() < -thr)
+        if moving:
             base += p.v @ dv
         if self._has_v and self.dv_hist.size:
             base += p.w @ self.dv_hist

@@ -120,6 +120,7 @@ class Limits:
         y: float,
         base: np.ndarray,
         t_nb_traj_c: np.ndarray,
+        tu_ff_c: np.ndarray | None = None,
     ) -> LimitRhs:
         """The step's data.
 
@@ -130,6 +131,7 @@ class Limits:
         y : float                      y(k)
         base : (n_pred,) ndarray       free response + known disturbance effect
         t_nb_traj_c : (n_nb, n_c+1)    neighbours' T(k), T̂(k+1), …, T̂(k+n_c)
+        tu_ff_c : (n_c,) ndarray       feed-forward added to Tu (scheduled gains), optional
         """
         n_c = self.n_c
         c = np.empty(n_c)
@@ -142,6 +144,8 @@ class Limits:
             both = self._ef_nb @ t_nb_traj_c  # (2, n_c+1)
             c += both[0, :n_c]
             c += both[1, 1:]
+        if tu_ff_c is not None:
+            c += tu_ff_c[:n_c]
         return LimitRhs(
             c=c, y=y, base=base, t_supply_prev_c=t_supply_prev_c, off0=float(c[0] - self.e_v * u_prev)
         )

@@ -98,16 +98,29 @@ class ZoneLogic:
             model = self.decoupler.model
         else:
             model = coupled_model(self.local, scn.dt_s)
-        self.gpc = Gpc(model, GpcTuning(cs.n_pred, cs.n_ctrl, cs.lambda_y, cs.lambda_u, cs.disturbance_comp))
+        self.gpc = Gpc(
+            model,
+            GpcTuning(
+                cs.n_pred, cs.n_ctrl, cs.lambda_y, cs.lambda_u, cs.disturbance_comp, cs.dist_threshold_c
+            ),
+        )
         self.n_pred = cs.n_pred
         n_cand = cs.shift_candidates if cs.shift else 1
+        n_delay = cs.shift_delays if cs.shift else 0
         self.n_cand = n_cand
+        self.n_delay = n_delay
         need = scn.n_steps + cs.n_pred + n_cand
         if setpoint_c.shape[0] < need or occupancy.shape[0] < need:
             raise ValueError(f"schedules must cover {need} steps, got {setpoint_c.shape[0]}")
         # w(k+1+s … k+n_pred+s) for all k, s: row r of the window view is setpoint[r : r + n_pred]
         self._w_rows = np.lib.stride_tricks.sliding_window_view(setpoint_c, cs.n_pred)
         self._g_rows = np.lib.stride_tricks.sliding_window_view(occupancy, cs.n_pred)
+        # delayed candidates read the setpoint up to n_delay steps back: pad the start with its first value
+        w_pad = np.concatenate([np.full(n_delay, setpoint_c[0]), setpoint_c])
+        self._w_rows_pad = np.lib.stride_tricks.sliding_window_view(w_pad, cs.n_pred)
+        # column order: shifts 0, 1, …, n_cand−1, then delays −1 … −n_delay (ties go to the smaller shift)
+        self._shifts = np.concatenate([np.arange(n_cand), -np.arange(1, n_delay + 1)]).astype(int)
+        self._cand_rows = self._shifts + n_delay + 1  # row offset from k in _w_rows_pad
         self._nb_zero = np.zeros(len(self.neighbours))
         self.k = -1
         self.t_room_c = float("nan")
@@ -145,6 +158,12 @@ class ZoneLogic:
                 cs.dt_room_max_c,
             )
         self._qp: QpSolver | None = None
+        # scheduled occupant gains cancelled in the supply air: Tu_ff(k) = −q(k)/g_flow (n_total,)
+        self._tu_ff: np.ndarray | None = None
+        if cs.gains_feedforward and zspec.occupant_gain_w > 0:
+            self._tu_ff = (
+                -zspec.occupant_gain_w * np.asarray(occupancy, dtype=float) / self.local.g_flow_w_per_k
+            )
         self._gty = 2.0 * cs.lambda_y * g.T  # q = 2 λy Gᵀ (base − w)
         self._w_sel = np.zeros(cs.n_pred)
         self._nb_traj = np.zeros((len(self.neighbours), cs.n_ctrl + 1))
@@ -209,7 +228,10 @@ class ZoneLogic:
             return
         cs = self.settings
         k = self.k
-        w_cand = self._w_rows[k + 1 : k + 1 + self.n_cand].T  # (n_pred, n_cand), column s shifted by s
+        if self.n_delay:
+            w_cand = self._w_rows_pad[k + self._cand_rows].T  # (n_pred, n_cand + n_delay)
+        else:
+            w_cand = self._w_rows[k + 1 : k + 1 + self.n_cand].T  # (n_pred, n_cand), column s shifted by s
         du, y_pred = self.gpc.solve_many(w_cand)
         w = w_cand[:, 0]
         gam = self._g_rows[k + 1]
@@ -219,7 +241,7 @@ class ZoneLogic:
             cost += cs.delta_y_unocc * (err * (1.0 - gam)[:, None]).sum(axis=0)
         cost += cs.delta_u * np.abs(du).sum(axis=0)
         s = int(np.argmin(cost))
-        self._shift = s
+        self._shift = int(self._shifts[s])
         self._w_sel = w_cand[:, s]
         self._du, self._y_pred = du[:, s], y_pred[:, s]
 
@@ -290,8 +312,9 @@ class ZoneLogic:
     def limits_rhs(self, nb_plans: Mapping[str, NeighbourPlan | None] | None) -> tuple[LimitRhs, int]:
         """The step's limit right-hand sides with the given neighbour plans, and the stale count."""
         stale = self._neighbour_traj(nb_plans)
+        ff = self._tu_ff[self.k : self.k + self.limits.n_c] if self._tu_ff is not None else None
         r = self.limits.rhs(
-            self.gpc.u_prev, self.t_supply_prev_c, self.t_room_c, self.gpc.base, self._nb_traj
+            self.gpc.u_prev, self.t_supply_prev_c, self.t_room_c, self.gpc.base, self._nb_traj, ff
         )
         return r, stale
 

@@ -407,7 +407,10 @@ def test_winter_week_covers_the_week() -> None:
     assert series.n == s.n_steps
     # weather: the file from Jan 9 00:00 (Monday), through the cold spell; hour marks every 5 h (dt 500 s)
     marks = t % H == 0
-    np.testing.assert_array_equal(series.t_out_c[marks], _file_from_jan9(t[marks] / H))
+    # the EPW values, plus the cold-front outdoor step(s) of the scenario's events
+    front = sum((t[marks] >= e.t_s) * e.delta_c for e in s.outdoor_steps)
+    assert len(s.outdoor_steps) == 1
+    np.testing.assert_allclose(series.t_out_c[marks], _file_from_jan9(t[marks] / H) + front, atol=1e-12)
     assert series.t_out_c.min() < -10.0
     # weekly schedules in all six offices: occupied 8-18 h Mon-Fri, setpoint 21.5 / 17
     day, hour = t // DAY, (t % DAY) / H

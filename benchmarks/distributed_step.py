@@ -1,0 +1,93 @@
+"""Distributed lockstep vs in-process simulation for the default building (printed, not asserted).
+
+Measures, for the default scenario stretched to ``--days`` days:
+
+* steps/s of ``orchestrator.simulate.simulate`` (one process) and of the distributed lockstep run
+  (router in this process, the plant and six zone processes over loopback TCP), counted by the plant
+  from State(0) to the last step (start-up excluded);
+* messages per step: published by the plant and the zones, and delivered to them;
+* peak memory (VmHWM from /proc/<pid>/status) of every process, as reported by each node at exit;
+* whether the distributed trajectory equals simulate's (max abs difference).
+
+Usage: ``python benchmarks/distributed_step.py [--days 5] [--embed-router]``.
+Targets (issue): >= 1,000 steps/s lockstep, each zone process <= 120 MB.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from building.scenario import DEFAULT_SCENARIO, builtin_text, parse_scenario
+from orchestrator.launch import run_distributed
+from orchestrator.results import recorder_from_csv
+from orchestrator.simulate import simulate
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--days", type=float, default=5.0, help="scenario length [days] (default 5)")
+    ap.add_argument("--deadline-s", type=float, default=2.0)
+    args = ap.parse_args()
+
+    text = re.sub(
+        r"(?m)^duration_s\s*=.*$", f"duration_s = {args.days * 86400.0:.1f}", builtin_text(DEFAULT_SCENARIO)
+    )
+    scn = parse_scenario(text, f"benchmark:{DEFAULT_SCENARIO}")
+    print(f"scenario {scn.name}: {len(scn.zones)} zones, {scn.n_steps} steps of {scn.dt_s:g} s")
+
+    simulate(parse_scenario(text, "warm-up"))
+    t0 = time.perf_counter()
+    ref = simulate(scn)
+    sim_s = time.perf_counter() - t0
+    print(f"simulate (1 process):        {scn.n_steps / sim_s:8.0f} steps/s  ({sim_s:.2f} s)")
+
+    with tempfile.TemporaryDirectory(prefix="zonempc-bench-") as tmp:
+        out = Path(tmp) / "run"
+        meta = run_distributed(
+            scn,
+            out,
+            building="bench",
+            connect=[],
+            deadline_s=args.deadline_s,
+            realtime=False,
+            speed=1.0,
+            wait_s=60.0,
+            keep_going=False,
+            zenoh_config=None,
+        )
+        p = meta["plant"]
+        n = p["steps_done"]
+        print(
+            f"distributed lockstep:   {p['steps_per_s']:8.0f} steps/s  ({p['wall_s']:.2f} s for {n} steps;"
+            f" nodes up in {meta['startup_s']:.2f} s)"
+        )
+        zs = meta["zones"]
+        pub = p["messages_out"] + sum(z["msgs_out"] for z in zs.values())
+        recv = p["messages_in"] + sum(z["msgs_in"] for z in zs.values())
+        print(
+            f"messages per step:           {pub / n:.1f} published (1 state + 1 plan and 1 command per zone),"
+            f" {recv / n:.1f} delivered to the nodes"
+        )
+        print(f"peak RSS (VmHWM):            plant {p['peak_rss_mb']:.1f} MB")
+        for z, st in zs.items():
+            print(f"                             zone {z:8s} {st['peak_rss_mb']:.1f} MB")
+        rec = recorder_from_csv(out / "timeseries.csv", scn.dt_s)
+        r = ref.recorder
+        diff = max(
+            float(np.max(np.abs(rec.num[f] - r.num[f][: rec.n_done]))) for f in ("t_room_c", "t_supply_c")
+        )
+        stale = sum(z["stale_plans"] for z in zs.values())
+        print(
+            f"max |distributed - simulate|: {diff:.2e} (CSV has 12 significant digits); failsafe steps "
+            f"{sum(p['failsafe_steps'].values())}, stale plans {stale}"
+        )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,90 @@
+"""``zonempc compare`` and ``zonempc report``."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from building.errors import ScenarioError
+from building.scenario import DEFAULT_SCENARIO, load_scenario
+
+__all__ = ["register", "report_or_warn"]
+
+
+def _fail(msg: str) -> typer.Exit:
+    typer.echo(f"error: {msg}", err=True)
+    return typer.Exit(code=1)
+
+
+def report_or_warn(run_dir: Path, *, comparison: bool = False) -> Path | None:
+    """Write the HTML report of a run (or comparison); a report failure is a warning, not a failed run."""
+    from orchestrator.report import ReportError, make_comparison_report, make_report
+
+    try:
+        return make_comparison_report(run_dir) if comparison else make_report(run_dir)
+    except ReportError as exc:
+        typer.echo(f"warning: no report: {exc}", err=True)
+        return None
+
+
+def compare(
+    scenario: Annotated[str, typer.Argument(help="Built-in name or TOML file.")] = DEFAULT_SCENARIO,
+    controllers: Annotated[
+        str,
+        typer.Option(help="Comma-separated: gpc, gpc-nodecoupling, pid, pid-ff, central."),
+    ] = "gpc,gpc-nodecoupling,pid,central",
+    out: Annotated[Path | None, typer.Option("--out", help="Output directory.")] = None,
+    report: Annotated[bool, typer.Option(help="Write the PNG/HTML report.")] = True,
+) -> None:
+    """Run several controllers on the same scenario; write a comparison table (terminal and CSV) and plots."""
+    from orchestrator.cli import Progress
+    from orchestrator.compare import compare as run_compare
+    from orchestrator.compare import gap_lines, parse_controllers
+    from orchestrator.kpi import compare_table
+
+    try:
+        names = parse_controllers(controllers)
+        scn = load_scenario(scenario)
+    except (ScenarioError, ValueError) as exc:
+        raise _fail(str(exc)) from None
+    out = out or Path("runs") / f"{scn.name}-compare-{time.strftime('%Y%m%d-%H%M%S')}"
+    bars = {n: Progress(scn.n_steps, f"{n:16s}") for n in names}
+    t0 = time.perf_counter()
+    results = run_compare(scn, names, out, progress=lambda n, k: bars[n](k))
+    typer.echo(compare_table(results))
+    for line in gap_lines(results):
+        typer.echo(line)
+    if report:
+        html = report_or_warn(out, comparison=True)
+        if html is not None:
+            typer.echo(f"report: {html}")
+    wall = time.perf_counter() - t0
+    typer.echo(
+        f"{len(names)} controllers x {scn.n_steps} steps in {wall:.1f} s (with report); results in {out}"
+    )
+
+
+def report(
+    run_dir: Annotated[Path, typer.Argument(help="A run directory (simulate/run) or a compare directory.")],
+) -> None:
+    """Write PNG plots and report.html for a run or comparison directory."""
+    from orchestrator.report import ReportError, make_comparison_report, make_report
+
+    if not run_dir.is_dir():
+        raise _fail(f"{run_dir}: not a directory")
+    try:
+        if (run_dir / "comparison.json").exists():
+            html = make_comparison_report(run_dir)
+        else:
+            html = make_report(run_dir)
+    except ReportError as exc:
+        raise _fail(str(exc)) from None
+    typer.echo(f"report: {html}")
+
+
+def register(app: typer.Typer) -> None:
+    app.command()(compare)
+    app.command()(report)

@@ -1,0 +1,127 @@
+"""``zonempc run`` (the whole building, one OS process per node) and the single-node commands
+``zonempc plant``, ``zonempc zone`` and ``zonempc router``.
+
+``run`` opens a Zenoh router inside this process (listening on a free loopback port) unless
+``--connect`` names an existing one, spawns the plant and one process per zone with ``subprocess``
+(never fork after a session is open), waits for all their liveliness tokens, shows the progress from
+the plant's ``State`` stream, waits for the plant to finish, stops the zones, computes the KPIs and
+prints the KPI table. A child that dies or never comes up ends the run with a message naming it and
+its log file; Ctrl-C stops everything (SIGINT to each process group, then SIGKILL).
+
+Mount with ``register(app)`` (cli.py does).
+"""
+
+from __future__ import annotations
+
+import signal
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from building import bus, keys
+from building.errors import ScenarioError
+from building.scenario import DEFAULT_SCENARIO, load_scenario
+from orchestrator.launch import RunError, run_distributed
+from orchestrator.router import router_cmd
+
+__all__ = ["register", "run"]
+
+
+def _raise_interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
+def _fail(msg: str, code: int = 1) -> typer.Exit:
+    typer.echo(f"error: {msg}", err=True)
+    return typer.Exit(code=code)
+
+
+def run(
+    scenario: Annotated[
+        str, typer.Argument(help="Scenario: a built-in name (see `zonempc scenarios`) or a TOML file.")
+    ] = DEFAULT_SCENARIO,
+    out: Annotated[
+        Path | None, typer.Option("--out", help="Run directory (default runs/<scenario>-run-<time>).")
+    ] = None,
+    connect: Annotated[
+        list[str] | None,
+        typer.Option("--connect", help="Use this router instead of embedding one (env ZONEMPC_CONNECT)."),
+    ] = None,
+    building: Annotated[
+        str | None,
+        typer.Option("--building", envvar=bus.ENV_BUILDING, help="Building name (default: scenario)."),
+    ] = None,
+    deadline_s: Annotated[float, typer.Option("--deadline-s", help="Per-step deadline (s).")] = 2.0,
+    realtime: Annotated[bool, typer.Option("--realtime", help="Step on a wall clock.")] = False,
+    speed: Annotated[float, typer.Option("--speed", help="Realtime: period = dt_s / speed.")] = 1.0,
+    wait_s: Annotated[
+        float, typer.Option("--wait", help="How long the nodes may take to come up (s).")
+    ] = 60.0,
+    keep_going: Annotated[
+        bool, typer.Option("--keep-going", help="A zone that dies is held in failsafe instead of aborting.")
+    ] = False,
+    zenoh_config: Annotated[
+        Path | None,
+        typer.Option("--zenoh-config", help="Zenoh JSON5 config of this process (env ZENOH_CONFIG)."),
+    ] = None,
+) -> None:
+    """Run the building distributed: a router, the plant and one process per zone over Zenoh."""
+    from orchestrator.cli import Progress, default_out
+    from orchestrator.kpi import kpi_table
+    from orchestrator.results import finish_run
+
+    try:
+        scn = load_scenario(scenario)
+        b = keys.check_name(building or scn.name, "building")
+    except (ScenarioError, ValueError) as exc:
+        raise _fail(str(exc)) from None
+    if speed <= 0 or deadline_s <= 0:
+        raise _fail("--speed and --deadline-s must be > 0")
+    out = out or default_out(scn, "run")
+    signal.signal(signal.SIGTERM, _raise_interrupt)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    conn = list(connect or ()) or list(bus.endpoints_from_env(bus.ENV_CONNECT))
+    try:
+        meta = run_distributed(
+            scn,
+            out,
+            building=b,
+            connect=conn,
+            deadline_s=deadline_s,
+            realtime=realtime,
+            speed=speed,
+            wait_s=wait_s,
+            keep_going=keep_going,
+            zenoh_config=zenoh_config,
+            make_progress=lambda: Progress(scn.n_steps, f"run {scn.name}"),
+        )
+    except KeyboardInterrupt:
+        typer.echo(f"\ninterrupted: every node stopped; logs in {out / 'logs'}", err=True)
+        raise typer.Exit(code=130) from None
+    except (RunError, bus.BusError) as exc:
+        raise _fail(f"{exc}\nevery other node was stopped; logs in {out / 'logs'}") from None
+    kpis = finish_run(out, scn, meta)
+    typer.echo(kpi_table(kpis))
+    p = meta["plant"]
+    rate = p.get("steps_per_s")
+    typer.echo(
+        f"{p.get('steps_done', '?')} steps in {p.get('wall_s', float('nan')):.2f} s"
+        f" ({rate:,.0f} steps/s, {meta['mode']}); nodes up in {meta['startup_s']:.2f} s; results in {out}"
+        if rate
+        else f"results in {out}"
+    )
+    bad = {k: v for k, v in p.get("failsafe_steps", {}).items() if v}
+    if bad:
+        typer.echo(f"failsafe steps: {bad}", err=True)
+
+
+def register(app: typer.Typer) -> None:
+    """Mount ``run``, ``plant``, ``zone`` and ``router`` on the ``zonempc`` app."""
+    from plant_sim.node import plant_cmd
+    from zone_controller.node import zone_cmd
+
+    app.command("run")(run)
+    app.command("plant")(plant_cmd)
+    app.command("zone")(zone_cmd)
+    app.command("router")(router_cmd)

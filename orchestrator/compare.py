@@ -1,0 +1,117 @@
+"""Run several controllers on the same scenario and compare their KPIs.
+
+Controllers (names for ``--controllers``):
+
+- ``gpc``               the scenario's decoupled GPC (as configured: shift, constraints, eq. 11)
+- ``gpc-nodecoupling``  the same GPC on each zone's own coupled model, decoupling off
+- ``pid``               the PID baseline on the supply air (zone_controller.pid_zone), no feed-forward
+- ``pid-ff``            the PID baseline with the static outdoor feed-forward
+- ``central``           one centralised MPC on the full coupled model (orchestrator.central)
+
+Layout of the output directory::
+
+    <controller>/        a run directory each (timeseries.csv, kpis.json, …)
+    comparison.csv       one row per controller, the total KPIs as columns
+    comparison.json      {controller: kpis}
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses as dc
+import json
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from building.scenario import Scenario
+from orchestrator.results import write_run
+from orchestrator.simulate import simulate
+
+__all__ = ["CONTROLLERS", "TOTAL_COLUMNS", "compare", "parse_controllers"]
+
+CONTROLLERS: dict[str, dict[str, Any]] = {
+    "gpc": {},
+    "gpc-nodecoupling": {"decoupling": False},
+    "pid": {"kind": "pid"},
+    "pid-ff": {"kind": "pid", "pid_feedforward": True},
+    "central": {},
+}
+TOTAL_COLUMNS = (
+    "discomfort_kh",
+    "iae_occupied_kh",
+    "heating_kwh",
+    "cooling_kwh",
+    "actuator_travel_k",
+    "peak_dev_k",
+    "compute_median_s",
+    "compute_p99_s",
+    "compute_ratio",
+)
+
+
+def parse_controllers(text: str) -> list[str]:
+    """Split and check a comma-separated controller list; raises ValueError naming the bad entry."""
+    names = [c.strip() for c in text.split(",") if c.strip()]
+    if not names:
+        raise ValueError("--controllers: give at least one controller")
+    for c in names:
+        if c not in CONTROLLERS:
+            raise ValueError(f"--controllers: unknown controller {c!r} (known: {', '.join(CONTROLLERS)})")
+    if len(set(names)) != len(names):
+        raise ValueError(f"--controllers: a controller is listed twice in {text!r}")
+    return names
+
+
+def compare(
+    scn: Scenario,
+    controllers: Sequence[str],
+    out: Path,
+    *,
+    progress: Callable[[str, int], None] | None = None,
+) -> dict[str, dict[str, Any]]:
+    """Run every controller on ``scn``; write the run directories and the comparison; return the KPIs."""
+    out.mkdir(parents=True, exist_ok=True)
+    results: dict[str, dict[str, Any]] = {}
+    for name in controllers:
+        cb = (lambda n, _name=name: progress(_name, n)) if progress is not None else None
+        t0 = time.perf_counter()
+        if name == "central":
+            res = simulate(scn, central=True, progress=cb)
+        else:
+            over = CONTROLLERS[name]
+            settings = {z.name: dc.replace(z.controller, **over) for z in scn.zones}
+            res = simulate(scn, settings=settings, progress=cb)
+        wall = time.perf_counter() - t0
+        results[name] = write_run(
+            out / name, scn, res.recorder, {"command": "compare", "controller": name, "wall_s": wall}
+        )
+    (out / "comparison.json").write_text(json.dumps(results, indent=2) + "\n")
+    with (out / "comparison.csv").open("w", newline="") as fh:
+        wr = csv.writer(fh)
+        wr.writerow(["controller", *TOTAL_COLUMNS])
+        for name, k in results.items():
+            tot = k["total"]
+            wr.writerow([name, *("" if tot.get(c) is None else f"{tot[c]:.6g}" for c in TOTAL_COLUMNS)])
+    return results
+
+
+def gap_lines(results: dict[str, dict[str, Any]]) -> list[str]:
+    """Human-readable gaps: GPC vs PID on discomfort, and GPC vs the centralised MPC."""
+    lines = []
+    tot = {n: k["total"] for n, k in results.items()}
+    if "gpc" in tot and "pid" in tot:
+        d_g, d_p = tot["gpc"]["discomfort_kh"], tot["pid"]["discomfort_kh"]
+        if d_p and d_p > 0:
+            lines.append(
+                f"discomfort: gpc {d_g:.3f} K·h vs pid {d_p:.3f} K·h ({100 * (1 - d_g / d_p):.0f} % less)"
+            )
+    if "gpc" in tot and "central" in tot:
+        g, c = tot["gpc"], tot["central"]
+        lines.append(
+            f"gap to central MPC: discomfort {g['discomfort_kh'] - c['discomfort_kh']:+.3f} K·h, "
+            f"heating {g['heating_kwh'] - c['heating_kwh']:+.3f} kWh, "
+            f"cooling {g['cooling_kwh'] - c['cooling_kwh']:+.3f} kWh"
+        )
+    return lines

@@ -1,0 +1,264 @@
+"""Spawning, watching and stopping the node processes (subprocess only: never fork after a Zenoh
+session is open, zenoh-notes §7.2).
+
+Every child runs ``python -m <module> ...`` in its own session and process group
+(``start_new_session=True``), with stdout and stderr going to a log file (never a PIPE: a full pipe
+blocks the child). ``stop_group`` sends a signal to the whole group, waits, then SIGKILLs it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import queue
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import typer
+import zenoh
+
+from building import bus, keys
+from building.messages import MessageError, State
+from building.scenario import Scenario
+
+__all__ = ["Child", "RunError", "run_distributed", "spawn", "stop_all", "stop_group", "tail"]
+
+
+@dataclass
+class Child:
+    """A spawned node: its name (``plant``, ``zone west``, ...), process and log file."""
+
+    name: str
+    proc: subprocess.Popen[bytes]
+    log_path: Path
+    argv: list[str]
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def describe(self) -> str:
+        rc = self.proc.poll()
+        state = "running" if rc is None else f"exit code {rc}"
+        return f"{self.name} (pid {self.pid}, {state}, log {self.log_path})"
+
+
+def spawn(
+    name: str, module: str, args: Iterable[str], log_path: Path, env: Mapping[str, str] | None = None
+) -> Child:
+    """Start ``python -m module args...`` in a new process group, output to ``log_path``."""
+    argv = [sys.executable, "-m", module, *args]
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    with log_path.open("wb") as log:  # the child keeps its own copy of the descriptor
+        proc = subprocess.Popen(
+            argv,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            start_new_session=True,
+            env=dict(env) if env is not None else None,
+        )
+    return Child(name, proc, log_path, argv)
+
+
+def _killpg(pid: int, sig: int) -> bool:
+    try:
+        os.killpg(pid, sig)
+        return True
+    except (ProcessLookupError, PermissionError):
+        return False
+
+
+def stop_group(proc: subprocess.Popen[bytes], first: int = signal.SIGINT, grace_s: float = 5.0) -> int | None:
+    """Stop ``proc``'s process group: ``first`` signal, wait up to ``grace_s``, then SIGKILL.
+
+    Returns the exit code (negative: killed by that signal). The group is SIGKILLed at the end in
+    any case, so nothing of it is left behind.
+    """
+    if proc.poll() is None:
+        _killpg(proc.pid, first)
+        try:
+            proc.wait(timeout=grace_s)
+        except subprocess.TimeoutExpired:
+            _killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    _killpg(proc.pid, signal.SIGKILL)  # descendants, if any
+    return proc.returncode
+
+
+def stop_all(children: Iterable[Child], first: int = signal.SIGINT, grace_s: float = 5.0) -> None:
+    """Signal every child's group at once, then wait for each (SIGKILL after ``grace_s``)."""
+    kids = list(children)
+    for c in kids:
+        if c.proc.poll() is None:
+            _killpg(c.pid, first)
+    for c in kids:
+        stop_group(c.proc, first=first, grace_s=grace_s)
+
+
+def tail(path: Path, n: int = 15) -> str:
+    """The last ``n`` lines of a log file (for error messages)."""
+    try:
+        lines = path.read_text(errors="replace").splitlines()
+    except OSError:
+        return ""
+    return "\n".join(lines[-n:])
+
+
+class RunError(RuntimeError):
+    """A distributed run failed (a child died or never came up)."""
+
+
+def _child_error(c: Child, what: str) -> RunError:
+    return RunError(f"{what}: {c.describe()}\n--- last lines of {c.log_path} ---\n{tail(c.log_path)}")
+
+
+class _Run:
+    def __init__(self, scn: Scenario, out: Path, building: str) -> None:
+        self.scn = scn
+        self.out = out
+        self.b = building
+        self.children: list[Child] = []
+        self.plant: Child | None = None
+        self.zones: dict[str, Child] = {}
+
+    def check_children(self, keep_going: bool) -> None:
+        for c in self.children:
+            rc = c.proc.poll()
+            if rc is None or (c is self.plant and rc == 0):
+                continue
+            if c is not self.plant and keep_going:
+                if not getattr(c, "_reported", False):
+                    typer.echo(f"warning: {c.describe()} died; the plant holds its command", err=True)
+                    c._reported = True  # type: ignore[attr-defined]
+                continue
+            raise _child_error(c, "a node died")
+
+
+def _session_config(connect: list[str], zenoh_config: Path | None) -> tuple[zenoh.Config, str]:
+    eps = [e for item in connect for e in bus.split_endpoints(item)]
+    if eps:
+        cfg = bus.make_config(mode="client", connect=eps, config_file=zenoh_config)
+        return cfg, ",".join(eps)
+    ep = f"tcp/127.0.0.1:{bus.free_tcp_port()}"
+    return bus.make_config(mode="router", listen=[ep], config_file=zenoh_config), ep
+
+
+def run_distributed(
+    scn: Scenario,
+    out: Path,
+    *,
+    building: str,
+    connect: list[str],
+    deadline_s: float,
+    realtime: bool,
+    speed: float,
+    wait_s: float,
+    keep_going: bool,
+    zenoh_config: Path | None,
+    make_progress: Callable[[], Callable[[int], None]] | None = None,
+    log_level: str = "INFO",
+) -> dict[str, Any]:
+    """Run ``scn`` as separate processes; return the run metadata (KPIs are written by the caller)."""
+    out.mkdir(parents=True, exist_ok=True)
+    scn_path = out / "scenario.toml"
+    scn_path.write_text(scn.text)
+    cfg, endpoint = _session_config(connect, zenoh_config)
+    r = _Run(scn, out, building)
+    events: queue.Queue[bus.QueueItem] = queue.Queue()
+    t0 = time.perf_counter()
+    env = {k: v for k, v in os.environ.items() if k not in (bus.ENV_CONNECT, bus.ENV_LISTEN)}
+    period = scn.dt_s / speed
+    zone_deadline = min(deadline_s, 0.4 * period) if realtime else deadline_s
+    with bus.open_session(cfg) as session:
+        bus.subscribe_liveliness_queue(session, keys.all_alive(building), events, "alive")
+        states = session.declare_subscriber(keys.plant_state(building), zenoh.handlers.RingChannel(1))
+        token = bus.declare_alive(session, building, "orchestrator", "run")
+        try:
+            plant_args = [str(scn_path), "--building", building, "--connect", endpoint, "--out", str(out)]
+            plant_args += [
+                "--deadline-s",
+                str(deadline_s),
+                "--wait-zones",
+                str(wait_s),
+                "--log-level",
+                log_level,
+            ]
+            if realtime:
+                plant_args += ["--realtime", "--speed", str(speed)]
+            r.plant = spawn("plant", "plant_sim", plant_args, out / "logs" / "plant.log", env)
+            r.children.append(r.plant)
+            for z in scn.zone_names:
+                args = [z, "--building", building, "--connect", endpoint, "--deadline-s", str(zone_deadline)]
+                args += ["--stats", str(out / "logs" / f"zone-{z}.json"), "--log-level", log_level]
+                c = spawn(f"zone {z}", "zone_controller", args, out / "logs" / f"zone-{z}.log", env)
+                r.zones[z] = c
+                r.children.append(c)
+            # wait for every token (events, not sleeps), watching the children meanwhile
+            want = {keys.alive(building, "plant", "sim")} | {keys.alive(building, "zone", z) for z in r.zones}
+            alive: set[str] = set()
+            t_end = time.monotonic() + wait_s
+            while not want <= alive:
+                r.check_children(keep_going=False)
+                if time.monotonic() > t_end:
+                    missing = sorted(want - alive)
+                    who = [
+                        c for c in r.children if any(m.endswith("/" + c.name.split()[-1]) for m in missing)
+                    ]
+                    lines = "\n".join("  " + c.describe() for c in who) or "  " + ", ".join(missing)
+                    raise RunError(f"not up after {wait_s:g} s:\n{lines}")
+                try:
+                    _, key, state = events.get(timeout=0.2)
+                except queue.Empty:
+                    continue
+                (alive.add if state == bus.ALIVE else alive.discard)(key)
+            t_up = time.perf_counter() - t0
+            progress = make_progress() if make_progress is not None else None
+            # the run: progress from the newest State, until the plant exits
+            while r.plant.proc.poll() is None:
+                r.check_children(keep_going)
+                with contextlib.suppress(subprocess.TimeoutExpired):  # then update the progress line
+                    r.plant.proc.wait(timeout=0.2)
+                sample = states.try_recv()
+                if sample is not None and progress is not None:
+                    with contextlib.suppress(MessageError):
+                        progress(State.from_bytes(sample.payload.to_bytes()).k + 1)
+            if r.plant.proc.returncode != 0:
+                raise _child_error(r.plant, "the plant failed")
+            if progress is not None:
+                progress(scn.n_steps)
+            r.check_children(keep_going)
+        finally:
+            stop_all(r.children, signal.SIGINT, grace_s=5.0)
+            del token
+    zone_stats = {}
+    for z in r.zones:
+        f = out / "logs" / f"zone-{z}.json"
+        if f.is_file():
+            zone_stats[z] = json.loads(f.read_text())
+    drops_path = out / "drops.json"
+    drops = json.loads(drops_path.read_text()) if drops_path.is_file() else {}
+    drops["zones"] = {z: s.get("drops", {}) for z, s in zone_stats.items()}
+    drops_path.write_text(json.dumps(drops, indent=2) + "\n")
+    plant_stats = json.loads((out / "plant.json").read_text()) if (out / "plant.json").is_file() else {}
+    return {
+        "command": "run",
+        "controller": "gpc",
+        "distributed": True,
+        "endpoint": endpoint,
+        "building": building,
+        "mode": "realtime" if realtime else "lockstep",
+        "speed": speed if realtime else None,
+        "deadline_s": deadline_s,
+        "startup_s": t_up,
+        "wall_s": time.perf_counter() - t0,
+        "plant": plant_stats,
+        "zones": zone_stats,
+    }

@@ -1,0 +1,71 @@
+"""A Zenoh router in a Python process: ``zonempc router`` and the router ``zonempc run`` embeds.
+
+The nodes are clients of a router; ``zonempc run`` opens one inside the orchestrator (listening on a
+free loopback port), docker-compose runs ``zonempc router --listen tcp/0.0.0.0:7447`` as a service.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import sys
+import threading
+from pathlib import Path
+from typing import Annotated
+
+import typer
+import zenoh
+
+from building import bus
+
+__all__ = ["router_cmd", "router_config", "serve_router"]
+
+log = logging.getLogger("router")
+
+
+def router_config(listen: list[str], zenoh_config: Path | None = None) -> zenoh.Config:
+    """Router-mode configuration listening on ``listen`` (items may be comma-separated)."""
+    eps = [e for item in listen for e in bus.split_endpoints(item)]
+    return bus.make_config(mode="router", listen=eps, config_file=zenoh_config)
+
+
+def serve_router(cfg: zenoh.Config, stop: threading.Event | None = None) -> None:
+    """Run a router until ``stop`` is set or SIGINT/SIGTERM."""
+    stop = stop or threading.Event()
+    with bus.open_session(cfg) as session:
+        log.info("router %s listening on %s", session.info.zid(), cfg.get_json("listen/endpoints"))
+        try:
+            while not stop.wait(1.0):
+                pass
+        except KeyboardInterrupt:
+            pass
+    log.info("router stopped")
+
+
+def router_cmd(
+    listen: Annotated[
+        list[str] | None,
+        typer.Option("--listen", help="Endpoint(s) to listen on (env ZONEMPC_LISTEN).", show_default=False),
+    ] = None,
+    zenoh_config: Annotated[
+        Path | None, typer.Option("--zenoh-config", help="Zenoh JSON5 config file (env ZENOH_CONFIG).")
+    ] = None,
+) -> None:
+    """Run a Zenoh router alone (default: listen on tcp/0.0.0.0:7447)."""
+    logging.basicConfig(
+        level=logging.INFO,
+        format="%(asctime)s router[%(process)d] %(levelname)s %(message)s",
+        stream=sys.stderr,
+    )
+
+    def on_term(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, on_term)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    eps = list(listen or ()) or list(bus.endpoints_from_env(bus.ENV_LISTEN)) or ["tcp/0.0.0.0:7447"]
+    try:
+        serve_router(router_config(eps, zenoh_config))
+    except bus.BusError as exc:
+        log.error("%s", exc)
+        raise typer.Exit(code=1) from None

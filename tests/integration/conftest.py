@@ -1,0 +1,65 @@
+"""Fixtures for the integration tests that spawn real node processes on loopback.
+
+Children run ``python -m <module>`` in their own process group with output to files in
+``tmp_path`` (never a PIPE); every group is stopped at teardown (SIGINT, then SIGKILL), and the
+logs of a failed test are printed. Tests wait on liveliness tokens, never on sleeps.
+"""
+
+from __future__ import annotations
+
+import signal
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import zenoh
+from integration_helpers import print_logs
+
+from building.bus import free_tcp_port, make_config, open_session
+from orchestrator.launch import Child, spawn, stop_group
+
+B = "itest"
+ZONES = ("central", "west", "east", "north", "above", "below")
+
+
+@pytest.hookimpl(wrapper=True, tryfirst=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) -> Iterator[None]:
+    rep = yield
+    if rep.when == "call":
+        item.stash.setdefault(_FAILED, False)
+        item.stash[_FAILED] = item.stash[_FAILED] or rep.failed
+    return rep
+
+
+_FAILED = pytest.StashKey[bool]()
+
+
+@pytest.fixture
+def endpoint() -> str:
+    """A free loopback endpoint, one per test."""
+    return f"tcp/127.0.0.1:{free_tcp_port()}"
+
+
+@pytest.fixture
+def router(endpoint: str) -> Iterator[zenoh.Session]:
+    """A router session in the test process, listening on ``endpoint`` (multicast off)."""
+    with open_session(make_config(mode="router", listen=[endpoint])) as session:
+        yield session
+
+
+@pytest.fixture
+def spawn_node(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[object]:
+    """``spawn_node(name, module, *args) -> Child``; stops every group at teardown, prints logs on failure."""
+    children: list[Child] = []
+
+    def _spawn(name: str, module: str, *args: str) -> Child:
+        log = tmp_path / "logs" / f"{name.replace(' ', '-')}-{len(children)}.log"
+        c = spawn(name, module, list(args), log)
+        children.append(c)
+        return c
+
+    yield _spawn
+    for c in children:
+        stop_group(c.proc, first=signal.SIGINT, grace_s=5.0)
+    if request.node.stash.get(_FAILED, False):
+        print_logs([c.log_path for c in children])

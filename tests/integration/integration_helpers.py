@@ -1,0 +1,42 @@
+"""Helpers shared by the integration tests (imported by name: tests/ has no packages)."""
+
+from __future__ import annotations
+
+import queue
+import sys
+from pathlib import Path
+
+import zenoh
+
+from building import keys
+from building.bus import QueueItem, subscribe_queue
+from building.messages import State
+
+
+def print_logs(paths: list[Path]) -> None:
+    for path in paths:
+        text = path.read_text(errors="replace") if path.is_file() else "(missing)"
+        sys.stderr.write(f"\n===== {path} =====\n{text[-4000:]}\n")
+
+
+def wait_for_state(session: zenoh.Session, building: str, k_min: int, timeout_s: float) -> int:
+    """Block until a State with k >= k_min is seen on the bus; return its k (TimeoutError otherwise)."""
+    q: queue.Queue[QueueItem] = queue.Queue()
+    sub = subscribe_queue(session, keys.plant_state(building), q, "state")
+    try:
+        import time
+
+        t_end = time.monotonic() + timeout_s
+        while True:
+            rem = t_end - time.monotonic()
+            if rem <= 0:
+                raise TimeoutError(f"no State with k >= {k_min} within {timeout_s} s")
+            try:
+                _, _, payload = q.get(timeout=rem)
+            except queue.Empty:
+                continue
+            k = State.from_bytes(payload).k
+            if k >= k_min:
+                return k
+    finally:
+        sub.undeclare()

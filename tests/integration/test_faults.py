@@ -1,0 +1,169 @@
+"""Faults during a run, with the router in the test process and real node processes:
+
+* a zone killed with SIGKILL mid-run is marked failsafe by the plant, which goes on; the same
+  command restarted resyncs from the plant's history and is back in GPC within two steps;
+* malformed and foreign messages published on the project's keys during a lockstep run change
+  nothing (trajectory equal to `simulate` within 1e-9) and are counted in drops.json.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import re
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import pytest
+import zenoh
+from integration_helpers import print_logs, wait_for_state
+
+from building import keys
+from building.bus import QueueItem, declare_pub, subscribe_queue, wait_for_liveliness
+from building.messages import Command, MessageError, Plan, State
+from building.scenario import DEFAULT_SCENARIO, builtin_text, parse_scenario
+from building.timeseries import read_csv
+from orchestrator.launch import stop_group
+from orchestrator.simulate import simulate
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
+
+ZONES = ("central", "west", "east", "north", "above", "below")
+
+
+def test_killed_zone_goes_failsafe_and_restarted_zone_resumes(
+    spawn_node, router: zenoh.Session, endpoint: str, tmp_path: Path
+) -> None:
+    b = "killtest"
+    out = tmp_path / "out"
+    common = ["--connect", endpoint, "--building", b]
+    plant = spawn_node(
+        "plant", "plant_sim", DEFAULT_SCENARIO, *common, "--out", str(out), "--realtime", "--speed", "10000"
+    )  # 50 ms per step, 173 steps
+    zone_args = {z: [z, DEFAULT_SCENARIO, *common, "--deadline-s", "0.02"] for z in ZONES}
+    zones = {z: spawn_node(f"zone {z}", "zone_controller", *zone_args[z]) for z in ZONES}
+    wait_for_liveliness(router, keys.all_alive(b), 7, timeout_s=30)
+    k_kill = wait_for_state(router, b, 20, timeout_s=30)
+    stop_group(zones["west"].proc, first=signal.SIGKILL, grace_s=1.0)
+    wait_for_state(router, b, k_kill + 3, timeout_s=10)  # a few steps without west
+    west2 = spawn_node("zone west restarted", "zone_controller", *zone_args["west"])
+    rc = plant.proc.wait(timeout=60)
+    assert rc == 0
+    assert west2.proc.poll() is None, "the restarted zone died"
+
+    _, _, _, num, txt = read_csv(out / "timeseries.csv")
+    wi = ZONES.index("west")
+    fs = num["failsafe"][:, wi]
+    down = np.flatnonzero(fs)
+    assert down.size >= 3, "the plant never marked west failsafe"
+    assert down[0] > k_kill - 2, "failsafe before the kill"
+    k_back = int(down[-1]) + 1  # first step with a command from the restarted zone
+    assert k_back < len(fs) - 5, "west never came back"
+    assert np.all(fs[k_back:] == 0)
+    for k in range(k_back, len(fs)):
+        assert txt["mode"][k][wi].startswith("gpc"), (k, txt["mode"][k][wi])
+    # only west was ever failsafe; everyone else went on
+    others = np.delete(num["failsafe"], wi, axis=1)
+    assert not others.any()
+    assert "resynced from the plant's history" in west2.log_path.read_text()
+
+
+def _junk(b: str, k: int) -> list[tuple[str, bytes]]:
+    """Malformed and foreign payloads for step k, with the key each is published on."""
+    rng = np.random.default_rng(k)
+    zones = list(ZONES)
+    st = State(k=k, t_s=0.0, zones=zones, t_room_c=[21.0] * 6, t_out_forecast_c=[5.0] * 20)
+    doc = msgpack.unpackb(st.to_bytes())
+    nan_state = {**doc, "body": {**doc["body"], "t_room_c": [float("nan")] * 6}}
+    short_state = {**doc, "body": {**doc["body"], "zones": zones[:5], "t_room_c": [21.0] * 5}}
+    other_zones = {**doc, "body": {**doc["body"], "zones": ["a", "b", "c", "d", "e", "f"]}}
+    plan = Plan(zone="west", k=k, t_room_c=21.0, t_pred_c=[21.0] * 20)
+    pdoc = msgpack.unpackb(plan.to_bytes())
+    plan19 = {**pdoc, "body": {**pdoc["body"], "t_pred_c": [21.0] * 19}}
+    cmd = Command("west", k, 35.0, 35.0, "gpc", 0, "skipped", 15.0, 35.0, 0, 0, 0.0)
+    cdoc = msgpack.unpackb(cmd.to_bytes())
+    nan_cmd = {**cdoc, "body": {**cdoc["body"], "zone": "central", "t_supply_c": float("nan")}}
+    v99 = {**cdoc, "v": 99}
+    pk = msgpack.packb
+    return [
+        (keys.plant_state(b), rng.bytes(40)),
+        (keys.plant_state(b), pk({**doc, "v": 2})),
+        (keys.plant_state(b), pk(nan_state)),
+        (keys.plant_state(b), pk(short_state)),
+        (keys.plant_state(b), pk(other_zones)),
+        (keys.zone_plan(b, "central"), rng.bytes(17)),
+        (keys.zone_plan(b, "central"), pk(plan19)),
+        (keys.zone_plan(b, "east"), plan.to_bytes()),  # west's plan on east's key: foreign
+        (keys.zone_plan(b, "central"), pk({**pdoc, "type": "command"})),
+        (keys.zone_command(b, "east"), cmd.to_bytes()),  # west's command on east's key: foreign
+        (keys.zone_command(b, "central"), pk(nan_cmd)),
+        (keys.zone_command(b, "central"), pk(v99)),
+        (keys.zone_command(b, "north"), rng.bytes(64)),
+        (keys.zone_command(b, "north"), b""),
+    ]
+
+
+def test_malformed_and_foreign_messages_change_nothing(
+    router: zenoh.Session, endpoint: str, tmp_path: Path
+) -> None:
+    b = "junktest"
+    text = re.sub(
+        r"(?m)^duration_s\s*=.*$", "duration_s = 172800.0", builtin_text(DEFAULT_SCENARIO)
+    )  # 2 days
+    scn_file = tmp_path / "two-days.toml"
+    scn_file.write_text(text)
+    out = tmp_path / "out"
+    log = tmp_path / "orchestrator.log"
+    states: queue.Queue[QueueItem] = queue.Queue()
+    subscribe_queue(router, keys.plant_state(b), states, "state")
+    pubs: dict[str, zenoh.Publisher] = {}
+    argv = [sys.executable, "-m", "orchestrator", "run", str(scn_file), "--out", str(out)]
+    argv += ["--connect", endpoint, "--building", b]
+    with log.open("wb") as fh:
+        p = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
+    sent = 0
+    try:
+        while p.poll() is None:  # inject a batch after every State, for the whole run
+            try:
+                _, _, payload = states.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            try:  # our own junk comes back on this subscriber too
+                st = State.from_bytes(payload, n_zones=len(ZONES))
+            except MessageError:
+                continue
+            if st.zones != ZONES or st.k % 3:
+                continue
+            k = st.k
+            for key, data in _junk(b, k):
+                pub = pubs.get(key) or pubs.setdefault(key, declare_pub(router, key))
+                pub.put(data)
+                sent += 1
+        rc = p.wait(timeout=60)
+    finally:
+        stop_group(p, grace_s=2.0)
+    if rc != 0:
+        print_logs([log, *sorted((out / "logs").glob("*.log"))])
+    assert rc == 0
+    assert sent > 500
+
+    ref = simulate(parse_scenario(text, "two-days")).recorder
+    _, _, _, num, txt = read_csv(out / "timeseries.csv")
+    for f in ("t_room_c", "t_supply_c", "v"):
+        np.testing.assert_allclose(num[f], ref.num[f], rtol=0, atol=1e-9, err_msg=f)
+    assert txt["mode"] == ref.text["mode"]
+    assert not num["failsafe"].any()
+
+    drops = json.loads((out / "drops.json").read_text())
+    plant, zones = drops["plant"], drops["zones"]
+    assert plant.get("bad command", 0) > 0
+    assert plant.get("foreign", 0) > 0
+    for z in ZONES:
+        assert zones[z].get("bad state", 0) > 0, (z, zones[z])
+        assert zones[z].get("foreign", 0) > 0, (z, zones[z])
+    assert zones["west"].get("bad plan", 0) > 0  # west listens to central's plan
+    assert zones["central"].get("foreign", 0) > 0

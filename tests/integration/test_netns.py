@@ -1,0 +1,121 @@
+"""The same commands across network namespaces: a router in a hub namespace (a bridge), the plant and
+each zone in its own namespace joined to the hub by a veth pair, all over real IP addresses. The run
+completes and its lockstep trajectory equals `simulate` within 1e-9. Skipped, with the reason, only
+where namespaces cannot be made (not root, or `ip netns add` fails)."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+from integration_helpers import print_logs
+
+from building import keys
+from building.bus import open_session, wait_for_liveliness
+from building.scenario import DEFAULT_SCENARIO, load_scenario
+from building.timeseries import read_csv
+from orchestrator.launch import stop_group
+from orchestrator.simulate import simulate
+from zone_controller.node import node_config
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
+
+ZONES = ("central", "west", "east", "north", "above", "below")
+
+
+def _ip(*args: str) -> None:
+    subprocess.run(["ip", *args], check=True, capture_output=True, text=True)
+
+
+@pytest.fixture
+def netns() -> Iterator[dict[str, str]]:
+    """Namespaces hub, plant and one per zone; returns {role: (namespace)} plus the router address."""
+    if os.geteuid() != 0 or shutil.which("ip") is None:
+        pytest.skip("network namespaces need root and iproute2")
+    tag = f"{os.getpid() % 100000}"
+    net = f"10.{200 + os.getpid() % 50}.{os.getpid() % 250}"
+    hub = f"zmh{tag}"
+    roles = ["plant", *ZONES]
+    made: list[str] = []
+    host_if = f"zmv{tag}h"
+    try:
+        try:
+            _ip("netns", "add", hub)
+        except subprocess.CalledProcessError as exc:
+            pytest.skip(f"`ip netns add` failed: {exc.stderr.strip()}")
+        made.append(hub)
+        _ip("-n", hub, "link", "add", "br0", "type", "bridge")
+        _ip("-n", hub, "addr", "add", f"{net}.1/24", "dev", "br0")
+        _ip("-n", hub, "link", "set", "br0", "up")
+        _ip("-n", hub, "link", "set", "lo", "up")
+        out = {"router": hub, "router_ip": f"{net}.1"}
+        # the test process (root namespace) joins the hub too, to watch liveliness
+        _ip("link", "add", host_if, "type", "veth", "peer", "name", "hp", "netns", hub)
+        _ip("-n", hub, "link", "set", "hp", "master", "br0", "up")
+        _ip("addr", "add", f"{net}.254/24", "dev", host_if)
+        _ip("link", "set", host_if, "up")
+        for i, role in enumerate(roles):
+            ns = f"zmn{tag}{i}"
+            _ip("netns", "add", ns)
+            made.append(ns)
+            _ip("-n", ns, "link", "add", "eth0", "type", "veth", "peer", "name", f"p{i}", "netns", hub)
+            _ip("-n", hub, "link", "set", f"p{i}", "master", "br0", "up")
+            _ip("-n", ns, "addr", "add", f"{net}.{10 + i}/24", "dev", "eth0")
+            _ip("-n", ns, "link", "set", "eth0", "up")
+            _ip("-n", ns, "link", "set", "lo", "up")
+            out[role] = ns
+        yield out
+    finally:
+        subprocess.run(["ip", "link", "del", host_if], capture_output=True)
+        for ns in reversed(made):
+            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+
+
+def test_run_across_network_namespaces(netns: dict[str, str], tmp_path: Path) -> None:
+    ep = f"tcp/{netns['router_ip']}:7447"
+    b = "netns"
+    procs: list[tuple[subprocess.Popen[bytes], Path]] = []
+
+    def start(ns: str, name: str, *argv: str) -> subprocess.Popen[bytes]:
+        log = tmp_path / f"{name}.log"
+        with log.open("wb") as fh:
+            p = subprocess.Popen(
+                ["ip", "netns", "exec", ns, sys.executable, "-m", *argv],
+                stdout=fh,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+            )
+        procs.append((p, log))
+        return p
+
+    out = tmp_path / "out"
+    ok = False
+    try:
+        start(netns["router"], "router", "orchestrator", "router", "--listen", ep)
+        with open_session(node_config([ep], None, None, connect_timeout_s=20)) as watcher:
+            plant = start(
+                netns["plant"], "plant", "plant_sim", DEFAULT_SCENARIO, "--connect", ep, "--building", b,
+                "--out", str(out),
+            )  # fmt: skip
+            for z in ZONES:  # no scenario file: each zone asks the plant for it
+                start(netns[z], f"zone-{z}", "zone_controller", z, "--connect", ep, "--building", b)
+            wait_for_liveliness(watcher, keys.all_alive(b), 7, timeout_s=40)
+            assert plant.wait(timeout=60) == 0
+        ref = simulate(load_scenario(DEFAULT_SCENARIO)).recorder
+        _, _, _, num, txt = read_csv(out / "timeseries.csv")
+        for f in ("t_room_c", "t_supply_c"):
+            np.testing.assert_allclose(num[f], ref.num[f], rtol=0, atol=1e-9, err_msg=f)
+        assert txt["mode"] == ref.text["mode"]
+        ok = True
+    finally:
+        for p, _ in procs:
+            stop_group(p, first=signal.SIGINT, grace_s=5.0)
+        if not ok:
+            print_logs([log for _, log in procs])

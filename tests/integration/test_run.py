@@ -1,0 +1,121 @@
+"""`zonempc run` of the default scenario, one OS process per node over Zenoh on loopback: it exits 0,
+prints the KPI table, writes the run directory, and its lockstep trajectory equals the in-process
+`simulate` to 1e-9 in every temperature and supply-air value at every step."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+from integration_helpers import print_logs, wait_for_state
+
+from building.scenario import DEFAULT_SCENARIO, load_scenario
+from building.timeseries import read_csv
+from orchestrator.launch import stop_group
+from orchestrator.simulate import simulate
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(90)]
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, int, str]:
+    base = tmp_path_factory.mktemp("run")
+    out = base / "out"
+    log = base / "orchestrator.log"
+    with log.open("wb") as fh:
+        p = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "orchestrator",
+                "run",
+                DEFAULT_SCENARIO,
+                "--out",
+                str(out),
+                "--wait",
+                "40",
+            ],
+            stdout=fh,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
+    try:
+        rc = p.wait(timeout=80)
+    finally:
+        stop_group(p, grace_s=2.0)
+    text = log.read_text()
+    if rc != 0:
+        print_logs([log, *sorted((out / "logs").glob("*.log"))])
+    return out, rc, text
+
+
+def test_run_exits_zero_prints_kpis_and_writes_files(run_dir: tuple[Path, int, str]) -> None:
+    out, rc, text = run_dir
+    assert rc == 0, text
+    assert "discomf K·h" in text
+    assert "total" in text
+    for name in ("timeseries.csv", "kpis.json", "run.json", "scenario.toml", "drops.json", "plant.json"):
+        assert (out / name).is_file(), name
+    meta = json.loads((out / "run.json").read_text())
+    assert meta["command"] == "run"
+    assert meta["distributed"] is True
+    assert meta["steps_done"] == load_scenario(DEFAULT_SCENARIO).n_steps
+    drops = json.loads((out / "drops.json").read_text())
+    assert drops["plant"] == {}
+    assert all(d == {} for d in drops["zones"].values())
+    assert sum(json.loads((out / "plant.json").read_text())["failsafe_steps"].values()) == 0
+
+
+def test_distributed_lockstep_equals_simulate(run_dir: tuple[Path, int, str]) -> None:
+    out, rc, text = run_dir
+    assert rc == 0, text
+    ref = simulate(load_scenario(DEFAULT_SCENARIO)).recorder
+    zones, _, t_out, num, txt = read_csv(out / "timeseries.csv")
+    assert zones == ref.zones
+    assert num["t_room_c"].shape == (ref.n_steps, len(zones))
+    np.testing.assert_allclose(t_out, ref.t_out_c, rtol=0, atol=1e-9)
+    for f in ("t_room_c", "t_supply_c", "v", "v_min", "v_max"):
+        np.testing.assert_allclose(num[f], ref.num[f], rtol=0, atol=1e-9, err_msg=f)
+    for f in ("shift", "active", "stale", "failsafe"):
+        np.testing.assert_array_equal(num[f], ref.num[f], err_msg=f)
+    assert txt["mode"] == ref.text["mode"]
+    assert txt["qp_status"] == ref.text["qp_status"]
+
+
+def test_sigint_stops_every_process(tmp_path: Path, router: zenoh.Session, endpoint: str) -> None:
+    """Ctrl-C (SIGINT to the orchestrator) mid-run: exit 130 and no node process left behind."""
+    out = tmp_path / "out"
+    log = tmp_path / "orchestrator.log"
+    argv = [sys.executable, "-m", "orchestrator", "run", "--out", str(out), "--connect", endpoint]
+    argv += ["--building", "sigint", "--realtime", "--speed", "500"]  # 1 s per step
+    with log.open("wb") as fh:
+        p = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        wait_for_state(router, "sigint", 1, timeout_s=40)  # under way
+        pids = _children_of(p.pid)
+        assert len(pids) == 7, pids  # the plant and six zones
+        p.send_signal(signal.SIGINT)
+        assert p.wait(timeout=20) == 130, log.read_text()
+        left = [pid for pid in pids if _state(pid) not in ("gone", "Z")]
+        assert left == [], f"left behind: {left}"
+        assert "interrupted" in log.read_text()
+    finally:
+        stop_group(p, grace_s=2.0)
+
+
+def _children_of(pid: int) -> list[int]:
+    out = subprocess.run(["ps", "-eo", "pid,ppid"], capture_output=True, text=True, check=True).stdout
+    return [int(a) for a, b in (line.split() for line in out.splitlines()[1:]) if int(b) == pid]
+
+
+def _state(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[-1].split()[0]
+    except OSError:
+        return "gone"
