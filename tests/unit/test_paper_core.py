@@ -115,8 +115,9 @@ u_w_per_m2k = 1.1
 
 @pytest.mark.parametrize("decoupling", [True, False])
 def test_integral_action_removes_steady_state_error(decoupling: bool) -> None:
-    scn = parse_scenario(TWO_ZONES.replace("t_out_c = 0.0", 't_out_c = { kind = "constant", value = 0.0 }'),
-                         "two-zones.toml")
+    scn = parse_scenario(
+        TWO_ZONES.replace("t_out_c = 0.0", 't_out_c = { kind = "constant", value = 0.0 }'), "two-zones.toml"
+    )
     rec = run(scn, decoupling=decoupling)
     err = rec.num["t_room_c"] - rec.num["setpoint_c"]
     # both zones carry an unknown constant gain at the end; the error vanishes

@@ -83,8 +83,16 @@ def test_decoupled_zone_follows_first_order_model(scn) -> None:  # type: ignore[
             loc.g_flow_w_per_k * (tu - x[0])
             + loc.g_facade_w_per_k * (t_out - x[0])
             + loc.g_neighbour_w_per_k @ (tj - x[0])
-            + (loc.q_boundary_w - (loc.g_loss_w_per_k - loc.g_flow_w_per_k - loc.g_facade_w_per_k
-                                   - loc.g_neighbour_w_per_k.sum()) * x[0])
+            + (
+                loc.q_boundary_w
+                - (
+                    loc.g_loss_w_per_k
+                    - loc.g_flow_w_per_k
+                    - loc.g_facade_w_per_k
+                    - loc.g_neighbour_w_per_k.sum()
+                )
+                * x[0]
+            )
         )
         return np.array([q / c])
 

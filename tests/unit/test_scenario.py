@@ -242,7 +242,9 @@ BROKEN = [
         id="daily-hours",
     ),
     pytest.param(
-        _mutate("t_out_c = 5.0", 't_out_c = { kind = "epw", file = "x.epw", start_month = 1, start_day = 9 }'),
+        _mutate(
+            "t_out_c = 5.0", 't_out_c = { kind = "epw", file = "x.epw", start_month = 1, start_day = 9 }'
+        ),
         r"weather\.t_out_c\.file: no such weather file 'x\.epw'",
         id="epw",
     ),
