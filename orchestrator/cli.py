@@ -92,7 +92,9 @@ def simulate(scenario: ScenarioArg = DEFAULT_SCENARIO, out: OutOpt = None, repor
     t0 = time.perf_counter()
     res = run_sim(scn, progress=Progress(scn.n_steps, f"simulate {scn.name}"))
     wall = time.perf_counter() - t0
-    kpis = write_run(out, scn, res.recorder, {"command": "simulate", "controller": "gpc", "wall_s": wall})
+    kpis = write_run(
+        out, scn, res.recorder, {"command": "simulate", "controller": "gpc", "wall_s": wall}, res.plans
+    )
     typer.echo(kpi_table(kpis))
     if report:
         html = report_or_warn(out)

@@ -85,7 +85,11 @@ def compare(
             res = simulate(scn, settings=settings, progress=cb)
         wall = time.perf_counter() - t0
         results[name] = write_run(
-            out / name, scn, res.recorder, {"command": "compare", "controller": name, "wall_s": wall}
+            out / name,
+            scn,
+            res.recorder,
+            {"command": "compare", "controller": name, "wall_s": wall},
+            res.plans,
         )
     (out / "comparison.json").write_text(json.dumps(results, indent=2) + "\n")
     with (out / "comparison.csv").open("w", newline="") as fh:

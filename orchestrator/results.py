@@ -50,9 +50,13 @@ def kpis_of(scn: Scenario, rec: Recorder) -> dict[str, Any]:
     return compute_kpis(trace_of(scn, rec), window_s=EVENT_WINDOW_S)
 
 
-def write_run(out: Path, scn: Scenario, rec: Recorder, meta: dict[str, Any]) -> dict[str, Any]:
-    """Write the run directory and return the KPIs."""
+def write_run(
+    out: Path, scn: Scenario, rec: Recorder, meta: dict[str, Any], plans: dict[str, np.ndarray] | None = None
+) -> dict[str, Any]:
+    """Write the run directory and return the KPIs; ``plans`` (optional) goes to plans.npz."""
     out.mkdir(parents=True, exist_ok=True)
+    if plans:
+        np.savez(out / "plans.npz", **plans)
     rec.write_csv(out / "timeseries.csv")
     kpis = kpis_of(scn, rec)
     (out / "kpis.json").write_text(json.dumps(kpis, indent=2) + "\n")

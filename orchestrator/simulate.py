@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from building.profiles import Series, compile_series
+from building.profiles import Series, compile_series, forecast_window, horizon_extra
 from building.scenario import ControllerSettings, Scenario
 from building.thermal import network_from_scenario
 from building.timeseries import Recorder
@@ -21,7 +21,7 @@ from plant_sim.thermal import CoupledPlant
 from zone_controller.factory import ZoneController, make_zone_controller
 from zone_controller.zone import NeighbourPlan
 
-__all__ = ["SimResult", "forecast_window", "make_zones", "simulate"]
+__all__ = ["SimResult", "forecast_window", "horizon_extra", "make_zones", "plan_steps", "simulate"]
 
 
 @dataclass
@@ -29,18 +29,21 @@ class SimResult:
     scenario: Scenario
     recorder: Recorder
     series: Series
+    plans: dict[str, np.ndarray] | None = None  # predicted trajectories at chosen steps (plans.npz)
 
 
-def horizon_extra(scn: Scenario) -> int:
-    """Steps of schedule needed beyond the run: the longest horizon plus shift candidates."""
-    return max(z.controller.n_pred + z.controller.shift_candidates for z in scn.zones) + 2
-
-
-def forecast_window(series: Series, scn: Scenario, k: int, n: int) -> np.ndarray:
-    """Outdoor temperature the controllers see at k: T0(k … k+n−1), perfect or persistent (n,)."""
-    if scn.forecast == "persistent":
-        return np.full(n, series.t_out_c[k])
-    return series.t_out_c[k : k + n]
+def plan_steps(scn: Scenario, series: Series) -> list[int]:
+    """Steps worth a predictions plot (paper Fig. 5): before the first occupancy start, else before the
+    first setpoint change, of any zone; four steps spread over the horizon before it."""
+    occ = series.occupancy[: scn.n_steps]
+    sp = series.setpoint_c[: scn.n_steps]
+    starts = np.flatnonzero(np.diff(occ, axis=0).max(axis=1) > 0) + 1
+    if starts.size == 0:
+        starts = np.flatnonzero(np.abs(np.diff(sp, axis=0)).max(axis=1) > 0) + 1
+    if starts.size == 0:
+        return []
+    ks = int(starts[0])
+    return sorted({k for k in (ks - 14, ks - 9, ks - 5, ks - 1) if 0 <= k < scn.n_steps})
 
 
 def make_zones(
@@ -83,6 +86,12 @@ def simulate(
     rec = Recorder(names, scn.n_steps, scn.dt_s)
     plans_prev: dict[str, NeighbourPlan | None] = dict.fromkeys(names)
     t_supply = np.empty(nz)
+    want = set(plan_steps(scn, series))
+    cap_k: list[int] = []
+    cap_zone: list[str] = []
+    cap_pred: list[np.ndarray] = []
+    cap_cand: list[np.ndarray] = []
+    cap_shift: list[int] = []
     cols = {
         f: np.empty(nz)
         for f in ("t_supply_c", "v", "shift", "v_min", "v_max", "active", "stale", "compute_s")
@@ -121,10 +130,27 @@ def simulate(
             modes,
             qps,
         )
+        if k in want:
+            for zi, zl in enumerate(zones):
+                cand = getattr(zl, "y_cand", None)
+                cap_k.append(k)
+                cap_zone.append(zl.zone)
+                cap_pred.append(plans[zl.zone].t_pred_c.copy())
+                cap_cand.append(cand.copy() if cand is not None else plans[zl.zone].t_pred_c[:, None].copy())
+                cap_shift.append(int(cols["shift"][zi]))
         plant.step(t_supply, float(series.t_out_c[k]), series.gains_w[k], series.facade_ua_w_per_k[k])
         plans_prev = plans
         if progress is not None and (k + 1) % progress_every == 0:
             progress(k + 1)
     if progress is not None:
         progress(scn.n_steps)
-    return SimResult(scn, rec, series)
+    captured = None
+    if cap_k and len({c.shape for c in cap_cand}) == 1:
+        captured = {
+            "k": np.array(cap_k),
+            "zone": np.array(cap_zone, dtype=str),
+            "t_pred_c": np.array(cap_pred),
+            "t_pred_cand_c": np.array(cap_cand),
+            "shift": np.array(cap_shift),
+        }
+    return SimResult(scn, rec, series, captured)

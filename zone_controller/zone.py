@@ -158,6 +158,7 @@ class ZoneLogic:
                 cs.dt_room_max_c,
             )
         self._qp: QpSolver | None = None
+        self.y_cand: np.ndarray | None = None
         # scheduled occupant gains cancelled in the supply air: Tu_ff(k) = −q(k)/g_flow (n_total,)
         self._tu_ff: np.ndarray | None = None
         if cs.gains_feedforward and zspec.occupant_gain_w > 0:
@@ -233,6 +234,7 @@ class ZoneLogic:
         else:
             w_cand = self._w_rows[k + 1 : k + 1 + self.n_cand].T  # (n_pred, n_cand), column s shifted by s
         du, y_pred = self.gpc.solve_many(w_cand)
+        self.y_cand = y_pred  # (n_pred, n_cand): the candidates' predictions (Fig. 5)
         w = w_cand[:, 0]
         gam = self._g_rows[k + 1]
         err = np.abs(y_pred - w[:, None])
