@@ -1,0 +1,41 @@
+"""``zonempc compare`` on the default scenario with all controllers, report included.
+
+Target (issue 5): under two minutes on the project machine. Printed, not asserted:
+
+    python benchmarks/compare_default.py
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import tempfile
+import time
+
+
+def main() -> None:
+    with tempfile.TemporaryDirectory() as d:
+        cmd = [
+            sys.executable,
+            "-m",
+            "orchestrator",
+            "compare",
+            "--controllers",
+            "gpc,gpc-nodecoupling,pid,pid-ff,central",
+            "--out",
+            f"{d}/cmp",
+        ]
+        t0 = time.perf_counter()
+        r = subprocess.run(cmd, capture_output=True, text=True, check=False)
+        wall = time.perf_counter() - t0
+    print(r.stdout[-2000:])
+    if r.returncode != 0:
+        print(r.stderr[-2000:])
+    print(
+        f"zonempc compare (default scenario, 5 controllers, with report): {wall:.1f} s, "
+        f"target < 120 s, ratio {wall / 120:.2f}, exit {r.returncode}"
+    )
+
+
+if __name__ == "__main__":
+    main()
