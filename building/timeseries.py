@@ -9,7 +9,6 @@ Shapes: numeric per-zone fields are (n_steps, n_zones); ``t_s``/``t_out_c`` are 
 
 from __future__ import annotations
 
-import csv
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -103,22 +102,34 @@ class Recorder:
 def read_csv(
     path: Path,
 ) -> tuple[tuple[str, ...], np.ndarray, np.ndarray, dict[str, np.ndarray], dict[str, list[list[str]]]]:
-    """Read a time-series CSV back: (zones, t_s (n,), t_out_c (n,), numeric fields (n, nz), text fields)."""
-    with path.open(newline="") as fh:
-        reader = csv.reader(fh)
-        header = next(reader)
-        rows = list(reader)
+    """Read a time-series CSV back: (zones, t_s (n,), t_out_c (n,), numeric fields (n, nz), text fields).
+
+    Vectorised (a year of 63,072 rows in about a second): the file holds no quoted cells, since zone
+    names, modes and statuses never contain commas.
+    """
+    with path.open() as fh:
+        first = fh.readline().strip()
+    if not first:
+        raise ValueError(f"{path}: empty time-series file")
+    header = first.split(",")
     zones: list[str] = []
     for h in header[3:]:
         z = h.rsplit(".", 1)[0]
         if z not in zones:
             zones.append(z)
     col = {h: i for i, h in enumerate(header)}
-    t_s = np.array([float(r[1]) for r in rows])
-    t_out = np.array([float(r[2]) for r in rows])
-    num = {
-        f: np.array([[float(r[col[f"{z}.{f}"]]) for z in zones] for r in rows]).reshape(len(rows), len(zones))
-        for f in NUM_FIELDS
-    }
-    text = {f: [[r[col[f"{z}.{f}"]] for z in zones] for r in rows] for f in STR_FIELDS}
+    nz = len(zones)
+    is_str = [h.rsplit(".", 1)[-1] in STR_FIELDS for h in header]
+    num_cols = [i for i, s_ in enumerate(is_str) if not s_]
+    str_cols = [i for i, s_ in enumerate(is_str) if s_]
+    # numpy's C reader; ndmin=2 keeps a one-row file two-dimensional
+    vals = np.loadtxt(path, delimiter=",", skiprows=1, usecols=num_cols, ndmin=2)
+    strs = np.loadtxt(path, delimiter=",", skiprows=1, usecols=str_cols, dtype=str, ndmin=2)
+    n = vals.shape[0]
+    at = {c: j for j, c in enumerate(num_cols)}
+    at_s = {c: j for j, c in enumerate(str_cols)}
+    t_s = vals[:, at[1]].copy()
+    t_out = vals[:, at[2]].copy()
+    num = {f: vals[:, [at[col[f"{z}.{f}"]] for z in zones]].reshape(n, nz) for f in NUM_FIELDS}
+    text = {f: strs[:, [at_s[col[f"{z}.{f}"]] for z in zones]].tolist() for f in STR_FIELDS}
     return tuple(zones), t_s, t_out, num, text
