@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, fields
 from typing import TYPE_CHECKING, Any
 
@@ -301,13 +301,15 @@ def compile_series(scn: Scenario, n_extra: int = 0) -> Series:
     )
 
 
-def horizon_extra(scn: Scenario) -> int:
+def horizon_extra(scn: Scenario, settings: Iterable[Any] = ()) -> int:
     """Steps of schedule needed beyond the run: the longest horizon plus shift candidates (+2).
 
     ``compile_series(scn, horizon_extra(scn))`` is what the in-process simulation, the plant node
-    and the zone node all compile, so every process sees the same schedules.
+    and the zone node all compile, so every process sees the same schedules. ``settings``: extra
+    controller settings (overrides, as in ``compare``) whose horizons count too.
     """
-    return max(z.controller.n_pred + z.controller.shift_candidates for z in scn.zones) + 2
+    every = [z.controller for z in scn.zones] + list(settings)
+    return max(c.n_pred + c.shift_candidates for c in every) + 2
 
 
 def forecast_window(series: Series, scn: Scenario, k: int, n: int) -> np.ndarray:

@@ -90,7 +90,9 @@ def controller_problem(c: Mapping[str, Any]) -> tuple[tuple[str, ...], str] | No
             "n_ctrl",
             "n_pred",
         ), f"need 1 <= n_ctrl <= n_pred, got n_ctrl={c['n_ctrl']}, n_pred={c['n_pred']}"
-    for name in ("lambda_y", "lambda_u", "delta_y", "delta_u", "delta_y_unocc"):
+    if c["lambda_y"] <= 0:
+        return ("lambda_y",), f"must be > 0 (the tracking weight), got {c['lambda_y']}"
+    for name in ("lambda_u", "delta_y", "delta_u", "delta_y_unocc"):
         if c[name] < 0:
             return (name,), f"must be >= 0, got {c[name]}"
     for name in ("kc", "tc_s", "dt_supply_max_c", "dt_room_max_c", "dist_threshold_c"):
@@ -124,7 +126,7 @@ class ControllerSettings:
     kind: str = "gpc"  # "gpc" | "pid"
     n_pred: int = 20  # prediction horizon N2 [steps] (paper)
     n_ctrl: int = 20  # control horizon Nu [steps] (paper), 1 <= n_ctrl <= n_pred
-    lambda_y: float = 50.0  # tracking weight (paper), >= 0
+    lambda_y: float = 50.0  # tracking weight (paper), > 0
     lambda_u: float = 80.0  # move-suppression weight (paper), >= 0
     decoupling: bool = True  # eq. 4
     tc_s: float | None = None  # decoupled time constant [s]; None: V/Q of the zone

@@ -156,9 +156,10 @@ class CentralMpc:
                 self.status = str(sol.status).rsplit(".", 1)[-1]
             else:
                 self.status = "fallback-" + str(sol.status).rsplit(".", 1)[-1]
-        tu = np.clip(self.tu_prev + x[:n], self.tu_min, self.tu_max)
+        tu = self.tu_prev + x[:n]
         if self.dtu is not None:
             tu = np.clip(tu, self.tu_prev - self.dtu, self.tu_prev + self.dtu)
+        tu = np.clip(tu, self.tu_min, self.tu_max)  # the box wins over the rate limit
         self.t_supply_c = tu
         self.pred = (x0 + self.theta @ x).reshape(n_pred, n)
         self._last = (t.copy(), tu.copy(), e_fc[0] + 0.0)

@@ -69,7 +69,7 @@ def simulate(
 
     ``central=True`` replaces the zone controllers by one centralised MPC (orchestrator.central).
     """
-    series = compile_series(scn, horizon_extra(scn))
+    series = compile_series(scn, horizon_extra(scn, (settings or {}).values()))
     net = network_from_scenario(scn)
     names = scn.zone_names
     nz = len(names)

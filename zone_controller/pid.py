@@ -206,7 +206,7 @@ def pid_feedforward_gain(
 
     so the value returned is ``k_ff = −UA/(ρ c_p Q)`` (negative: a colder outside needs warmer supply
     air), ready to pass as ``PidController(..., k_ff=...)``. ``Q`` is in m³/s (``airflow_m3_per_h/3600``).
-    For the paper's office this is −D/B ≈ −0.0944.
+    For the paper's outer office (UA 3.34 W/K, ρ c_p Q 33.5 W/K) this is ≈ −0.0997.
 
     Parameters
     ----------

@@ -20,7 +20,7 @@ import numpy as np
 
 from building.scenario import ControllerSettings, Scenario
 from building.thermal import local_model, network_from_scenario
-from zone_controller.decoupling import coupled_model
+from zone_controller.decoupling import coupled_model, known_input_per_step
 from zone_controller.pid import PidController, fopdt_from_discrete, pid_feedforward_gain, simc_tuning
 from zone_controller.zone import NeighbourPlan, ZoneCommand
 
@@ -72,6 +72,7 @@ class PidZone:
         self._u = float("nan")
         self._started = False
         self._busy_s = 0.0
+        self._c0 = 0.0
         self._powers = self.a ** np.arange(1, cs.n_pred + 1)
 
     def begin(self, k: int, t_room_c: float, t_nb_c: np.ndarray, t_out_forecast_c: np.ndarray) -> None:
@@ -79,6 +80,10 @@ class PidZone:
         self.k = k
         self.t_room_c = float(t_room_c)
         self._t_out = float(t_out_forecast_c[0])
+        # temperature rise per step from the fixed-temperature surfaces and the neighbours (for the plan)
+        self._c0 = known_input_per_step(
+            self.local, self.dt_s, np.asarray(t_nb_c, dtype=float), decoupled=False
+        )
         w = float(self._w[k])
         if not self._started:
             # bumpless: the supply air that holds the zone where it is (neighbours at their temperatures)
@@ -109,8 +114,8 @@ class PidZone:
         self._u = applied
 
     def plan(self, nb_plans: Mapping[str, NeighbourPlan | None] | None = None) -> NeighbourPlan:
-        # first-order prediction with Tu held: y(j) = a^j y + (1 − a^j)(b u + d T0)/(1 − a)
-        ss = (self.b * self._u + self.d * self._t_out) / (1.0 - self.a)
+        # first-order prediction with Tu, T0 and the neighbours held: y(j) = a^j y + (1 − a^j) y_ss
+        ss = (self.b * self._u + self.d * self._t_out + self._c0) / (1.0 - self.a)
         pred = self._powers * self.t_room_c + (1.0 - self._powers) * ss
         return NeighbourPlan(self.k, self.t_room_c, pred)
 

@@ -204,7 +204,8 @@ class ZoneLogic:
     ) -> None:
         """Re-enter a past step from the plant's history without solving (resync after a restart).
 
-        ``v_applied`` is the input the zone's model saw at k: v with decoupling, Tu without;
+        ``v_applied`` is the input the zone's model saw at k (the command's ``v`` in every mode: with
+        decoupling the virtual input, without it Tu minus any gains feed-forward);
         ``t_supply_c`` the supply air applied. Replaying steps 0 … k−1 in order rebuilds the
         controller state of an uninterrupted run.
         """
@@ -222,7 +223,7 @@ class ZoneLogic:
 
     def _solve(self) -> None:
         """Unconstrained solution, with the occupancy shift search when enabled (eq. 15)."""
-        if self.n_cand == 1:
+        if self.n_cand + self.n_delay == 1:
             self._w_sel = self._w_rows[self.k + 1]
             self._du, self._y_pred = self.gpc.solve(self._w_sel)
             self._shift = 0
@@ -341,9 +342,14 @@ class ZoneLogic:
         u = float(self.gpc.u_prev + x[0])
         v_min, v_max = lim.v_limits(r, self.t_supply_prev_c)
         t_supply = lim.e_v * u + r.off0
-        # the hard limits hold exactly (a solver tolerance must not leak into the actuator)
-        if t_supply < lim.tu_min or t_supply > lim.tu_max:
-            t_supply = min(max(t_supply, lim.tu_min), lim.tu_max)
+        # the hard limits hold exactly (a solver tolerance must not leak into the actuator); the box wins
+        # over the rate limit should the two ever conflict
+        lo, hi = lim.tu_min, lim.tu_max
+        if lim.dtu is not None:
+            lo = max(lo, min(self.t_supply_prev_c - lim.dtu, hi))
+            hi = min(hi, max(self.t_supply_prev_c + lim.dtu, lim.tu_min))
+        if t_supply < lo or t_supply > hi:
+            t_supply = min(max(t_supply, lo), hi)
             u = (t_supply - r.off0) / lim.e_v
         active = lim.active(x, r, slack)
         self.gpc.commit(u)

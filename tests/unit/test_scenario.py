@@ -255,7 +255,7 @@ BROKEN = [
     ),
     pytest.param(
         _mutate("n_ctrl = 5", "n_ctrl = 5\nlambda_y = -1.0"),
-        r"controller\.lambda_y: must be >= 0",
+        r"controller\.lambda_y: must be > 0",
         id="neg-lambda",
     ),
     pytest.param(
