@@ -34,7 +34,9 @@ def compare(
     scenario: Annotated[str, typer.Argument(help="Built-in name or TOML file.")] = DEFAULT_SCENARIO,
     controllers: Annotated[
         str,
-        typer.Option(help="Comma-separated: gpc, gpc-nodecoupling, pid, pid-ff, central."),
+        typer.Option(
+            help="Comma-separated: gpc, gpc-nodecoupling, gpc-nodist, gpc-noshift, pid, pid-ff, central."
+        ),
     ] = "gpc,gpc-nodecoupling,pid,central",
     out: Annotated[Path | None, typer.Option("--out", help="Output directory.")] = None,
     report: Annotated[bool, typer.Option(help="Write the PNG/HTML report.")] = True,

@@ -4,6 +4,8 @@ Controllers (names for ``--controllers``):
 
 - ``gpc``               the scenario's decoupled GPC (as configured: shift, constraints, eq. 11)
 - ``gpc-nodecoupling``  the same GPC on each zone's own coupled model, decoupling off
+- ``gpc-nodist``        the same GPC with Λu kept (no eq. 11 switch): paper Fig. 3 vs Fig. 4
+- ``gpc-noshift``       the same GPC without the occupancy shift: paper Fig. 6, classic GPC
 - ``pid``               the PID baseline on the supply air (zone_controller.pid_zone), no feed-forward
 - ``pid-ff``            the PID baseline with the static outdoor feed-forward
 - ``central``           one centralised MPC on the full coupled model (orchestrator.central)
@@ -34,6 +36,8 @@ __all__ = ["CONTROLLERS", "TOTAL_COLUMNS", "compare", "parse_controllers"]
 CONTROLLERS: dict[str, dict[str, Any]] = {
     "gpc": {},
     "gpc-nodecoupling": {"decoupling": False},
+    "gpc-nodist": {"disturbance_comp": False},
+    "gpc-noshift": {"shift": False},
     "pid": {"kind": "pid"},
     "pid-ff": {"kind": "pid", "pid_feedforward": True},
     "central": {},
