@@ -18,7 +18,8 @@ Environment variables (read by the CLIs and by the helpers named here):
     Zenoh's own log filter; ``open_session`` defaults it to ``error``.
 
 Threading rule (see docs/protocol.md): Zenoh callbacks only enqueue into a ``queue.Queue``; the
-node's main loop does the work and applies deadlines with ``Queue.get(timeout=...)``. Callback
+node's main loop does the work and applies deadlines with ``get(timeout=...)`` (the nodes use a
+``queue.SimpleQueue``: the same calls, a fraction of the cost per hand-off). Callback
 subscribers run on non-daemon threads: always close the session (``with open_session(cfg) as s:``)
 or the interpreter hangs at exit.
 """
@@ -310,7 +311,11 @@ def declare_alive(session: zenoh.Session, building: str, role: str, ident: str) 
 # --- subscribing -----------------------------------------------------------------------------
 
 
-def _enqueue(q: queue.Queue[QueueItem], item: QueueItem, drops: DropCounter) -> None:
+AnyQueue = queue.Queue | queue.SimpleQueue
+"""A ``queue.Queue`` or (cheaper: C put/get, no Python-level Condition) a ``queue.SimpleQueue``."""
+
+
+def _enqueue(q: AnyQueue[QueueItem], item: QueueItem, drops: DropCounter) -> None:
     try:
         q.put_nowait(item)
     except queue.Full:
@@ -320,7 +325,7 @@ def _enqueue(q: queue.Queue[QueueItem], item: QueueItem, drops: DropCounter) -> 
 def subscribe_queue(
     session: zenoh.Session,
     key: str,
-    q: queue.Queue[QueueItem],
+    q: AnyQueue[QueueItem],
     tag: str,
     *,
     drops: DropCounter | None = None,
@@ -348,7 +353,7 @@ def subscribe_queue(
 def subscribe_liveliness_queue(
     session: zenoh.Session,
     key: str,
-    q: queue.Queue[QueueItem],
+    q: AnyQueue[QueueItem],
     tag: str,
     *,
     history: bool = True,

@@ -68,6 +68,8 @@ def _fail(owner: str, name: str, problem: str) -> MessageError:
 
 
 def _as_int(x: object, owner: str, name: str, *, min_value: int | None = 0) -> int:
+    if type(x) is int and (min_value is None or x >= min_value):  # fast path: a plain int
+        return x
     if isinstance(x, bool) or not isinstance(x, Integral):
         raise _fail(owner, name, f"expected int, got {type(x).__name__} {x!r:.60}")
     value = int(x)
@@ -77,6 +79,9 @@ def _as_int(x: object, owner: str, name: str, *, min_value: int | None = 0) -> i
 
 
 def _as_float(x: object, owner: str, name: str, *, min_value: float | None = None) -> float:
+    # fast path: a plain finite float (x - x is nan for inf and nan)
+    if type(x) is float and x - x == 0.0 and (min_value is None or x >= min_value):
+        return x
     if isinstance(x, bool) or not isinstance(x, Real):
         raise _fail(owner, name, f"expected float, got {type(x).__name__} {x!r:.60}")
     value = float(x)
@@ -95,9 +100,18 @@ def _as_str(x: object, owner: str, name: str, *, nonempty: bool = False) -> str:
     return x
 
 
+_VALID_NAMES: set[str] = set()  # names already checked (zone and building names repeat every step)
+_VALID_NAME_TUPLES: set[tuple[str, ...]] = set()  # checked name tuples (State.zones)
+_CACHE_MAX: Final = 4096
+
+
 def _as_name(x: object, owner: str, name: str) -> str:
+    if type(x) is str and x in _VALID_NAMES:
+        return x
     if not is_valid_name(x):
         raise _fail(owner, name, f"expected a name of [A-Za-z0-9_-]+, got {x!r:.60}")
+    if type(x) is str and len(_VALID_NAMES) < _CACHE_MAX:
+        _VALID_NAMES.add(x)
     return x
 
 
@@ -109,7 +123,24 @@ def _as_list(x: object, owner: str, name: str) -> list[Any]:
     return list(x)
 
 
+def _all_finite_floats(items: list[Any] | tuple[Any, ...]) -> bool:
+    if not all(type(v) is float for v in items):
+        return False
+    total = sum(items)  # nan/inf if any item is; a finite overflow to inf just takes the slow path
+    return bool(total - total == 0.0)
+
+
 def _as_floats(x: object, owner: str, name: str, *, min_len: int = 0) -> tuple[float, ...]:
+    # fast path: a list/tuple (decoded msgpack) or a 1-D numpy array of plain finite floats
+    tp = type(x)
+    if tp is tuple or tp is list:
+        fast: Any = x
+    elif tp.__name__ == "ndarray" and getattr(x, "ndim", None) == 1:
+        fast = x.tolist()  # type: ignore[attr-defined]  # float64 -> the same plain float values
+    else:
+        fast = None
+    if fast is not None and len(fast) >= min_len and _all_finite_floats(fast):
+        return fast if tp is tuple else tuple(fast)
     items = _as_list(x, owner, name)
     if len(items) < min_len:
         raise _fail(owner, name, f"expected at least {min_len} values, got {len(items)}")
@@ -121,11 +152,19 @@ def _as_strs(x: object, owner: str, name: str) -> tuple[str, ...]:
 
 
 def _as_names(x: object, owner: str, name: str, *, min_len: int = 1) -> tuple[str, ...]:
+    if (type(x) is tuple or type(x) is list) and all(type(v) is str for v in x):  # type: ignore[attr-defined]
+        t = tuple(x)  # type: ignore[arg-type]
+        if t in _VALID_NAME_TUPLES:
+            return t
+    else:
+        t = None
     items = tuple(_as_name(v, owner, f"{name}[{i}]") for i, v in enumerate(_as_list(x, owner, name)))
     if len(items) < min_len:
         raise _fail(owner, name, f"expected at least {min_len} names, got {len(items)}")
     if len(set(items)) != len(items):
         raise _fail(owner, name, f"duplicate names in {items!r}")
+    if t is not None and len(_VALID_NAME_TUPLES) < _CACHE_MAX:
+        _VALID_NAME_TUPLES.add(items)
     return items
 
 
@@ -151,7 +190,7 @@ def _open_envelope(data: object) -> tuple[str, dict[str, Any]]:
     if not isinstance(data, bytes | bytearray | memoryview):
         raise MessageError(f"expected bytes, got {type(data).__name__}")
     try:
-        doc = msgpack.unpackb(bytes(data), raw=False, strict_map_key=True)
+        doc = msgpack.unpackb(data if type(data) is bytes else bytes(data), raw=False, strict_map_key=True)
     except Exception as exc:  # msgpack raises ValueError, TypeError, StackError, ExtraData, ...
         raise MessageError(f"not a msgpack document ({type(exc).__name__}: {exc})") from exc
     if not isinstance(doc, dict):
@@ -168,15 +207,26 @@ def _open_envelope(data: object) -> tuple[str, dict[str, Any]]:
     return type_name, body
 
 
+_FIELDS: dict[type, tuple[tuple[str, bool], ...]] = {}
+
+
+def _field_specs(cls: type) -> tuple[tuple[str, bool], ...]:
+    """``(name, optional)`` of every dataclass field of ``cls`` (cached: ``fields()`` is slow)."""
+    specs = _FIELDS.get(cls)
+    if specs is None:
+        specs = _FIELDS[cls] = tuple((f.name, f.default is not MISSING) for f in fields(cls))
+    return specs
+
+
 def _kwargs(cls: type, body: Mapping[str, Any]) -> dict[str, Any]:
     """Pick the dataclass fields of ``cls`` from a decoded body; every field must be present."""
     out: dict[str, Any] = {}
-    for f in fields(cls):
-        if f.name not in body:
-            if f.default is not MISSING:  # an optional field added later (same schema version)
+    for fname, optional in _field_specs(cls):
+        if fname not in body:
+            if optional:  # an optional field added later (same schema version)
                 continue
-            raise MessageError(f"{cls.__name__}: missing field {f.name!r}")
-        out[f.name] = body[f.name]
+            raise MessageError(f"{cls.__name__}: missing field {fname!r}")
+        out[fname] = body[fname]
     return out
 
 
@@ -187,7 +237,7 @@ class _Wire:
     TYPE: ClassVar[str]
 
     def _body(self) -> dict[str, Any]:
-        return {f.name: _plain(getattr(self, f.name)) for f in fields(self)}  # type: ignore[arg-type]
+        return {n: _plain(getattr(self, n)) for n, _ in _field_specs(type(self))}
 
     @property
     def type_name(self) -> str:
@@ -231,6 +281,11 @@ class _Wire:
 
 
 def _plain(value: object) -> object:
+    if type(value) is tuple:
+        # msgpack packs a tuple exactly like a list; only nested rows need converting
+        if not value or type(value[0]) in (float, str, int):
+            return value
+        return [_plain(v) for v in value]
     if isinstance(value, tuple):
         return [_plain(v) for v in value]
     if isinstance(value, HistoryRow):
@@ -450,7 +505,7 @@ class HistoryRow:
             _check_len(o, name, len(getattr(self, name)), n, "len(t_room_c)")
 
     def _body(self) -> dict[str, Any]:
-        return {f.name: _plain(getattr(self, f.name)) for f in fields(self)}
+        return {n: _plain(getattr(self, n)) for n, _ in _field_specs(type(self))}
 
 
 @dataclass(frozen=True, slots=True)

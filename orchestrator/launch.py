@@ -76,14 +76,17 @@ def _killpg(pid: int, sig: int) -> bool:
         return False
 
 
-def stop_group(proc: subprocess.Popen[bytes], first: int = signal.SIGINT, grace_s: float = 5.0) -> int | None:
-    """Stop ``proc``'s process group: ``first`` signal, wait up to ``grace_s``, then SIGKILL.
+def stop_group(
+    proc: subprocess.Popen[bytes], first: int | None = signal.SIGINT, grace_s: float = 5.0
+) -> int | None:
+    """Stop ``proc``'s process group: ``first`` signal (None: already sent), wait ``grace_s``, SIGKILL.
 
     Returns the exit code (negative: killed by that signal). The group is SIGKILLed at the end in
     any case, so nothing of it is left behind.
     """
     if proc.poll() is None:
-        _killpg(proc.pid, first)
+        if first is not None:
+            _killpg(proc.pid, first)
         try:
             proc.wait(timeout=grace_s)
         except subprocess.TimeoutExpired:
@@ -99,8 +102,8 @@ def stop_all(children: Iterable[Child], first: int = signal.SIGINT, grace_s: flo
     for c in kids:
         if c.proc.poll() is None:
             _killpg(c.pid, first)
-    for c in kids:
-        stop_group(c.proc, first=first, grace_s=grace_s)
+    for c in kids:  # one signal each: a second SIGINT would interrupt a child's clean-up
+        stop_group(c.proc, first=None, grace_s=grace_s)
 
 
 def tail(path: Path, n: int = 15) -> str:
@@ -142,13 +145,22 @@ class _Run:
             raise _child_error(c, "a node died")
 
 
-def _session_config(connect: list[str], zenoh_config: Path | None) -> tuple[zenoh.Config, str]:
+# With the router embedded here (loopback), the plant and the zones join it as *peers* that also
+# listen on an ephemeral loopback port: the router's gossip makes them connect to each other, so a
+# State, Plan or Command goes straight from its publisher to its subscribers (one hop instead of two
+# through the router, and no routing work in this process). The router stays the rendezvous point
+# (and what a restarted zone or a test client connects to).
+_PEER_ARGS = ["--listen", "tcp/127.0.0.1:0"]
+
+
+def _session_config(connect: list[str], zenoh_config: Path | None) -> tuple[zenoh.Config, str, bool]:
+    """This process's session config, the endpoint the nodes connect to, and whether it embeds it."""
     eps = [e for item in connect for e in bus.split_endpoints(item)]
     if eps:
         cfg = bus.make_config(mode="client", connect=eps, config_file=zenoh_config)
-        return cfg, ",".join(eps)
+        return cfg, ",".join(eps), False
     ep = f"tcp/127.0.0.1:{bus.free_tcp_port()}"
-    return bus.make_config(mode="router", listen=[ep], config_file=zenoh_config), ep
+    return bus.make_config(mode="router", listen=[ep], config_file=zenoh_config), ep, True
 
 
 def run_distributed(
@@ -170,7 +182,8 @@ def run_distributed(
     out.mkdir(parents=True, exist_ok=True)
     scn_path = out / "scenario.toml"
     scn_path.write_text(scn.text)
-    cfg, endpoint = _session_config(connect, zenoh_config)
+    cfg, endpoint, embedded = _session_config(connect, zenoh_config)
+    peer_args = _PEER_ARGS if embedded else []
     r = _Run(scn, out, building)
     events: queue.Queue[bus.QueueItem] = queue.Queue()
     t0 = time.perf_counter()
@@ -179,7 +192,12 @@ def run_distributed(
     zone_deadline = min(deadline_s, 0.4 * period) if realtime else deadline_s
     with bus.open_session(cfg) as session:
         bus.subscribe_liveliness_queue(session, keys.all_alive(building), events, "alive")
-        states = session.declare_subscriber(keys.plant_state(building), zenoh.handlers.RingChannel(1))
+        # progress only: without a progress line, do not make the plant send every State here too
+        states = (
+            session.declare_subscriber(keys.plant_state(building), zenoh.handlers.RingChannel(1))
+            if make_progress is not None
+            else None
+        )
         token = bus.declare_alive(session, building, "orchestrator", "run")
         try:
             plant_args = [str(scn_path), "--building", building, "--connect", endpoint, "--out", str(out)]
@@ -193,11 +211,19 @@ def run_distributed(
             ]
             if realtime:
                 plant_args += ["--realtime", "--speed", str(speed)]
+            if embedded:
+                plant_args += ["--mode", "peer", *peer_args]
             r.plant = spawn("plant", "plant_sim", plant_args, out / "logs" / "plant.log", env)
             r.children.append(r.plant)
             for z in scn.zone_names:
                 args = [z, "--building", building, "--connect", endpoint, "--deadline-s", str(zone_deadline)]
-                args += ["--stats", str(out / "logs" / f"zone-{z}.json"), "--log-level", log_level]
+                args += [
+                    "--stats",
+                    str(out / "logs" / f"zone-{z}.json"),
+                    "--log-level",
+                    log_level,
+                    *peer_args,
+                ]
                 c = spawn(f"zone {z}", "zone_controller", args, out / "logs" / f"zone-{z}.log", env)
                 r.zones[z] = c
                 r.children.append(c)
@@ -226,7 +252,7 @@ def run_distributed(
                 r.check_children(keep_going)
                 with contextlib.suppress(subprocess.TimeoutExpired):  # then update the progress line
                     r.plant.proc.wait(timeout=0.2)
-                sample = states.try_recv()
+                sample = states.try_recv() if states is not None else None
                 if sample is not None and progress is not None:
                     with contextlib.suppress(MessageError):
                         progress(State.from_bytes(sample.payload.to_bytes()).k + 1)

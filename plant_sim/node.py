@@ -10,7 +10,7 @@ record, go on. It also serves the scenario (``keys.scenario``) and the recorded 
 Lockstep by default (the next step starts as soon as every command is in); ``realtime=True`` runs the
 same exchange on a wall clock with period ``dt_s / speed`` (the period is then the deadline).
 
-Threading: Zenoh callbacks only enqueue ``(tag, key, payload-or-query)`` into one ``queue.Queue``;
+Threading: Zenoh callbacks only enqueue ``(tag, key, payload-or-query)`` into one ``queue.SimpleQueue``;
 everything else (decoding, queries, the loop) runs on the main thread.
 
 At the end the node writes into ``out``: ``timeseries.csv`` (building.timeseries), ``scenario.toml``,
@@ -52,7 +52,7 @@ _CMD_FIELDS = ("t_supply_c", "v", "shift", "v_min", "v_max", "active", "stale", 
 
 
 def subscribe_direct(
-    session: zenoh.Session, key: str, q: queue.Queue[Any], tag: str
+    session: zenoh.Session, key: str, q: queue.SimpleQueue[Any], tag: str
 ) -> zenoh.Subscriber[None]:
     """Like ``bus.subscribe_queue`` but the callback runs on Zenoh's own receive thread
     (``indirect=False``): one thread hand-off less per message on the lockstep path. Safe because
@@ -120,12 +120,16 @@ def node_config(
     *,
     default_mode: str,
     connect_timeout_s: float = 10.0,
+    mode: str | None = None,
 ) -> zenoh.Config:
     """Zenoh configuration of a node from its CLI options (falling back to the environment).
 
     ``--connect``/``--listen`` items may hold comma-separated lists; when absent, ``ZONEMPC_CONNECT``
     and ``ZONEMPC_LISTEN`` are used. With listen endpoints the node is a router (it can embed the
     bus), otherwise a client. A given ``--zenoh-config`` file without endpoints keeps the file's mode.
+    An explicit ``mode`` (``--mode``: client, peer or router) overrides that choice; ``zonempc run``
+    starts the plant as a ``peer`` of its router so that states and commands go straight to the
+    zones (peer mesh) instead of through the router.
     Clients wait up to ``connect_timeout_s`` for their router (compose may start it later).
     """
     con = tuple(e for item in connect or () for e in bus.split_endpoints(item)) or bus.endpoints_from_env(
@@ -135,8 +139,10 @@ def node_config(
         bus.ENV_LISTEN
     )
     has_file = zenoh_config is not None or bool(os.environ.get(bus.ENV_ZENOH_CONFIG))
-    if lis:
-        mode: str | None = "router"
+    if mode is not None:
+        pass
+    elif lis:
+        mode = "router"
     elif con:
         mode = "client"
     else:
@@ -172,7 +178,7 @@ class _Plant:
         self.rec = Recorder(self.names, self.n_steps, scn.dt_s)
         self.fc_hist = np.full((self.n_steps, self.n_fc), np.nan)
         self.drops = DropCounter(log)
-        self.q: queue.Queue[tuple[str, str, Any]] = queue.Queue()
+        self.q: queue.SimpleQueue[tuple[str, str, Any]] = queue.SimpleQueue()  # C-level hand-off
         self.alive: set[str] = set()
         self.last_cmd: list[Command | None] = [None] * self.nz
         self.failsafe_steps = dict.fromkeys(self.names, 0)
@@ -444,6 +450,9 @@ def run_plant(scn: Scenario, cfg: zenoh.Config, opts: PlantOptions) -> PlantResu
             interrupted = True
             log.warning("interrupted at step %d", p.rec.n_done)
         finally:
+            # a second Ctrl-C must not cut the writing of the results short
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
             stats = p.write(opts.out, interrupted) if opts.out is not None else p.stats(interrupted)
         log.info(
             "done: %d steps in %.3f s (%s steps/s); drops %s; failsafe steps %s",
@@ -493,6 +502,13 @@ def plant_cmd(
         Path | None, typer.Option("--zenoh-config", help="Zenoh JSON5 config file (env ZENOH_CONFIG).")
     ] = None,
     log_level: Annotated[str, typer.Option("--log-level")] = "INFO",
+    mode: Annotated[
+        str | None,
+        typer.Option(
+            "--mode",
+            help="Zenoh mode (client, peer, router); default: router with --listen, else client.",
+        ),
+    ] = None,
 ) -> None:
     """Run the simulated building (plant) node: publish states, collect commands, integrate."""
     setup_logging("plant", log_level)
@@ -506,7 +522,7 @@ def plant_cmd(
             bus.endpoints_from_env(bus.ENV_CONNECT) or bus.endpoints_from_env(bus.ENV_LISTEN)
         ):
             listen = ["tcp/127.0.0.1:7447"]  # standalone: embed a router on the default port
-        cfg = node_config(connect, listen, zenoh_config, default_mode="router")
+        cfg = node_config(connect, listen, zenoh_config, default_mode="router", mode=mode)
         opts = PlantOptions(b, out, deadline_s, realtime, speed, wait_zones_s, max_steps=max_steps)
         run_plant(scn, cfg, opts)
     except (ScenarioError, PlantError, bus.BusError, ValueError) as exc:

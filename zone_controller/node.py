@@ -61,7 +61,7 @@ TELEMETRY_EVERY = 100  # steps between two telemetry messages (best effort, DROP
 
 
 def subscribe_direct(
-    session: zenoh.Session, key: str, q: queue.Queue[Any], tag: str
+    session: zenoh.Session, key: str, q: queue.SimpleQueue[Any], tag: str
 ) -> zenoh.Subscriber[None]:
     """Like ``bus.subscribe_queue`` but the callback runs on Zenoh's own receive thread
     (``indirect=False``): one thread hand-off less per message on the lockstep path. Safe because
@@ -182,7 +182,7 @@ class ZoneNode:
         self.nb_idx = np.array([scn.zone_index(n) for n in self.neighbours], dtype=int)
         self.nb_npred = {n: scn.zones[scn.zone_index(n)].controller.n_pred for n in self.neighbours}
         self.n_fc = max(z.controller.n_pred for z in scn.zones)
-        self.q: queue.Queue[tuple[str, str, bytes]] = queue.Queue()
+        self.q: queue.SimpleQueue[tuple[str, str, bytes]] = queue.SimpleQueue()  # C-level hand-off
         self.plans: dict[str, dict[int, NeighbourPlan]] = {n: {} for n in self.neighbours}
         self.alive_nb: set[str] = set()
         self.seen_nb: set[str] = set()
@@ -293,8 +293,8 @@ class ZoneNode:
             t = np.array(row.t_room_c)
             fc = np.array(row.t_out_forecast_c) if row.t_out_forecast_c else np.full(self.n_fc, row.t_out_c)
             tu = row.t_supply_c[self.i]
-            v = row.v[self.i] if getattr(self.logic, "decoupler", None) is not None else tu
-            self.logic.replay(row.k, t[self.i], t[self.nb_idx], fc, v, tu)
+            # the command's v is the model input in every mode (v, or Tu minus any gains feed-forward)
+            self.logic.replay(row.k, t[self.i], t[self.nb_idx], fc, row.v[self.i], tu)
             n += 1
         self.resynced_at.append(k)
         self.log.info("resynced from the plant's history: replayed %d steps before step %d", n, k)
@@ -468,6 +468,9 @@ def run_zone(
         except KeyboardInterrupt:
             pass
         finally:
+            # a second Ctrl-C must not cut the clean-up short (the stats file, the session close)
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
             if node is not None:
                 stats = node.stats()
                 log.info(

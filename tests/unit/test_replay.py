@@ -1,0 +1,62 @@
+"""A zone controller rebuilt from the plant's history (what a restarted zone node does) has exactly the
+controller state of the one that ran uninterrupted, so it resumes GPC at once.
+
+Replayed from the recorded rows: each zone's temperature, its neighbours', the forecast, the applied v
+(the model input in every mode) and Tu. Checked with decoupling, without it, with the occupancy shift
+and with the scheduled-gains feed-forward.
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+
+import numpy as np
+import pytest
+
+from building.profiles import compile_series, forecast_window, horizon_extra
+from building.scenario import load_scenario
+from building.thermal import network_from_scenario
+from orchestrator.simulate import make_zones
+from plant_sim.thermal import CoupledPlant
+from zone_controller.zone import ZoneLogic
+
+
+@pytest.mark.parametrize("decoupling", [True, False])
+def test_replay_rebuilds_the_controller_state(decoupling: bool) -> None:
+    scn = load_scenario("paper-compare")  # shift, delays, gains feed-forward, an outdoor step
+    settings = {z.name: dc.replace(z.controller, decoupling=decoupling) for z in scn.zones}
+    series = compile_series(scn, horizon_extra(scn))
+    zones = make_zones(scn, series, settings)
+    names = scn.zone_names
+    nb_idx = [np.array([names.index(n) for n in zl.neighbours], dtype=int) for zl in zones]
+    plant = CoupledPlant(network_from_scenario(scn), scn.dt_s, np.array([z.t_init_c for z in scn.zones]))
+    k_stop = 100  # mid-morning, after the occupancy start, during the eq. 11 window
+    rows = []
+    plans_prev: dict = dict.fromkeys(names)
+    for k in range(k_stop):
+        t = plant.t_room_c.copy()
+        fc = forecast_window(series, scn, k, 20)
+        for zi, zl in enumerate(zones):
+            zl.begin(k, t[zi], t[nb_idx[zi]], fc)
+        plans = {zl.zone: zl.plan(plans_prev) for zl in zones}
+        cmds = [zl.command(plans) for zl in zones]
+        rows.append((k, t, fc.copy(), [c.v for c in cmds], [c.t_supply_c for c in cmds]))
+        tu = np.array([c.t_supply_c for c in cmds])
+        plant.step(tu, float(series.t_out_c[k]), series.gains_w[k], series.facade_ua_w_per_k[k])
+        plans_prev = plans
+    for zi, z in enumerate(names):
+        live = zones[zi]
+        assert isinstance(live, ZoneLogic)
+        fresh = ZoneLogic(z, scn, series.setpoint_c[:, zi], series.occupancy[:, zi], settings[z])
+        for k, t, fc, v, tu in rows:
+            fresh.replay(k, t[zi], t[nb_idx[zi]], fc, v[zi], tu[zi])
+        g0, g1 = live.gpc, fresh.gpc
+        assert g1.u_prev == pytest.approx(g0.u_prev, abs=1e-12)
+        assert g1.v_prev == g0.v_prev
+        assert g1.hold == g0.hold
+        assert np.allclose(g1.y_hist, g0.y_hist, atol=1e-12)
+        assert np.allclose(g1.du_hist, g0.du_hist, atol=1e-12)
+        assert np.allclose(g1.dv_hist, g0.dv_hist, atol=1e-12)
+        assert fresh.t_supply_prev_c == pytest.approx(live.t_supply_prev_c, abs=1e-12)
+    # the run was not trivial: the controllers were moving and the eq. 11 window was open
+    assert any(live.gpc.hold > 0 for live in zones if isinstance(live, ZoneLogic))
