@@ -63,8 +63,13 @@ def run(
     ] = False,
     zenoh_config: Annotated[
         Path | None,
-        typer.Option("--zenoh-config", help="Zenoh JSON5 config of this process (env ZENOH_CONFIG)."),
+        typer.Option(
+            "--zenoh-config",
+            help="Zenoh JSON5 config of the orchestrator's router. The nodes it starts read ZENOH_CONFIG "
+            "from the environment they inherit.",
+        ),
     ] = None,
+    report: Annotated[bool, typer.Option(help="Write the PNG/HTML report into the run directory.")] = True,
 ) -> None:
     """Run the building distributed: a router, the plant and one process per zone over Zenoh."""
     from orchestrator.cli import Progress, default_out
@@ -114,6 +119,12 @@ def run(
     bad = {k: v for k, v in p.get("failsafe_steps", {}).items() if v}
     if bad:
         typer.echo(f"failsafe steps: {bad}", err=True)
+    if report:
+        from orchestrator.cli_compare import report_or_warn
+
+        html = report_or_warn(out)
+        if html is not None:
+            typer.echo(f"report: {html}")
 
 
 def register(app: typer.Typer) -> None:
