@@ -50,17 +50,13 @@ def kpis_of(scn: Scenario, rec: Recorder) -> dict[str, Any]:
     return compute_kpis(trace_of(scn, rec), window_s=EVENT_WINDOW_S)
 
 
-def write_run(
-    out: Path, scn: Scenario, rec: Recorder, meta: dict[str, Any], plans: dict[str, np.ndarray] | None = None
+def _write_meta(
+    out: Path, scn: Scenario, rec: Recorder, meta: dict[str, Any], *, keep_scenario: bool = False
 ) -> dict[str, Any]:
-    """Write the run directory and return the KPIs; ``plans`` (optional) goes to plans.npz."""
-    out.mkdir(parents=True, exist_ok=True)
-    if plans:
-        np.savez(out / "plans.npz", **plans)
-    rec.write_csv(out / "timeseries.csv")
+    """kpis.json, run.json and scenario.toml (kept if present and ``keep_scenario``) of a run."""
     kpis = kpis_of(scn, rec)
     (out / "kpis.json").write_text(json.dumps(kpis, indent=2) + "\n")
-    if scn.text:
+    if scn.text and not (keep_scenario and (out / "scenario.toml").exists()):
         (out / "scenario.toml").write_text(scn.text)
     info = {
         "scenario": scn.name,
@@ -74,6 +70,17 @@ def write_run(
     }
     (out / "run.json").write_text(json.dumps(info, indent=2) + "\n")
     return kpis
+
+
+def write_run(
+    out: Path, scn: Scenario, rec: Recorder, meta: dict[str, Any], plans: dict[str, np.ndarray] | None = None
+) -> dict[str, Any]:
+    """Write the run directory and return the KPIs; ``plans`` (optional) goes to plans.npz."""
+    out.mkdir(parents=True, exist_ok=True)
+    if plans:
+        np.savez(out / "plans.npz", **plans)
+    rec.write_csv(out / "timeseries.csv")
+    return _write_meta(out, scn, rec, meta)
 
 
 def recorder_from_csv(path: Path, dt_s: float) -> Recorder:
@@ -97,19 +104,4 @@ def finish_run(out: Path, scn: Scenario, meta: dict[str, Any]) -> dict[str, Any]
     ``scenario.toml`` if missing). Returns the KPIs.
     """
     rec = recorder_from_csv(out / "timeseries.csv", scn.dt_s)
-    kpis = kpis_of(scn, rec)
-    (out / "kpis.json").write_text(json.dumps(kpis, indent=2) + "\n")
-    if scn.text and not (out / "scenario.toml").exists():
-        (out / "scenario.toml").write_text(scn.text)
-    info = {
-        "scenario": scn.name,
-        "source": scn.source,
-        "dt_s": scn.dt_s,
-        "n_steps": scn.n_steps,
-        "steps_done": rec.n_done,
-        "zones": list(scn.zone_names),
-        "python": platform.python_version(),
-        **meta,
-    }
-    (out / "run.json").write_text(json.dumps(info, indent=2) + "\n")
-    return kpis
+    return _write_meta(out, scn, rec, meta, keep_scenario=True)
