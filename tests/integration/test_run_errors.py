@@ -1,0 +1,126 @@
+"""`zonempc run` and the nodes fail clearly: a zone that dies ends the run with a non-zero exit and an
+error naming it and its log, with every other process stopped; an unreachable router and a broken Zenoh
+config file are one-line errors, never tracebacks; `--zenoh-config` is what a node really uses."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import zenoh
+from integration_helpers import wait_for_state
+
+from building.bus import free_tcp_port
+from orchestrator.launch import stop_group
+
+pytestmark = pytest.mark.integration
+
+
+def _children_of(pid: int) -> list[tuple[int, str]]:
+    out = subprocess.run(["ps", "-eo", "pid,ppid,args"], capture_output=True, text=True, check=True).stdout
+    rows = []
+    for line in out.splitlines()[1:]:
+        a, b, cmd = line.split(None, 2)
+        if int(b) == pid:
+            rows.append((int(a), cmd))
+    return rows
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[-1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def test_dead_zone_fails_the_run_clearly(tmp_path: Path, router: zenoh.Session, endpoint: str) -> None:
+    out = tmp_path / "out"
+    log = tmp_path / "orchestrator.log"
+    argv = [sys.executable, "-m", "orchestrator", "run", "--out", str(out), "--connect", endpoint]
+    argv += ["--building", "diezone", "--realtime", "--speed", "500", "--no-report"]  # 1 s per step
+    with log.open("wb") as fh:
+        p = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        wait_for_state(router, "diezone", 1, timeout_s=40)  # under way
+        kids = _children_of(p.pid)
+        assert len(kids) == 7, kids
+        (west,) = [pid for pid, cmd in kids if "zone_controller" in cmd and " west " in f"{cmd} "]
+        os.kill(west, signal.SIGKILL)
+        rc = p.wait(timeout=30)
+        text = log.read_text()
+        assert rc == 1, text
+        assert "west" in text
+        assert "zone-west.log" in text
+        assert "Traceback" not in text
+        assert [pid for pid, _ in kids if _alive(pid)] == []  # every other node was stopped
+    finally:
+        stop_group(p, grace_s=2.0)
+
+
+def test_unreachable_router_is_a_one_line_error(tmp_path: Path) -> None:
+    dead = f"tcp/127.0.0.1:{free_tcp_port()}"
+    r = subprocess.run(
+        [sys.executable, "-m", "orchestrator", "run", "--connect", dead, "--out", str(tmp_path / "o")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert r.returncode == 1
+    assert dead.split("/")[1] in r.stderr
+    assert "Traceback" not in r.stderr + r.stdout
+
+
+def test_node_uses_its_zenoh_config_file(tmp_path: Path) -> None:
+    """A zone given --zenoh-config connects where the file says (here: nowhere), and says so."""
+    port = free_tcp_port()
+    cfg = tmp_path / "zone.json5"
+    cfg.write_text(
+        f'{{ mode: "client", connect: {{ endpoints: ["tcp/127.0.0.1:{port}"] }},'
+        " scouting: { multicast: { enabled: false } } }"
+    )
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "zone_controller",
+            "west",
+            "--building",
+            "cfgtest",
+            "--zenoh-config",
+            str(cfg),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert r.returncode != 0
+    assert f"127.0.0.1:{port}" in r.stderr + r.stdout
+    assert "Traceback" not in r.stderr + r.stdout
+    broken = tmp_path / "broken.json5"
+    broken.write_text("{ mode: ")
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "zone_controller",
+            "west",
+            "--building",
+            "cfgtest",
+            "--zenoh-config",
+            str(broken),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert r.returncode != 0
+    assert "broken.json5" in r.stderr + r.stdout
+    assert "Traceback" not in r.stderr + r.stdout
