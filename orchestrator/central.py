@@ -9,7 +9,10 @@ last one-step prediction error and held over the horizon: offset-free like GPC's
 Decision: ΔTu of every zone over the control horizon (n_ctrl·n_zones moves); the supply air is held after
 it. Cost: λy Σ_j ‖T(k+j) − w(k+j)‖² + λu Σ_i ‖ΔTu(k+i)‖² with the same horizon and weights as the zones'
 GPC (first zone's settings). Hard limits: the supply-air box and |ΔTu| when set. The solver is skipped
-when the unconstrained optimum meets every limit.
+when the unconstrained optimum meets every limit. The same knowledge and rules as the zones: the eq. 11
+switch (Λu = 0 while an outdoor increment is in the forecast, and N2 steps after), the occupancy shift
+of eq. 15 (one shift for the whole building, chosen by the same J summed over the zones, delays
+included) and the scheduled gains when ``gains_feedforward`` is on.
 
 Shapes: stacked trajectories are time-major, (n_pred·n_zones,) with zone index fastest.
 """
@@ -76,9 +79,28 @@ class CentralMpc:
         self.gu_hold = gu @ self.hold
         self.theta = gu @ lblk  # (n_pred n, n_ctrl n)
         lam_y, lam_u = cs.lambda_y, cs.lambda_u
-        hess = 2.0 * (lam_y * self.theta.T @ self.theta + max(lam_u, 1e-9) * np.eye(n_ctrl * n))
-        self._chol = cho_factor(hess)
+        ttt = lam_y * self.theta.T @ self.theta
+        eye = np.eye(n_ctrl * n)
+        # eq. 11 as in the zones: Λu = 0 ("dist") while an outdoor increment is in the horizon and N2 after
+        hessians = {"normal": 2.0 * (ttt + max(lam_u, 1e-9) * eye), "dist": 2.0 * (ttt + 1e-9 * eye)}
+        if not cs.disturbance_comp:
+            hessians["dist"] = hessians["normal"]
+        self._chol = {m: cho_factor(h) for m, h in hessians.items()}
         self._gty = 2.0 * lam_y * self.theta.T
+        # unconstrained gains x = K (W − x0) per mode, for the vectorised shift search
+        self._gain = {m: cho_solve(c, self._gty) for m, c in self._chol.items()}
+        self.dist_threshold = cs.dist_threshold_c
+        self.hold_steps = 0
+        self.mode = "normal"
+        self._t_out_prev: float | None = None
+        # occupancy shift (eq. 15) as in the zones, one shift for the whole building
+        self.shift_on = cs.shift
+        n_cand = cs.shift_candidates if cs.shift else 1
+        n_delay = cs.shift_delays if cs.shift else 0
+        self._shifts = np.concatenate([np.arange(n_cand), -np.arange(1, n_delay + 1)]).astype(int)
+        self._n_delay = n_delay
+        self.delta_y, self.delta_y_unocc, self.delta_u = cs.delta_y, cs.delta_y_unocc, cs.delta_u
+        self.shift = 0
         # hard limits over the control horizon: box on Tu, optional |ΔTu|
         lc = lblk[: n_ctrl * n]
         rows = [lc, -lc]
@@ -90,15 +112,21 @@ class CentralMpc:
         s = clarabel.DefaultSettings()
         s.verbose = False
         s.presolve_enable = False
-        self._solver = clarabel.DefaultSolver(
-            sp.triu(sp.csc_matrix(hess)).tocsc(),
-            np.zeros(n_ctrl * n),
-            sp.csc_matrix(self.a),
-            np.ones(self.a.shape[0]),
-            [clarabel.NonnegativeConeT(self.a.shape[0])],
-            s,
-        )
+        self._solvers = {
+            m: clarabel.DefaultSolver(
+                sp.triu(sp.csc_matrix(h)).tocsc(),
+                np.zeros(n_ctrl * n),
+                sp.csc_matrix(self.a),
+                np.ones(self.a.shape[0]),
+                [clarabel.NonnegativeConeT(self.a.shape[0])],
+                s,
+            )
+            for m, h in hessians.items()
+        }
         self._w = setpoint_c  # (n_total, n)
+        # delayed candidates read the setpoint back in time: pad its start with the first row
+        self._w_pad = np.vstack([np.repeat(setpoint_c[:1], n_delay, axis=0), setpoint_c])
+        self._occ = occupancy if occupancy is not None else np.zeros_like(setpoint_c)
         self.inv_c = 1.0 / net.c_j_per_k
         # scheduled occupant gains known to the controller when the zones' settings say so (as GPC)
         self._q_sched: np.ndarray | None = None
@@ -140,15 +168,24 @@ class CentralMpc:
             resid = t - (self.phi @ t1 + self.gam_u @ tu1 + self.gam_e @ e1)
             self.d_hat = np.linalg.solve(self.gam_e, resid)
         e_all = (e_fc + self.d_hat).ravel()
-        w = self._w[self.k + 1 : self.k + 1 + n_pred].ravel()
+        # eq. 11: an outdoor-temperature increment in the forecast switches Λu to 0 (and N2 steps after)
+        fc = self.t_out_fc[:n_pred]
+        prev = fc[0] if self._t_out_prev is None else self._t_out_prev
+        dv = np.diff(np.concatenate([[prev], fc]))
+        seen = bool(np.any(np.abs(dv) > self.dist_threshold))
+        self.mode = "dist" if (seen or self.hold_steps > 0) else "normal"
+        self.hold_steps = n_pred if seen else max(0, self.hold_steps - 1)
+        self._t_out_prev = float(fc[0])
         x0 = self.f @ t + self.gu_hold @ self.tu_prev + self.ge @ e_all
+        w = self._choose_reference(x0)
         q = self._gty @ (x0 - w)
-        x = -cho_solve(self._chol, q)
+        x = -cho_solve(self._chol[self.mode], q)
         b = self._rhs()
         self.status = "skipped"
         if np.any(self.a @ x > b + 1e-7):
-            self._solver.update(q=q, b=b)
-            sol = self._solver.solve()
+            solver = self._solvers[self.mode]
+            solver.update(q=q, b=b)
+            sol = solver.solve()
             self.qp_calls += 1
             xs = np.asarray(sol.x)
             if sol.status in _OK and np.all(np.isfinite(xs)):
@@ -166,6 +203,25 @@ class CentralMpc:
         self.tu_prev = tu
         self.k_solved = self.k
         self.compute_s = time.perf_counter() - t0
+
+    def _choose_reference(self, x0: np.ndarray) -> np.ndarray:
+        """The (shifted) reference (n_pred n,) of this step: eq. 15 over the whole building."""
+        n_pred, k = self.n_pred, self.k
+        w_true = self._w[k + 1 : k + 1 + n_pred].ravel()
+        if not self.shift_on:
+            self.shift = 0
+            return w_true
+        rows = k + 1 + self._shifts + self._n_delay  # into the padded setpoint
+        w_cand = np.stack([self._w_pad[r : r + n_pred].ravel() for r in rows], axis=1)  # (n_pred n, n_cand)
+        x_cand = self._gain[self.mode] @ (w_cand - x0[:, None])
+        y_cand = x0[:, None] + self.theta @ x_cand
+        gam = self._occ[k + 1 : k + 1 + n_pred].ravel()[:, None]
+        err = np.abs(y_cand - w_true[:, None])
+        cost = self.delta_y * (err * gam).sum(axis=0) + self.delta_y_unocc * (err * (1 - gam)).sum(axis=0)
+        cost += self.delta_u * np.abs(x_cand).sum(axis=0)
+        best = int(np.argmin(cost))
+        self.shift = int(self._shifts[best])
+        return w_cand[:, best]
 
     def _rhs(self) -> np.ndarray:
         n_c = self.n_ctrl * self.n
