@@ -92,9 +92,14 @@ def simulate(scenario: ScenarioArg = DEFAULT_SCENARIO, out: OutOpt = None, repor
     t0 = time.perf_counter()
     res = run_sim(scn, progress=Progress(scn.n_steps, f"simulate {scn.name}"))
     wall = time.perf_counter() - t0
-    kpis = write_run(
-        out, scn, res.recorder, {"command": "simulate", "controller": "gpc", "wall_s": wall}, res.plans
-    )
+    meta = {"command": "simulate", "controller": "gpc", "wall_s": wall, "interrupted": res.interrupted}
+    kpis = write_run(out, scn, res.recorder, meta, res.plans)
+    if res.interrupted:
+        typer.echo(
+            f"\ninterrupted at step {res.recorder.n_done} of {scn.n_steps}: the steps done are in {out}",
+            err=True,
+        )
+        raise typer.Exit(code=130)
     typer.echo(kpi_table(kpis))
     if report:
         html = report_or_warn(out)

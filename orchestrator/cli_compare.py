@@ -55,7 +55,11 @@ def compare(
     out = out or Path("runs") / f"{scn.name}-compare-{time.strftime('%Y%m%d-%H%M%S')}"
     bars = {n: Progress(scn.n_steps, f"{n:16s}") for n in names}
     t0 = time.perf_counter()
-    results = run_compare(scn, names, out, progress=lambda n, k: bars[n](k))
+    try:
+        results = run_compare(scn, names, out, progress=lambda n, k: bars[n](k))
+    except KeyboardInterrupt:
+        typer.echo(f"\ninterrupted: the runs done so far are in {out}", err=True)
+        raise typer.Exit(code=130) from None
     typer.echo(compare_table(results))
     for line in gap_lines(results):
         typer.echo(line)

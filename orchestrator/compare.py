@@ -88,13 +88,10 @@ def compare(
             settings = {z.name: dc.replace(z.controller, **over) for z in scn.zones}
             res = simulate(scn, settings=settings, progress=cb)
         wall = time.perf_counter() - t0
-        results[name] = write_run(
-            out / name,
-            scn,
-            res.recorder,
-            {"command": "compare", "controller": name, "wall_s": wall},
-            res.plans,
-        )
+        meta = {"command": "compare", "controller": name, "wall_s": wall, "interrupted": res.interrupted}
+        results[name] = write_run(out / name, scn, res.recorder, meta, res.plans)
+        if res.interrupted:  # Ctrl-C: this controller's steps so far are written; stop here
+            raise KeyboardInterrupt
     (out / "comparison.json").write_text(json.dumps(results, indent=2) + "\n")
     with (out / "comparison.csv").open("w", newline="") as fh:
         wr = csv.writer(fh)

@@ -30,6 +30,7 @@ class SimResult:
     recorder: Recorder
     series: Series
     plans: dict[str, np.ndarray] | None = None  # predicted trajectories at chosen steps (plans.npz)
+    interrupted: bool = False  # Ctrl-C: the recorder holds the steps done (rec.n_done)
 
 
 def plan_steps(scn: Scenario, series: Series) -> list[int]:
@@ -97,52 +98,58 @@ def simulate(
         for f in ("t_supply_c", "v", "shift", "v_min", "v_max", "active", "stale", "compute_s")
     }
     zero = np.zeros(nz)
-    for k in range(scn.n_steps):
-        t_room = plant.t_room_c.copy()
-        fc = forecast_window(series, scn, k, n_pred_max)
-        for zi, zl in enumerate(zones):
-            zl.begin(k, t_room[zi], t_room[nb_idx[zi]], fc)
-        plans = {zl.zone: zl.plan(plans_prev) for zl in zones}  # plans of k−1 are used shifted by one
-        modes, qps = [], []
-        for zi, zl in enumerate(zones):
-            c = zl.command(plans)
-            t_supply[zi] = c.t_supply_c
-            cols["t_supply_c"][zi] = c.t_supply_c
-            cols["v"][zi] = c.v
-            cols["shift"][zi] = c.shift
-            cols["v_min"][zi] = c.v_min
-            cols["v_max"][zi] = c.v_max
-            cols["active"][zi] = c.active
-            cols["stale"][zi] = c.stale
-            cols["compute_s"][zi] = c.compute_s
-            modes.append(c.mode)
-            qps.append(c.qp_status)
-        rec.record(
-            k,
-            float(series.t_out_c[k]),
-            {
-                "t_room_c": t_room,
-                "setpoint_c": series.setpoint_c[k],
-                "occupancy": series.occupancy[k],
-                "failsafe": zero,
-                **cols,
-            },
-            modes,
-            qps,
-        )
-        if k in want:
+    interrupted = False
+    try:
+        for k in range(scn.n_steps):
+            t_room = plant.t_room_c.copy()
+            fc = forecast_window(series, scn, k, n_pred_max)
             for zi, zl in enumerate(zones):
-                cand = getattr(zl, "y_cand", None)
-                cap_k.append(k)
-                cap_zone.append(zl.zone)
-                cap_pred.append(plans[zl.zone].t_pred_c.copy())
-                cap_cand.append(cand.copy() if cand is not None else plans[zl.zone].t_pred_c[:, None].copy())
-                cap_shift.append(int(cols["shift"][zi]))
-        plant.step(t_supply, float(series.t_out_c[k]), series.gains_w[k], series.facade_ua_w_per_k[k])
-        plans_prev = plans
-        if progress is not None and (k + 1) % progress_every == 0:
-            progress(k + 1)
-    if progress is not None:
+                zl.begin(k, t_room[zi], t_room[nb_idx[zi]], fc)
+            plans = {zl.zone: zl.plan(plans_prev) for zl in zones}  # plans of k−1 are used shifted by one
+            modes, qps = [], []
+            for zi, zl in enumerate(zones):
+                c = zl.command(plans)
+                t_supply[zi] = c.t_supply_c
+                cols["t_supply_c"][zi] = c.t_supply_c
+                cols["v"][zi] = c.v
+                cols["shift"][zi] = c.shift
+                cols["v_min"][zi] = c.v_min
+                cols["v_max"][zi] = c.v_max
+                cols["active"][zi] = c.active
+                cols["stale"][zi] = c.stale
+                cols["compute_s"][zi] = c.compute_s
+                modes.append(c.mode)
+                qps.append(c.qp_status)
+            rec.record(
+                k,
+                float(series.t_out_c[k]),
+                {
+                    "t_room_c": t_room,
+                    "setpoint_c": series.setpoint_c[k],
+                    "occupancy": series.occupancy[k],
+                    "failsafe": zero,
+                    **cols,
+                },
+                modes,
+                qps,
+            )
+            if k in want:
+                for zi, zl in enumerate(zones):
+                    cand = getattr(zl, "y_cand", None)
+                    cap_k.append(k)
+                    cap_zone.append(zl.zone)
+                    cap_pred.append(plans[zl.zone].t_pred_c.copy())
+                    cap_cand.append(
+                        cand.copy() if cand is not None else plans[zl.zone].t_pred_c[:, None].copy()
+                    )
+                    cap_shift.append(int(cols["shift"][zi]))
+            plant.step(t_supply, float(series.t_out_c[k]), series.gains_w[k], series.facade_ua_w_per_k[k])
+            plans_prev = plans
+            if progress is not None and (k + 1) % progress_every == 0:
+                progress(k + 1)
+    except KeyboardInterrupt:  # Ctrl-C: keep what was done; the caller writes it
+        interrupted = True
+    if progress is not None and not interrupted:
         progress(scn.n_steps)
     captured = None
     if cap_k and len({c.shape for c in cap_cand}) == 1:
@@ -153,4 +160,4 @@ def simulate(
             "t_pred_cand_c": np.array(cap_cand),
             "shift": np.array(cap_shift),
         }
-    return SimResult(scn, rec, series, captured)
+    return SimResult(scn, rec, series, captured, interrupted)

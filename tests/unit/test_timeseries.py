@@ -39,3 +39,21 @@ def test_one_row_and_unrecorded_fields(tmp_path: Path) -> None:
     assert num["shift"].tolist() == [[-1.0, -1.0]]  # an integer field never recorded reads back as -1
     assert np.isnan(num["v"]).all()
     assert text["mode"] == [["gpc", "pid"]]
+
+
+def test_interrupted_simulation_keeps_the_steps_done(tmp_path: Path) -> None:
+    """Ctrl-C in the middle of `simulate`: the steps done are recorded (and written), nothing else."""
+    from orchestrator.results import write_run
+
+    def ctrl_c_at_1000(n: int) -> None:
+        if n >= 1000:
+            raise KeyboardInterrupt
+
+    scn = load_scenario("winter-week")
+    res = simulate(scn, progress=ctrl_c_at_1000, progress_every=500)
+    assert res.interrupted
+    assert res.recorder.n_done == 1000
+    write_run(tmp_path, scn, res.recorder, {"interrupted": True})
+    zones, t_s, *_ = read_csv(tmp_path / "timeseries.csv")
+    assert t_s.shape == (1000,)
+    assert zones == scn.zone_names
