@@ -26,12 +26,14 @@ or the interpreter hangs at exit.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
 import queue
 import re
 import socket
+import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -51,6 +53,7 @@ __all__ = [
     "GONE",
     "BusError",
     "QueueItem",
+    "Waker",
     "building_from_env",
     "declare_alive",
     "declare_pub",
@@ -371,6 +374,67 @@ def subscribe_liveliness_queue(
         _enqueue(q, (tag, str(sample.key_expr), state), counter)
 
     return session.liveliness().declare_subscriber(key, on_sample, history=history)
+
+
+class Waker:
+    """Wakes a main thread blocked in a channel's ``recv()`` (Zenoh handlers have no ``recv(timeout)``).
+
+    ``wake()`` puts an empty sample on ``key`` with ``allowed_destination=SESSION_LOCAL``: it never
+    leaves this session and reaches the subscriber whose key expression matches ``key`` (choose a
+    ``key`` inside it that no real node publishes on, e.g. an invalid name chunk such as ``~wake``).
+    Callbacks that enqueue events for the main thread call ``wake()`` after enqueueing; ``arm(t)``
+    makes a daemon thread call ``wake()`` at ``t`` (``time.perf_counter``) — a deadline. Re-arming
+    with a later time does not wake that thread (it re-reads the due time when its sleep ends), so
+    the usual lockstep pattern (a new, later deadline every step) costs no thread switch; a wake
+    that comes after its deadline was superseded is spurious and harmless.
+    """
+
+    def __init__(self, session: zenoh.Session, key: str) -> None:
+        self.key = key
+        self._pub = session.declare_publisher(
+            key,
+            congestion_control=zenoh.CongestionControl.DROP,  # a full channel is awake anyway
+            express=True,
+            allowed_destination=zenoh.Locality.SESSION_LOCAL,
+        )
+        self._lock = threading.Lock()
+        self._ev = threading.Event()
+        self._due = float("inf")
+        self._target = float("inf")  # the time the alarm thread sleeps until
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name=f"waker {key}", daemon=True)
+        self._thread.start()
+
+    def wake(self) -> None:
+        if not self._closed:
+            with contextlib.suppress(zenoh.ZError):  # the session is closing
+                self._pub.put(b"")
+
+    def arm(self, due: float) -> None:
+        """Wake the receiver at ``due`` (perf_counter seconds) unless re-armed before."""
+        with self._lock:
+            self._due = due
+            if due < self._target:
+                self._ev.set()
+
+    def close(self) -> None:
+        self._closed = True
+        self._ev.set()
+
+    def _run(self) -> None:
+        while not self._closed:
+            with self._lock:
+                due = self._due
+                self._target = due
+                self._ev.clear()
+            rem = due - time.perf_counter()
+            if rem <= 0:
+                with self._lock:
+                    if self._due == due:
+                        self._due = self._target = float("inf")
+                self.wake()
+                continue
+            self._ev.wait(None if rem == float("inf") else rem)
 
 
 def wait_for_liveliness(

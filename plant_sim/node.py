@@ -10,8 +10,11 @@ record, go on. It also serves the scenario (``keys.scenario``) and the recorded 
 Lockstep by default (the next step starts as soon as every command is in); ``realtime=True`` runs the
 same exchange on a wall clock with period ``dt_s / speed`` (the period is then the deadline).
 
-Threading: Zenoh callbacks only enqueue ``(tag, key, payload-or-query)`` into one ``queue.SimpleQueue``;
-everything else (decoding, queries, the loop) runs on the main thread.
+Threading: the commands (the hot path) arrive on one ``FifoChannel`` subscriber (``zone/*/command``)
+that the main thread drains with ``recv()``: no Python callback and no thread hand-off per message.
+The rare events (liveliness, queries) go through callbacks into a ``queue.SimpleQueue``, each followed
+by a session-local wake sample on that channel (``bus.Waker``), which also serves the deadline (a
+daemon alarm thread). Everything else (decoding, queries, the loop) runs on the main thread.
 
 At the end the node writes into ``out``: ``timeseries.csv`` (building.timeseries), ``scenario.toml``,
 ``drops.json`` (dropped messages by reason) and ``plant.json`` (run statistics). KPIs are the
@@ -51,21 +54,22 @@ log = logging.getLogger("plant")
 _CMD_FIELDS = ("t_supply_c", "v", "shift", "v_min", "v_max", "active", "stale", "compute_s")
 
 
-def subscribe_direct(
-    session: zenoh.Session, key: str, q: queue.SimpleQueue[Any], tag: str
-) -> zenoh.Subscriber[None]:
-    """Like ``bus.subscribe_queue`` but the callback runs on Zenoh's own receive thread
-    (``indirect=False``): one thread hand-off less per message on the lockstep path. Safe because
-    the callback only enqueues (``put_nowait`` into an unbounded queue: never blocks, no Zenoh call).
-    """
-    put = q.put_nowait
-    put_kind = zenoh.SampleKind.PUT
+WAKE_ZONE = "~wake"  # not a valid zone name: no zone publishes zone/~wake/command
+CMD_CHANNEL_SIZE = 8192  # commands buffered in the channel (when full, Zenoh applies back-pressure)
 
-    def on_sample(sample: zenoh.Sample) -> None:
-        if sample.kind == put_kind:
-            put((tag, str(sample.key_expr), sample.payload.to_bytes()))
 
-    return session.declare_subscriber(key, zenoh.handlers.Callback(on_sample, indirect=False))
+class _WakingQueue:
+    """The event queue of the callbacks: ``put`` enqueues, then wakes the main thread's ``recv()``."""
+
+    def __init__(self, q: queue.SimpleQueue[Any], waker: bus.Waker) -> None:
+        self._q = q
+        self._waker = waker
+
+    def put(self, item: Any) -> None:
+        self._q.put(item)
+        self._waker.wake()
+
+    put_nowait = put
 
 
 class PlantError(RuntimeError):
@@ -194,10 +198,13 @@ class _Plant:
 
     # ---------------------------------------------------------------------------------- setup
     def declare(self) -> None:
-        s, b, q = self.s, self.b, self.q
-        self._decls.append(subscribe_direct(s, keys.all_commands(b), q, "cmd"))
+        s, b = self.s, self.b
+        self.cmd_ch = s.declare_subscriber(keys.all_commands(b), zenoh.handlers.FifoChannel(CMD_CHANNEL_SIZE))
+        self.waker = bus.Waker(s, keys.all_commands(b).replace("/*/", f"/{WAKE_ZONE}/"))
+        q = _WakingQueue(self.q, self.waker)
+        self._decls.append(self.cmd_ch)
         self._decls.append(
-            bus.subscribe_liveliness_queue(s, keys.all_alive(b, "zone"), q, "alive", drops=self.drops)
+            bus.subscribe_liveliness_queue(s, keys.all_alive(b, "zone"), q, "alive", drops=self.drops)  # type: ignore[arg-type]
         )
         for tag, key in (("q-scenario", keys.scenario(b)), ("q-history", keys.plant_history(b))):
             self._decls.append(
@@ -277,16 +284,26 @@ class _Plant:
 
     def pump_until(self, deadline: float, done: Any = None) -> None:
         """Handle events until ``deadline`` (perf_counter) or until ``done()`` is true."""
-        q, handle = self.q, self.handle
-        while done is None or not done():
-            rem = deadline - time.perf_counter()
-            if rem <= 0:
+        q, handle, on_command, ch = self.q, self.handle, self._on_command, self.cmd_ch
+        wake_key, put_kind, now = self.waker.key, zenoh.SampleKind.PUT, time.perf_counter
+        self.waker.arm(deadline)
+        while True:
+            while True:  # the events the callbacks enqueued (each also sent a wake sample)
+                try:
+                    item = q.get_nowait()
+                except queue.Empty:
+                    break
+                handle(item)
+            if done is not None and done():
                 return
-            try:
-                item = q.get(timeout=rem)
-            except queue.Empty:
+            if deadline - now() <= 0:
                 return
-            handle(item)
+            sample = ch.recv()  # a command, or a wake (event or deadline); Ctrl-C is checked
+            key = str(sample.key_expr)
+            if key == wake_key or sample.kind != put_kind:
+                continue
+            self.msgs_in += 1
+            on_command(key, sample.payload.to_bytes())
 
     def _step_complete(self) -> bool:
         return self.required <= self.got.keys()
@@ -453,6 +470,7 @@ def run_plant(scn: Scenario, cfg: zenoh.Config, opts: PlantOptions) -> PlantResu
             # a second Ctrl-C must not cut the writing of the results short
             signal.signal(signal.SIGINT, signal.SIG_IGN)
             signal.signal(signal.SIGTERM, signal.SIG_IGN)
+            p.waker.close()
             stats = p.write(opts.out, interrupted) if opts.out is not None else p.stats(interrupted)
         log.info(
             "done: %d steps in %.3f s (%s steps/s); drops %s; failsafe steps %s",
