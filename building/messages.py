@@ -450,7 +450,7 @@ class Command(_Wire):
         _set(self, "t_supply_c", _as_float(self.t_supply_c, o, "t_supply_c"))
         _set(self, "v", _as_float(self.v, o, "v"))
         _set(self, "mode", _as_str(self.mode, o, "mode", nonempty=True))
-        _set(self, "shift", _as_int(self.shift, o, "shift"))
+        _set(self, "shift", _as_int(self.shift, o, "shift", min_value=None))  # < 0: a delay
         _set(self, "qp_status", _as_str(self.qp_status, o, "qp_status"))
         _set(self, "v_min", _as_float(self.v_min, o, "v_min"))
         _set(self, "v_max", _as_float(self.v_max, o, "v_max"))
@@ -564,6 +564,9 @@ class ScenarioReply(_Wire):
         Scenario name, non-empty.
     toml : str
         The full scenario as TOML text (parsed and validated by the receiver).
+    source : str, optional
+        Where the plant read it (an absolute file path, or ``builtin:NAME``); a receiver on the same
+        host resolves relative paths inside the scenario (a weather file) against it. ``""`` if unknown.
 
     Decoding: ``n_zones`` and ``n_pred`` are ignored.
     """
@@ -571,10 +574,12 @@ class ScenarioReply(_Wire):
     TYPE: ClassVar[str] = "scenario"
     name: str
     toml: str
+    source: str = ""
 
     def __post_init__(self) -> None:
         _set(self, "name", _as_str(self.name, "ScenarioReply", "name", nonempty=True))
         _set(self, "toml", _as_str(self.toml, "ScenarioReply", "toml"))
+        _set(self, "source", _as_str(self.source, "ScenarioReply", "source"))
 
 
 Message = State | Plan | Command | History | ScenarioReply

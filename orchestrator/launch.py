@@ -180,8 +180,11 @@ def run_distributed(
 ) -> dict[str, Any]:
     """Run ``scn`` as separate processes; return the run metadata (KPIs are written by the caller)."""
     out.mkdir(parents=True, exist_ok=True)
-    scn_path = out / "scenario.toml"
-    scn_path.write_text(scn.text)
+    (out / "scenario.toml").write_text(scn.text)  # the record of the run
+    # the plant reads the original file, so paths inside it (a weather file) resolve as for simulate;
+    # a built-in is handed over by name
+    src = scn.source
+    scn_arg = src.removeprefix("builtin:") if src.startswith("builtin:") else str(Path(src).resolve())
     cfg, endpoint, embedded = _session_config(connect, zenoh_config)
     peer_args = _PEER_ARGS if embedded else []
     r = _Run(scn, out, building)
@@ -200,7 +203,7 @@ def run_distributed(
         )
         token = bus.declare_alive(session, building, "orchestrator", "run")
         try:
-            plant_args = [str(scn_path), "--building", building, "--connect", endpoint, "--out", str(out)]
+            plant_args = [scn_arg, "--building", building, "--connect", endpoint, "--out", str(out)]
             plant_args += [
                 "--deadline-s",
                 str(deadline_s),

@@ -193,7 +193,8 @@ class _Plant:
         self.k_next = 0  # the next step to publish (for "late" vs "future")
         self.msgs_in = 0
         self.msgs_out = 0
-        self.scenario_reply = ScenarioReply(scn.name, scn.text).to_bytes()
+        src = scn.source if scn.source.startswith("builtin:") else str(Path(scn.source).resolve())
+        self.scenario_reply = ScenarioReply(scn.name, scn.text, src).to_bytes()
         self._decls: list[Any] = []
 
     # ---------------------------------------------------------------------------------- setup

@@ -140,7 +140,9 @@ def fetch_scenario(session: zenoh.Session, building: str, timeout_s: float) -> S
         for data in replies:
             try:
                 rep = ScenarioReply.from_bytes(data)
-                return parse_scenario(rep.toml, f"zenoh:{keys.scenario(building)}")
+                # the plant's file path, when it exists here, resolves a relative weather file in it
+                here = rep.source and not rep.source.startswith("builtin:") and Path(rep.source).is_file()
+                return parse_scenario(rep.toml, rep.source if here else f"zenoh:{keys.scenario(building)}")
             except (MessageError, ScenarioError) as exc:
                 last = f"bad scenario reply: {exc}"
         if not replies:

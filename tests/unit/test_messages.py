@@ -60,7 +60,7 @@ commands = st.builds(
     t_supply_c=temps,
     v=finite,
     mode=st.sampled_from(["gpc", "gpc-dist", "pid", "failsafe"]),
-    shift=st.integers(0, 14),
+    shift=st.integers(-15, 14),
     qp_status=st.text(max_size=20),
     v_min=finite,
     v_max=finite,
