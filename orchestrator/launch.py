@@ -180,11 +180,17 @@ def run_distributed(
 ) -> dict[str, Any]:
     """Run ``scn`` as separate processes; return the run metadata (KPIs are written by the caller)."""
     out.mkdir(parents=True, exist_ok=True)
-    (out / "scenario.toml").write_text(scn.text)  # the record of the run
+    copy = out / "scenario.toml"
+    copy.write_text(scn.text)  # the record of the run
     # the plant reads the original file, so paths inside it (a weather file) resolve as for simulate;
-    # a built-in is handed over by name
+    # a built-in goes by name; a scenario made in code (no file) by the copy
     src = scn.source
-    scn_arg = src.removeprefix("builtin:") if src.startswith("builtin:") else str(Path(src).resolve())
+    if src.startswith("builtin:"):
+        scn_arg = src.removeprefix("builtin:")
+    elif Path(src).is_file() and Path(src).read_text() == scn.text:
+        scn_arg = str(Path(src).resolve())
+    else:
+        scn_arg = str(copy)
     cfg, endpoint, embedded = _session_config(connect, zenoh_config)
     peer_args = _PEER_ARGS if embedded else []
     r = _Run(scn, out, building)
