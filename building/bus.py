@@ -533,3 +533,48 @@ def get_replies(session: zenoh.Session, selector: str, *, timeout_s: float = 2.0
     if errors and not oks:
         raise BusError(f"query {selector!r} failed: {'; '.join(errors)}")
     return oks
+
+
+def node_config(
+    connect: Sequence[str] | None,
+    listen: Sequence[str] | None,
+    zenoh_config: Path | None,
+    *,
+    default_mode: str = "client",
+    listen_mode: str = "peer",
+    mode: str | None = None,
+    require_endpoint: bool = False,
+    connect_timeout_s: float = 10.0,
+) -> zenoh.Config:
+    """Zenoh configuration of a node from its CLI options, falling back to the environment.
+
+    ``--connect``/``--listen`` items may hold comma-separated lists; when absent, ``ZONEMPC_CONNECT``
+    and ``ZONEMPC_LISTEN`` are used. With listen endpoints the node runs as ``listen_mode`` (the plant:
+    a router that can embed the bus; a zone: a peer), with connect endpoints only as a client, with
+    neither as ``default_mode`` — or, when a ``--zenoh-config`` file (or ``ZENOH_CONFIG``) is given,
+    in the file's mode. An explicit ``mode`` overrides the choice. ``require_endpoint``: a client with
+    no endpoint and no file is an error. Clients wait up to ``connect_timeout_s`` for their router
+    (compose may start it later), retrying quickly.
+    """
+    con = tuple(e for item in connect or () for e in split_endpoints(item)) or endpoints_from_env(ENV_CONNECT)
+    lis = tuple(e for item in listen or () for e in split_endpoints(item)) or endpoints_from_env(ENV_LISTEN)
+    has_file = zenoh_config is not None or bool(os.environ.get(ENV_ZENOH_CONFIG))
+    chosen: str | None
+    if mode is not None:
+        chosen = mode
+    elif lis:
+        chosen = listen_mode
+    elif con:
+        chosen = "client"
+    else:
+        chosen = None if has_file else default_mode
+    if require_endpoint and chosen == "client" and not con and not has_file:
+        raise BusError("no router endpoint: give --connect ENDPOINT or set ZONEMPC_CONNECT")
+    cfg = make_config(mode=chosen, connect=con, listen=lis, config_file=zenoh_config)
+    if con and connect_timeout_s > 0:
+        cfg.insert_json5("connect/timeout_ms", json.dumps({"client": int(connect_timeout_s * 1000)}))
+        cfg.insert_json5(
+            "connect/retry",
+            json.dumps({"period_init_ms": 50, "period_max_ms": 500, "period_increase_factor": 2}),
+        )
+    return cfg

@@ -28,7 +28,6 @@ import logging
 import os
 import queue
 import signal
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,13 +40,14 @@ import zenoh
 from building import bus, keys
 from building.errors import ScenarioError
 from building.messages import Command, DropCounter, History, HistoryRow, ScenarioReply, State, try_decode
+from building.proc import peak_rss_mb, setup_logging, signals_to_interrupt
 from building.profiles import compile_series, forecast_window, horizon_extra
 from building.scenario import DEFAULT_SCENARIO, Scenario, load_scenario
 from building.thermal import network_from_scenario
 from building.timeseries import Recorder
 from plant_sim.thermal import CoupledPlant
 
-__all__ = ["PlantError", "PlantOptions", "PlantResult", "node_config", "plant_cmd", "run_plant"]
+__all__ = ["PlantError", "PlantOptions", "PlantResult", "plant_cmd", "run_plant"]
 
 log = logging.getLogger("plant")
 
@@ -95,70 +95,6 @@ class PlantResult:
     recorder: Recorder
     drops: dict[str, int]
     stats: dict[str, Any] = field(default_factory=dict)
-
-
-def peak_rss_mb() -> float | None:
-    """This process's peak resident set size (VmHWM) [MB], or None off Linux."""
-    try:
-        for line in Path("/proc/self/status").read_text().splitlines():
-            if line.startswith("VmHWM:"):
-                return int(line.split()[1]) / 1024.0
-    except OSError:
-        pass
-    return None
-
-
-def _sigterm_to_interrupt() -> None:
-    def handler(signum: int, frame: object) -> None:
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, handler)
-    # a process started in the background by a non-interactive shell inherits SIGINT ignored
-    signal.signal(signal.SIGINT, signal.default_int_handler)
-
-
-def node_config(
-    connect: list[str] | None,
-    listen: list[str] | None,
-    zenoh_config: Path | None,
-    *,
-    default_mode: str,
-    connect_timeout_s: float = 10.0,
-    mode: str | None = None,
-) -> zenoh.Config:
-    """Zenoh configuration of a node from its CLI options (falling back to the environment).
-
-    ``--connect``/``--listen`` items may hold comma-separated lists; when absent, ``ZONEMPC_CONNECT``
-    and ``ZONEMPC_LISTEN`` are used. With listen endpoints the node is a router (it can embed the
-    bus), otherwise a client. A given ``--zenoh-config`` file without endpoints keeps the file's mode.
-    An explicit ``mode`` (``--mode``: client, peer or router) overrides that choice; ``zonempc run``
-    starts the plant as a ``peer`` of its router so that states and commands go straight to the
-    zones (peer mesh) instead of through the router.
-    Clients wait up to ``connect_timeout_s`` for their router (compose may start it later).
-    """
-    con = tuple(e for item in connect or () for e in bus.split_endpoints(item)) or bus.endpoints_from_env(
-        bus.ENV_CONNECT
-    )
-    lis = tuple(e for item in listen or () for e in bus.split_endpoints(item)) or bus.endpoints_from_env(
-        bus.ENV_LISTEN
-    )
-    has_file = zenoh_config is not None or bool(os.environ.get(bus.ENV_ZENOH_CONFIG))
-    if mode is not None:
-        pass
-    elif lis:
-        mode = "router"
-    elif con:
-        mode = "client"
-    else:
-        mode = None if has_file else default_mode
-    cfg = bus.make_config(mode=mode, connect=con, listen=lis, config_file=zenoh_config)
-    if con and connect_timeout_s > 0:
-        cfg.insert_json5("connect/timeout_ms", json.dumps({"client": int(connect_timeout_s * 1000)}))
-        cfg.insert_json5(
-            "connect/retry",
-            json.dumps({"period_init_ms": 50, "period_max_ms": 500, "period_increase_factor": 2}),
-        )
-    return cfg
 
 
 class _Plant:
@@ -486,14 +422,6 @@ def run_plant(scn: Scenario, cfg: zenoh.Config, opts: PlantOptions) -> PlantResu
         return PlantResult(p.rec, p.drops.counts(), stats)
 
 
-def setup_logging(name: str, level: str = "INFO") -> None:
-    logging.basicConfig(
-        level=getattr(logging, level.upper(), logging.INFO),
-        format=f"%(asctime)s {name}[%(process)d] %(levelname)s %(message)s",
-        stream=sys.stderr,
-    )
-
-
 def plant_cmd(
     scenario: Annotated[
         str, typer.Argument(help="Scenario: a built-in name or a TOML file.", envvar="ZONEMPC_SCENARIO")
@@ -531,7 +459,7 @@ def plant_cmd(
 ) -> None:
     """Run the simulated building (plant) node: publish states, collect commands, integrate."""
     setup_logging("plant", log_level)
-    _sigterm_to_interrupt()
+    signals_to_interrupt()
     try:
         scn = load_scenario(scenario)
         b = keys.check_name(building or scn.name, "building")
@@ -541,7 +469,9 @@ def plant_cmd(
             bus.endpoints_from_env(bus.ENV_CONNECT) or bus.endpoints_from_env(bus.ENV_LISTEN)
         ):
             listen = ["tcp/127.0.0.1:7447"]  # standalone: embed a router on the default port
-        cfg = node_config(connect, listen, zenoh_config, default_mode="router", mode=mode)
+        cfg = bus.node_config(
+            connect, listen, zenoh_config, default_mode="router", listen_mode="router", mode=mode
+        )
         opts = PlantOptions(b, out, deadline_s, realtime, speed, wait_zones_s, max_steps=max_steps)
         run_plant(scn, cfg, opts)
     except (ScenarioError, PlantError, bus.BusError, ValueError) as exc:

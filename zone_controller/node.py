@@ -25,10 +25,8 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
-import os
 import queue
 import signal
-import sys
 import threading
 import time
 from pathlib import Path
@@ -50,12 +48,13 @@ from building.messages import (
     State,
     try_decode,
 )
+from building.proc import peak_rss_mb, setup_logging, signals_to_interrupt
 from building.profiles import compile_series, horizon_extra
 from building.scenario import Scenario, load_scenario, parse_scenario
 from zone_controller.factory import ZoneController, make_zone_controller
 from zone_controller.zone import NeighbourPlan
 
-__all__ = ["ZoneError", "ZoneNode", "fetch_scenario", "node_config", "zone_cmd"]
+__all__ = ["ZoneError", "ZoneNode", "fetch_scenario", "zone_cmd"]
 
 TELEMETRY_EVERY = 100  # steps between two telemetry messages (best effort, DROP)
 
@@ -79,40 +78,6 @@ def subscribe_direct(
 
 class ZoneError(RuntimeError):
     """The zone cannot run: no scenario, unknown zone, no history."""
-
-
-def node_config(
-    connect: list[str] | None,
-    listen: list[str] | None,
-    zenoh_config: Path | None,
-    *,
-    default_mode: str = "client",
-    connect_timeout_s: float = 10.0,
-) -> zenoh.Config:
-    """Zenoh configuration from the CLI options, falling back to the environment (see plant_sim.node)."""
-    con = tuple(e for item in connect or () for e in bus.split_endpoints(item)) or bus.endpoints_from_env(
-        bus.ENV_CONNECT
-    )
-    lis = tuple(e for item in listen or () for e in bus.split_endpoints(item)) or bus.endpoints_from_env(
-        bus.ENV_LISTEN
-    )
-    has_file = zenoh_config is not None or bool(os.environ.get(bus.ENV_ZENOH_CONFIG))
-    if lis:
-        mode: str | None = "peer"
-    elif con:
-        mode = "client"
-    else:
-        mode = None if has_file else default_mode
-    if mode == "client" and not con and not has_file:
-        raise bus.BusError("no router endpoint: give --connect ENDPOINT or set ZONEMPC_CONNECT")
-    cfg = bus.make_config(mode=mode, connect=con, listen=lis, config_file=zenoh_config)
-    if con and connect_timeout_s > 0:
-        cfg.insert_json5("connect/timeout_ms", json.dumps({"client": int(connect_timeout_s * 1000)}))
-        cfg.insert_json5(
-            "connect/retry",
-            json.dumps({"period_init_ms": 50, "period_max_ms": 500, "period_increase_factor": 2}),
-        )
-    return cfg
 
 
 def fetch_scenario(session: zenoh.Session, building: str, timeout_s: float) -> Scenario:
@@ -426,14 +391,6 @@ class ZoneNode:
                 self._on_alive(tag, key, payload)
 
 
-def setup_logging(name: str, level: str = "INFO") -> None:
-    logging.basicConfig(
-        level=getattr(logging, level.upper(), logging.INFO),
-        format=f"%(asctime)s {name}[%(process)d] %(levelname)s %(message)s",
-        stream=sys.stderr,
-    )
-
-
 def run_zone(
     zone: str,
     cfg: zenoh.Config,
@@ -490,26 +447,6 @@ def run_zone(
     return node.stats() if node is not None else {}
 
 
-def peak_rss_mb() -> float | None:
-    """This process's peak resident set size (VmHWM) [MB], or None off Linux."""
-    try:
-        for line in Path("/proc/self/status").read_text().splitlines():
-            if line.startswith("VmHWM:"):
-                return int(line.split()[1]) / 1024.0
-    except OSError:
-        pass
-    return None
-
-
-def _sigterm_to_interrupt() -> None:
-    def handler(signum: int, frame: object) -> None:
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, handler)
-    # a process started in the background by a non-interactive shell inherits SIGINT ignored
-    signal.signal(signal.SIGINT, signal.default_int_handler)
-
-
 def zone_cmd(
     zone: Annotated[str, typer.Argument(help="Zone name (as in the scenario).", envvar="ZONEMPC_ZONE")],
     scenario: Annotated[
@@ -543,10 +480,10 @@ def zone_cmd(
 ) -> None:
     """Run one zone's GPC controller against a plant on the bus."""
     setup_logging(f"zone.{zone}", log_level)
-    _sigterm_to_interrupt()
+    signals_to_interrupt()
     log = logging.getLogger(f"zone.{zone}")
     try:
-        cfg = node_config(connect, listen, zenoh_config)
+        cfg = bus.node_config(connect, listen, zenoh_config, require_endpoint=True)
         run_zone(
             zone,
             cfg,

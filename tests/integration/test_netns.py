@@ -18,12 +18,11 @@ import pytest
 from integration_helpers import print_logs
 
 from building import keys
-from building.bus import open_session, wait_for_liveliness
+from building.bus import node_config, open_session, wait_for_liveliness
 from building.scenario import DEFAULT_SCENARIO, load_scenario
 from building.timeseries import read_csv
 from orchestrator.launch import stop_group
 from orchestrator.simulate import simulate
-from zone_controller.node import node_config
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 

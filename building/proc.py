@@ -1,0 +1,41 @@
+"""Small process helpers shared by the node entry points (plant and zone): logging, signals, memory."""
+
+from __future__ import annotations
+
+import logging
+import signal
+import sys
+from pathlib import Path
+
+__all__ = ["peak_rss_mb", "setup_logging", "signals_to_interrupt"]
+
+
+def setup_logging(name: str, level: str = "INFO") -> None:
+    """Log to stderr with the node's name and pid in every line."""
+    logging.basicConfig(
+        level=getattr(logging, level.upper(), logging.INFO),
+        format=f"%(asctime)s {name}[%(process)d] %(levelname)s %(message)s",
+        stream=sys.stderr,
+    )
+
+
+def peak_rss_mb() -> float | None:
+    """This process's peak resident set size (VmHWM) [MB], or None off Linux."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return None
+
+
+def signals_to_interrupt() -> None:
+    """SIGTERM (docker stop) and SIGINT both raise KeyboardInterrupt in the main thread."""
+
+    def handler(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, handler)
+    # a process started in the background by a non-interactive shell inherits SIGINT ignored
+    signal.signal(signal.SIGINT, signal.default_int_handler)
