@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["NUM_FIELDS", "STR_FIELDS", "Recorder", "read_csv"]
+__all__ = ["COMMAND_FIELDS", "NUM_FIELDS", "STR_FIELDS", "Recorder", "put_command", "read_csv"]
 
 NUM_FIELDS: tuple[str, ...] = (
     "t_room_c",
@@ -34,6 +34,23 @@ NUM_FIELDS: tuple[str, ...] = (
 )
 STR_FIELDS: tuple[str, ...] = ("mode", "qp_status")
 _INT_FIELDS = {"shift", "active", "stale", "failsafe"}
+# the numeric fields a zone's command carries (ZoneCommand and the wire's Command share these names)
+COMMAND_FIELDS: tuple[str, ...] = (
+    "t_supply_c",
+    "v",
+    "shift",
+    "v_min",
+    "v_max",
+    "active",
+    "stale",
+    "compute_s",
+)
+
+
+def put_command(cols: dict[str, np.ndarray], zi: int, command: object) -> None:
+    """Copy a command's numeric fields into column ``zi`` of the per-step buffers ``cols``."""
+    for f in COMMAND_FIELDS:
+        cols[f][zi] = getattr(command, f)
 
 
 @dataclass

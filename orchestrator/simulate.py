@@ -16,7 +16,7 @@ import numpy as np
 from building.profiles import Series, compile_series, forecast_window, horizon_extra
 from building.scenario import ControllerSettings, Scenario
 from building.thermal import network_from_scenario
-from building.timeseries import Recorder
+from building.timeseries import Recorder, put_command
 from plant_sim.thermal import CoupledPlant
 from zone_controller.factory import ZoneController, make_zone_controller
 from zone_controller.zone import NeighbourPlan
@@ -110,14 +110,7 @@ def simulate(
             for zi, zl in enumerate(zones):
                 c = zl.command(plans)
                 t_supply[zi] = c.t_supply_c
-                cols["t_supply_c"][zi] = c.t_supply_c
-                cols["v"][zi] = c.v
-                cols["shift"][zi] = c.shift
-                cols["v_min"][zi] = c.v_min
-                cols["v_max"][zi] = c.v_max
-                cols["active"][zi] = c.active
-                cols["stale"][zi] = c.stale
-                cols["compute_s"][zi] = c.compute_s
+                put_command(cols, zi, c)
                 modes.append(c.mode)
                 qps.append(c.qp_status)
             rec.record(

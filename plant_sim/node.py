@@ -44,14 +44,12 @@ from building.proc import peak_rss_mb, setup_logging, signals_to_interrupt
 from building.profiles import compile_series, forecast_window, horizon_extra
 from building.scenario import DEFAULT_SCENARIO, Scenario, load_scenario
 from building.thermal import network_from_scenario
-from building.timeseries import Recorder
+from building.timeseries import COMMAND_FIELDS, Recorder, put_command
 from plant_sim.thermal import CoupledPlant
 
 __all__ = ["PlantError", "PlantOptions", "PlantResult", "plant_cmd", "run_plant"]
 
 log = logging.getLogger("plant")
-
-_CMD_FIELDS = ("t_supply_c", "v", "shift", "v_min", "v_max", "active", "stale", "compute_s")
 
 
 WAKE_ZONE = "~wake"  # not a valid zone name: no zone publishes zone/~wake/command
@@ -261,7 +259,7 @@ class _Plant:
 
     def run(self) -> None:
         scn, series, plant, rec, names, nz = self.scn, self.series, self.plant, self.rec, self.names, self.nz
-        cols = {f: np.empty(nz) for f in _CMD_FIELDS}
+        cols = {f: np.empty(nz) for f in COMMAND_FIELDS}
         t_supply = cols["t_supply_c"]
         failsafe = np.zeros(nz)
         modes = [""] * nz
@@ -309,20 +307,15 @@ class _Plant:
                         log.warning("zone %s %s at step %d: holding its last command (failsafe)", z, why, k)
                         self.in_failsafe[z] = True
                 if c is None:  # never commanded: neutral supply air (no heat into the room)
-                    for f in _CMD_FIELDS:
+                    for f in COMMAND_FIELDS:
                         cols[f][zi] = 0.0
                     t_supply[zi] = t_room[zi]
                     cols["v"][zi] = t_room[zi]
                     cols["v_min"][zi] = cols["v_max"][zi] = t_room[zi]
                 else:
-                    cols["t_supply_c"][zi] = c.t_supply_c
-                    cols["v"][zi] = c.v
-                    cols["shift"][zi] = c.shift
-                    cols["v_min"][zi] = c.v_min
-                    cols["v_max"][zi] = c.v_max
-                    cols["active"][zi] = c.active
-                    cols["stale"][zi] = c.stale
-                    cols["compute_s"][zi] = c.compute_s if z in got else 0.0
+                    put_command(cols, zi, c)
+                    if z not in got:  # held, not computed this step
+                        cols["compute_s"][zi] = 0.0
             rec.record(
                 k,
                 float(series.t_out_c[k]),
