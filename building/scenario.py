@@ -800,9 +800,9 @@ def load_scenario(path_or_name: str | Path) -> Scenario:
     path = Path(path_or_name)
     if not path.is_file():
         what = "is not a file" if path.exists() else "no such file"
-        raise ScenarioError(
-            f"{path}: {what}, and not a built-in scenario name (built-ins: {', '.join(builtin_names())})"
-        )
+        hint = _suggest(str(path_or_name), builtin_names()) if isinstance(path_or_name, str) else ""
+        names = ", ".join(builtin_names())
+        raise ScenarioError(f"{path}: {what}, and not a built-in scenario name{hint} (built-ins: {names})")
     try:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:

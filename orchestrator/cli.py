@@ -64,6 +64,8 @@ class Progress:
         self.last_pct = -1
 
     def __call__(self, done: int) -> None:
+        if self.last_pct >= 100:  # the final line is printed once
+            return
         pct = int(100 * done / self.total)
         if not self.tty and pct // 25 == self.last_pct // 25 and done < self.total:
             return

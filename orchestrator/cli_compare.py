@@ -85,10 +85,28 @@ def report(
         if (run_dir / "comparison.json").exists():
             html = make_comparison_report(run_dir)
         else:
+            if not (run_dir / "kpis.json").exists():
+                _complete_plant_dir(run_dir)
             html = make_report(run_dir)
     except ReportError as exc:
         raise _fail(str(exc)) from None
     typer.echo(f"report: {html}")
+
+
+def _complete_plant_dir(run_dir: Path) -> None:
+    """A directory a plant wrote on its own (timeseries.csv, scenario.toml): add kpis.json, run.json."""
+    from building.scenario import parse_scenario
+    from orchestrator.results import finish_run
+
+    csv_path, toml_path = run_dir / "timeseries.csv", run_dir / "scenario.toml"
+    if not (csv_path.exists() and toml_path.exists()):
+        return  # make_report names what is missing
+    try:
+        scn = parse_scenario(toml_path.read_text(), str(toml_path))
+    except ScenarioError as exc:
+        raise _fail(str(exc)) from None
+    finish_run(run_dir, scn, {"command": "report", "controller": "unknown (a plant's own run)"})
+    typer.echo(f"computed {run_dir / 'kpis.json'} from the plant's time series")
 
 
 def register(app: typer.Typer) -> None:

@@ -102,7 +102,14 @@ def run(
             make_progress=lambda: Progress(scn.n_steps, f"run {scn.name}"),
         )
     except KeyboardInterrupt:
-        typer.echo(f"\ninterrupted: every node stopped; logs in {out / 'logs'}", err=True)
+        msg = f"\ninterrupted: every node stopped; logs in {out / 'logs'}"
+        if (out / "timeseries.csv").exists():  # the plant wrote the steps done: give them their KPIs
+            try:
+                finish_run(out, scn, {"command": "run", "interrupted": True})
+                msg += f"; the steps done (with kpis.json) are in {out}"
+            except (OSError, ValueError) as exc:
+                msg += f"; the partial time series is in {out} ({exc})"
+        typer.echo(msg, err=True)
         raise typer.Exit(code=130) from None
     except (RunError, bus.BusError) as exc:
         raise _fail(f"{exc}\nevery other node was stopped; logs in {out / 'logs'}") from None

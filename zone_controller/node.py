@@ -215,7 +215,7 @@ class ZoneNode:
     def _on_alive(self, tag: str, key: str, payload: bytes) -> None:
         if tag == "plant":
             if payload == bus.GONE:
-                self.log.info("plant is gone (%s)", key)
+                self.log.info("plant is gone (%s); waiting for a plant (a new run resets this zone)", key)
                 self.plant_gone = True
             return
         z = keys.zone_of(key)
@@ -405,6 +405,8 @@ def run_zone(
     log = logging.getLogger(f"zone.{zone}")
     keys.check_name(zone, "zone")
     scn = load_scenario(scenario) if scenario else None
+    if scn is not None and zone not in scn.zone_names:  # before any connection attempt
+        raise ZoneError(f"zone {zone!r} is not in scenario {scn.name} (zones: {', '.join(scn.zone_names)})")
     b = keys.check_name(building or (scn.name if scn else ""), "building") if (building or scn) else None
     if b is None:
         raise ZoneError("no building: give --building NAME (or ZONEMPC_BUILDING) or a scenario file")

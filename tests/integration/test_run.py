@@ -105,6 +105,9 @@ def test_sigint_stops_every_process(tmp_path: Path, router: zenoh.Session, endpo
         left = [pid for pid in pids if _state(pid) not in ("gone", "Z")]
         assert left == [], f"left behind: {left}"
         assert "interrupted" in log.read_text()
+        # the steps done are kept, with their KPIs
+        assert (out / "timeseries.csv").exists()
+        assert json.loads((out / "kpis.json").read_text())["total"]["heating_kwh"] >= 0.0
     finally:
         stop_group(p, grace_s=2.0)
 

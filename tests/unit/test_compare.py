@@ -74,3 +74,20 @@ def test_bad_controller_list_is_a_clear_error() -> None:
     r = CliRunner().invoke(app, ["compare", "--controllers", "gpc,pdi"])
     assert r.exit_code == 1
     assert "unknown controller 'pdi'" in r.output
+
+
+def test_report_of_a_plants_own_directory(tmp_path: Path) -> None:
+    """A plant started by hand writes only timeseries.csv and scenario.toml: `report` adds the KPIs."""
+    from orchestrator.results import write_run
+    from orchestrator.simulate import simulate
+
+    scn = load_scenario("paper-six-offices")
+    write_run(tmp_path, scn, simulate(scn).recorder, {"command": "simulate"})
+    expected = json.loads((tmp_path / "kpis.json").read_text())
+    (tmp_path / "kpis.json").unlink()
+    (tmp_path / "run.json").unlink()
+    r = CliRunner().invoke(app, ["report", str(tmp_path)])
+    assert r.exit_code == 0, r.output
+    got = json.loads((tmp_path / "kpis.json").read_text())
+    assert got["total"]["heating_kwh"] == pytest.approx(expected["total"]["heating_kwh"], rel=1e-9)
+    assert (tmp_path / "report.html").exists()
