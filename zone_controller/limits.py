@@ -121,8 +121,9 @@ class Limits:
         base: np.ndarray,
         t_nb_traj_c: np.ndarray,
         tu_ff_c: np.ndarray | None = None,
+        own: np.ndarray | None = None,
     ) -> LimitRhs:
-        """The step's data.
+        """The step's data (``own``: :meth:`own_part` already computed for this step, reused).
 
         Parameters
         ----------
@@ -134,21 +135,29 @@ class Limits:
         tu_ff_c : (n_c,) ndarray       feed-forward added to Tu (scheduled gains), optional
         """
         n_c = self.n_c
-        c = np.empty(n_c)
-        c[0] = y
-        c[1:] = base[: n_c - 1]
-        c *= self.e_y
-        c += self.e_v * u_prev
+        c = self.own_part(u_prev, y, base, tu_ff_c) if own is None else own.copy()
         if self.e_nb.size:
             # Σ e_n T̂_n(k+j) + f_n (T̂_n(k+j+1) − T̂_n(k+j))
             both = self._ef_nb @ t_nb_traj_c  # (2, n_c+1)
             c += both[0, :n_c]
             c += both[1, 1:]
-        if tu_ff_c is not None:
-            c += tu_ff_c[:n_c]
         return LimitRhs(
             c=c, y=y, base=base, t_supply_prev_c=t_supply_prev_c, off0=float(c[0] - self.e_v * u_prev)
         )
+
+    def own_part(
+        self, u_prev: float, y: float, base: np.ndarray, tu_ff_c: np.ndarray | None = None
+    ) -> np.ndarray:
+        """The part of c (n_c,) that does not depend on the neighbours: e_v u(k−1) + e_y ŷ + feed-forward."""
+        n_c = self.n_c
+        c = np.empty(n_c)
+        c[0] = y
+        c[1:] = base[: n_c - 1]
+        c *= self.e_y
+        c += self.e_v * u_prev
+        if tu_ff_c is not None:
+            c += tu_ff_c[:n_c]
+        return c
 
     def b_hard(self, r: LimitRhs) -> np.ndarray:
         """Right-hand side of A_hard x ≤ b_hard (rows: Tu max, Tu min, ΔTu max, −ΔTu max)."""
@@ -182,7 +191,8 @@ class Limits:
         """Does the move sequence x (n_c,) satisfy every hard and soft limit (within _TOL)?"""
         t = self.m @ x + r.c
         self._t_last, self._x_last = t, x
-        if t.min() < self.tu_min - _TOL or t.max() > self.tu_max + _TOL:
+        tl = t.tolist()  # min/max of a short list are cheaper in Python than numpy reductions
+        if min(tl) < self.tu_min - _TOL or max(tl) > self.tu_max + _TOL:
             return False
         if self.dtu is not None:
             if abs(t[0] - r.t_supply_prev_c) > self.dtu + _TOL:
@@ -208,13 +218,10 @@ class Limits:
         """Bitmask of binding limits (ACTIVE_*) for the move sequence x."""
         tol = 10 * _TOL
         t = self._t_last if (x is self._x_last and self._t_last is not None) else self.m @ x + r.c
-        if (
-            self.dtu is None
-            and self.dy is None
-            and t.min() > self.tu_min + tol
-            and t.max() < self.tu_max - tol
-        ):
-            return 0  # the common case: nothing near a limit
+        if self.dtu is None and self.dy is None:
+            tl = t.tolist()  # min/max of a short list are cheaper in Python than numpy reductions
+            if min(tl) > self.tu_min + tol and max(tl) < self.tu_max - tol:
+                return 0  # the common case: nothing near a limit
         lo = t - self.tu_min <= tol
         hi = self.tu_max - t <= tol
         bits = (ACTIVE_TU_MIN if lo[0] else 0) | (ACTIVE_TU_MAX if hi[0] else 0)

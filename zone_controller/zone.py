@@ -159,6 +159,8 @@ class ZoneLogic:
             )
         self._qp: QpSolver | None = None
         self.y_cand: np.ndarray | None = None
+        self._own_k = -1  # step of the cached own part of the limits
+        self._own = np.zeros(cs.n_ctrl)
         # scheduled occupant gains cancelled in the supply air: Tu_ff(k) = −q(k)/g_flow (n_total,)
         self._tu_ff: np.ndarray | None = None
         if cs.gains_feedforward and zspec.occupant_gain_w > 0:
@@ -258,21 +260,24 @@ class ZoneLogic:
         n_c = traj.shape[1] - 1
         stale = 0
         k = self.k
+        t_nb = self.t_nb_c
+        traj[:, 0] = t_nb
+        get = nb_plans.get if nb_plans is not None else None
         for i, z in enumerate(self.neighbours):
-            p = nb_plans.get(z) if nb_plans is not None else None
-            traj[i, 0] = self.t_nb_c[i]
+            p = get(z) if get is not None else None
             if p is None:
-                traj[i, 1:] = self.t_nb_c[i]
+                traj[i, 1:] = t_nb[i]
                 stale += 1
                 continue
             off = k - p.k
             pred = p.t_pred_c
-            if off == 0 and pred.shape[0] >= n_c:
+            if off == 0 and pred.shape[0] >= n_c:  # the common case: this step's plan
                 traj[i, 1:] = pred[:n_c]
-            else:
-                seg = pred[off : off + n_c]
-                traj[i, 1 : 1 + seg.shape[0]] = seg
-                traj[i, 1 + seg.shape[0] :] = pred[-1]
+                stale += p.stale
+                continue
+            seg = pred[off : off + n_c]  # an earlier plan (or a shorter horizon): shifted, last value held
+            traj[i, 1 : 1 + seg.shape[0]] = seg
+            traj[i, 1 + seg.shape[0] :] = pred[-1]
             stale += int(p.stale or off != 0)
         return stale
 
@@ -315,9 +320,13 @@ class ZoneLogic:
     def limits_rhs(self, nb_plans: Mapping[str, NeighbourPlan | None] | None) -> tuple[LimitRhs, int]:
         """The step's limit right-hand sides with the given neighbour plans, and the stale count."""
         stale = self._neighbour_traj(nb_plans)
-        ff = self._tu_ff[self.k : self.k + self.limits.n_c] if self._tu_ff is not None else None
+        g = self.gpc
+        if self._own_k != self.k:  # the own part is the same for both phases of a step
+            ff = self._tu_ff[self.k : self.k + self.limits.n_c] if self._tu_ff is not None else None
+            self._own = self.limits.own_part(g.u_prev, self.t_room_c, g.base, ff)
+            self._own_k = self.k
         r = self.limits.rhs(
-            self.gpc.u_prev, self.t_supply_prev_c, self.t_room_c, self.gpc.base, self._nb_traj, ff
+            g.u_prev, self.t_supply_prev_c, self.t_room_c, g.base, self._nb_traj, own=self._own
         )
         return r, stale
 
@@ -329,7 +338,7 @@ class ZoneLogic:
         r, _ = self.limits_rhs(nb_plans)
         x, _, _ = self._constrained(r)
         y_pred = self._y_pred if x is self._du else self.gpc.pred.g @ x + self.gpc.base
-        plan = NeighbourPlan(self.k, self.t_room_c, y_pred.copy())
+        plan = NeighbourPlan(self.k, self.t_room_c, y_pred)  # a fresh array each step: no copy needed
         self._busy_s += time.perf_counter() - t0
         return plan
 
