@@ -7,7 +7,6 @@ code 1, never a traceback.
 
 from __future__ import annotations
 
-import sys
 import time
 from pathlib import Path
 from typing import Annotated
@@ -16,6 +15,7 @@ import typer
 
 from building.errors import ScenarioError
 from building.scenario import DEFAULT_SCENARIO, Scenario, load_scenario
+from orchestrator.cli_common import Progress, default_out, fail
 from orchestrator.cli_compare import register as register_compare_commands
 from orchestrator.cli_compare import report_or_warn
 from orchestrator.cli_run import register as register_run_commands
@@ -37,49 +37,11 @@ ReportOpt = Annotated[bool, typer.Option(help="Write the PNG/HTML report into th
 OutOpt = Annotated[Path | None, typer.Option("--out", help="Run directory (default runs/<scenario>-<time>).")]
 
 
-def fail(msg: str) -> typer.Exit:
-    typer.echo(f"error: {msg}", err=True)
-    return typer.Exit(code=1)
-
-
 def load_or_exit(scenario: str) -> Scenario:
     try:
         return load_scenario(scenario)
     except ScenarioError as exc:
         raise fail(str(exc)) from None
-
-
-def default_out(scn: Scenario, command: str) -> Path:
-    return Path("runs") / f"{scn.name}-{command}-{time.strftime('%Y%m%d-%H%M%S')}"
-
-
-class Progress:
-    """A progress line on stderr (a bar when interactive, a few lines otherwise)."""
-
-    def __init__(self, total: int, label: str) -> None:
-        self.total = max(total, 1)
-        self.label = label
-        self.t0 = time.perf_counter()
-        self.tty = sys.stderr.isatty()
-        self.last_pct = -1
-
-    def __call__(self, done: int) -> None:
-        if self.last_pct >= 100:  # the final line is printed once
-            return
-        pct = int(100 * done / self.total)
-        if not self.tty and pct // 25 == self.last_pct // 25 and done < self.total:
-            return
-        if pct == self.last_pct and done < self.total:
-            return
-        self.last_pct = pct
-        el = time.perf_counter() - self.t0
-        rate = done / el if el > 0 else 0.0
-        bar = "#" * (pct // 4) + "-" * (25 - pct // 4)
-        end = "\n" if (done >= self.total or not self.tty) else "\r"
-        sys.stderr.write(
-            f"{self.label} [{bar}] {pct:3d}% {done}/{self.total} steps, {rate:,.0f} steps/s{end}"
-        )
-        sys.stderr.flush()
 
 
 @app.command()

@@ -10,13 +10,9 @@ import typer
 
 from building.errors import ScenarioError
 from building.scenario import DEFAULT_SCENARIO, load_scenario
+from orchestrator.cli_common import Progress, default_out, fail
 
 __all__ = ["register", "report_or_warn"]
-
-
-def _fail(msg: str) -> typer.Exit:
-    typer.echo(f"error: {msg}", err=True)
-    return typer.Exit(code=1)
 
 
 def report_or_warn(run_dir: Path, *, comparison: bool = False) -> Path | None:
@@ -42,7 +38,6 @@ def compare(
     report: Annotated[bool, typer.Option(help="Write the PNG/HTML report.")] = True,
 ) -> None:
     """Run several controllers on the same scenario; write a comparison table (terminal and CSV) and plots."""
-    from orchestrator.cli import Progress
     from orchestrator.compare import compare as run_compare
     from orchestrator.compare import gap_lines, parse_controllers
     from orchestrator.kpi import compare_table
@@ -51,8 +46,8 @@ def compare(
         names = parse_controllers(controllers)
         scn = load_scenario(scenario)
     except (ScenarioError, ValueError) as exc:
-        raise _fail(str(exc)) from None
-    out = out or Path("runs") / f"{scn.name}-compare-{time.strftime('%Y%m%d-%H%M%S')}"
+        raise fail(str(exc)) from None
+    out = out or default_out(scn, "compare")
     bars = {n: Progress(scn.n_steps, f"{n:16s}") for n in names}
     t0 = time.perf_counter()
     try:
@@ -80,7 +75,7 @@ def report(
     from orchestrator.report import ReportError, make_comparison_report, make_report
 
     if not run_dir.is_dir():
-        raise _fail(f"{run_dir}: not a directory")
+        raise fail(f"{run_dir}: not a directory")
     try:
         if (run_dir / "comparison.json").exists():
             html = make_comparison_report(run_dir)
@@ -89,7 +84,7 @@ def report(
                 _complete_plant_dir(run_dir)
             html = make_report(run_dir)
     except ReportError as exc:
-        raise _fail(str(exc)) from None
+        raise fail(str(exc)) from None
     typer.echo(f"report: {html}")
 
 
@@ -104,7 +99,7 @@ def _complete_plant_dir(run_dir: Path) -> None:
     try:
         scn = parse_scenario(toml_path.read_text(), str(toml_path))
     except ScenarioError as exc:
-        raise _fail(str(exc)) from None
+        raise fail(str(exc)) from None
     finish_run(run_dir, scn, {"command": "report", "controller": "unknown (a plant's own run)"})
     typer.echo(f"computed {run_dir / 'kpis.json'} from the plant's time series")
 

@@ -22,6 +22,7 @@ import typer
 from building import bus, keys
 from building.errors import ScenarioError
 from building.scenario import DEFAULT_SCENARIO, load_scenario
+from orchestrator.cli_common import Progress, default_out, fail
 from orchestrator.launch import RunError, run_distributed
 from orchestrator.router import router_cmd
 
@@ -30,11 +31,6 @@ __all__ = ["register", "run"]
 
 def _raise_interrupt(signum: int, frame: object) -> None:
     raise KeyboardInterrupt
-
-
-def _fail(msg: str, code: int = 1) -> typer.Exit:
-    typer.echo(f"error: {msg}", err=True)
-    return typer.Exit(code=code)
 
 
 def run(
@@ -72,7 +68,6 @@ def run(
     report: Annotated[bool, typer.Option(help="Write the PNG/HTML report into the run directory.")] = True,
 ) -> None:
     """Run the building distributed: a router, the plant and one process per zone over Zenoh."""
-    from orchestrator.cli import Progress, default_out
     from orchestrator.kpi import kpi_table
     from orchestrator.results import finish_run
 
@@ -80,9 +75,9 @@ def run(
         scn = load_scenario(scenario)
         b = keys.check_name(building or scn.name, "building")
     except (ScenarioError, ValueError) as exc:
-        raise _fail(str(exc)) from None
+        raise fail(str(exc)) from None
     if speed <= 0 or deadline_s <= 0:
-        raise _fail("--speed and --deadline-s must be > 0")
+        raise fail("--speed and --deadline-s must be > 0")
     out = out or default_out(scn, "run")
     signal.signal(signal.SIGTERM, _raise_interrupt)
     signal.signal(signal.SIGINT, signal.default_int_handler)
@@ -112,7 +107,7 @@ def run(
         typer.echo(msg, err=True)
         raise typer.Exit(code=130) from None
     except (RunError, bus.BusError) as exc:
-        raise _fail(f"{exc}\nevery other node was stopped; logs in {out / 'logs'}") from None
+        raise fail(f"{exc}\nevery other node was stopped; logs in {out / 'logs'}") from None
     kpis = finish_run(out, scn, meta)
     typer.echo(kpi_table(kpis))
     p = meta["plant"]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import queue
+import subprocess
 import sys
 from pathlib import Path
 
@@ -40,3 +41,23 @@ def wait_for_state(session: zenoh.Session, building: str, k_min: int, timeout_s:
                 return k
     finally:
         sub.undeclare()
+
+
+def children_of(pid: int) -> list[tuple[int, str]]:
+    """(pid, command line) of every process whose parent is ``pid``."""
+    out = subprocess.run(["ps", "-eo", "pid,ppid,args"], capture_output=True, text=True, check=True).stdout
+    rows = []
+    for line in out.splitlines()[1:]:
+        a, b, *cmd = line.split(None, 2)
+        if int(b) == pid:
+            rows.append((int(a), cmd[0] if cmd else ""))
+    return rows
+
+
+def alive(pid: int) -> bool:
+    """Is ``pid`` a running (not zombie) process?"""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[-1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"

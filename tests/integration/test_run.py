@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-from integration_helpers import print_logs, wait_for_state
+from integration_helpers import alive, children_of, print_logs, wait_for_state
 
 from building.scenario import DEFAULT_SCENARIO, load_scenario
 from building.timeseries import read_csv
@@ -98,11 +98,11 @@ def test_sigint_stops_every_process(tmp_path: Path, router: zenoh.Session, endpo
         p = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
     try:
         wait_for_state(router, "sigint", 1, timeout_s=40)  # under way
-        pids = _children_of(p.pid)
+        pids = [pid for pid, _ in children_of(p.pid)]
         assert len(pids) == 7, pids  # the plant and six zones
         p.send_signal(signal.SIGINT)
         assert p.wait(timeout=20) == 130, log.read_text()
-        left = [pid for pid in pids if _state(pid) not in ("gone", "Z")]
+        left = [pid for pid in pids if alive(pid)]
         assert left == [], f"left behind: {left}"
         assert "interrupted" in log.read_text()
         # the steps done are kept, with their KPIs
@@ -110,15 +110,3 @@ def test_sigint_stops_every_process(tmp_path: Path, router: zenoh.Session, endpo
         assert json.loads((out / "kpis.json").read_text())["total"]["heating_kwh"] >= 0.0
     finally:
         stop_group(p, grace_s=2.0)
-
-
-def _children_of(pid: int) -> list[int]:
-    out = subprocess.run(["ps", "-eo", "pid,ppid"], capture_output=True, text=True, check=True).stdout
-    return [int(a) for a, b in (line.split() for line in out.splitlines()[1:]) if int(b) == pid]
-
-
-def _state(pid: int) -> str:
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[-1].split()[0]
-    except OSError:
-        return "gone"

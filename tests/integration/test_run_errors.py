@@ -12,30 +12,12 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from integration_helpers import wait_for_state
+from integration_helpers import alive, children_of, wait_for_state
 
 from building.bus import free_tcp_port
 from orchestrator.launch import stop_group
 
 pytestmark = pytest.mark.integration
-
-
-def _children_of(pid: int) -> list[tuple[int, str]]:
-    out = subprocess.run(["ps", "-eo", "pid,ppid,args"], capture_output=True, text=True, check=True).stdout
-    rows = []
-    for line in out.splitlines()[1:]:
-        a, b, cmd = line.split(None, 2)
-        if int(b) == pid:
-            rows.append((int(a), cmd))
-    return rows
-
-
-def _alive(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[-1].split()[0]
-    except OSError:
-        return False
-    return state != "Z"
 
 
 def test_dead_zone_fails_the_run_clearly(tmp_path: Path, router: zenoh.Session, endpoint: str) -> None:
@@ -47,7 +29,7 @@ def test_dead_zone_fails_the_run_clearly(tmp_path: Path, router: zenoh.Session, 
         p = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
     try:
         wait_for_state(router, "diezone", 1, timeout_s=40)  # under way
-        kids = _children_of(p.pid)
+        kids = children_of(p.pid)
         assert len(kids) == 7, kids
         (west,) = [pid for pid, cmd in kids if "zone_controller" in cmd and " west " in f"{cmd} "]
         os.kill(west, signal.SIGKILL)
@@ -57,7 +39,7 @@ def test_dead_zone_fails_the_run_clearly(tmp_path: Path, router: zenoh.Session, 
         assert "west" in text
         assert "zone-west.log" in text
         assert "Traceback" not in text
-        assert [pid for pid, _ in kids if _alive(pid)] == []  # every other node was stopped
+        assert [pid for pid, _ in kids if alive(pid)] == []  # every other node was stopped
     finally:
         stop_group(p, grace_s=2.0)
 
