@@ -16,6 +16,7 @@ Targets (issue): >= 1,000 steps/s lockstep, each zone process <= 120 MB.
 from __future__ import annotations
 
 import argparse
+import os
 import re
 import tempfile
 import time
@@ -23,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from building.proc import cpu_s
 from building.scenario import DEFAULT_SCENARIO, builtin_text, parse_scenario
 from orchestrator.launch import run_distributed
 from orchestrator.results import recorder_from_csv
@@ -49,6 +51,7 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory(prefix="zonempc-bench-") as tmp:
         out = Path(tmp) / "run"
+        cpu0 = cpu_s()
         meta = run_distributed(
             scn,
             out,
@@ -61,6 +64,7 @@ def main() -> None:
             keep_going=False,
             zenoh_config=None,
         )
+        cpu_orch = cpu_s() - cpu0
         p = meta["plant"]
         n = p["steps_done"]
         print(
@@ -74,9 +78,20 @@ def main() -> None:
             f"messages per step:           {pub / n:.1f} published (1 state + 1 plan and 1 command per zone),"
             f" {recv / n:.1f} delivered to the nodes"
         )
-        print(f"peak RSS (VmHWM):            plant {p['peak_rss_mb']:.1f} MB")
+        cpu_z = {z: st["cpu_steps_s"] / max(1, st["steps"]) * 1e6 for z, st in zs.items()}
+        cpu_p = p["cpu_run_s"] / n * 1e6
+        print(
+            f"CPU per step (all threads):  plant {cpu_p:.0f} us, zones {sum(cpu_z.values()):.0f} us,"
+            f" total {cpu_p + sum(cpu_z.values()):.0f} us on {os.cpu_count()} CPUs"
+            f" (wall {1e6 / p['steps_per_s']:.0f} us per step)"
+        )
+        print(
+            f"orchestrator + router:       {cpu_orch / n * 1e6:.0f} us per step"
+            " (whole run, start-up and shut-down included)"
+        )
+        print(f"peak RSS (VmHWM), CPU/step:  plant {p['peak_rss_mb']:.1f} MB")
         for z, st in zs.items():
-            print(f"                             zone {z:8s} {st['peak_rss_mb']:.1f} MB")
+            print(f"                             zone {z:8s} {st['peak_rss_mb']:.1f} MB  {cpu_z[z]:.0f} us")
         rec = recorder_from_csv(out / "timeseries.csv", scn.dt_s)
         r = ref.recorder
         diff = max(

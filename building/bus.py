@@ -16,12 +16,19 @@ Environment variables (read by the CLIs and by the helpers named here):
     Building name, the second chunk of every key (``building_from_env``).
 ``RUST_LOG``
     Zenoh's own log filter; ``open_session`` defaults it to ``error``.
+``ZENOH_RUNTIME``
+    Zenoh's thread pools (RON). The plant and zone nodes default it to ``NODE_RUNTIME`` (``use_node_runtime``): every pool handed
+    over to one worker thread. A node's traffic is a few small messages per step, and one thread
+    saves the cross-thread wake-ups that otherwise dominate its CPU on a small machine (the
+    lockstep ran 1.5-2x faster on two cores, ``benchmarks/zenoh_lockstep_floor.py``). Set the
+    variable to give Zenoh more threads.
 
-Threading rule (see docs/protocol.md): Zenoh callbacks only enqueue into a ``queue.Queue``; the
-node's main loop does the work and applies deadlines with ``get(timeout=...)`` (the nodes use a
-``queue.SimpleQueue``: the same calls, a fraction of the cost per hand-off). Callback
-subscribers run on non-daemon threads: always close the session (``with open_session(cfg) as s:``)
-or the interpreter hangs at exit.
+Threading rule (see docs/protocol.md): the lockstep messages are handled *inside* Zenoh's callback
+(``subscribe_callback``, ``indirect=False``: on Zenoh's own thread, no hand-off), under the node's
+lock; such a callback must never block on Zenoh (a ``get()`` there deadlocks) nor wait for the
+main thread. Everything that blocks (queries, deadlines, a resync) runs on the main thread, fed
+through a ``queue.SimpleQueue``. Callback subscribers run on non-daemon threads: always close the
+session (``with open_session(cfg) as s:``) or the interpreter hangs at exit.
 """
 
 from __future__ import annotations
@@ -35,7 +42,7 @@ import re
 import socket
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Final, Literal
 
@@ -49,8 +56,10 @@ __all__ = [
     "ENV_BUILDING",
     "ENV_CONNECT",
     "ENV_LISTEN",
+    "ENV_RUNTIME",
     "ENV_ZENOH_CONFIG",
     "GONE",
+    "NODE_RUNTIME",
     "BusError",
     "QueueItem",
     "Waker",
@@ -63,8 +72,11 @@ __all__ = [
     "make_config",
     "open_session",
     "split_endpoints",
+    "subscribe_callback",
+    "subscribe_liveliness",
     "subscribe_liveliness_queue",
     "subscribe_queue",
+    "use_node_runtime",
     "wait_for_liveliness",
 ]
 
@@ -72,6 +84,13 @@ ENV_CONNECT: Final = "ZONEMPC_CONNECT"
 ENV_LISTEN: Final = "ZONEMPC_LISTEN"
 ENV_ZENOH_CONFIG: Final = "ZENOH_CONFIG"
 ENV_BUILDING: Final = "ZONEMPC_BUILDING"
+ENV_RUNTIME: Final = "ZENOH_RUNTIME"
+
+NODE_RUNTIME: Final = (
+    "(rx: (handover: app), acc: (handover: app), tx: (handover: app), net: (handover: app),"
+    " app: (worker_threads: 1))"
+)
+"""Default ``ZENOH_RUNTIME`` of every zonempc process: all of Zenoh's pools on one worker thread."""
 
 ALIVE: Final = b"alive"
 """Payload item that ``subscribe_liveliness_queue`` enqueues when a token appears."""
@@ -235,6 +254,14 @@ def _cfg_get(cfg: zenoh.Config, key: str) -> object:
         return "?"
 
 
+def use_node_runtime() -> None:
+    """Default ``ZENOH_RUNTIME`` to ``NODE_RUNTIME`` in this process (the plant and zone nodes call
+    it before their first session: Zenoh reads the variable once, when its runtime starts). An
+    explicit value is kept; an empty one (which would make Zenoh panic) is replaced."""
+    if not os.environ.get(ENV_RUNTIME):
+        os.environ[ENV_RUNTIME] = NODE_RUNTIME
+
+
 def open_session(cfg: zenoh.Config) -> zenoh.Session:
     """Open a Zenoh session; use it as a context manager so it is always closed.
 
@@ -353,6 +380,25 @@ def subscribe_queue(
     return session.declare_subscriber(key, on_sample)
 
 
+def subscribe_callback(
+    session: zenoh.Session, key: str, fn: Callable[[str, bytes], None]
+) -> zenoh.Subscriber[None]:
+    """Subscribe to ``key``; ``fn(key_expr, payload_bytes)`` runs for every PUT sample on Zenoh's own
+    thread (``Callback(indirect=False)``: no thread hand-off, the lockstep's hot path).
+
+    ``fn`` must return promptly and never block on Zenoh (no ``get()``: it deadlocks there) nor wait
+    for another thread of the node; ``put()`` on a publisher is fine. Exceptions are ``fn``'s to
+    handle (Zenoh only logs them).
+    """
+    put_kind = zenoh.SampleKind.PUT
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        if sample.kind == put_kind:
+            fn(str(sample.key_expr), sample.payload.to_bytes())
+
+    return session.declare_subscriber(key, zenoh.handlers.Callback(on_sample, indirect=False))
+
+
 def subscribe_liveliness_queue(
     session: zenoh.Session,
     key: str,
@@ -372,6 +418,19 @@ def subscribe_liveliness_queue(
     def on_sample(sample: zenoh.Sample) -> None:
         state = ALIVE if sample.kind == zenoh.SampleKind.PUT else GONE
         _enqueue(q, (tag, str(sample.key_expr), state), counter)
+
+    return session.liveliness().declare_subscriber(key, on_sample, history=history)
+
+
+def subscribe_liveliness(
+    session: zenoh.Session, key: str, fn: Callable[[str, bytes], None], *, history: bool = True
+) -> zenoh.Subscriber[None]:
+    """Subscribe to liveliness tokens on ``key``; ``fn(token_key, ALIVE | GONE)`` runs on a callback
+    thread of Zenoh's (the default ``Callback``); with ``history=True`` existing tokens arrive as ALIVE.
+    """
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        fn(str(sample.key_expr), ALIVE if sample.kind == zenoh.SampleKind.PUT else GONE)
 
     return session.liveliness().declare_subscriber(key, on_sample, history=history)
 

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import logging
+import resource
 import signal
 import sys
 from pathlib import Path
 
-__all__ = ["peak_rss_mb", "setup_logging", "signals_to_interrupt"]
+__all__ = ["cpu_s", "peak_rss_mb", "setup_logging", "signals_to_interrupt"]
 
 
 def setup_logging(name: str, level: str = "INFO") -> None:
@@ -28,6 +29,12 @@ def peak_rss_mb() -> float | None:
     except OSError:
         pass
     return None
+
+
+def cpu_s() -> float:
+    """CPU time used so far by this process, all threads (Zenoh's included), user + system [s]."""
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    return ru.ru_utime + ru.ru_stime
 
 
 def signals_to_interrupt() -> None:

@@ -10,11 +10,13 @@ record, go on. It also serves the scenario (``keys.scenario``) and the recorded 
 Lockstep by default (the next step starts as soon as every command is in); ``realtime=True`` runs the
 same exchange on a wall clock with period ``dt_s / speed`` (the period is then the deadline).
 
-Threading: the commands (the hot path) arrive on one ``FifoChannel`` subscriber (``zone/*/command``)
-that the main thread drains with ``recv()``: no Python callback and no thread hand-off per message.
-The rare events (liveliness, queries) go through callbacks into a ``queue.SimpleQueue``, each followed
-by a session-local wake sample on that channel (``bus.Waker``), which also serves the deadline (a
-daemon alarm thread). Everything else (decoding, queries, the loop) runs on the main thread.
+Threading: event-driven. The command callback runs on Zenoh's own thread (``bus.subscribe_callback``)
+and, under the node's lock, closes the step when the last awaited command is in: it applies the
+commands, integrates, records and publishes the next ``State`` there, with no thread hand-off. The
+liveliness callback does the same when an awaited zone's token goes away. The main thread closes a
+step whose deadline passed (in real time: every step, at the end of its period) and serves the
+queries, which may block (the callbacks queue them). An exception in a callback stops the run and
+is re-raised on the main thread.
 
 At the end the node writes into ``out``: ``timeseries.csv`` (building.timeseries), ``scenario.toml``,
 ``drops.json`` (dropped messages by reason) and ``plant.json`` (run statistics). KPIs are the
@@ -28,6 +30,7 @@ import logging
 import os
 import queue
 import signal
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,7 +43,7 @@ import zenoh
 from building import bus, keys
 from building.errors import ScenarioError
 from building.messages import Command, DropCounter, History, HistoryRow, ScenarioReply, State, try_decode
-from building.proc import peak_rss_mb, setup_logging, signals_to_interrupt
+from building.proc import cpu_s, peak_rss_mb, setup_logging, signals_to_interrupt
 from building.profiles import compile_series, forecast_window, horizon_extra
 from building.scenario import DEFAULT_SCENARIO, Scenario, load_scenario
 from building.thermal import network_from_scenario
@@ -50,24 +53,6 @@ from plant_sim.thermal import CoupledPlant
 __all__ = ["PlantError", "PlantOptions", "PlantResult", "plant_cmd", "run_plant"]
 
 log = logging.getLogger("plant")
-
-
-WAKE_ZONE = "~wake"  # not a valid zone name: no zone publishes zone/~wake/command
-CMD_CHANNEL_SIZE = 8192  # commands buffered in the channel (when full, Zenoh applies back-pressure)
-
-
-class _WakingQueue:
-    """The event queue of the callbacks: ``put`` enqueues, then wakes the main thread's ``recv()``."""
-
-    def __init__(self, q: queue.SimpleQueue[Any], waker: bus.Waker) -> None:
-        self._q = q
-        self._waker = waker
-
-    def put(self, item: Any) -> None:
-        self._q.put(item)
-        self._waker.wake()
-
-    put_nowait = put
 
 
 class PlantError(RuntimeError):
@@ -96,7 +81,8 @@ class PlantResult:
 
 
 class _Plant:
-    """State of one run; the methods run on the main thread only."""
+    """State of one run. The command and liveliness callbacks (Zenoh's threads) and the main thread
+    share it under ``self._lock``."""
 
     def __init__(self, session: zenoh.Session, scn: Scenario, opts: PlantOptions) -> None:
         self.s = session
@@ -116,62 +102,85 @@ class _Plant:
         self.rec = Recorder(self.names, self.n_steps, scn.dt_s)
         self.fc_hist = np.full((self.n_steps, self.n_fc), np.nan)
         self.drops = DropCounter(log)
-        self.q: queue.SimpleQueue[tuple[str, str, Any]] = queue.SimpleQueue()  # C-level hand-off
+        self._lock = threading.Lock()
+        self.q: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()  # work for the main thread
+        self._stopped = False
+        self.zones_up = threading.Event()  # every zone's token is up
+        self.finished = threading.Event()  # the last step is done
         self.alive: set[str] = set()
         self.last_cmd: list[Command | None] = [None] * self.nz
         self.failsafe_steps = dict.fromkeys(self.names, 0)
         self.in_failsafe = dict.fromkeys(self.names, False)
         self.k_open: int | None = None  # the step whose commands are being collected
+        self.deadline = float("inf")  # perf_counter time when k_open is closed regardless
         self.got: dict[str, Command] = {}
         self.required: set[str] = set()
         self.k_next = 0  # the next step to publish (for "late" vs "future")
         self.msgs_in = 0
         self.msgs_out = 0
+        nz = self.nz
+        self._cols = {f: np.empty(nz) for f in COMMAND_FIELDS}
+        self._failsafe = np.zeros(nz)
+        self._modes = [""] * nz
+        self._qps = [""] * nz
+        self.period_s = scn.dt_s / opts.speed if opts.realtime else 0.0
         src = scn.source if scn.source.startswith("builtin:") else str(Path(scn.source).resolve())
         self.scenario_reply = ScenarioReply(scn.name, scn.text, src).to_bytes()
         self._decls: list[Any] = []
 
     # ---------------------------------------------------------------------------------- setup
     def declare(self) -> None:
-        s, b = self.s, self.b
-        self.cmd_ch = s.declare_subscriber(keys.all_commands(b), zenoh.handlers.FifoChannel(CMD_CHANNEL_SIZE))
-        self.waker = bus.Waker(s, keys.all_commands(b).replace("/*/", f"/{WAKE_ZONE}/"))
-        q = _WakingQueue(self.q, self.waker)
-        self._decls.append(self.cmd_ch)
-        self._decls.append(
-            bus.subscribe_liveliness_queue(s, keys.all_alive(b, "zone"), q, "alive", drops=self.drops)  # type: ignore[arg-type]
-        )
+        s, b, q = self.s, self.b, self.q
+        self.state_pub = bus.declare_pub(s, keys.plant_state(b))
         for tag, key in (("q-scenario", keys.scenario(b)), ("q-history", keys.plant_history(b))):
             self._decls.append(
-                s.declare_queryable(key, lambda query, tag=tag: q.put((tag, "", query)), complete=True)
+                s.declare_queryable(key, lambda query, tag=tag: q.put((tag, query)), complete=True)
             )
-        self.state_pub = bus.declare_pub(s, keys.plant_state(b))
+        self._decls.append(
+            bus.subscribe_liveliness(s, keys.all_alive(b, "zone"), self._guard(self._cb_alive))
+        )
+        self._decls.append(bus.subscribe_callback(s, keys.all_commands(b), self._guard(self._cb_command)))
         self.token = bus.declare_alive(s, b, "plant", self.opts.plant_id)  # last: "ready"
 
-    # ---------------------------------------------------------------------------------- events
-    def handle(self, item: tuple[str, str, Any]) -> None:
-        tag, key, payload = item
-        if tag == "cmd":
-            self.msgs_in += 1
-            self._on_command(key, payload)
-        elif tag == "alive":
-            z = keys.zone_of(key)
-            if z is None or z not in self.idx:
-                self.drops.log_once(f"unknown zone token {key}", f"ignoring token of unknown zone: {key}")
-                return
-            if payload == bus.ALIVE:
-                if z not in self.alive:
-                    log.info("zone %s is alive", z)
-                self.alive.add(z)
-            else:
-                log.info("zone %s is gone%s", z, "" if self.k_open is None else f" (step {self.k_open})")
-                self.alive.discard(z)
-                self.required.discard(z)
-        elif tag == "q-scenario":
-            with payload:
-                payload.reply(keys.scenario(self.b), self.scenario_reply)
-        elif tag == "q-history":
-            self._on_history(payload)
+    def _guard(self, fn: Any) -> Any:
+        """Wrap a callback: an exception (a bug) stops the run and is re-raised on the main thread."""
+
+        def run(key: str, payload: bytes) -> None:
+            try:
+                with self._lock:
+                    if not self._stopped:
+                        fn(key, payload)
+            except BaseException as exc:
+                self._stopped = True
+                self.q.put(("error", exc))
+
+        return run
+
+    # ---------------------------------------------------------------------------------- callbacks
+    # (under self._lock)
+    def _cb_command(self, key: str, payload: bytes) -> None:
+        self.msgs_in += 1
+        self._on_command(key, payload)
+        if not self.opts.realtime and self.k_open is not None and self.required <= self.got.keys():
+            self._next_step()
+
+    def _cb_alive(self, key: str, state: bytes) -> None:
+        z = keys.zone_of(key)
+        if z is None or z not in self.idx:
+            self.drops.log_once(f"unknown zone token {key}", f"ignoring token of unknown zone: {key}")
+            return
+        if state == bus.ALIVE:
+            if z not in self.alive:
+                log.info("zone %s is alive", z)
+            self.alive.add(z)
+            if len(self.alive) == self.nz:
+                self.zones_up.set()
+            return
+        log.info("zone %s is gone%s", z, "" if self.k_open is None else f" (step {self.k_open})")
+        self.alive.discard(z)
+        self.required.discard(z)
+        if not self.opts.realtime and self.k_open is not None and self.required <= self.got.keys():
+            self._next_step()
 
     def _on_command(self, key: str, payload: bytes) -> None:
         cmd = try_decode(Command, payload, self.drops)
@@ -195,6 +204,106 @@ class _Plant:
             return
         self.got[z] = cmd
 
+    # ---------------------------------------------------------------------------------- steps
+    def _open_step(self, k: int) -> None:
+        """Publish State(k) and start collecting its commands."""
+        scn = self.scn
+        t_room = self.plant.t_room_c.copy()
+        fc = forecast_window(self.series, scn, k, self.n_fc)
+        self.fc_hist[k] = fc
+        self.got = {}
+        self.required = self.alive & set(self.names)
+        self.k_open = k
+        self.k_next = k + 1
+        self._t_room = t_room
+        self.state_pub.put(
+            State(k=k, t_s=k * scn.dt_s, zones=self.names, t_room_c=t_room, t_out_forecast_c=fc).to_bytes()
+        )
+        self.msgs_out += 1
+        if self.opts.realtime:
+            self.deadline = self.t_start + (k + 1) * self.period_s
+        else:
+            self.deadline = time.perf_counter() + self.opts.deadline_s
+
+    def _close_step(self) -> None:
+        """Apply the commands of the open step (a missing one: the zone's last, failsafe); integrate."""
+        k = self.k_open
+        assert k is not None
+        self.k_open = None
+        series, names, cols = self.series, self.names, self._cols
+        got, required, t_room = self.got, self.required, self._t_room
+        failsafe, modes, qps = self._failsafe, self._modes, self._qps
+        t_supply = cols["t_supply_c"]
+        for zi, z in enumerate(names):
+            c = got.get(z)
+            if c is not None:
+                self.last_cmd[zi] = c
+                failsafe[zi] = 0.0
+                modes[zi] = c.mode
+                qps[zi] = c.qp_status
+                if self.in_failsafe[z]:
+                    log.info("zone %s back at step %d (mode %s)", z, k, c.mode)
+                    self.in_failsafe[z] = False
+            else:
+                c = self.last_cmd[zi]
+                failsafe[zi] = 1.0
+                modes[zi] = "failsafe"
+                qps[zi] = "held"
+                self.failsafe_steps[z] += 1
+                if not self.in_failsafe[z]:
+                    why = "missed the deadline" if z in required else "is not alive"
+                    log.warning("zone %s %s at step %d: holding its last command (failsafe)", z, why, k)
+                    self.in_failsafe[z] = True
+            if c is None:  # never commanded: neutral supply air (no heat into the room)
+                for f in COMMAND_FIELDS:
+                    cols[f][zi] = 0.0
+                t_supply[zi] = t_room[zi]
+                cols["v"][zi] = t_room[zi]
+                cols["v_min"][zi] = cols["v_max"][zi] = t_room[zi]
+            else:
+                put_command(cols, zi, c)
+                if z not in got:  # held, not computed this step
+                    cols["compute_s"][zi] = 0.0
+        self.rec.record(
+            k,
+            float(series.t_out_c[k]),
+            {
+                "t_room_c": t_room,
+                "setpoint_c": series.setpoint_c[k],
+                "occupancy": series.occupancy[k],
+                "failsafe": failsafe,
+                **cols,
+            },
+            modes,
+            qps,
+        )
+        self.plant.step(t_supply, float(series.t_out_c[k]), series.gains_w[k], series.facade_ua_w_per_k[k])
+
+    def _next_step(self) -> None:
+        """Close the open step and open the next one, or finish the run after the last."""
+        k = self.k_open
+        assert k is not None
+        self._close_step()
+        if k + 1 < self.n_steps:
+            self._open_step(k + 1)
+        else:
+            self.deadline = float("inf")
+            self.wall_s = time.perf_counter() - self.t_start
+            self.cpu_run_s = cpu_s() - self.cpu_start
+            self.finished.set()
+            self.q.put(("wake", None))  # the main thread may be asleep until a far wake-up time
+
+    # ---------------------------------------------------------------------------------- main thread
+    def _serve(self, tag: str, item: Any) -> None:
+        """Work the callbacks handed to the main thread: queries (they may block), a callback's error."""
+        if tag == "error":
+            raise item
+        if tag == "q-scenario":
+            with item:
+                item.reply(keys.scenario(self.b), self.scenario_reply)
+        elif tag == "q-history":
+            self._on_history(item)
+
     def _on_history(self, query: Any) -> None:
         with query:
             try:
@@ -202,135 +311,72 @@ class _Plant:
             except ValueError as exc:
                 query.reply_err(str(exc))
                 return
-            rec, n_done = self.rec, self.rec.n_done
-            rows = tuple(
-                HistoryRow(
-                    k=k,
-                    t_room_c=rec.num["t_room_c"][k],
-                    t_out_c=float(rec.t_out_c[k]),
-                    t_supply_c=rec.num["t_supply_c"][k],
-                    v=rec.num["v"][k],
-                    mode=rec.text["mode"][k],
-                    t_out_forecast_c=self.fc_hist[k],
+            with self._lock:  # a consistent snapshot; the reply is sent outside the lock
+                rec, n_done = self.rec, self.rec.n_done
+                rows = tuple(
+                    HistoryRow(
+                        k=k,
+                        t_room_c=rec.num["t_room_c"][k].copy(),
+                        t_out_c=float(rec.t_out_c[k]),
+                        t_supply_c=rec.num["t_supply_c"][k].copy(),
+                        v=rec.num["v"][k].copy(),
+                        mode=rec.text["mode"][k],
+                        t_out_forecast_c=self.fc_hist[k].copy(),
+                    )
+                    for k in range(min(since, n_done), n_done)
                 )
-                for k in range(min(since, n_done), n_done)
-            )
             query.reply(keys.plant_history(self.b), History(self.names, rows).to_bytes())
 
-    def pump_until(self, deadline: float, done: Any = None) -> None:
-        """Handle events until ``deadline`` (perf_counter) or until ``done()`` is true."""
-        q, handle, on_command, ch = self.q, self.handle, self._on_command, self.cmd_ch
-        wake_key, put_kind, now = self.waker.key, zenoh.SampleKind.PUT, time.perf_counter
-        self.waker.arm(deadline)
-        while True:
-            while True:  # the events the callbacks enqueued (each also sent a wake sample)
-                try:
-                    item = q.get_nowait()
-                except queue.Empty:
-                    break
-                handle(item)
-            if done is not None and done():
+    def serve_until(self, t_end: float, done: threading.Event) -> None:
+        """Serve the main thread's work until ``done`` is set or ``t_end`` (perf_counter) passes;
+        in a run, close a step whose deadline passed (and, in real time, open the next)."""
+        q, now = self.q, time.perf_counter
+        idle_s = 0.25  # the longest sleep: deadlines are only ever moved later
+        while not done.is_set():
+            t = now()
+            if t >= t_end:
                 return
-            if deadline - now() <= 0:
-                return
-            sample = ch.recv()  # a command, or a wake (event or deadline); Ctrl-C is checked
-            key = str(sample.key_expr)
-            if key == wake_key or sample.kind != put_kind:
+            wake = min(t_end, self.deadline)  # a racy read is fine: only a wake-up time
+            try:
+                tag, item = q.get(timeout=max(0.0, min(idle_s, wake - t)))
+            except queue.Empty:
+                with self._lock:
+                    if self.k_open is not None and now() >= self.deadline and not self._stopped:
+                        self._next_step()
                 continue
-            self.msgs_in += 1
-            on_command(key, sample.payload.to_bytes())
-
-    def _step_complete(self) -> bool:
-        return self.required <= self.got.keys()
+            self._serve(tag, item)
 
     # ---------------------------------------------------------------------------------- run
     def wait_for_zones(self) -> None:
-        t_end = time.perf_counter() + self.opts.wait_zones_s
+        self.serve_until(time.perf_counter() + self.opts.wait_zones_s, self.zones_up)
+        with self._lock:
+            alive = set(self.alive)
         want = set(self.names)
-        self.pump_until(t_end, lambda: want <= self.alive)
-        if not want <= self.alive:
-            missing = sorted(want - self.alive)
+        if not want <= alive:
+            missing = sorted(want - alive)
             raise PlantError(
                 f"zones not alive after {self.opts.wait_zones_s:g} s: {', '.join(missing)} "
-                f"(alive: {', '.join(sorted(self.alive)) or 'none'}); "
+                f"(alive: {', '.join(sorted(alive)) or 'none'}); "
                 f"are the zone controllers running and connected to the same router and building "
                 f"{self.b!r}?"
             )
 
     def run(self) -> None:
-        scn, series, plant, rec, names, nz = self.scn, self.series, self.plant, self.rec, self.names, self.nz
-        cols = {f: np.empty(nz) for f in COMMAND_FIELDS}
-        t_supply = cols["t_supply_c"]
-        failsafe = np.zeros(nz)
-        modes = [""] * nz
-        qps = [""] * nz
-        period = scn.dt_s / self.opts.speed if self.opts.realtime else 0.0
-        t0 = time.perf_counter()
-        self.t_start = t0
-        for k in range(self.n_steps):
-            if self.opts.realtime:
-                self.pump_until(t0 + k * period)
-            t_room = plant.t_room_c.copy()
-            fc = forecast_window(series, scn, k, self.n_fc)
-            self.fc_hist[k] = fc
-            self.got = {}
-            self.required = self.alive & set(names)
-            self.k_open = k
-            self.k_next = k + 1
-            self.state_pub.put(
-                State(k=k, t_s=k * scn.dt_s, zones=names, t_room_c=t_room, t_out_forecast_c=fc).to_bytes()
-            )
-            self.msgs_out += 1
-            now = time.perf_counter()
-            deadline = (t0 + (k + 1) * period) if self.opts.realtime else now + self.opts.deadline_s
-            got, required = self.got, self.required
-            self.pump_until(deadline, self._step_complete)
-            self.k_open = None
-            for zi, z in enumerate(names):
-                c = got.get(z)
-                if c is not None:
-                    self.last_cmd[zi] = c
-                    failsafe[zi] = 0.0
-                    modes[zi] = c.mode
-                    qps[zi] = c.qp_status
-                    if self.in_failsafe[z]:
-                        log.info("zone %s back at step %d (mode %s)", z, k, c.mode)
-                        self.in_failsafe[z] = False
+        """Step to the end: the command callbacks close each step when complete (lockstep), the main
+        thread at the deadline (or, in real time, at the period's end); queries are served meanwhile."""
+        try:
+            with self._lock:
+                self.t_start = time.perf_counter()
+                self.cpu_start = cpu_s()
+                if self.n_steps == 0:
+                    self.wall_s, self.cpu_run_s = 0.0, 0.0
+                    self.finished.set()
                 else:
-                    c = self.last_cmd[zi]
-                    failsafe[zi] = 1.0
-                    modes[zi] = "failsafe"
-                    qps[zi] = "held"
-                    self.failsafe_steps[z] += 1
-                    if not self.in_failsafe[z]:
-                        why = "missed the deadline" if z in required else "is not alive"
-                        log.warning("zone %s %s at step %d: holding its last command (failsafe)", z, why, k)
-                        self.in_failsafe[z] = True
-                if c is None:  # never commanded: neutral supply air (no heat into the room)
-                    for f in COMMAND_FIELDS:
-                        cols[f][zi] = 0.0
-                    t_supply[zi] = t_room[zi]
-                    cols["v"][zi] = t_room[zi]
-                    cols["v_min"][zi] = cols["v_max"][zi] = t_room[zi]
-                else:
-                    put_command(cols, zi, c)
-                    if z not in got:  # held, not computed this step
-                        cols["compute_s"][zi] = 0.0
-            rec.record(
-                k,
-                float(series.t_out_c[k]),
-                {
-                    "t_room_c": t_room,
-                    "setpoint_c": series.setpoint_c[k],
-                    "occupancy": series.occupancy[k],
-                    "failsafe": failsafe,
-                    **cols,
-                },
-                modes,
-                qps,
-            )
-            plant.step(t_supply, float(series.t_out_c[k]), series.gains_w[k], series.facade_ua_w_per_k[k])
-        self.wall_s = time.perf_counter() - t0
+                    self._open_step(0)
+            self.serve_until(float("inf"), self.finished)
+        finally:
+            with self._lock:
+                self._stopped = True
 
     def write(self, out: Path, interrupted: bool) -> dict[str, Any]:
         out.mkdir(parents=True, exist_ok=True)
@@ -344,7 +390,9 @@ class _Plant:
         return stats
 
     def stats(self, interrupted: bool) -> dict[str, Any]:
-        wall = getattr(self, "wall_s", time.perf_counter() - getattr(self, "t_start", time.perf_counter()))
+        wall = getattr(self, "wall_s", None)
+        if wall is None:
+            wall = time.perf_counter() - getattr(self, "t_start", time.perf_counter())
         n = self.rec.n_done
         return {
             "building": self.b,
@@ -356,6 +404,8 @@ class _Plant:
             "interrupted": interrupted,
             "wall_s": wall,
             "steps_per_s": n / wall if wall > 0 else None,
+            # CPU of the stepping loop, all threads (None when it did not finish)
+            "cpu_run_s": getattr(self, "cpu_run_s", None),
             "failsafe_steps": self.failsafe_steps,
             "messages_in": self.msgs_in,
             "messages_out": self.msgs_out,
@@ -400,7 +450,6 @@ def run_plant(scn: Scenario, cfg: zenoh.Config, opts: PlantOptions) -> PlantResu
             # a second Ctrl-C must not cut the writing of the results short
             signal.signal(signal.SIGINT, signal.SIG_IGN)
             signal.signal(signal.SIGTERM, signal.SIG_IGN)
-            p.waker.close()
             stats = p.write(opts.out, interrupted) if opts.out is not None else p.stats(interrupted)
         log.info(
             "done: %d steps in %.3f s (%s steps/s); drops %s; failsafe steps %s",
@@ -453,6 +502,7 @@ def plant_cmd(
     """Run the simulated building (plant) node: publish states, collect commands, integrate."""
     setup_logging("plant", log_level)
     signals_to_interrupt()
+    bus.use_node_runtime()
     try:
         scn = load_scenario(scenario)
         b = keys.check_name(building or scn.name, "building")

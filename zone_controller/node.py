@@ -14,8 +14,13 @@ A zone that (re)starts while the run is under way (its first ``State`` has k > 0
 history since 0 and ``replay``s every past step, so it resumes with the controller state of an
 uninterrupted run.
 
-Threading: Zenoh callbacks only enqueue ``(tag, key, payload)``; decoding and the logic run on the
-main thread. SIGINT/SIGTERM end the loop and the ``with`` block closes the session (no hang at exit).
+Threading: event-driven. The state and plan subscribers' callbacks run on Zenoh's own thread
+(``bus.subscribe_callback``) and do the step there, under the node's lock: a ``State`` begins it and
+publishes the plan, the last awaited neighbour plan (or a neighbour's token going away) commands it.
+The main thread commands a step whose deadline passed, and does what blocks: a reset or a resync
+(which queries the plant's history; the callbacks queue the states meanwhile). An exception in a
+callback stops the node and is re-raised on the main thread. SIGINT/SIGTERM end the loop and the
+``with`` block closes the session (no hang at exit).
 Bad or foreign messages are dropped, counted (``DropCounter``) and logged once; the counts are logged,
 published as telemetry and written to ``--stats`` at exit.
 """
@@ -48,7 +53,7 @@ from building.messages import (
     State,
     try_decode,
 )
-from building.proc import peak_rss_mb, setup_logging, signals_to_interrupt
+from building.proc import cpu_s, peak_rss_mb, setup_logging, signals_to_interrupt
 from building.profiles import compile_series, horizon_extra
 from building.scenario import Scenario, load_scenario, parse_scenario
 from zone_controller.factory import ZoneController, make_zone_controller
@@ -57,23 +62,6 @@ from zone_controller.zone import NeighbourPlan
 __all__ = ["ZoneError", "ZoneNode", "fetch_scenario", "zone_cmd"]
 
 TELEMETRY_EVERY = 100  # steps between two telemetry messages (best effort, DROP)
-
-
-def subscribe_direct(
-    session: zenoh.Session, key: str, q: queue.SimpleQueue[Any], tag: str
-) -> zenoh.Subscriber[None]:
-    """Like ``bus.subscribe_queue`` but the callback runs on Zenoh's own receive thread
-    (``indirect=False``): one thread hand-off less per message on the lockstep path. Safe because
-    the callback only enqueues (``put_nowait`` into an unbounded queue: never blocks, no Zenoh call).
-    """
-    put = q.put_nowait
-    put_kind = zenoh.SampleKind.PUT
-
-    def on_sample(sample: zenoh.Sample) -> None:
-        if sample.kind == put_kind:
-            put((tag, str(sample.key_expr), sample.payload.to_bytes()))
-
-    return session.declare_subscriber(key, zenoh.handlers.Callback(on_sample, indirect=False))
 
 
 class ZoneError(RuntimeError):
@@ -118,7 +106,12 @@ def fetch_scenario(session: zenoh.Session, building: str, timeout_s: float) -> S
 
 
 class ZoneNode:
-    """One zone controller on an open session. Call ``declare()`` then ``loop()``."""
+    """One zone controller on an open session. Call ``declare()`` then ``loop()``.
+
+    Event-driven (docs/protocol.md, "One step"): the state and plan callbacks run on Zenoh's thread
+    and do the step there, under ``self._lock``; ``loop()`` (the main thread) applies the deadline
+    and handles what must block (a reset or a resync, which queries the plant).
+    """
 
     def __init__(
         self,
@@ -149,19 +142,25 @@ class ZoneNode:
         self.nb_idx = np.array([scn.zone_index(n) for n in self.neighbours], dtype=int)
         self.nb_npred = {n: scn.zones[scn.zone_index(n)].controller.n_pred for n in self.neighbours}
         self.n_fc = max(z.controller.n_pred for z in scn.zones)
-        self.q: queue.SimpleQueue[tuple[str, str, bytes]] = queue.SimpleQueue()  # C-level hand-off
+        self._lock = threading.Lock()  # the callbacks' and the main thread's shared state
+        self.q: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()  # work for the main thread
+        self._main_busy = False  # states go to the main thread (a reset or resync is under way)
+        self._stopped = False
         self.plans: dict[str, dict[int, NeighbourPlan]] = {n: {} for n in self.neighbours}
         self.alive_nb: set[str] = set()
         self.seen_nb: set[str] = set()
         self.plant_gone = False
-        self.last_k = -1
-        self.k_cur = -1
-        self.pending: list[tuple[str, str, bytes]] = []
+        self.last_k = -1  # the last step commanded
+        self.k_cur = -1  # the last step begun
+        self.waiting_k: int | None = None  # the step whose neighbour plans are awaited
+        self.deadline = float("inf")  # perf_counter time when waiting_k is commanded regardless
         self.steps = 0
         self.msgs_in = 0
         self.msgs_out = 0
         self.stale_plans = 0
         self.resynced_at: list[int] = []
+        self.cpu_first_s: float | None = None  # CPU used when the first step began / the last ended
+        self.cpu_last_s: float | None = None
         self._decls: list[Any] = []
 
     def _new_logic(self) -> ZoneController:
@@ -170,61 +169,106 @@ class ZoneNode:
 
     # ---------------------------------------------------------------------------------- setup
     def declare(self) -> None:
-        s, b, q, d = self.s, self.b, self.q, self.drops
-        self._decls.append(subscribe_direct(s, keys.plant_state(b), q, "state"))
-        for n in self.neighbours:
-            self._decls.append(subscribe_direct(s, keys.zone_plan(b, n), q, "plan"))
-        self._decls.append(bus.subscribe_liveliness_queue(s, keys.all_alive(b, "zone"), q, "alive", drops=d))
-        self._decls.append(bus.subscribe_liveliness_queue(s, keys.all_alive(b, "plant"), q, "plant", drops=d))
+        s, b = self.s, self.b
         self.plan_pub = bus.declare_pub(s, keys.zone_plan(b, self.zone))
         self.cmd_pub = bus.declare_pub(s, keys.zone_command(b, self.zone), priority="real_time")
         self.tel_pub = bus.declare_pub(s, keys.zone_telemetry(b, self.zone), priority="data_low", block=False)
+        self._decls.append(bus.subscribe_liveliness(s, keys.all_alive(b, "zone"), self._guard(self._cb_zone)))
+        self._decls.append(
+            bus.subscribe_liveliness(s, keys.all_alive(b, "plant"), self._guard(self._cb_plant))
+        )
+        for n in self.neighbours:
+            self._decls.append(bus.subscribe_callback(s, keys.zone_plan(b, n), self._guard(self._cb_plan)))
+        self._decls.append(bus.subscribe_callback(s, keys.plant_state(b), self._guard(self._cb_state)))
         self.token = bus.declare_alive(s, b, "zone", self.zone)  # last: "ready"
 
-    # ---------------------------------------------------------------------------------- events
-    def _next(self, timeout: float | None) -> tuple[str, str, bytes] | None:
-        if self.pending:
-            return self.pending.pop(0)
-        try:
-            item = self.q.get(timeout=timeout)
-        except queue.Empty:
-            return None
+    def _guard(self, fn: Any) -> Any:
+        """Wrap a callback: an exception (a bug) stops the node and is re-raised by ``loop()``."""
+
+        def run(key: str, payload: bytes) -> None:
+            try:
+                with self._lock:
+                    if not self._stopped:
+                        fn(key, payload)
+            except BaseException as exc:
+                self._stopped = True
+                self.q.put(("error", exc))
+
+        return run
+
+    # ---------------------------------------------------------------------------------- callbacks
+    # (all under self._lock)
+    def _cb_state(self, key: str, payload: bytes) -> None:
         self.msgs_in += 1
-        return item
+        st = self._check_state(payload)
+        if st is None:
+            return
+        if self._main_busy or self._needs_main(st.k):
+            self._main_busy = True  # this and the next states, in order, until the main thread is done
+            self.q.put(("state", st))
+            return
+        self._start_step(st)
 
-    def _on_plan(self, key: str, payload: bytes) -> None:
-        z = keys.zone_of(key)
-        if z not in self.plans:
-            self.drops.drop("foreign", f"plan on unexpected key {key}")
-            return
-        p = try_decode(Plan, payload, self.drops, n_pred=self.nb_npred[z])
-        if p is None:
-            return
-        if p.zone != z:
-            self.drops.drop("foreign", f"plan of zone {p.zone!r} on key {key}")
-            return
-        if p.k < self.k_cur:
-            self.drops.drop("late", f"plan of {z} for step {p.k} (now {self.k_cur})")
-            return
-        book = self.plans[z]
-        if p.k in book:
-            self.drops.drop("duplicate", f"second plan of {z} for step {p.k}")
-            return
-        book[p.k] = NeighbourPlan(p.k, p.t_room_c, np.array(p.t_pred_c))
+    def _cb_plan(self, key: str, payload: bytes) -> None:
+        self.msgs_in += 1
+        k = self._on_plan(key, payload)
+        if k is not None and k == self.waiting_k:
+            self._try_finish()
 
-    def _on_alive(self, tag: str, key: str, payload: bytes) -> None:
-        if tag == "plant":
-            if payload == bus.GONE:
-                self.log.info("plant is gone (%s); waiting for a plant (a new run resets this zone)", key)
-                self.plant_gone = True
-            return
+    def _cb_zone(self, key: str, state: bytes) -> None:
         z = keys.zone_of(key)
         if z in self.plans:
             self.seen_nb.add(z)
-            if payload == bus.ALIVE:
+            if state == bus.ALIVE:
                 self.alive_nb.add(z)
             else:
                 self.alive_nb.discard(z)
+                self._try_finish()  # no longer waiting for its plan
+
+    def _cb_plant(self, key: str, state: bytes) -> None:
+        if state == bus.GONE:
+            self.log.info("plant is gone (%s); waiting for a plant (a new run resets this zone)", key)
+            self.plant_gone = True
+
+    def _on_plan(self, key: str, payload: bytes) -> int | None:
+        """Store a neighbour's plan; return its step, None if dropped."""
+        z = keys.zone_of(key)
+        if z not in self.plans:
+            self.drops.drop("foreign", f"plan on unexpected key {key}")
+            return None
+        p = try_decode(Plan, payload, self.drops, n_pred=self.nb_npred[z])
+        if p is None:
+            return None
+        if p.zone != z:
+            self.drops.drop("foreign", f"plan of zone {p.zone!r} on key {key}")
+            return None
+        if p.k < self.k_cur:
+            self.drops.drop("late", f"plan of {z} for step {p.k} (now {self.k_cur})")
+            return None
+        book = self.plans[z]
+        if p.k in book:
+            self.drops.drop("duplicate", f"second plan of {z} for step {p.k}")
+            return None
+        book[p.k] = NeighbourPlan(p.k, p.t_room_c, np.array(p.t_pred_c))
+        return p.k
+
+    def _check_state(self, payload: bytes) -> State | None:
+        """Decode and validate a State; None (counted as a drop) if bad, foreign or old."""
+        st = try_decode(State, payload, self.drops, n_zones=len(self.names), n_pred=self.logic.n_pred)
+        if st is None:
+            return None
+        if st.zones != self.names:
+            self.drops.drop("foreign", f"state with zones {st.zones}")
+            return None
+        if st.k <= self.k_cur and not self.plant_gone:
+            self.drops.drop("late", f"state of step {st.k} after {self.k_cur}")
+            return None
+        return st
+
+    def _needs_main(self, k: int) -> bool:
+        """A new run (reset) or a start in the middle of one (resync): work for the main thread."""
+        restarted = self.k_cur >= 0 and k != self.k_cur + 1 and (self.plant_gone or k <= self.k_cur)
+        return restarted or (self.k_cur < 0 and k > 0)
 
     def _newest_before(self, z: str, k: int) -> NeighbourPlan | None:
         """The newest plan of ``z`` from before step k (the controller shifts it on); None if none."""
@@ -233,8 +277,98 @@ class ZoneNode:
         return book[max(older)] if older else None
 
     # ---------------------------------------------------------------------------------- steps
+    def _start_step(self, st: State) -> None:
+        """Begin step k: solve with the neighbours' previous plans, publish this zone's plan."""
+        if self.waiting_k is not None:  # a newer state while waiting: command the old step now
+            self._finish_step()
+        self.plant_gone = False
+        k = st.k
+        self.k_cur = k
+        if self.cpu_first_s is None:
+            self.cpu_first_s = cpu_s()
+        logic = self.logic
+        t_room = np.array(st.t_room_c)
+        logic.begin(k, t_room[self.i], t_room[self.nb_idx], np.array(st.t_out_forecast_c))
+        mine = logic.plan({n: self._newest_before(n, k) for n in self.neighbours})
+        self.plan_pub.put(Plan(self.zone, k, mine.t_room_c, mine.t_pred_c).to_bytes())
+        self.msgs_out += 1
+        self.waiting_k = k
+        self.deadline = time.perf_counter() + self.deadline_s
+        self._try_finish()
+
+    def _try_finish(self) -> None:
+        """Command the awaited step once every alive neighbour's plan of it is in."""
+        k = self.waiting_k
+        if k is None:
+            return
+        for n in self.neighbours:
+            if k not in self.plans[n] and (n in self.alive_nb or n not in self.seen_nb):
+                return
+        self._finish_step()
+
+    def _finish_step(self) -> None:
+        """Command the awaited step with the plans at hand (a missing one: its previous plan, stale)."""
+        k = self.waiting_k
+        assert k is not None
+        self.waiting_k = None
+        self.deadline = float("inf")
+        plans: dict[str, NeighbourPlan | None] = {}
+        for n in self.neighbours:
+            p = self.plans[n].get(k)
+            if p is None:
+                p = self._newest_before(n, k)
+                self.stale_plans += 1
+            plans[n] = p
+        c = self.logic.command(plans)
+        self.cmd_pub.put(
+            Command(
+                zone=self.zone,
+                k=k,
+                t_supply_c=c.t_supply_c,
+                v=c.v,
+                mode=c.mode,
+                shift=c.shift,
+                qp_status=c.qp_status,
+                v_min=c.v_min,
+                v_max=c.v_max,
+                active=c.active,
+                stale=c.stale,
+                compute_s=c.compute_s,
+            ).to_bytes()
+        )
+        self.msgs_out += 1
+        for n in self.neighbours:  # forget what is no longer needed
+            book = self.plans[n]
+            for kk in [kk for kk in book if kk < k]:
+                del book[kk]
+        self.last_k = k
+        self.steps += 1
+        self.cpu_last_s = cpu_s()
+        if self.steps % TELEMETRY_EVERY == 0:
+            self.telemetry()
+
+    # ---------------------------------------------------------------------------------- main thread
+    def _main_state(self, st: State) -> None:
+        """A state the callbacks handed over: reset and/or resync as needed, then begin the step."""
+        k = st.k
+        with self._lock:
+            if self.waiting_k is not None:
+                self._finish_step()
+            reset = self.k_cur >= 0 and k != self.k_cur + 1 and (self.plant_gone or k <= self.k_cur)
+            if reset:
+                self.log.info("new run or restarted plant (step %d after %d): resetting", k, self.k_cur)
+                self.logic = self._new_logic()
+                self.plans = {n: {} for n in self.neighbours}
+                self.last_k = self.k_cur = -1
+            resync = self.k_cur < 0 and k > 0
+        if resync:  # outside the lock: it queries the plant (the callbacks only queue states meanwhile)
+            self.resync(k)
+        with self._lock:
+            if not self._stopped:
+                self._start_step(st)
+
     def resync(self, k: int) -> None:
-        """Replay the plant's history of steps < k (restart in the middle of a run)."""
+        """Replay the plant's history of steps < k (restart in the middle of a run). Main thread."""
         t_end = time.monotonic() + max(5.0, 2 * self.deadline_s)
         hist: History | None = None
         while hist is None and time.monotonic() < t_end:
@@ -244,10 +378,11 @@ class ZoneNode:
                 self.log.warning("history query failed: %s", exc)
                 continue
             for data in replies:
-                hist = try_decode(History, data, self.drops, n_zones=len(self.names))
-                if hist is not None and hist.zones != self.names:
-                    self.drops.drop("foreign", f"history of zones {hist.zones}")
-                    hist = None
+                with self._lock:
+                    hist = try_decode(History, data, self.drops, n_zones=len(self.names))
+                    if hist is not None and hist.zones != self.names:
+                        self.drops.drop("foreign", f"history of zones {hist.zones}")
+                        hist = None
                 if hist is not None:
                     break
         if hist is None:
@@ -266,81 +401,29 @@ class ZoneNode:
         self.resynced_at.append(k)
         self.log.info("resynced from the plant's history: replayed %d steps before step %d", n, k)
 
-    def step(self, st: State) -> None:
-        k = st.k
-        if self.last_k >= 0 and k != self.last_k + 1 and (self.plant_gone or k <= self.last_k):
-            self.log.info("new run or restarted plant (step %d after %d): resetting", k, self.last_k)
-            self.logic = self._new_logic()
-            self.plans = {n: {} for n in self.neighbours}
-            self.last_k = -1
-        self.plant_gone = False
-        if self.last_k < 0 and k > 0:
-            self.resync(k)
-        self.k_cur = k
-        logic = self.logic
-        t_room = np.array(st.t_room_c)
-        logic.begin(k, t_room[self.i], t_room[self.nb_idx], np.array(st.t_out_forecast_c))
-        prev = {n: self._newest_before(n, k) for n in self.neighbours}
-        mine = logic.plan(prev)
-        self.plan_pub.put(Plan(self.zone, k, mine.t_room_c, mine.t_pred_c).to_bytes())
-        self.msgs_out += 2  # this plan and the command below
-
-        deadline = time.perf_counter() + self.deadline_s
-        expect = [n for n in self.neighbours if n in self.alive_nb or n not in self.seen_nb]
-        while expect:
-            expect = [
-                n for n in expect if k not in self.plans[n] and (n in self.alive_nb or n not in self.seen_nb)
-            ]
-            if not expect:
-                break
-            rem = deadline - time.perf_counter()
-            if rem <= 0:
-                break
-            item = self._next(rem)
-            if item is None:
-                break
-            tag = item[0]
-            if tag == "plan":
-                self._on_plan(item[1], item[2])
-            elif tag == "state":
-                st = self._check_state(item[2])
-                if st is not None:  # a valid newer state: stop waiting, answer it next
-                    self.pending.append(("valid-state", "", st))  # type: ignore[arg-type]
-                    break
-            else:
-                self._on_alive(tag, item[1], item[2])
-        plans: dict[str, NeighbourPlan | None] = {}
-        for n in self.neighbours:
-            p = self.plans[n].get(k)
-            if p is None:
-                p = self._newest_before(n, k)
-                self.stale_plans += 1
-            plans[n] = p
-        c = logic.command(plans)
-        self.cmd_pub.put(
-            Command(
-                zone=self.zone,
-                k=k,
-                t_supply_c=c.t_supply_c,
-                v=c.v,
-                mode=c.mode,
-                shift=c.shift,
-                qp_status=c.qp_status,
-                v_min=c.v_min,
-                v_max=c.v_max,
-                active=c.active,
-                stale=c.stale,
-                compute_s=c.compute_s,
-            ).to_bytes()
-        )
-        for n in self.neighbours:  # forget what is no longer needed
-            book = self.plans[n]
-            for kk in [kk for kk in book if kk < k]:
-                del book[kk]
-        self.last_k = k
-        self.steps += 1
-        if self.steps % TELEMETRY_EVERY == 0:
-            self.telemetry()
+    def loop(self) -> None:
+        """Apply the deadline and serve the main thread's work until interrupted
+        (KeyboardInterrupt from SIGINT/SIGTERM); re-raises an exception of a callback."""
+        idle_s = min(1.0, self.deadline_s / 4)
+        try:
+            while True:
+                rem = self.deadline - time.perf_counter()  # a racy read is fine: only a wake-up time
+                try:
+                    tag, item = self.q.get(timeout=min(idle_s, max(0.0, rem)))
+                except queue.Empty:
+                    with self._lock:
+                        if self.waiting_k is not None and time.perf_counter() >= self.deadline:
+                            self._finish_step()
+                    continue
+                if tag == "error":
+                    raise item
+                self._main_state(item)
+                with self._lock:
+                    if self.q.empty():  # the callbacks queue states under the lock: no race
+                        self._main_busy = False
+        finally:
+            with self._lock:
+                self._stopped = True
 
     def telemetry(self) -> None:
         self.tel_pub.put(json.dumps(self.stats()).encode())
@@ -357,38 +440,11 @@ class ZoneNode:
             "msgs_out": self.msgs_out,
             "drops": self.drops.counts(),
             "peak_rss_mb": peak_rss_mb(),
+            # CPU (all threads) from the start of the first step to the end of the last one
+            "cpu_steps_s": None
+            if self.cpu_first_s is None or self.cpu_last_s is None
+            else self.cpu_last_s - self.cpu_first_s,
         }
-
-    def _check_state(self, payload: bytes) -> State | None:
-        """Decode and validate a State; None (counted as a drop) if bad, foreign or old."""
-        st = try_decode(State, payload, self.drops, n_zones=len(self.names), n_pred=self.logic.n_pred)
-        if st is None:
-            return None
-        if st.zones != self.names:
-            self.drops.drop("foreign", f"state with zones {st.zones}")
-            return None
-        if st.k <= self.last_k and not self.plant_gone:
-            self.drops.drop("late", f"state of step {st.k} after {self.last_k}")
-            return None
-        return st
-
-    def loop(self) -> None:
-        """Serve states until interrupted (KeyboardInterrupt from SIGINT/SIGTERM)."""
-        while True:
-            item = self._next(1.0)
-            if item is None:
-                continue
-            tag, key, payload = item
-            if tag == "state":
-                st = self._check_state(payload)
-                if st is not None:
-                    self.step(st)
-            elif tag == "valid-state":
-                self.step(payload)  # type: ignore[arg-type]
-            elif tag == "plan":
-                self._on_plan(key, payload)
-            else:
-                self._on_alive(tag, key, payload)
 
 
 def run_zone(
@@ -483,6 +539,7 @@ def zone_cmd(
     """Run one zone's GPC controller against a plant on the bus."""
     setup_logging(f"zone.{zone}", log_level)
     signals_to_interrupt()
+    bus.use_node_runtime()
     log = logging.getLogger(f"zone.{zone}")
     try:
         cfg = bus.node_config(connect, listen, zenoh_config, require_endpoint=True)
