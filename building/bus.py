@@ -17,11 +17,12 @@ Environment variables (read by the CLIs and by the helpers named here):
 ``RUST_LOG``
     Zenoh's own log filter; ``open_session`` defaults it to ``error``.
 ``ZENOH_RUNTIME``
-    Zenoh's thread pools (RON). The plant and zone nodes default it to ``NODE_RUNTIME`` (``use_node_runtime``): every pool handed
-    over to one worker thread. A node's traffic is a few small messages per step, and one thread
-    saves the cross-thread wake-ups that otherwise dominate its CPU on a small machine (the
-    lockstep ran 1.5-2x faster on two cores, ``benchmarks/zenoh_lockstep_floor.py``). Set the
-    variable to give Zenoh more threads.
+    Zenoh's thread pools (RON). The plant and zone nodes default it to ``NODE_RUNTIME``
+    (``use_node_runtime``): every pool handed over to one worker thread. A node's traffic is a few
+    small messages per step, and one thread saves the cross-thread wake-ups that otherwise dominate
+    its CPU on a small machine (the lockstep floor ran about 2x faster on two cores,
+    ``benchmarks/zenoh_lockstep_floor.py``). Set the variable to give Zenoh more threads. Routers
+    keep Zenoh's defaults (a single-thread router stalled for seconds when a client was killed).
 
 Threading rule (see docs/protocol.md): the lockstep messages are handled *inside* Zenoh's callback
 (``subscribe_callback``, ``indirect=False``: on Zenoh's own thread, no hand-off), under the node's

@@ -123,8 +123,11 @@ def _as_list(x: object, owner: str, name: str) -> list[Any]:
     return list(x)
 
 
+_FLOAT_ONLY: Final = frozenset({float})
+
+
 def _all_finite_floats(items: list[Any] | tuple[Any, ...]) -> bool:
-    if not all(type(v) is float for v in items):
+    if not set(map(type, items)) <= _FLOAT_ONLY:  # C-level loop; an empty list passes (lengths are checked)
         return False
     total = sum(items)  # nan/inf if any item is; a finite overflow to inf just takes the slow path
     return bool(total - total == 0.0)
@@ -175,6 +178,30 @@ def _check_len(owner: str, name: str, got: int, expected: int, what: str) -> Non
 
 def _set(obj: object, name: str, value: object) -> None:
     object.__setattr__(obj, name, value)  # normalising a frozen dataclass in __post_init__
+
+
+def _new(cls: type[Any], *items: tuple[str, object]) -> Any:
+    """An instance of the frozen dataclass ``cls`` from already-validated field values (the decoders'
+    fast path: no ``__init__``/``__post_init__``)."""
+    obj = object.__new__(cls)
+    for name, value in items:
+        object.__setattr__(obj, name, value)
+    return obj
+
+
+def _clean_floats(x: object) -> list[float] | tuple[float, ...] | None:
+    """``x`` as a list/tuple of plain finite floats if it already is one or is a 1-D float64 array;
+    else None (the caller then takes the validating path)."""
+    tp = type(x)
+    if tp.__name__ == "ndarray":
+        if x.ndim != 1 or x.dtype.char != "d":  # type: ignore[attr-defined]
+            return None
+        items: Any = x.tolist()  # type: ignore[attr-defined]
+        total = sum(items)
+        return items if total - total == 0.0 else None
+    if (tp is list or tp is tuple) and _all_finite_floats(x):  # type: ignore[arg-type]
+        return x  # type: ignore[return-value]
+    return None
 
 
 # --- envelope ----------------------------------------------------------------------------------
@@ -337,6 +364,70 @@ class State(_Wire):
         _check_len(o, "t_room_c", len(self.t_room_c), len(self.zones), "one per zone")
         _set(self, "t_out_forecast_c", _as_floats(self.t_out_forecast_c, o, "t_out_forecast_c", min_len=1))
 
+    @classmethod
+    def _from_body(cls, body: Mapping[str, Any]) -> State:
+        # fast path for the well-formed case (what every node sends); anything else is validated by
+        # the constructor, which raises the precise error
+        g = body.get
+        k, t_s, zones, t_room, fc = g("k"), g("t_s"), g("zones"), g("t_room_c"), g("t_out_forecast_c")
+        if (
+            type(k) is int
+            and k >= 0
+            and type(t_s) is float
+            and t_s - t_s == 0.0
+            and type(zones) is list
+            and type(t_room) is list
+            and type(fc) is list
+            and len(t_room) == len(zones)
+            and fc
+            and _all_finite_floats(t_room)
+            and _all_finite_floats(fc)
+        ):
+            names = tuple(zones)
+            if names in _VALID_NAME_TUPLES:
+                return _new(
+                    cls,
+                    ("k", k),
+                    ("t_s", t_s),
+                    ("zones", names),
+                    ("t_room_c", tuple(t_room)),
+                    ("t_out_forecast_c", tuple(fc)),
+                )
+        return cls(**_kwargs(cls, body))
+
+    @staticmethod
+    def encode(k: int, t_s: float, zones: tuple[str, ...], t_room_c: Any, t_out_forecast_c: Any) -> bytes:
+        """``State(...).to_bytes()`` without building the object when the inputs are already clean
+        (plain ints/floats, float64 arrays or float lists, cached zone names); same bytes, same checks."""
+        room, fc = _clean_floats(t_room_c), _clean_floats(t_out_forecast_c)
+        if (
+            type(k) is int
+            and k >= 0
+            and type(t_s) is float
+            and t_s - t_s == 0.0
+            and type(zones) is tuple
+            and zones in _VALID_NAME_TUPLES
+            and room is not None
+            and fc
+            and len(room) == len(zones)
+        ):
+            return _pack(
+                "state", {"k": k, "t_s": t_s, "zones": zones, "t_room_c": room, "t_out_forecast_c": fc}
+            )
+        return State(k, t_s, zones, t_room_c, t_out_forecast_c).to_bytes()
+
+    def to_bytes(self) -> bytes:
+        return _pack(
+            "state",
+            {
+                "k": self.k,
+                "t_s": self.t_s,
+                "zones": self.zones,
+                "t_room_c": self.t_room_c,
+                "t_out_forecast_c": self.t_out_forecast_c,
+            },
+        )
+
     def _check_lengths(self, n_zones: int | None, n_pred: int | None) -> None:
         if n_zones is not None:
             _check_len("State", "zones", len(self.zones), n_zones, "n_zones")
@@ -390,6 +481,45 @@ class Plan(_Wire):
         _set(self, "k", _as_int(self.k, o, "k"))
         _set(self, "t_room_c", _as_float(self.t_room_c, o, "t_room_c"))
         _set(self, "t_pred_c", _as_floats(self.t_pred_c, o, "t_pred_c", min_len=1))
+
+    @classmethod
+    def _from_body(cls, body: Mapping[str, Any]) -> Plan:
+        g = body.get
+        zone, k, t_room, pred = g("zone"), g("k"), g("t_room_c"), g("t_pred_c")
+        if (
+            type(zone) is str
+            and zone in _VALID_NAMES
+            and type(k) is int
+            and k >= 0
+            and type(t_room) is float
+            and t_room - t_room == 0.0
+            and type(pred) is list
+            and pred
+            and _all_finite_floats(pred)
+        ):
+            return _new(cls, ("zone", zone), ("k", k), ("t_room_c", t_room), ("t_pred_c", tuple(pred)))
+        return cls(**_kwargs(cls, body))
+
+    @staticmethod
+    def encode(zone: str, k: int, t_room_c: float, t_pred_c: Any) -> bytes:
+        """``Plan(...).to_bytes()`` without building the object when the inputs are clean."""
+        pred = _clean_floats(t_pred_c)
+        if (
+            type(zone) is str
+            and zone in _VALID_NAMES
+            and type(k) is int
+            and k >= 0
+            and type(t_room_c) is float
+            and t_room_c - t_room_c == 0.0
+            and pred
+        ):
+            return _pack("plan", {"zone": zone, "k": k, "t_room_c": t_room_c, "t_pred_c": pred})
+        return Plan(zone, k, t_room_c, t_pred_c).to_bytes()
+
+    def to_bytes(self) -> bytes:
+        return _pack(
+            "plan", {"zone": self.zone, "k": self.k, "t_room_c": self.t_room_c, "t_pred_c": self.t_pred_c}
+        )
 
     def _check_lengths(self, n_zones: int | None, n_pred: int | None) -> None:
         if n_pred is not None:
@@ -457,6 +587,66 @@ class Command(_Wire):
         _set(self, "active", _as_int(self.active, o, "active"))
         _set(self, "stale", _as_int(self.stale, o, "stale"))
         _set(self, "compute_s", _as_float(self.compute_s, o, "compute_s", min_value=0.0))
+
+    @classmethod
+    def _from_body(cls, body: Mapping[str, Any]) -> Command:
+        vals = tuple(map(body.get, _COMMAND_FIELDS))
+        if _clean_command(vals):
+            return _new(cls, *zip(_COMMAND_FIELDS, vals, strict=True))
+        return cls(**_kwargs(cls, body))
+
+    @staticmethod
+    def encode(*values: Any) -> bytes:
+        """``Command(*values).to_bytes()`` (positional, in field order) without building the object
+        when the values are already clean (plain floats/ints/strs, a cached zone name)."""
+        if len(values) == len(_COMMAND_FIELDS) and _clean_command(values):
+            return _pack("command", dict(zip(_COMMAND_FIELDS, values, strict=True)))
+        return Command(*values).to_bytes()
+
+    def to_bytes(self) -> bytes:
+        return _pack("command", {f: getattr(self, f) for f in _COMMAND_FIELDS})
+
+
+_COMMAND_FIELDS: Final = (
+    "zone",
+    "k",
+    "t_supply_c",
+    "v",
+    "mode",
+    "shift",
+    "qp_status",
+    "v_min",
+    "v_max",
+    "active",
+    "stale",
+    "compute_s",
+)
+
+
+def _clean_command(vals: tuple[Any, ...]) -> bool:
+    """Are the Command field values (in field order) already what the constructor would keep?"""
+    zone, k, tsup, v, mode, shift, qps, vmin, vmax, act, stale, comp = vals
+    return (
+        type(zone) is str
+        and zone in _VALID_NAMES
+        and type(k) is int
+        and k >= 0
+        and type(tsup) is float
+        and type(v) is float
+        and type(vmin) is float
+        and type(vmax) is float
+        and type(comp) is float
+        and (tsup + v + vmin + vmax + comp) * 0.0 == 0.0  # all finite (nan/inf propagate)
+        and comp >= 0.0
+        and type(mode) is str
+        and mode != ""
+        and type(qps) is str
+        and type(shift) is int
+        and type(act) is int
+        and act >= 0
+        and type(stale) is int
+        and stale >= 0
+    )
 
 
 @dataclass(frozen=True, slots=True)

@@ -216,9 +216,7 @@ class _Plant:
         self.k_open = k
         self.k_next = k + 1
         self._t_room = t_room
-        self.state_pub.put(
-            State(k=k, t_s=k * scn.dt_s, zones=self.names, t_room_c=t_room, t_out_forecast_c=fc).to_bytes()
-        )
+        self.state_pub.put(State.encode(k, k * scn.dt_s, self.names, t_room, fc))
         self.msgs_out += 1
         if self.opts.realtime:
             self.deadline = self.t_start + (k + 1) * self.period_s

@@ -290,7 +290,7 @@ class ZoneNode:
         t_room = np.array(st.t_room_c)
         logic.begin(k, t_room[self.i], t_room[self.nb_idx], np.array(st.t_out_forecast_c))
         mine = logic.plan({n: self._newest_before(n, k) for n in self.neighbours})
-        self.plan_pub.put(Plan(self.zone, k, mine.t_room_c, mine.t_pred_c).to_bytes())
+        self.plan_pub.put(Plan.encode(self.zone, k, mine.t_room_c, mine.t_pred_c))
         self.msgs_out += 1
         self.waiting_k = k
         self.deadline = time.perf_counter() + self.deadline_s
@@ -321,20 +321,20 @@ class ZoneNode:
             plans[n] = p
         c = self.logic.command(plans)
         self.cmd_pub.put(
-            Command(
-                zone=self.zone,
-                k=k,
-                t_supply_c=c.t_supply_c,
-                v=c.v,
-                mode=c.mode,
-                shift=c.shift,
-                qp_status=c.qp_status,
-                v_min=c.v_min,
-                v_max=c.v_max,
-                active=c.active,
-                stale=c.stale,
-                compute_s=c.compute_s,
-            ).to_bytes()
+            Command.encode(  # the fields in order (see Command)
+                self.zone,
+                k,
+                c.t_supply_c,
+                c.v,
+                c.mode,
+                c.shift,
+                c.qp_status,
+                c.v_min,
+                c.v_max,
+                c.active,
+                c.stale,
+                c.compute_s,
+            )
         )
         self.msgs_out += 1
         for n in self.neighbours:  # forget what is no longer needed

@@ -1,0 +1,155 @@
+"""The codec's fast paths (``State/Plan/Command.encode`` and the decoders' well-formed case) are
+exactly the validating path: the same bytes, equal objects, and the same errors for bad input."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from building.errors import MessageError
+from building.messages import SCHEMA_VERSION, Command, Plan, State
+
+ZONES = ("central", "west", "east")
+values = st.floats(allow_nan=True, allow_infinity=True, width=64)
+int_like = st.one_of(st.integers(min_value=-3, max_value=2**40), st.booleans())
+fields_cmd = (
+    "zone",
+    "k",
+    "t_supply_c",
+    "v",
+    "mode",
+    "shift",
+    "qp_status",
+    "v_min",
+    "v_max",
+    "active",
+    "stale",
+    "compute_s",
+)
+
+
+def _slow_decode(cls: type[Any], data: bytes) -> Any:
+    """Decode through the constructor only (what the fast path must agree with)."""
+    body = msgpack.unpackb(data)["body"]
+    return cls(**body)
+
+
+def _same_outcome(fast: Any, slow: Any) -> None:
+    """Both calls give equal results, or both raise MessageError with the same message."""
+    want, error = None, None
+    try:
+        want = slow()
+    except MessageError as exc:
+        error = str(exc)
+    if error is None:
+        assert fast() == want
+        return
+    with pytest.raises(MessageError) as got:
+        fast()
+    assert str(got.value) == error
+
+
+@given(
+    k=int_like,
+    t_s=values,
+    room=st.lists(values, min_size=0, max_size=4),
+    fc=st.lists(values, min_size=0, max_size=5),
+    as_array=st.booleans(),
+)
+def test_state_encode_equals_constructor(
+    k: int, t_s: float, room: list[float], fc: list[float], as_array: bool
+) -> None:
+    zones = ZONES[: max(1, len(room))]
+    r: Any = np.array(room, dtype=float) if as_array else room
+    f: Any = np.array(fc, dtype=float) if as_array else fc
+    _same_outcome(lambda: State.encode(k, t_s, zones, r, f), lambda: State(k, t_s, zones, r, f).to_bytes())
+
+
+@given(
+    zone=st.sampled_from(["west", "bad zone", "", "w€st"]),
+    k=int_like,
+    t_room=st.one_of(values, st.integers(-5, 5)),
+    pred=st.lists(values, min_size=0, max_size=6),
+    as_array=st.booleans(),
+)
+def test_plan_encode_equals_constructor(
+    zone: str, k: int, t_room: float, pred: list[float], as_array: bool
+) -> None:
+    p: Any = np.array(pred, dtype=float) if as_array else pred
+    _same_outcome(lambda: Plan.encode(zone, k, t_room, p), lambda: Plan(zone, k, t_room, p).to_bytes())
+
+
+@given(
+    floats=st.lists(st.one_of(values, st.integers(-3, 3)), min_size=5, max_size=5),
+    ints=st.lists(int_like, min_size=4, max_size=4),
+    mode=st.sampled_from(["gpc", "", "pid"]),
+)
+def test_command_encode_equals_constructor(floats: list[Any], ints: list[Any], mode: str) -> None:
+    t_supply, v, v_min, v_max, compute = floats
+    k, shift, active, stale = ints
+    vals = ("west", k, t_supply, v, mode, shift, "skipped", v_min, v_max, active, stale, compute)
+    _same_outcome(lambda: Command.encode(*vals), lambda: Command(*vals).to_bytes())
+
+
+def _envelope(type_name: str, body: dict[str, Any]) -> bytes:
+    return msgpack.packb({"v": SCHEMA_VERSION, "type": type_name, "body": body})
+
+
+@given(
+    k=int_like,
+    t_s=st.one_of(values, st.integers(0, 9)),
+    room=st.lists(st.one_of(values, st.integers(0, 9)), min_size=0, max_size=4),
+    fc=st.lists(values, min_size=0, max_size=4),
+    zones=st.sampled_from([list(ZONES), ["a", "a", "b"], ["x y", "b", "c"], []]),
+)
+def test_state_decode_fast_equals_slow(
+    k: int, t_s: float, room: list[Any], fc: list[float], zones: list[str]
+) -> None:
+    data = _envelope("state", {"k": k, "t_s": t_s, "zones": zones, "t_room_c": room, "t_out_forecast_c": fc})
+    _same_outcome(lambda: State.from_bytes(data), lambda: _slow_decode(State, data))
+
+
+@given(
+    k=int_like,
+    t_room=st.one_of(values, st.integers(0, 9)),
+    pred=st.lists(st.one_of(values, st.integers(0, 9)), min_size=0, max_size=4),
+    zone=st.sampled_from(["west", "", "a/b"]),
+)
+def test_plan_decode_fast_equals_slow(k: int, t_room: float, pred: list[Any], zone: str) -> None:
+    data = _envelope("plan", {"zone": zone, "k": k, "t_room_c": t_room, "t_pred_c": pred})
+    _same_outcome(lambda: Plan.from_bytes(data), lambda: _slow_decode(Plan, data))
+
+
+@given(
+    floats=st.lists(st.one_of(values, st.integers(-3, 3)), min_size=5, max_size=5),
+    ints=st.lists(int_like, min_size=4, max_size=4),
+    mode=st.sampled_from(["gpc", ""]),
+)
+def test_command_decode_fast_equals_slow(floats: list[Any], ints: list[Any], mode: str) -> None:
+    t_supply, v, v_min, v_max, compute = floats
+    k, shift, active, stale = ints
+    vals = ("west", k, t_supply, v, mode, shift, "skipped", v_min, v_max, active, stale, compute)
+    data = _envelope("command", dict(zip(fields_cmd, vals, strict=True)))
+    _same_outcome(lambda: Command.from_bytes(data), lambda: _slow_decode(Command, data))
+
+
+def test_fast_paths_are_taken_and_round_trip() -> None:
+    """A clean message (numpy arrays from the controller) round-trips to plain tuples of floats."""
+    pred = np.linspace(20.0, 21.0, 7)
+    Plan("west", 0, 20.0, pred)  # caches the zone name as valid
+    p = Plan.from_bytes(Plan.encode("west", 3, 20.5, pred), n_pred=7)
+    assert p == Plan("west", 3, 20.5, tuple(pred.tolist()))
+    assert type(p.t_pred_c) is tuple
+    assert all(type(x) is float for x in p.t_pred_c)
+    st_ = State.from_bytes(State.encode(2, 1000.0, ZONES, np.array([20.0, 21.0, 22.0]), np.full(4, 5.0)))
+    assert st_.zones == ZONES
+    assert st_.t_room_c == (20.0, 21.0, 22.0)
+    assert math.isclose(st_.t_out_c, 5.0)
+    with pytest.raises(MessageError, match="finite"):
+        Plan.encode("west", 3, 20.5, np.array([20.0, np.nan]))
