@@ -200,13 +200,28 @@ def building_of(key: str) -> str | None:
     return None if parts is None else parts[1]
 
 
+_ZONE_OF: dict[str, str | None] = {}  # zone_of results: the same few keys arrive every step
+_ZONE_OF_MAX: Final = 4096
+
+
 def zone_of(key: str) -> str | None:
     """Return the zone a concrete key belongs to, or ``None``.
 
     Recognises ``zonempc/<b>/zone/<zone>/{plan,command,telemetry}`` and the zone-controller
     liveliness token ``zonempc/<b>/alive/zone/<zone>``. Wildcards, foreign prefixes, invalid names
-    and unknown kinds give ``None``; this never raises.
+    and unknown kinds give ``None``; this never raises. Results are cached (bounded).
     """
+    try:
+        return _ZONE_OF[key]
+    except (KeyError, TypeError):  # TypeError: an unhashable non-str
+        pass
+    zone = _zone_of(key)
+    if type(key) is str and len(_ZONE_OF) < _ZONE_OF_MAX:
+        _ZONE_OF[key] = zone
+    return zone
+
+
+def _zone_of(key: str) -> str | None:
     parts = _chunks(key)
     if parts is None or len(parts) != 5:
         return None

@@ -176,17 +176,12 @@ def _check_len(owner: str, name: str, got: int, expected: int, what: str) -> Non
         raise _fail(owner, name, f"expected length {expected} ({what}), got {got}")
 
 
-def _set(obj: object, name: str, value: object) -> None:
-    object.__setattr__(obj, name, value)  # normalising a frozen dataclass in __post_init__
+_set: Final = object.__setattr__  # normalising a frozen dataclass in __post_init__ (and filling one)
 
 
-def _new(cls: type[Any], *items: tuple[str, object]) -> Any:
-    """An instance of the frozen dataclass ``cls`` from already-validated field values (the decoders'
-    fast path: no ``__init__``/``__post_init__``)."""
-    obj = object.__new__(cls)
-    for name, value in items:
-        object.__setattr__(obj, name, value)
-    return obj
+_new_obj: Final = object.__new__
+"""An empty instance of a frozen dataclass: the decoders' fast path fills it with ``_set`` (no
+``__init__``/``__post_init__``) from values already checked."""
 
 
 def _clean_floats(x: object) -> list[float] | tuple[float, ...] | None:
@@ -214,22 +209,24 @@ def _pack(type_name: str, body: dict[str, Any]) -> bytes:
 
 def _open_envelope(data: object) -> tuple[str, dict[str, Any]]:
     """Return ``(type name, body)`` of an encoded message, or raise ``MessageError``."""
-    if not isinstance(data, bytes | bytearray | memoryview):
-        raise MessageError(f"expected bytes, got {type(data).__name__}")
+    if type(data) is not bytes:
+        if not isinstance(data, bytes | bytearray | memoryview):
+            raise MessageError(f"expected bytes, got {type(data).__name__}")
+        data = bytes(data)
     try:
-        doc = msgpack.unpackb(data if type(data) is bytes else bytes(data), raw=False, strict_map_key=True)
+        doc = msgpack.unpackb(data, raw=False, strict_map_key=True)
     except Exception as exc:  # msgpack raises ValueError, TypeError, StackError, ExtraData, ...
         raise MessageError(f"not a msgpack document ({type(exc).__name__}: {exc})") from exc
-    if not isinstance(doc, dict):
+    if type(doc) is not dict:
         raise MessageError(f"expected a msgpack map, got {type(doc).__name__} {doc!r:.60}")
     version = doc.get("v")
-    if isinstance(version, bool) or not isinstance(version, int) or version != SCHEMA_VERSION:
+    if type(version) is not int or version != SCHEMA_VERSION:  # type(True) is bool, not int
         raise MessageError(f"unsupported schema version {version!r:.20} (this side speaks {SCHEMA_VERSION})")
     type_name = doc.get("type")
-    if not isinstance(type_name, str) or type_name not in MESSAGE_TYPES:
+    if type(type_name) is not str or type_name not in MESSAGE_TYPES:
         raise MessageError(f"unknown message type {type_name!r:.40} (known: {', '.join(MESSAGE_TYPES)})")
     body = doc.get("body")
-    if not isinstance(body, dict):
+    if type(body) is not dict:
         raise MessageError(f"{type_name}: expected a map in 'body', got {type(body).__name__}")
     return type_name, body
 
@@ -385,14 +382,13 @@ class State(_Wire):
         ):
             names = tuple(zones)
             if names in _VALID_NAME_TUPLES:
-                return _new(
-                    cls,
-                    ("k", k),
-                    ("t_s", t_s),
-                    ("zones", names),
-                    ("t_room_c", tuple(t_room)),
-                    ("t_out_forecast_c", tuple(fc)),
-                )
+                obj = _new_obj(cls)
+                _set(obj, "k", k)
+                _set(obj, "t_s", t_s)
+                _set(obj, "zones", names)
+                _set(obj, "t_room_c", tuple(t_room))
+                _set(obj, "t_out_forecast_c", tuple(fc))
+                return obj
         return cls(**_kwargs(cls, body))
 
     @staticmethod
@@ -497,7 +493,12 @@ class Plan(_Wire):
             and pred
             and _all_finite_floats(pred)
         ):
-            return _new(cls, ("zone", zone), ("k", k), ("t_room_c", t_room), ("t_pred_c", tuple(pred)))
+            obj = _new_obj(cls)
+            _set(obj, "zone", zone)
+            _set(obj, "k", k)
+            _set(obj, "t_room_c", t_room)
+            _set(obj, "t_pred_c", tuple(pred))
+            return obj
         return cls(**_kwargs(cls, body))
 
     @staticmethod
@@ -592,7 +593,10 @@ class Command(_Wire):
     def _from_body(cls, body: Mapping[str, Any]) -> Command:
         vals = tuple(map(body.get, _COMMAND_FIELDS))
         if _clean_command(vals):
-            return _new(cls, *zip(_COMMAND_FIELDS, vals, strict=True))
+            obj = _new_obj(cls)
+            for name, value in zip(_COMMAND_FIELDS, vals, strict=True):
+                _set(obj, name, value)
+            return obj
         return cls(**_kwargs(cls, body))
 
     @staticmethod
