@@ -64,10 +64,15 @@ class Gpc:
         self.k_normal = gain_matrix(self.pred.g, t.lambda_y, t.lambda_u)
         self.k_dist = gain_matrix(self.pred.g, t.lambda_y, 0.0) if t.disturbance_comp else self.k_normal
         self._has_v = bool(np.any(model.d != 0.0))
-        # past, newest first
-        self.y_hist = np.zeros(model.na + 1)
-        self.du_hist = np.zeros(model.nb + model.nk)
-        self.dv_hist = np.zeros(model.nd + model.nkv)
+        # past, newest first: three views of one vector, so the free response is one product
+        n_y, n_u = model.na + 1, model.nb + model.nk
+        self._hist = np.zeros(n_y + n_u + model.nd + model.nkv)
+        self.y_hist = self._hist[:n_y]
+        self.du_hist = self._hist[n_y : n_y + n_u]
+        self.dv_hist = self._hist[n_y + n_u :]
+        p = self.pred
+        w_past = p.w if self._has_v else np.zeros_like(p.w)
+        self._p_hist = np.hstack([p.s, p.h, w_past])  # s y_p + h Δu_p + w Δv_p = p_hist @ hist
         self.u_prev = 0.0
         self.v_prev = 0.0
         self.hold = 0  # steps left with Λu = 0 after the last detected disturbance increment
@@ -105,22 +110,22 @@ class Gpc:
         self.y_hist[1:] = self.y_hist[:-1]
         self.y_hist[0] = y
         n = self.tuning.n_pred
-        p = self.pred
-        base = p.s @ self.y_hist
-        if self.du_hist.size:
-            base += p.h @ self.du_hist
+        base = self._p_hist @ self._hist  # the past's response: s y_p + h Δu_p + w Δv_p
         dv = self.dv_fut
-        dv[0] = v_forecast[0] - self.v_prev
-        dv[1:] = v_forecast[1:n] - v_forecast[: n - 1]
+        v0 = float(v_forecast[0])
+        dv[0] = v0 - self.v_prev
+        np.subtract(v_forecast[1:n], v_forecast[: n - 1], out=dv[1:])
         # eq. 11 detection; V Δv_f is only computed when there is an increment to act on
-        thr = self.tuning.dist_threshold
-        moving = self._has_v and bool(dv.max() > _DIST_EPS or dv.min() < -_DIST_EPS)
-        self.dist_seen = moving and bool(dv.max() > thr or dv.min() < -thr)
-        if moving:
-            base += p.v @ dv
-        if self._has_v and self.dv_hist.size:
-            base += p.w @ self.dv_hist
-        self._v_now = float(v_forecast[0])
+        if self._has_v:
+            hi, lo = float(dv.max()), float(dv.min())
+            thr = self.tuning.dist_threshold
+            moving = hi > _DIST_EPS or lo < -_DIST_EPS
+            self.dist_seen = moving and (hi > thr or lo < -thr)
+            if moving:
+                base += self.pred.v @ dv
+        else:
+            self.dist_seen = False
+        self._v_now = v0
         self.dist_mode = self.tuning.disturbance_comp and (self.dist_seen or self.hold > 0)
         self.base = base
         return base

@@ -109,9 +109,18 @@ class Limits:
         else:
             self.dg = np.zeros((0, n_c))
             self.a_soft = np.zeros((0, n_c))
-        self._ef_nb = np.vstack([self.e_nb - self.f_nb, self.f_nb])  # (2, n_nb)
+        # the neighbours' part of c as one product with their flattened trajectories (n_nb (n_c+1),):
+        # c_j += (e_n − f_n) T̂_n(k+j) + f_n T̂_n(k+j+1)
+        n_nb = self.e_nb.size
+        self._p_nb = np.zeros((n_nb, n_c + 1, n_c))
+        for i in range(n_nb):
+            self._p_nb[i, np.arange(n_c), np.arange(n_c)] = self.e_nb[i] - self.f_nb[i]
+            self._p_nb[i, np.arange(1, n_c + 1), np.arange(n_c)] += self.f_nb[i]
+        self._p_nb = self._p_nb.reshape(n_nb * (n_c + 1), n_c)
         self._t_last: np.ndarray | None = None  # Tu trajectory of the last feasibility test
         self._x_last: np.ndarray | None = None
+        self._mx: np.ndarray | None = None  # M x of the last x seen (the two phases test the same x)
+        self._mx_x: np.ndarray | None = None
 
     def rhs(
         self,
@@ -134,15 +143,12 @@ class Limits:
         t_nb_traj_c : (n_nb, n_c+1)    neighbours' T(k), T̂(k+1), …, T̂(k+n_c)
         tu_ff_c : (n_c,) ndarray       feed-forward added to Tu (scheduled gains), optional
         """
-        n_c = self.n_c
-        c = self.own_part(u_prev, y, base, tu_ff_c) if own is None else own.copy()
-        if self.e_nb.size:
-            # Σ e_n T̂_n(k+j) + f_n (T̂_n(k+j+1) − T̂_n(k+j))
-            both = self._ef_nb @ t_nb_traj_c  # (2, n_c+1)
-            c += both[0, :n_c]
-            c += both[1, 1:]
+        if own is None:
+            own = self.own_part(u_prev, y, base, tu_ff_c)
+        # Σ e_n T̂_n(k+j) + f_n (T̂_n(k+j+1) − T̂_n(k+j)), a new array (own is kept for the next call)
+        c = own + t_nb_traj_c.ravel() @ self._p_nb if self.e_nb.size else own.copy()
         return LimitRhs(
-            c=c, y=y, base=base, t_supply_prev_c=t_supply_prev_c, off0=float(c[0] - self.e_v * u_prev)
+            c=c, y=y, base=base, t_supply_prev_c=t_supply_prev_c, off0=float(c[0]) - self.e_v * u_prev
         )
 
     def own_part(
@@ -189,7 +195,9 @@ class Limits:
 
     def feasible(self, x: np.ndarray, r: LimitRhs) -> bool:
         """Does the move sequence x (n_c,) satisfy every hard and soft limit (within _TOL)?"""
-        t = self.m @ x + r.c
+        if x is not self._mx_x:
+            self._mx, self._mx_x = self.m @ x, x
+        t = self._mx + r.c
         self._t_last, self._x_last = t, x
         tl = t.tolist()  # min/max of a short list are cheaper in Python than numpy reductions
         if min(tl) < self.tu_min - _TOL or max(tl) > self.tu_max + _TOL:
