@@ -78,13 +78,16 @@ def main() -> None:
             f"messages per step:           {pub / n:.1f} published (1 state + 1 plan and 1 command per zone),"
             f" {recv / n:.1f} delivered to the nodes"
         )
-        cpu_z = {z: st["cpu_steps_s"] / max(1, st["steps"]) * 1e6 for z, st in zs.items()}
+        win = {z: st["cpu_window"] for z, st in zs.items()}
+        cpu_z = {z: w["cpu_s"] / max(1, w["steps"]) * 1e6 for z, w in win.items()}
+        ctx_z = sum(w["ctx_switches"] / max(1, w["steps"]) for w in win.values())
         cpu_p = p["cpu_run_s"] / n * 1e6
         print(
             f"CPU per step (all threads):  plant {cpu_p:.0f} us, zones {sum(cpu_z.values()):.0f} us,"
             f" total {cpu_p + sum(cpu_z.values()):.0f} us on {os.cpu_count()} CPUs"
             f" (wall {1e6 / p['steps_per_s']:.0f} us per step)"
         )
+        print(f"context switches per step:   plant {p['ctx_switches_run'] / n:.1f}, zones {ctx_z:.1f}")
         print(
             f"orchestrator + router:       {cpu_orch / n * 1e6:.0f} us per step"
             " (whole run, start-up and shut-down included)"

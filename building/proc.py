@@ -8,7 +8,7 @@ import signal
 import sys
 from pathlib import Path
 
-__all__ = ["cpu_s", "peak_rss_mb", "setup_logging", "signals_to_interrupt"]
+__all__ = ["cpu_s", "peak_rss_mb", "setup_logging", "signals_to_interrupt", "usage"]
 
 
 def setup_logging(name: str, level: str = "INFO") -> None:
@@ -35,6 +35,12 @@ def cpu_s() -> float:
     """CPU time used so far by this process, all threads (Zenoh's included), user + system [s]."""
     ru = resource.getrusage(resource.RUSAGE_SELF)
     return ru.ru_utime + ru.ru_stime
+
+
+def usage() -> tuple[float, int]:
+    """``(cpu_s(), context switches so far)`` of this process (voluntary + involuntary, all threads)."""
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    return ru.ru_utime + ru.ru_stime, ru.ru_nvcsw + ru.ru_nivcsw
 
 
 def signals_to_interrupt() -> None:

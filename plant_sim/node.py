@@ -43,7 +43,7 @@ import zenoh
 from building import bus, keys
 from building.errors import ScenarioError
 from building.messages import Command, DropCounter, History, HistoryRow, ScenarioReply, State, try_decode
-from building.proc import cpu_s, peak_rss_mb, setup_logging, signals_to_interrupt
+from building.proc import peak_rss_mb, setup_logging, signals_to_interrupt, usage
 from building.profiles import compile_series, forecast_window, horizon_extra
 from building.scenario import DEFAULT_SCENARIO, Scenario, load_scenario
 from building.thermal import network_from_scenario
@@ -287,7 +287,8 @@ class _Plant:
         else:
             self.deadline = float("inf")
             self.wall_s = time.perf_counter() - self.t_start
-            self.cpu_run_s = cpu_s() - self.cpu_start
+            cpu, ctx = usage()
+            self.cpu_run_s, self.ctx_run = cpu - self.cpu_start, ctx - self.ctx_start
             self.finished.set()
             self.q.put(("wake", None))  # the main thread may be asleep until a far wake-up time
 
@@ -365,9 +366,9 @@ class _Plant:
         try:
             with self._lock:
                 self.t_start = time.perf_counter()
-                self.cpu_start = cpu_s()
+                self.cpu_start, self.ctx_start = usage()
                 if self.n_steps == 0:
-                    self.wall_s, self.cpu_run_s = 0.0, 0.0
+                    self.wall_s, self.cpu_run_s, self.ctx_run = 0.0, 0.0, 0
                     self.finished.set()
                 else:
                     self._open_step(0)
@@ -404,6 +405,7 @@ class _Plant:
             "steps_per_s": n / wall if wall > 0 else None,
             # CPU of the stepping loop, all threads (None when it did not finish)
             "cpu_run_s": getattr(self, "cpu_run_s", None),
+            "ctx_switches_run": getattr(self, "ctx_run", None),
             "failsafe_steps": self.failsafe_steps,
             "messages_in": self.msgs_in,
             "messages_out": self.msgs_out,

@@ -53,7 +53,7 @@ from building.messages import (
     State,
     try_decode,
 )
-from building.proc import cpu_s, peak_rss_mb, setup_logging, signals_to_interrupt
+from building.proc import peak_rss_mb, setup_logging, signals_to_interrupt, usage
 from building.profiles import compile_series, horizon_extra
 from building.scenario import Scenario, load_scenario, parse_scenario
 from zone_controller.factory import ZoneController, make_zone_controller
@@ -62,6 +62,7 @@ from zone_controller.zone import NeighbourPlan
 __all__ = ["ZoneError", "ZoneNode", "fetch_scenario", "zone_cmd"]
 
 TELEMETRY_EVERY = 100  # steps between two telemetry messages (best effort, DROP)
+USAGE_EVERY = 32  # steps between two samples of the CPU used (a system call)
 
 
 class ZoneError(RuntimeError):
@@ -159,8 +160,9 @@ class ZoneNode:
         self.msgs_out = 0
         self.stale_plans = 0
         self.resynced_at: list[int] = []
-        self.cpu_first_s: float | None = None  # CPU used when the first step began / the last ended
-        self.cpu_last_s: float | None = None
+        # (steps done, CPU [s], context switches) at the first step and at the last one sampled
+        self._use0: tuple[int, float, int] | None = None
+        self._use1: tuple[int, float, int] | None = None
         self._decls: list[Any] = []
 
     def _new_logic(self) -> ZoneController:
@@ -284,8 +286,8 @@ class ZoneNode:
         self.plant_gone = False
         k = st.k
         self.k_cur = k
-        if self.cpu_first_s is None:
-            self.cpu_first_s = cpu_s()
+        if self._use0 is None:
+            self._use0 = (self.steps, *usage())
         logic = self.logic
         t_room = np.array(st.t_room_c)
         logic.begin(k, t_room[self.i], t_room[self.nb_idx], np.array(st.t_out_forecast_c))
@@ -343,7 +345,8 @@ class ZoneNode:
                 del book[kk]
         self.last_k = k
         self.steps += 1
-        self.cpu_last_s = cpu_s()
+        if self.steps % USAGE_EVERY == 0:
+            self._use1 = (self.steps, *usage())
         if self.steps % TELEMETRY_EVERY == 0:
             self.telemetry()
 
@@ -440,10 +443,15 @@ class ZoneNode:
             "msgs_out": self.msgs_out,
             "drops": self.drops.counts(),
             "peak_rss_mb": peak_rss_mb(),
-            # CPU (all threads) from the start of the first step to the end of the last one
-            "cpu_steps_s": None
-            if self.cpu_first_s is None or self.cpu_last_s is None
-            else self.cpu_last_s - self.cpu_first_s,
+            # CPU (all threads) and context switches over the steps between the first one and the
+            # last sampled one (every USAGE_EVERY steps)
+            "cpu_window": None
+            if self._use0 is None or self._use1 is None
+            else {
+                "steps": self._use1[0] - self._use0[0],
+                "cpu_s": self._use1[1] - self._use0[1],
+                "ctx_switches": self._use1[2] - self._use0[2],
+            },
         }
 
 
