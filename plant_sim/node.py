@@ -114,6 +114,7 @@ class _Plant:
         self.k_open: int | None = None  # the step whose commands are being collected
         self.deadline = float("inf")  # perf_counter time when k_open is closed regardless
         self.got: dict[str, Command] = {}
+        self.got_closed: dict[str, Command] = {}  # the commands of the step being recorded
         self.required: set[str] = set()
         self.k_next = 0  # the next step to publish (for "late" vs "future")
         self.msgs_in = 0
@@ -223,44 +224,52 @@ class _Plant:
         else:
             self.deadline = time.perf_counter() + self.opts.deadline_s
 
-    def _close_step(self) -> None:
-        """Apply the commands of the open step (a missing one: the zone's last, failsafe); integrate."""
+    def _close_step(self) -> list[Command | None]:
+        """Apply the commands of the open step (a missing one: the zone's last, failsafe) and integrate;
+        return the command applied per zone (None: never commanded) for ``_record_step``."""
         k = self.k_open
         assert k is not None
         self.k_open = None
-        series, names, cols = self.series, self.names, self._cols
-        got, required, t_room = self.got, self.required, self._t_room
-        failsafe, modes, qps = self._failsafe, self._modes, self._qps
-        t_supply = cols["t_supply_c"]
+        series, names, got, t_room = self.series, self.names, self.got, self._t_room
+        t_supply = self._cols["t_supply_c"]
+        applied: list[Command | None] = []
         for zi, z in enumerate(names):
             c = got.get(z)
             if c is not None:
                 self.last_cmd[zi] = c
-                failsafe[zi] = 0.0
-                modes[zi] = c.mode
-                qps[zi] = c.qp_status
                 if self.in_failsafe[z]:
                     log.info("zone %s back at step %d (mode %s)", z, k, c.mode)
                     self.in_failsafe[z] = False
             else:
                 c = self.last_cmd[zi]
-                failsafe[zi] = 1.0
-                modes[zi] = "failsafe"
-                qps[zi] = "held"
                 self.failsafe_steps[z] += 1
                 if not self.in_failsafe[z]:
-                    why = "missed the deadline" if z in required else "is not alive"
+                    why = "missed the deadline" if z in self.required else "is not alive"
                     log.warning("zone %s %s at step %d: holding its last command (failsafe)", z, why, k)
                     self.in_failsafe[z] = True
-            if c is None:  # never commanded: neutral supply air (no heat into the room)
+            # never commanded: neutral supply air (no heat into the room)
+            t_supply[zi] = t_room[zi] if c is None else c.t_supply_c
+            applied.append(c)
+        self.plant.step(t_supply, float(series.t_out_c[k]), series.gains_w[k], series.facade_ua_w_per_k[k])
+        return applied
+
+    def _record_step(self, k: int, t_room: np.ndarray, applied: list[Command | None]) -> None:
+        """Record step k (after the next State is out: bookkeeping stays off the lockstep's path)."""
+        series, names, got, cols = self.series, self.names, self.got_closed, self._cols
+        failsafe, modes, qps = self._failsafe, self._modes, self._qps
+        for zi, c in enumerate(applied):
+            fresh = names[zi] in got
+            failsafe[zi] = 0.0 if fresh else 1.0
+            modes[zi] = c.mode if fresh and c is not None else "failsafe"
+            qps[zi] = c.qp_status if fresh and c is not None else "held"
+            if c is None:
                 for f in COMMAND_FIELDS:
                     cols[f][zi] = 0.0
-                t_supply[zi] = t_room[zi]
-                cols["v"][zi] = t_room[zi]
+                cols["t_supply_c"][zi] = cols["v"][zi] = t_room[zi]
                 cols["v_min"][zi] = cols["v_max"][zi] = t_room[zi]
             else:
                 put_command(cols, zi, c)
-                if z not in got:  # held, not computed this step
+                if not fresh:  # held, not computed this step
                     cols["compute_s"][zi] = 0.0
         self.rec.record(
             k,
@@ -275,16 +284,18 @@ class _Plant:
             modes,
             qps,
         )
-        self.plant.step(t_supply, float(series.t_out_c[k]), series.gains_w[k], series.facade_ua_w_per_k[k])
 
     def _next_step(self) -> None:
-        """Close the open step and open the next one, or finish the run after the last."""
+        """Close the open step, open the next one (or finish the run after the last), record."""
         k = self.k_open
         assert k is not None
-        self._close_step()
+        t_room = self._t_room
+        applied = self._close_step()
+        self.got_closed = self.got
         if k + 1 < self.n_steps:
             self._open_step(k + 1)
-        else:
+        self._record_step(k, t_room, applied)
+        if k + 1 >= self.n_steps:
             self.deadline = float("inf")
             self.wall_s = time.perf_counter() - self.t_start
             cpu, ctx = usage()
