@@ -214,7 +214,7 @@ def _open_envelope(data: object) -> tuple[str, dict[str, Any]]:
             raise MessageError(f"expected bytes, got {type(data).__name__}")
         data = bytes(data)
     try:
-        doc = msgpack.unpackb(data, raw=False, strict_map_key=True)
+        doc = msgpack.unpackb(data, raw=False, strict_map_key=True, use_list=False)  # arrays as tuples
     except Exception as exc:  # msgpack raises ValueError, TypeError, StackError, ExtraData, ...
         raise MessageError(f"not a msgpack document ({type(exc).__name__}: {exc})") from exc
     if type(doc) is not dict:
@@ -372,22 +372,22 @@ class State(_Wire):
             and k >= 0
             and type(t_s) is float
             and t_s - t_s == 0.0
-            and type(zones) is list
-            and type(t_room) is list
-            and type(fc) is list
+            and type(zones) is tuple
+            and type(t_room) is tuple
+            and type(fc) is tuple
             and len(t_room) == len(zones)
             and fc
             and _all_finite_floats(t_room)
             and _all_finite_floats(fc)
         ):
-            names = tuple(zones)
+            names = zones
             if names in _VALID_NAME_TUPLES:
                 obj = _new_obj(cls)
                 _set(obj, "k", k)
                 _set(obj, "t_s", t_s)
                 _set(obj, "zones", names)
-                _set(obj, "t_room_c", tuple(t_room))
-                _set(obj, "t_out_forecast_c", tuple(fc))
+                _set(obj, "t_room_c", t_room)
+                _set(obj, "t_out_forecast_c", fc)
                 return obj
         return cls(**_kwargs(cls, body))
 
@@ -489,7 +489,7 @@ class Plan(_Wire):
             and k >= 0
             and type(t_room) is float
             and t_room - t_room == 0.0
-            and type(pred) is list
+            and type(pred) is tuple
             and pred
             and _all_finite_floats(pred)
         ):
@@ -497,7 +497,7 @@ class Plan(_Wire):
             _set(obj, "zone", zone)
             _set(obj, "k", k)
             _set(obj, "t_room_c", t_room)
-            _set(obj, "t_pred_c", tuple(pred))
+            _set(obj, "t_pred_c", pred)
             return obj
         return cls(**_kwargs(cls, body))
 

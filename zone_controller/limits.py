@@ -119,6 +119,7 @@ class Limits:
         self._p_nb = self._p_nb.reshape(n_nb * (n_c + 1), n_c)
         self._t_last: np.ndarray | None = None  # Tu trajectory of the last feasibility test
         self._x_last: np.ndarray | None = None
+        self._t_range = (0.0, 0.0)  # its min and max
         self._mx: np.ndarray | None = None  # M x of the last x seen (the two phases test the same x)
         self._mx_x: np.ndarray | None = None
 
@@ -198,9 +199,10 @@ class Limits:
         if x is not self._mx_x:
             self._mx, self._mx_x = self.m @ x, x
         t = self._mx + r.c
-        self._t_last, self._x_last = t, x
         tl = t.tolist()  # min/max of a short list are cheaper in Python than numpy reductions
-        if min(tl) < self.tu_min - _TOL or max(tl) > self.tu_max + _TOL:
+        t_lo, t_hi = min(tl), max(tl)
+        self._t_last, self._x_last, self._t_range = t, x, (t_lo, t_hi)
+        if t_lo < self.tu_min - _TOL or t_hi > self.tu_max + _TOL:
             return False
         if self.dtu is not None:
             if abs(t[0] - r.t_supply_prev_c) > self.dtu + _TOL:
@@ -225,11 +227,15 @@ class Limits:
     def active(self, x: np.ndarray, r: LimitRhs, slack: float = 0.0) -> int:
         """Bitmask of binding limits (ACTIVE_*) for the move sequence x."""
         tol = 10 * _TOL
-        t = self._t_last if (x is self._x_last and self._t_last is not None) else self.m @ x + r.c
-        if self.dtu is None and self.dy is None:
+        if x is self._x_last and self._t_last is not None:  # the trajectory feasible() just tested
+            t = self._t_last
+            t_lo, t_hi = self._t_range
+        else:
+            t = self.m @ x + r.c
             tl = t.tolist()  # min/max of a short list are cheaper in Python than numpy reductions
-            if min(tl) > self.tu_min + tol and max(tl) < self.tu_max - tol:
-                return 0  # the common case: nothing near a limit
+            t_lo, t_hi = min(tl), max(tl)
+        if self.dtu is None and self.dy is None and t_lo > self.tu_min + tol and t_hi < self.tu_max - tol:
+            return 0  # the common case: nothing near a limit
         lo = t - self.tu_min <= tol
         hi = self.tu_max - t <= tol
         bits = (ACTIVE_TU_MIN if lo[0] else 0) | (ACTIVE_TU_MAX if hi[0] else 0)

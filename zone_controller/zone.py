@@ -31,9 +31,9 @@ from zone_controller.qp import QpSolver
 __all__ = ["NeighbourPlan", "ZoneCommand", "ZoneLogic"]
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)  # not frozen: built several times per step, and __init__ of a frozen one is slow
 class NeighbourPlan:
-    """A zone's plan of step k: y(k) and ŷ(k+1 … k+n_pred) (n_pred,)."""
+    """A zone's plan of step k: y(k) and ŷ(k+1 … k+n_pred) (n_pred,). Treat as immutable."""
 
     k: int
     t_room_c: float
@@ -46,9 +46,9 @@ class NeighbourPlan:
         return NeighbourPlan(self.k + 1, float(p[0]), np.append(p[1:], p[-1]), stale=True)
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)  # not frozen: one per zone and step (see NeighbourPlan)
 class ZoneCommand:
-    """What a zone sends to the plant for step k, plus what the time series records."""
+    """What a zone sends to the plant for step k, plus what the time series records. Treat as immutable."""
 
     zone: str
     k: int
