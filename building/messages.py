@@ -51,8 +51,13 @@ __all__ = [
     "ScenarioReply",
     "State",
     "decode_any",
+    "decode_command",
+    "decode_plan",
+    "decode_state",
     "try_decode",
 ]
+
+_unpackb: Final = msgpack.unpackb
 
 SCHEMA_VERSION: Final = 1
 """Version of the wire schema, sent as ``"v"`` in every envelope; receivers reject any other."""
@@ -863,6 +868,133 @@ class DropCounter:
 
     def __repr__(self) -> str:
         return f"DropCounter({self.counts()!r})"
+
+
+def decode_state(data: bytes, n_zones: int, n_pred: int) -> State:
+    """``State.from_bytes(data, n_zones=, n_pred=)`` in one frame for the well-formed case (a zone's
+    hot path); anything else takes the validating path, which raises the precise ``MessageError``."""
+    try:
+        doc = _unpackb(data, raw=False, strict_map_key=True, use_list=False)
+        ver = doc["v"]
+        b = doc["body"]
+        if type(ver) is int and ver == SCHEMA_VERSION and doc["type"] == "state" and type(b) is dict:
+            k, t_s, zones, room, fc = b["k"], b["t_s"], b["zones"], b["t_room_c"], b["t_out_forecast_c"]
+            if (
+                type(k) is int
+                and k >= 0
+                and type(t_s) is float
+                and t_s - t_s == 0.0
+                and type(zones) is tuple
+                and len(zones) == n_zones
+                and zones in _VALID_NAME_TUPLES
+                and type(room) is tuple
+                and len(room) == n_zones
+                and type(fc) is tuple
+                and len(fc) >= n_pred
+                and len(fc) > 0
+                and set(map(type, room)) <= _FLOAT_ONLY
+                and set(map(type, fc)) <= _FLOAT_ONLY
+                and (sum(room) + sum(fc)) * 0.0 == 0.0  # all finite
+            ):
+                st = _new_obj(State)
+                _set(st, "k", k)
+                _set(st, "t_s", t_s)
+                _set(st, "zones", zones)
+                _set(st, "t_room_c", room)
+                _set(st, "t_out_forecast_c", fc)
+                return st
+    except Exception:
+        pass
+    return State.from_bytes(data, n_zones=n_zones, n_pred=n_pred)
+
+
+def decode_plan(data: bytes, n_pred: int) -> Plan:
+    """``Plan.from_bytes(data, n_pred=)`` in one frame for the well-formed case (see ``decode_state``)."""
+    try:
+        doc = _unpackb(data, raw=False, strict_map_key=True, use_list=False)
+        ver = doc["v"]
+        b = doc["body"]
+        if type(ver) is int and ver == SCHEMA_VERSION and doc["type"] == "plan" and type(b) is dict:
+            zone, k, t_room, pred = b["zone"], b["k"], b["t_room_c"], b["t_pred_c"]
+            if (
+                type(zone) is str
+                and zone in _VALID_NAMES
+                and type(k) is int
+                and k >= 0
+                and type(t_room) is float
+                and type(pred) is tuple
+                and len(pred) == n_pred
+                and len(pred) > 0
+                and set(map(type, pred)) <= _FLOAT_ONLY
+                and (t_room + sum(pred)) * 0.0 == 0.0  # all finite
+            ):
+                p = _new_obj(Plan)
+                _set(p, "zone", zone)
+                _set(p, "k", k)
+                _set(p, "t_room_c", t_room)
+                _set(p, "t_pred_c", pred)
+                return p
+    except Exception:
+        pass
+    return Plan.from_bytes(data, n_pred=n_pred)
+
+
+def decode_command(data: bytes) -> Command:
+    """``Command.from_bytes(data)`` in one frame for the well-formed case (the plant's hot path: a
+    cold call costs per Python frame and per object touched); anything else takes the validating
+    path, which raises the precise ``MessageError``."""
+    try:
+        doc = _unpackb(data, raw=False, strict_map_key=True, use_list=False)
+        ver = doc["v"]
+        b = doc["body"]
+        if type(ver) is int and ver == SCHEMA_VERSION and doc["type"] == "command" and type(b) is dict:
+            zone, k, tsup, v, vmin, vmax = b["zone"], b["k"], b["t_supply_c"], b["v"], b["v_min"], b["v_max"]
+            mode, shift, qps, act, stale, comp = (
+                b["mode"],
+                b["shift"],
+                b["qp_status"],
+                b["active"],
+                b["stale"],
+                b["compute_s"],
+            )
+            if (
+                type(zone) is str
+                and zone in _VALID_NAMES
+                and type(k) is int
+                and k >= 0
+                and type(tsup) is float
+                and type(v) is float
+                and type(vmin) is float
+                and type(vmax) is float
+                and type(comp) is float
+                and (tsup + v + vmin + vmax + comp) * 0.0 == 0.0  # all finite
+                and comp >= 0.0
+                and type(mode) is str
+                and mode != ""
+                and type(qps) is str
+                and type(shift) is int
+                and type(act) is int
+                and act >= 0
+                and type(stale) is int
+                and stale >= 0
+            ):
+                c = _new_obj(Command)
+                _set(c, "zone", zone)
+                _set(c, "k", k)
+                _set(c, "t_supply_c", tsup)
+                _set(c, "v", v)
+                _set(c, "mode", mode)
+                _set(c, "shift", shift)
+                _set(c, "qp_status", qps)
+                _set(c, "v_min", vmin)
+                _set(c, "v_max", vmax)
+                _set(c, "active", act)
+                _set(c, "stale", stale)
+                _set(c, "compute_s", comp)
+                return c
+    except Exception:
+        pass
+    return Command.from_bytes(data)
 
 
 def try_decode(

@@ -42,7 +42,16 @@ import zenoh
 
 from building import bus, keys
 from building.errors import ScenarioError
-from building.messages import Command, DropCounter, History, HistoryRow, ScenarioReply, State, try_decode
+from building.messages import (
+    Command,
+    DropCounter,
+    History,
+    HistoryRow,
+    MessageError,
+    ScenarioReply,
+    State,
+    decode_command,
+)
 from building.proc import peak_rss_mb, setup_logging, signals_to_interrupt, usage
 from building.profiles import compile_series, forecast_window, horizon_extra
 from building.scenario import DEFAULT_SCENARIO, Scenario, load_scenario
@@ -184,8 +193,10 @@ class _Plant:
             self._next_step()
 
     def _on_command(self, key: str, payload: bytes) -> None:
-        cmd = try_decode(Command, payload, self.drops)
-        if cmd is None:
+        try:
+            cmd = decode_command(payload)
+        except MessageError as exc:
+            self.drops.drop("bad command", str(exc))
             return
         z = keys.zone_of(key)
         if z is None or cmd.zone != z or z not in self.idx:

@@ -51,6 +51,8 @@ from building.messages import (
     Plan,
     ScenarioReply,
     State,
+    decode_plan,
+    decode_state,
     try_decode,
 )
 from building.proc import peak_rss_mb, setup_logging, signals_to_interrupt, usage
@@ -136,6 +138,7 @@ class ZoneNode:
         self.log = log or logging.getLogger(f"zone.{zone}")
         self.drops = DropCounter(self.log)
         self.names = scn.zone_names
+        self.n_zones = len(self.names)
         self.i = scn.zone_index(zone)
         self.series = compile_series(scn, horizon_extra(scn))
         self.logic = self._new_logic()
@@ -238,8 +241,10 @@ class ZoneNode:
         if z not in self.plans:
             self.drops.drop("foreign", f"plan on unexpected key {key}")
             return None
-        p = try_decode(Plan, payload, self.drops, n_pred=self.nb_npred[z])
-        if p is None:
+        try:
+            p = decode_plan(payload, self.nb_npred[z])
+        except MessageError as exc:
+            self.drops.drop("bad plan", str(exc))
             return None
         if p.zone != z:
             self.drops.drop("foreign", f"plan of zone {p.zone!r} on key {key}")
@@ -256,8 +261,10 @@ class ZoneNode:
 
     def _check_state(self, payload: bytes) -> State | None:
         """Decode and validate a State; None (counted as a drop) if bad, foreign or old."""
-        st = try_decode(State, payload, self.drops, n_zones=len(self.names), n_pred=self.logic.n_pred)
-        if st is None:
+        try:
+            st = decode_state(payload, self.n_zones, self.logic.n_pred)
+        except MessageError as exc:
+            self.drops.drop("bad state", str(exc))
             return None
         if st.zones != self.names:
             self.drops.drop("foreign", f"state with zones {st.zones}")

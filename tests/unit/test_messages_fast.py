@@ -13,7 +13,15 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from building.errors import MessageError
-from building.messages import SCHEMA_VERSION, Command, Plan, State
+from building.messages import (
+    SCHEMA_VERSION,
+    Command,
+    Plan,
+    State,
+    decode_command,
+    decode_plan,
+    decode_state,
+)
 
 ZONES = ("central", "west", "east")
 values = st.floats(allow_nan=True, allow_infinity=True, width=64)
@@ -153,3 +161,78 @@ def test_fast_paths_are_taken_and_round_trip() -> None:
     assert math.isclose(st_.t_out_c, 5.0)
     with pytest.raises(MessageError, match="finite"):
         Plan.encode("west", 3, 20.5, np.array([20.0, np.nan]))
+
+
+@given(
+    k=int_like,
+    t_s=st.one_of(values, st.integers(0, 9)),
+    room=st.lists(st.one_of(values, st.integers(0, 9)), min_size=0, max_size=4),
+    fc=st.lists(values, min_size=0, max_size=5),
+    zones=st.sampled_from([list(ZONES), ["a", "a", "b"], ["x y", "b", "c"], [], ["west"]]),
+    version=st.sampled_from([SCHEMA_VERSION, SCHEMA_VERSION + 1, True]),
+)
+def test_decode_state_equals_from_bytes(
+    k: int, t_s: float, room: list[Any], fc: list[float], zones: list[str], version: Any
+) -> None:
+    State(0, 0.0, ZONES, [20.0] * 3, [5.0])  # caches the zone tuple as valid
+    body = {"k": k, "t_s": t_s, "zones": zones, "t_room_c": room, "t_out_forecast_c": fc}
+    data = msgpack.packb({"v": version, "type": "state", "body": body})
+    _same_outcome(lambda: decode_state(data, 3, 2), lambda: State.from_bytes(data, n_zones=3, n_pred=2))
+
+
+@given(
+    k=int_like,
+    t_room=st.one_of(values, st.integers(0, 9)),
+    pred=st.lists(st.one_of(values, st.integers(0, 9)), min_size=0, max_size=4),
+    zone=st.sampled_from(["west", "", "a/b"]),
+    type_name=st.sampled_from(["plan", "state"]),
+)
+def test_decode_plan_equals_from_bytes(
+    k: int, t_room: float, pred: list[Any], zone: str, type_name: str
+) -> None:
+    Plan("west", 0, 20.0, [1.0])
+    body = {"zone": zone, "k": k, "t_room_c": t_room, "t_pred_c": pred}
+    data = msgpack.packb({"v": SCHEMA_VERSION, "type": type_name, "body": body})
+    _same_outcome(lambda: decode_plan(data, 3), lambda: Plan.from_bytes(data, n_pred=3))
+
+
+@given(
+    floats=st.lists(st.one_of(values, st.integers(-3, 3)), min_size=5, max_size=5),
+    ints=st.lists(int_like, min_size=4, max_size=4),
+    mode=st.sampled_from(["gpc", ""]),
+    drop=st.sampled_from([None, "zone", "compute_s"]),
+)
+def test_decode_command_equals_from_bytes(
+    floats: list[Any], ints: list[Any], mode: str, drop: str | None
+) -> None:
+    t_supply, v, v_min, v_max, compute = floats
+    k, shift, active, stale = ints
+    vals = ("west", k, t_supply, v, mode, shift, "skipped", v_min, v_max, active, stale, compute)
+    body = dict(zip(fields_cmd, vals, strict=True))
+    if drop:
+        del body[drop]
+    data = _envelope("command", body)
+    _same_outcome(lambda: decode_command(data), lambda: Command.from_bytes(data))
+
+
+@pytest.mark.parametrize("junk", [b"", b"\x00\x01garbage", msgpack.packb([1, 2, 3]), msgpack.packb({"v": 1})])
+def test_decoders_raise_message_error_on_junk(junk: bytes) -> None:
+    for decode in (lambda d: decode_state(d, 3, 1), lambda d: decode_plan(d, 3), decode_command):
+        with pytest.raises(MessageError):
+            decode(junk)
+
+
+def test_one_frame_decoders_take_the_fast_path_on_clean_messages(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Clean messages never reach the validating path, and give what it would give."""
+    st_b = State.encode(4, 2000.0, ZONES, np.array([20.0, 21.0, 22.0]), np.full(5, 3.0))
+    pl_b = Plan.encode("west", 4, 20.5, np.linspace(20.0, 21.0, 3))
+    cm_b = Command.encode("west", 4, 25.0, 24.0, "gpc", -2, "skipped", 15.0, 35.0, 0, 1, 1e-5)
+    want = (State.from_bytes(st_b), Plan.from_bytes(pl_b), Command.from_bytes(cm_b))
+
+    def forbidden(*args: Any, **kwargs: Any) -> Any:
+        raise AssertionError("the validating path was taken")
+
+    for cls in (State, Plan, Command):
+        monkeypatch.setattr(cls, "from_bytes", forbidden)
+    got = (decode_state(st_b, 3, 5), decode_plan(pl_b, 3), decode_command(cm_b))
+    assert got == want
