@@ -117,7 +117,8 @@ class Gpc:
         np.subtract(v_forecast[1:n], v_forecast[: n - 1], out=dv[1:])
         # eq. 11 detection; V Δv_f is only computed when there is an increment to act on
         if self._has_v:
-            hi, lo = float(dv.max()), float(dv.min())
+            dvl = dv.tolist()  # max/min of a short list: cheaper than two numpy reductions
+            hi, lo = max(dvl), min(dvl)
             thr = self.tuning.dist_threshold
             moving = hi > _DIST_EPS or lo < -_DIST_EPS
             self.dist_seen = moving and (hi > thr or lo < -thr)

@@ -156,14 +156,11 @@ class Limits:
         self, u_prev: float, y: float, base: np.ndarray, tu_ff_c: np.ndarray | None = None
     ) -> np.ndarray:
         """The part of c (n_c,) that does not depend on the neighbours: e_v u(k−1) + e_y ŷ + feed-forward."""
-        n_c = self.n_c
-        c = np.empty(n_c)
-        c[0] = y
-        c[1:] = base[: n_c - 1]
+        c = np.concatenate(((y,), base[: self.n_c - 1]))  # ŷ(k) … ŷ(k+n_c−1), ŷ(k) = y(k) measured
         c *= self.e_y
         c += self.e_v * u_prev
         if tu_ff_c is not None:
-            c += tu_ff_c[:n_c]
+            c += tu_ff_c[: self.n_c]
         return c
 
     def b_hard(self, r: LimitRhs) -> np.ndarray:

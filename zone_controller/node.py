@@ -204,21 +204,53 @@ class ZoneNode:
     # ---------------------------------------------------------------------------------- callbacks
     # (all under self._lock)
     def _cb_state(self, key: str, payload: bytes) -> None:
+        """A State: begin its step here, or hand it to the main thread (a reset or resync)."""
         self.msgs_in += 1
-        st = self._check_state(payload)
-        if st is None:
+        try:
+            st = decode_state(payload, self.n_zones, self.logic.n_pred)
+        except MessageError as exc:
+            self.drops.drop("bad state", str(exc))
             return
-        if self._main_busy or self._needs_main(st.k):
+        k, k_cur = st.k, self.k_cur
+        if st.zones != self.names:
+            self.drops.drop("foreign", f"state with zones {st.zones}")
+            return
+        if k <= k_cur and not self.plant_gone:
+            self.drops.drop("late", f"state of step {k} after {k_cur}")
+            return
+        # a new run after the plant went away (reset) or a start in the middle of one (resync): work
+        # for the main thread (an older state without a plant restart was dropped as late above)
+        restarted = k_cur >= 0 and k != k_cur + 1 and self.plant_gone
+        if self._main_busy or restarted or (k_cur < 0 and k > 0):
             self._main_busy = True  # this and the next states, in order, until the main thread is done
             self.q.put(("state", st))
             return
         self._start_step(st)
 
     def _cb_plan(self, key: str, payload: bytes) -> None:
+        """A neighbour's plan: store it; the last one awaited commands the step."""
         self.msgs_in += 1
-        k = self._on_plan(key, payload)
-        if k is not None and k == self.waiting_k:
-            self._try_finish()
+        z = keys.zone_of(key)
+        book = self.plans.get(z)  # type: ignore[arg-type]
+        if book is None:
+            self.drops.drop("foreign", f"plan on unexpected key {key}")
+            return
+        try:
+            p = decode_plan(payload, self.nb_npred[z])  # type: ignore[index]
+        except MessageError as exc:
+            self.drops.drop("bad plan", str(exc))
+            return
+        k = p.k
+        if p.zone != z:
+            self.drops.drop("foreign", f"plan of zone {p.zone!r} on key {key}")
+        elif k < self.k_cur:
+            self.drops.drop("late", f"plan of {z} for step {k} (now {self.k_cur})")
+        elif k in book:
+            self.drops.drop("duplicate", f"second plan of {z} for step {k}")
+        else:
+            book[k] = NeighbourPlan(k, p.t_room_c, np.array(p.t_pred_c))
+            if k == self.waiting_k:
+                self._try_finish()
 
     def _cb_zone(self, key: str, state: bytes) -> None:
         z = keys.zone_of(key)
@@ -235,53 +267,12 @@ class ZoneNode:
             self.log.info("plant is gone (%s); waiting for a plant (a new run resets this zone)", key)
             self.plant_gone = True
 
-    def _on_plan(self, key: str, payload: bytes) -> int | None:
-        """Store a neighbour's plan; return its step, None if dropped."""
-        z = keys.zone_of(key)
-        if z not in self.plans:
-            self.drops.drop("foreign", f"plan on unexpected key {key}")
-            return None
-        try:
-            p = decode_plan(payload, self.nb_npred[z])
-        except MessageError as exc:
-            self.drops.drop("bad plan", str(exc))
-            return None
-        if p.zone != z:
-            self.drops.drop("foreign", f"plan of zone {p.zone!r} on key {key}")
-            return None
-        if p.k < self.k_cur:
-            self.drops.drop("late", f"plan of {z} for step {p.k} (now {self.k_cur})")
-            return None
-        book = self.plans[z]
-        if p.k in book:
-            self.drops.drop("duplicate", f"second plan of {z} for step {p.k}")
-            return None
-        book[p.k] = NeighbourPlan(p.k, p.t_room_c, np.array(p.t_pred_c))
-        return p.k
-
-    def _check_state(self, payload: bytes) -> State | None:
-        """Decode and validate a State; None (counted as a drop) if bad, foreign or old."""
-        try:
-            st = decode_state(payload, self.n_zones, self.logic.n_pred)
-        except MessageError as exc:
-            self.drops.drop("bad state", str(exc))
-            return None
-        if st.zones != self.names:
-            self.drops.drop("foreign", f"state with zones {st.zones}")
-            return None
-        if st.k <= self.k_cur and not self.plant_gone:
-            self.drops.drop("late", f"state of step {st.k} after {self.k_cur}")
-            return None
-        return st
-
-    def _needs_main(self, k: int) -> bool:
-        """A new run (reset) or a start in the middle of one (resync): work for the main thread."""
-        restarted = self.k_cur >= 0 and k != self.k_cur + 1 and (self.plant_gone or k <= self.k_cur)
-        return restarted or (self.k_cur < 0 and k > 0)
-
     def _newest_before(self, z: str, k: int) -> NeighbourPlan | None:
         """The newest plan of ``z`` from before step k (the controller shifts it on); None if none."""
         book = self.plans[z]
+        p = book.get(k - 1)  # the usual case: the previous step's plan
+        if p is not None:
+            return p
         older = [kk for kk in book if kk < k]
         return book[max(older)] if older else None
 
@@ -346,10 +337,11 @@ class ZoneNode:
             )
         )
         self.msgs_out += 1
-        for n in self.neighbours:  # forget what is no longer needed
-            book = self.plans[n]
-            for kk in [kk for kk in book if kk < k]:
-                del book[kk]
+        for book in self.plans.values():  # forget what is no longer needed (usually: step k−1)
+            book.pop(k - 1, None)
+            if len(book) > 1:
+                for kk in [kk for kk in book if kk < k]:
+                    del book[kk]
         self.last_k = k
         self.steps += 1
         if self.steps % USAGE_EVERY == 0:
