@@ -80,6 +80,7 @@ class Gpc:
         self.dv_fut = np.zeros(t.n_pred)
         self.dist_seen = False
         self.dist_mode = False
+        self.moving = False
         self._v_now = 0.0
         self._started = False
 
@@ -103,14 +104,18 @@ class Gpc:
     def lambda_u_now(self) -> float:
         return 0.0 if self.dist_mode else self.tuning.lambda_u
 
-    def prepare(self, y: float, v_forecast: np.ndarray) -> np.ndarray:
-        """Take y(k) and v(k … k+n_pred−1) (n_pred,); return base = free response + disturbance (n_pred,)."""
+    def prepare(self, y: float, v_forecast: np.ndarray, *, with_base: bool = True) -> np.ndarray:
+        """Take y(k) and v(k … k+n_pred−1) (n_pred,); return base = free response + disturbance (n_pred,).
+
+        ``with_base=False`` updates the past, the disturbance increments and the eq. 11 mode only; the
+        caller then computes ``base`` itself (``zone.ZoneLogic``'s one-product step) and sets it.
+        """
         if not self._started:
             self.reset(y, self.u_prev, float(v_forecast[0]))
         self.y_hist[1:] = self.y_hist[:-1]
         self.y_hist[0] = y
         n = self.tuning.n_pred
-        base = self._p_hist @ self._hist  # the past's response: s y_p + h Δu_p + w Δv_p
+        base = self._p_hist @ self._hist if with_base else self.base  # s y_p + h Δu_p + w Δv_p
         dv = self.dv_fut
         v0 = float(v_forecast[0])
         dv[0] = v0 - self.v_prev
@@ -122,10 +127,11 @@ class Gpc:
             thr = self.tuning.dist_threshold
             moving = hi > _DIST_EPS or lo < -_DIST_EPS
             self.dist_seen = moving and (hi > thr or lo < -thr)
-            if moving:
+            if moving and with_base:
                 base += self.pred.v @ dv
         else:
-            self.dist_seen = False
+            moving = self.dist_seen = False
+        self.moving = moving  # a disturbance increment to act on (V Δv_f is in base)
         self._v_now = v0
         self.dist_mode = self.tuning.disturbance_comp and (self.dist_seen or self.hold > 0)
         self.base = base

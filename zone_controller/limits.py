@@ -212,22 +212,33 @@ class Limits:
                 return False
         return True
 
+    def note_trajectory(self, x: np.ndarray, t: np.ndarray, t_lo: float, t_hi: float) -> None:
+        """Record Tu = M x + c computed elsewhere (and its range) as if ``feasible(x, ·)`` had tested it:
+        ``active(x, ·)`` then reads it (the one-product step of ``zone.ZoneLogic``, box limits only)."""
+        self._t_last, self._x_last, self._t_range = t, x, (t_lo, t_hi)
+
     def v_limits(self, r: LimitRhs, t_supply_prev_c: float) -> tuple[float, float]:
         """The range of v(k) the hard limits allow at the applied step (box ∩ rate)."""
-        lo = (self.tu_min - r.off0) / self.e_v
-        hi = (self.tu_max - r.off0) / self.e_v
+        return self.v_limits_at(r.off0, t_supply_prev_c)
+
+    def v_limits_at(self, off0: float, t_supply_prev_c: float) -> tuple[float, float]:
+        """``v_limits`` from the v-independent part of Tu(k) alone (``LimitRhs.off0``)."""
+        lo = (self.tu_min - off0) / self.e_v
+        hi = (self.tu_max - off0) / self.e_v
         if self.dtu is not None:
-            lo = max(lo, (t_supply_prev_c - self.dtu - r.off0) / self.e_v)
-            hi = min(hi, (t_supply_prev_c + self.dtu - r.off0) / self.e_v)
+            lo = max(lo, (t_supply_prev_c - self.dtu - off0) / self.e_v)
+            hi = min(hi, (t_supply_prev_c + self.dtu - off0) / self.e_v)
         return lo, hi
 
-    def active(self, x: np.ndarray, r: LimitRhs, slack: float = 0.0) -> int:
-        """Bitmask of binding limits (ACTIVE_*) for the move sequence x."""
+    def active(self, x: np.ndarray, r: LimitRhs | None, slack: float = 0.0) -> int:
+        """Bitmask of binding limits (ACTIVE_*) for the move sequence x (``r`` may be None only for the
+        trajectory last tested or noted, with box limits alone)."""
         tol = 10 * _TOL
         if x is self._x_last and self._t_last is not None:  # the trajectory feasible() just tested
             t = self._t_last
             t_lo, t_hi = self._t_range
         else:
+            assert r is not None
             t = self.m @ x + r.c
             tl = t.tolist()  # min/max of a short list are cheaper in Python than numpy reductions
             t_lo, t_hi = min(tl), max(tl)
@@ -238,6 +249,7 @@ class Limits:
         bits = (ACTIVE_TU_MIN if lo[0] else 0) | (ACTIVE_TU_MAX if hi[0] else 0)
         later = bool(lo[1:].any() or hi[1:].any())
         if self.dtu is not None:
+            assert r is not None
             d = np.empty(self.n_c)
             d[0] = t[0] - r.t_supply_prev_c
             d[1:] = t[1:] - t[:-1]
@@ -248,6 +260,7 @@ class Limits:
         if later:
             bits |= ACTIVE_LATER
         if self.dy is not None:
+            assert r is not None
             dy = self.dg @ x + self._dbase(r)
             if slack > _TOL or np.max(np.abs(dy)) >= self.dy - tol:
                 bits |= ACTIVE_OUTPUT_RATE

@@ -25,7 +25,7 @@ from building.scenario import ControllerSettings, Scenario
 from building.thermal import local_model, network_from_scenario
 from zone_controller.decoupling import Decoupler, coupled_model, known_input_per_step, make_decoupler
 from zone_controller.gpc import Gpc, GpcTuning
-from zone_controller.limits import LimitRhs, Limits
+from zone_controller.limits import _TOL, LimitRhs, Limits
 from zone_controller.qp import QpSolver
 
 __all__ = ["NeighbourPlan", "ZoneCommand", "ZoneLogic"]
@@ -62,6 +62,58 @@ class ZoneCommand:
     active: int  # bitmask of active constraints (see ACTIVE_* in zone_controller.limits)
     stale: int  # neighbour plans that were missing or late
     compute_s: float
+
+
+class _OneProduct:
+    """The unconstrained plan of a step as one matrix product (no shift candidates, box limits only).
+
+    With z = [past (n_h) | Δv_f or 0 (n_pred) | w (n_pred) | y(k) | u(k−1) | Tu feed-forward (n_c)]
+    (the last block only with gains feed-forward), ``a[mode] @ z`` stacks
+
+    * base = S y_p + H Δu_p + W Δv_p + V Δv_f       (n_pred,)  free response + known disturbance
+    * Δu_f = K (w − base)                            (n_c,)     eq. 8, K of the eq. 11 mode
+    * ŷ = G Δu_f + base                              (n_pred,)  the plan
+    * Tu_own = M Δu_f + e_y [y, ŷ(k+1 …)] + e_v u + ff  (n_c,)  Tu without the neighbours' part
+    * Tu_own(k) without M Δu_f                       (1,)       for off0 (limits.LimitRhs)
+
+    — what Gpc.prepare/solve and Limits.own_part/feasible compute one after the other (the same
+    numbers to rounding: tests/unit/test_zone_one_product.py), in one call: a step's cost on a busy
+    machine is mostly per numpy call and per Python frame.
+    """
+
+    def __init__(self, gpc: Gpc, lim: Limits, with_ff: bool) -> None:
+        p, n, n_c = gpc.pred, gpc.tuning.n_pred, lim.n_c
+        n_h = gpc._hist.size
+        self.i_dv = n_h
+        self.i_w = n_h + n
+        self.i_y = n_h + 2 * n
+        self.i_u = self.i_y + 1
+        self.i_ff = self.i_u + 1 if with_ff else -1
+        n_z = self.i_u + 1 + (n_c if with_ff else 0)
+        self.z = np.zeros(n_z)
+        self.dv_zero = True
+        b = np.zeros((n, n_z))
+        b[:, :n_h] = gpc._p_hist
+        if gpc._has_v:
+            b[:, n_h : n_h + n] = p.v
+        w_sel = np.zeros((n, n_z))
+        w_sel[:, self.i_w : self.i_w + n] = np.eye(n)
+        own = np.zeros((n_c, n_z))
+        own[0, self.i_y] = lim.e_y  # ŷ(k) = y(k) measured
+        own[1:] = lim.e_y * b[: n_c - 1]
+        own[:, self.i_u] += lim.e_v
+        if with_ff:
+            own[:, self.i_ff : self.i_ff + n_c] += np.eye(n_c)
+        self.a: dict[bool, np.ndarray] = {}
+        for dist_mode, k_gain in ((False, gpc.k_normal), (True, gpc.k_dist)):
+            d = k_gain @ (w_sel - b)
+            self.a[dist_mode] = np.vstack([b, d, p.g @ d + b, lim.m @ d + own, own[:1]])
+        self.s_base = slice(0, n)
+        self.s_du = slice(n, n + n_c)
+        self.s_y = slice(n + n_c, 2 * n + n_c)
+        self.s_t = slice(2 * n + n_c, 2 * n + 2 * n_c)
+        self.t_own = np.zeros(n_c)
+        self.own0 = 0.0
 
 
 class ZoneLogic:
@@ -174,6 +226,10 @@ class ZoneLogic:
         self.qp_calls = 0
         self.qp_fallbacks = 0
         self.last_qp: object | None = None  # the last QpResult (tests read its duals)
+        # the common case in one product (no shift search, no rate limits); else the step by parts
+        lim = self.limits
+        one = n_cand + n_delay == 1 and lim.dtu is None and lim.dy is None
+        self._one = _OneProduct(self.gpc, lim, self._tu_ff is not None) if one else None
 
     # ------------------------------------------------------------------------------------------
     def begin(self, k: int, t_room_c: float, t_nb_c: np.ndarray, t_out_forecast_c: np.ndarray) -> None:
@@ -192,7 +248,7 @@ class ZoneLogic:
             self.gpc.reset(t_room_c, u0, v0)
             self.t_supply_prev_c = self._t_supply_of(u0)
             self._started = True
-        self.gpc.prepare(self.t_room_c, t_out_forecast_c)
+        self.gpc.prepare(self.t_room_c, t_out_forecast_c, with_base=self._one is None)
         self._busy_s = time.perf_counter() - t0
 
     def replay(
@@ -334,7 +390,15 @@ class ZoneLogic:
     def plan(self, nb_plans: Mapping[str, NeighbourPlan | None] | None = None) -> NeighbourPlan:
         """Step 2: solve with the neighbours' previous plans; return this zone's plan of step k."""
         t0 = time.perf_counter()
-        self._solve()
+        if self._one is not None:
+            self._one_product()
+            if self._box_check(nb_plans) is not None:  # the unconstrained move meets every limit
+                y_pred = self._y_pred
+                plan = NeighbourPlan(self.k, self.t_room_c, y_pred)
+                self._busy_s += time.perf_counter() - t0
+                return plan
+        else:
+            self._solve()
         r, _ = self.limits_rhs(nb_plans)
         x, _, _ = self._constrained(r)
         y_pred = self._y_pred if x is self._du else self.gpc.pred.g @ x + self.gpc.base
@@ -342,15 +406,71 @@ class ZoneLogic:
         self._busy_s += time.perf_counter() - t0
         return plan
 
+    def _one_product(self) -> None:
+        """The unconstrained step by ``_OneProduct`` (sets base, Δu_f, ŷ as ``_solve`` would)."""
+        one, g, k = self._one, self.gpc, self.k
+        assert one is not None
+        z = one.z
+        z[: one.i_dv] = g._hist
+        if g.moving:
+            z[one.i_dv : one.i_w] = g.dv_fut
+            one.dv_zero = False
+        elif not one.dv_zero:
+            z[one.i_dv : one.i_w] = 0.0
+            one.dv_zero = True
+        w = self._w_rows[k + 1]
+        z[one.i_w : one.i_y] = w
+        z[one.i_y] = self.t_room_c
+        z[one.i_u] = g.u_prev
+        if one.i_ff >= 0:
+            assert self._tu_ff is not None
+            z[one.i_ff :] = self._tu_ff[k : k + self.limits.n_c]
+        out = one.a[g.dist_mode] @ z
+        g.base = out[one.s_base]
+        self._w_sel = w
+        self._du = out[one.s_du]
+        self._y_pred = out[one.s_y]
+        one.t_own = out[one.s_t]
+        one.own0 = float(out[-1])
+        self._shift = 0
+        self._own_k = -1  # the step by parts (a QP) computes its own part itself
+
+    def _box_check(self, nb_plans: Mapping[str, NeighbourPlan | None] | None) -> tuple[int, float] | None:
+        """With ``_one_product``'s moves: (stale plans, off0) if Tu stays in its box with these
+        neighbour plans (the trajectory is noted for ``Limits.active``), else None."""
+        one, lim = self._one, self.limits
+        assert one is not None
+        stale = self._neighbour_traj(nb_plans)
+        if lim.e_nb.size:  # decoupled: the neighbours' part of Tu
+            nb = self._nb_traj.ravel() @ lim._p_nb
+            t = one.t_own + nb
+            off0 = one.own0 + float(nb[0]) - lim.e_v * self.gpc.u_prev
+        else:
+            t = one.t_own
+            off0 = one.own0 - lim.e_v * self.gpc.u_prev
+        tl = t.tolist()
+        t_lo, t_hi = min(tl), max(tl)
+        if t_lo < lim.tu_min - _TOL or t_hi > lim.tu_max + _TOL:
+            return None
+        lim.note_trajectory(self._du, t, t_lo, t_hi)
+        return stale, off0
+
     def command(self, nb_plans: Mapping[str, NeighbourPlan | None] | None = None) -> ZoneCommand:
         """Step 3: limits from the neighbours' plans of step k, re-solve if needed, map v to Tu, commit."""
         t0 = time.perf_counter()
-        r, stale = self.limits_rhs(nb_plans)
-        x, status, slack = self._constrained(r)
         lim = self.limits
+        box = self._box_check(nb_plans) if self._one is not None else None
+        r: LimitRhs | None
+        if box is not None:
+            stale, off0 = box
+            r, x, status, slack = None, self._du, "skipped", 0.0
+        else:
+            r, stale = self.limits_rhs(nb_plans)
+            x, status, slack = self._constrained(r)
+            off0 = r.off0
         u = float(self.gpc.u_prev + x[0])
-        v_min, v_max = lim.v_limits(r, self.t_supply_prev_c)
-        t_supply = lim.e_v * u + r.off0
+        v_min, v_max = lim.v_limits_at(off0, self.t_supply_prev_c)
+        t_supply = lim.e_v * u + off0
         # the hard limits hold exactly (a solver tolerance must not leak into the actuator); the box wins
         # over the rate limit should the two ever conflict
         lo, hi = lim.tu_min, lim.tu_max
@@ -359,7 +479,7 @@ class ZoneLogic:
             hi = min(hi, max(self.t_supply_prev_c + lim.dtu, lim.tu_min))
         if t_supply < lo or t_supply > hi:
             t_supply = min(max(t_supply, lo), hi)
-            u = (t_supply - r.off0) / lim.e_v
+            u = (t_supply - off0) / lim.e_v
         active = lim.active(x, r, slack)
         self.gpc.commit(u)
         self.t_supply_prev_c = t_supply
