@@ -389,13 +389,21 @@ def subscribe_callback(
 
     ``fn`` must return promptly and never block on Zenoh (no ``get()``: it deadlocks there) nor wait
     for another thread of the node; ``put()`` on a publisher is fine. Exceptions are ``fn``'s to
-    handle (Zenoh only logs them).
+    handle (Zenoh only logs them). For a key without wildcards ``fn`` gets ``key`` itself (the only
+    key such a subscriber receives), which saves converting each sample's key.
     """
     put_kind = zenoh.SampleKind.PUT
+    if "*" in key:
 
-    def on_sample(sample: zenoh.Sample) -> None:
-        if sample.kind == put_kind:
-            fn(str(sample.key_expr), sample.payload.to_bytes())
+        def on_sample(sample: zenoh.Sample) -> None:
+            if sample.kind == put_kind:
+                fn(str(sample.key_expr), sample.payload.to_bytes())
+
+    else:
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            if sample.kind == put_kind:
+                fn(key, sample.payload.to_bytes())
 
     return session.declare_subscriber(key, zenoh.handlers.Callback(on_sample, indirect=False))
 
