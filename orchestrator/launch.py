@@ -28,7 +28,17 @@ from building import bus, keys
 from building.messages import MessageError, State
 from building.scenario import Scenario
 
-__all__ = ["Child", "RunError", "run_distributed", "spawn", "stop_all", "stop_group", "tail"]
+__all__ = [
+    "LEAF_NICE",
+    "Child",
+    "RunError",
+    "run_distributed",
+    "spawn",
+    "stop_all",
+    "stop_group",
+    "tail",
+    "zone_niceness",
+]
 
 
 @dataclass
@@ -163,6 +173,24 @@ def _session_config(connect: list[str], zenoh_config: Path | None) -> tuple[zeno
     return bus.make_config(mode="router", listen=[ep], config_file=zenoh_config), ep, True
 
 
+LEAF_NICE = 5
+"""Niceness ``zonempc run`` gives to the zones that are not hubs (see ``zone_niceness``)."""
+
+
+def zone_niceness(scn: Scenario) -> dict[str, int]:
+    """Unix niceness of each zone process in a one-machine run: 0 for the hubs (the zones with the
+    most neighbours), ``LEAF_NICE`` for the others.
+
+    Every step the hub waits for all its neighbours' plans and they all wait for the hub's, so on a
+    machine with fewer cores than nodes the hub should get a core first: measured on two cores for the
+    default building (central hub, five leaves), 948 against 884 steps/s on average of four and five
+    alternating runs (``benchmarks/distributed_step.py``).
+    """
+    n_nb = {z: len(scn.neighbours(z)) for z in scn.zone_names}
+    top = max(n_nb.values(), default=0)
+    return {z: 0 if n == top else LEAF_NICE for z, n in n_nb.items()}
+
+
 def run_distributed(
     scn: Scenario,
     out: Path,
@@ -224,8 +252,11 @@ def run_distributed(
                 plant_args += ["--mode", "peer", *peer_args]
             r.plant = spawn("plant", "plant_sim", plant_args, out / "logs" / "plant.log", env)
             r.children.append(r.plant)
+            niceness = zone_niceness(scn)
             for z in scn.zone_names:
                 args = [z, "--building", building, "--connect", endpoint, "--deadline-s", str(zone_deadline)]
+                if niceness[z]:
+                    args += ["--nice", str(niceness[z])]
                 args += [
                     "--stats",
                     str(out / "logs" / f"zone-{z}.json"),

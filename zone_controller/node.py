@@ -30,6 +30,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import os
 import queue
 import signal
 import threading
@@ -542,12 +543,26 @@ def zone_cmd(
         Path | None, typer.Option("--zenoh-config", help="Zenoh JSON5 config file (env ZENOH_CONFIG).")
     ] = None,
     log_level: Annotated[str, typer.Option("--log-level")] = "INFO",
+    nice: Annotated[
+        int,
+        typer.Option(
+            "--nice",
+            min=0,
+            max=19,
+            help="Lower this process's CPU priority by N (Unix nice; `zonempc run` gives 5 to the "
+            "zones that are not hubs, so the hub everyone waits for runs first on a busy machine).",
+        ),
+    ] = 0,
 ) -> None:
     """Run one zone's GPC controller against a plant on the bus."""
+    if nice:
+        os.nice(nice)  # first, so that every thread started later inherits it
     setup_logging(f"zone.{zone}", log_level)
     signals_to_interrupt()
     bus.use_node_runtime()
     log = logging.getLogger(f"zone.{zone}")
+    if nice:
+        log.info("CPU priority lowered by %d (nice)", nice)
     try:
         cfg = bus.node_config(connect, listen, zenoh_config, require_endpoint=True)
         run_zone(

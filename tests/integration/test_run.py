@@ -72,6 +72,18 @@ def test_run_exits_zero_prints_kpis_and_writes_files(run_dir: tuple[Path, int, s
     assert sum(json.loads((out / "plant.json").read_text())["failsafe_steps"].values()) == 0
 
 
+def test_leaf_zones_run_at_a_lower_cpu_priority(run_dir: tuple[Path, int, str]) -> None:
+    """The hub (central) keeps its priority; the five leaves run at nice +5 (zone_niceness)."""
+    out, rc, _ = run_dir
+    assert rc == 0
+    logs = {
+        z: (out / "logs" / f"zone-{z}.log").read_text() for z in load_scenario(DEFAULT_SCENARIO).zone_names
+    }
+    assert "CPU priority lowered" not in logs.pop("central")
+    for z, text in logs.items():
+        assert "CPU priority lowered by 5 (nice)" in text, z
+
+
 def test_distributed_lockstep_equals_simulate(run_dir: tuple[Path, int, str]) -> None:
     out, rc, text = run_dir
     assert rc == 0, text
