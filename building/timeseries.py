@@ -70,7 +70,10 @@ class Recorder:
         n, nz = self.n_steps, len(self.zones)
         self.t_s = np.arange(n) * self.dt_s
         self.t_out_c = np.full(n, np.nan)
-        self.num = {f: np.full((n, nz), np.nan) for f in NUM_FIELDS}
+        # one (n_steps, n_zones, n_fields) block; num[f] are its column views, so that a whole step can
+        # be stored in one assignment (record_row, the plant's hot path)
+        self._block = np.full((n, nz, len(NUM_FIELDS)), np.nan)
+        self.num = {f: self._block[:, :, j] for j, f in enumerate(NUM_FIELDS)}
         self.text = {f: [[""] * nz for _ in range(n)] for f in STR_FIELDS}
 
     def record(
@@ -85,6 +88,21 @@ class Recorder:
         self.t_out_c[k] = t_out_c
         for name, vals in values.items():
             self.num[name][k] = vals
+        self.text["mode"][k] = list(modes)
+        self.text["qp_status"][k] = list(qp_status)
+        self.n_done = max(self.n_done, k + 1)
+
+    def record_row(
+        self,
+        k: int,
+        t_out_c: float,
+        row: Sequence[Sequence[float]],
+        modes: Sequence[str],
+        qp_status: Sequence[str],
+    ) -> None:
+        """Store step k in one assignment: ``row[zi]`` holds zone zi's values in ``NUM_FIELDS`` order."""
+        self.t_out_c[k] = t_out_c
+        self._block[k] = row
         self.text["mode"][k] = list(modes)
         self.text["qp_status"][k] = list(qp_status)
         self.n_done = max(self.n_done, k + 1)

@@ -90,7 +90,7 @@ def recorder_from_csv(path: Path, dt_s: float) -> Recorder:
     rec.t_s = t_s
     rec.t_out_c = t_out
     for f, arr in num.items():
-        rec.num[f] = arr
+        rec.num[f][:] = arr  # the columns are views of one block (Recorder): fill, do not replace
     for f, rows in text.items():
         rec.text[f] = rows
     rec.n_done = len(t_s)

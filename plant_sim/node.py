@@ -56,12 +56,29 @@ from building.proc import peak_rss_mb, setup_logging, signals_to_interrupt, usag
 from building.profiles import compile_series, forecast_window, horizon_extra
 from building.scenario import DEFAULT_SCENARIO, Scenario, load_scenario
 from building.thermal import network_from_scenario
-from building.timeseries import COMMAND_FIELDS, Recorder, put_command
+from building.timeseries import NUM_FIELDS, Recorder
 from plant_sim.thermal import CoupledPlant
 
 __all__ = ["PlantError", "PlantOptions", "PlantResult", "plant_cmd", "run_plant"]
 
 log = logging.getLogger("plant")
+
+# the order of _record_step's rows
+_ROW_FIELDS = (
+    "t_room_c",
+    "setpoint_c",
+    "occupancy",
+    "t_supply_c",
+    "v",
+    "shift",
+    "v_min",
+    "v_max",
+    "active",
+    "stale",
+    "failsafe",
+    "compute_s",
+)
+assert _ROW_FIELDS == NUM_FIELDS, "plant_sim.node._record_step must follow building.timeseries.NUM_FIELDS"
 
 
 class PlantError(RuntimeError):
@@ -129,8 +146,7 @@ class _Plant:
         self.msgs_in = 0
         self.msgs_out = 0
         nz = self.nz
-        self._cols = {f: np.empty(nz) for f in COMMAND_FIELDS}
-        self._failsafe = np.zeros(nz)
+        self._t_supply = np.empty(nz)  # the supply air applied in the open step
         self._modes = [""] * nz
         self._qps = [""] * nz
         self.period_s = scn.dt_s / opts.speed if opts.realtime else 0.0
@@ -242,7 +258,7 @@ class _Plant:
         assert k is not None
         self.k_open = None
         series, names, got, t_room = self.series, self.names, self.got, self._t_room
-        t_supply = self._cols["t_supply_c"]
+        t_supply = self._t_supply
         applied: list[Command | None] = []
         for zi, z in enumerate(names):
             c = got.get(z)
@@ -266,35 +282,28 @@ class _Plant:
 
     def _record_step(self, k: int, t_room: np.ndarray, applied: list[Command | None]) -> None:
         """Record step k (after the next State is out: bookkeeping stays off the lockstep's path)."""
-        series, names, got, cols = self.series, self.names, self.got_closed, self._cols
-        failsafe, modes, qps = self._failsafe, self._modes, self._qps
-        for zi, c in enumerate(applied):
-            fresh = names[zi] in got
-            failsafe[zi] = 0.0 if fresh else 1.0
-            modes[zi] = c.mode if fresh and c is not None else "failsafe"
-            qps[zi] = c.qp_status if fresh and c is not None else "held"
-            if c is None:
-                for f in COMMAND_FIELDS:
-                    cols[f][zi] = 0.0
-                cols["t_supply_c"][zi] = cols["v"][zi] = t_room[zi]
-                cols["v_min"][zi] = cols["v_max"][zi] = t_room[zi]
-            else:
-                put_command(cols, zi, c)
-                if not fresh:  # held, not computed this step
-                    cols["compute_s"][zi] = 0.0
-        self.rec.record(
-            k,
-            float(series.t_out_c[k]),
-            {
-                "t_room_c": t_room,
-                "setpoint_c": series.setpoint_c[k],
-                "occupancy": series.occupancy[k],
-                "failsafe": failsafe,
-                **cols,
-            },
-            modes,
-            qps,
-        )
+        series, names, got = self.series, self.names, self.got_closed
+        modes, qps = self._modes, self._qps
+        tr, sp, occ = t_room.tolist(), series.setpoint_c[k].tolist(), series.occupancy[k].tolist()
+        rows = []
+        for zi, c in enumerate(applied):  # one row per zone, in NUM_FIELDS order (_ROW_FIELDS)
+            t = tr[zi]
+            if c is None:  # never commanded: neutral supply air
+                rows.append((t, sp[zi], occ[zi], t, t, 0, t, t, 0, 0, 1.0, 0.0))
+                modes[zi], qps[zi] = "failsafe", "held"
+            elif names[zi] in got:
+                rows.append(
+                    (t, sp[zi], occ[zi], c.t_supply_c, c.v, c.shift, c.v_min, c.v_max, c.active, c.stale, 0.0,
+                     c.compute_s)
+                )  # fmt: skip
+                modes[zi], qps[zi] = c.mode, c.qp_status
+            else:  # held, not computed this step
+                rows.append(
+                    (t, sp[zi], occ[zi], c.t_supply_c, c.v, c.shift, c.v_min, c.v_max, c.active, c.stale, 1.0,
+                     0.0)
+                )  # fmt: skip
+                modes[zi], qps[zi] = "failsafe", "held"
+        self.rec.record_row(k, float(series.t_out_c[k]), rows, modes, qps)
 
     def _next_step(self) -> None:
         """Close the open step, open the next one (or finish the run after the last), record."""
