@@ -185,30 +185,8 @@ class _Plant:
     # ---------------------------------------------------------------------------------- callbacks
     # (under self._lock)
     def _cb_command(self, key: str, payload: bytes) -> None:
+        """A zone's command: keep it for the open step; the last one awaited closes the step."""
         self.msgs_in += 1
-        self._on_command(key, payload)
-        if not self.opts.realtime and self.k_open is not None and self.required <= self.got.keys():
-            self._next_step()
-
-    def _cb_alive(self, key: str, state: bytes) -> None:
-        z = keys.zone_of(key)
-        if z is None or z not in self.idx:
-            self.drops.log_once(f"unknown zone token {key}", f"ignoring token of unknown zone: {key}")
-            return
-        if state == bus.ALIVE:
-            if z not in self.alive:
-                log.info("zone %s is alive", z)
-            self.alive.add(z)
-            if len(self.alive) == self.nz:
-                self.zones_up.set()
-            return
-        log.info("zone %s is gone%s", z, "" if self.k_open is None else f" (step {self.k_open})")
-        self.alive.discard(z)
-        self.required.discard(z)
-        if not self.opts.realtime and self.k_open is not None and self.required <= self.got.keys():
-            self._next_step()
-
-    def _on_command(self, key: str, payload: bytes) -> None:
         try:
             cmd = decode_command(payload)
         except MessageError as exc:
@@ -231,6 +209,26 @@ class _Plant:
             self.drops.drop("duplicate", f"second command of {z} for step {cmd.k}")
             return
         self.got[z] = cmd
+        if not self.opts.realtime and self.required <= self.got.keys():
+            self._next_step()
+
+    def _cb_alive(self, key: str, state: bytes) -> None:
+        z = keys.zone_of(key)
+        if z is None or z not in self.idx:
+            self.drops.log_once(f"unknown zone token {key}", f"ignoring token of unknown zone: {key}")
+            return
+        if state == bus.ALIVE:
+            if z not in self.alive:
+                log.info("zone %s is alive", z)
+            self.alive.add(z)
+            if len(self.alive) == self.nz:
+                self.zones_up.set()
+            return
+        log.info("zone %s is gone%s", z, "" if self.k_open is None else f" (step {self.k_open})")
+        self.alive.discard(z)
+        self.required.discard(z)
+        if not self.opts.realtime and self.k_open is not None and self.required <= self.got.keys():
+            self._next_step()
 
     # ---------------------------------------------------------------------------------- steps
     def _open_step(self, k: int) -> None:

@@ -249,7 +249,7 @@ class ZoneNode:
         elif k in book:
             self.drops.drop("duplicate", f"second plan of {z} for step {k}")
         else:
-            book[k] = NeighbourPlan(k, p.t_room_c, np.array(p.t_pred_c))
+            book[k] = NeighbourPlan(k, p.t_room_c, p.t_pred_c)  # a tuple of floats: see NeighbourPlan
             if k == self.waiting_k:
                 self._try_finish()
 

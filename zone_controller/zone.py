@@ -33,11 +33,15 @@ __all__ = ["NeighbourPlan", "ZoneCommand", "ZoneLogic"]
 
 @dataclass(slots=True)  # not frozen: built several times per step, and __init__ of a frozen one is slow
 class NeighbourPlan:
-    """A zone's plan of step k: y(k) and ŷ(k+1 … k+n_pred) (n_pred,). Treat as immutable."""
+    """A zone's plan of step k: y(k) and ŷ(k+1 … k+n_pred) (n_pred,). Treat as immutable.
+
+    ``t_pred_c`` is an array, or the tuple of floats a decoded ``Plan`` carries (the zone node stores
+    it as received: one conversion less per plan on the lockstep path).
+    """
 
     k: int
     t_room_c: float
-    t_pred_c: np.ndarray
+    t_pred_c: np.ndarray | tuple[float, ...]
     stale: bool = False
 
     def shifted(self) -> NeighbourPlan:
@@ -327,13 +331,15 @@ class ZoneLogic:
                 continue
             off = k - p.k
             pred = p.t_pred_c
-            if off == 0 and pred.shape[0] >= n_c:  # the common case: this step's plan
+            n_p = len(pred)
+            if off == 0 and n_p >= n_c:  # the common case: this step's plan
                 traj[i, 1:] = pred[:n_c]
                 stale += p.stale
                 continue
             seg = pred[off : off + n_c]  # an earlier plan (or a shorter horizon): shifted, last value held
-            traj[i, 1 : 1 + seg.shape[0]] = seg
-            traj[i, 1 + seg.shape[0] :] = pred[-1]
+            n_s = len(seg)
+            traj[i, 1 : 1 + n_s] = seg
+            traj[i, 1 + n_s :] = pred[-1]
             stale += int(p.stale or off != 0)
         return stale
 
