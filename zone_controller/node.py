@@ -145,6 +145,7 @@ class ZoneNode:
         self.logic = self._new_logic()
         self.neighbours: tuple[str, ...] = tuple(self.logic.neighbours)
         self.nb_idx = np.array([scn.zone_index(n) for n in self.neighbours], dtype=int)
+        self.nb_list = [int(j) for j in self.nb_idx]
         self.nb_npred = {n: scn.zones[scn.zone_index(n)].controller.n_pred for n in self.neighbours}
         self.n_fc = max(z.controller.n_pred for z in scn.zones)
         self._lock = threading.Lock()  # the callbacks' and the main thread's shared state
@@ -288,8 +289,9 @@ class ZoneNode:
         if self._use0 is None:
             self._use0 = (self.steps, *usage())
         logic = self.logic
-        t_room = np.array(st.t_room_c)
-        logic.begin(k, t_room[self.i], t_room[self.nb_idx], np.array(st.t_out_forecast_c))
+        tr = st.t_room_c  # a tuple of floats
+        t_nb = np.array([tr[j] for j in self.nb_list], dtype=float)
+        logic.begin(k, tr[self.i], t_nb, np.array(st.t_out_forecast_c))
         mine = logic.plan({n: self._newest_before(n, k) for n in self.neighbours})
         self.plan_pub.put(Plan.encode(self.zone, k, mine.t_room_c, mine.t_pred_c))
         self.msgs_out += 1
