@@ -6,10 +6,14 @@ Measures, for the default scenario stretched to ``--days`` days:
   (router in this process, the plant and six zone processes over loopback TCP), counted by the plant
   from State(0) to the last step (start-up excluded);
 * messages per step: published by the plant and the zones, and delivered to them;
+* CPU per step of every process (all its threads, from getrusage; the plant over its stepping loop,
+  a zone over its steps, sampled every 32) and context switches per step: on two cores the
+  lockstep is CPU-bound, so the sum against 2 x the wall time per step says how busy the cores were;
 * peak memory (VmHWM from /proc/<pid>/status) of every process, as reported by each node at exit;
 * whether the distributed trajectory equals simulate's (max abs difference).
 
-Usage: ``python benchmarks/distributed_step.py [--days 5] [--embed-router]``.
+The machine is noisy (other tenants): compare variants by alternating runs, not one run each.
+Usage: ``python benchmarks/distributed_step.py [--days 5] [--deadline-s 2]``.
 Targets (issue): >= 1,000 steps/s lockstep, each zone process <= 120 MB.
 """
 

@@ -27,8 +27,14 @@ Receive paths (``--variant``):
 ``c``       ``Callback(indirect=False)`` doing the step inside the callback (publish from zenoh's
             rx thread; only ``put``, never a blocking query), the main thread only waits
 
-Usage: ``python benchmarks/zenoh_lockstep_floor.py [--steps 3000] [--variant a b c] [--topo router]``
-(defaults: every variant, every topology). Prints steps/s, CPU and context switches per step.
+``--runtime node`` (the default) runs the plant and zones with the nodes' ``ZENOH_RUNTIME`` (every
+Zenoh pool on one worker thread, ``building.bus.NODE_RUNTIME``), ``--runtime default`` with Zenoh's
+own pools. The nodes use variant ``c`` with the one-worker runtime: 2,300-2,900 steps/s here against
+about 1,150 with Zenoh's pools and 900-1,400 for the queue-based paths (2 cores).
+
+Usage: ``python benchmarks/zenoh_lockstep_floor.py [--steps 3000] [--variant a b c] [--topo router]
+[--runtime node]`` (defaults: every variant, every topology). Prints steps/s, CPU and context switches
+per step.
 """
 
 from __future__ import annotations
@@ -399,14 +405,27 @@ def main() -> None:
     ap.add_argument("--zone")
     ap.add_argument("--endpoint")
     ap.add_argument("--result")
+    ap.add_argument(
+        "--runtime",
+        choices=("node", "default"),
+        default="node",
+        help="Zenoh threads of the plant and zones: one worker (bus.NODE_RUNTIME) or Zenoh's pools",
+    )
     args = ap.parse_args()
+    if args.role == "orchestrator" and args.runtime == "node":
+        os.environ.setdefault(bus.ENV_RUNTIME, bus.NODE_RUNTIME)  # the children inherit it
+    elif args.role == "orchestrator":
+        os.environ.pop(bus.ENV_RUNTIME, None)
     if args.role != "orchestrator":
         args.topo, args.variant = args.topo[0], args.variant[0]
         sigterm()
         with contextlib.suppress(KeyboardInterrupt):
             (plant if args.role == "plant" else zone)(args)
         return
-    print(f"{os.cpu_count()} CPUs; {args.steps} timed steps after {args.warmup} warm-up; 1 plant + 6 zones")
+    print(
+        f"{os.cpu_count()} CPUs; {args.steps} timed steps after {args.warmup} warm-up; 1 plant + 6 zones;"
+        f" Zenoh runtime: {os.environ.get(bus.ENV_RUNTIME, 'default pools')}"
+    )
     print(
         f"{'topology':20s} {'variant':8s} {'steps/s':>9s} {'plant CPU':>10s} {'zones CPU':>10s}"
         f" {'ctx/step':>9s}"
