@@ -156,6 +156,9 @@ class ZoneNode:
         self.alive_nb: set[str] = set()
         self.seen_nb: set[str] = set()
         self.plant_gone = False
+        # plans received since the plant went away: the next run's first ones may come before this
+        # zone sees that run's first State (kept apart from the books until it does)
+        self._early: dict[str, dict[int, NeighbourPlan]] | None = None
         self.last_k = -1  # the last step commanded
         self.k_cur = -1  # the last step begun
         self.waiting_k: int | None = None  # the step whose neighbour plans are awaited
@@ -243,6 +246,10 @@ class ZoneNode:
             self.drops.drop("bad plan", str(exc))
             return
         k = p.k
+        if self._early is not None and p.zone == z:  # the plant went away: keep it for a next run too
+            self._early[z][k] = NeighbourPlan(k, p.t_room_c, p.t_pred_c)
+            if k < self.k_cur:
+                return  # not of the run under way
         if p.zone != z:
             self.drops.drop("foreign", f"plan of zone {p.zone!r} on key {key}")
         elif k < self.k_cur:
@@ -268,6 +275,7 @@ class ZoneNode:
         if state == bus.GONE:
             self.log.info("plant is gone (%s); waiting for a plant (a new run resets this zone)", key)
             self.plant_gone = True
+            self._early = {n: {} for n in self.neighbours}
 
     def _newest_before(self, z: str, k: int) -> NeighbourPlan | None:
         """The newest plan of ``z`` from before step k (the controller shifts it on); None if none."""
@@ -281,6 +289,10 @@ class ZoneNode:
     # ---------------------------------------------------------------------------------- steps
     def _start_step(self, st: State) -> None:
         """Begin step k: solve with the neighbours' previous plans, publish this zone's plan."""
+        if self._early is not None:  # the plant is back: what came meanwhile belongs to this run
+            for n, early in self._early.items():
+                self.plans[n].update(early)
+            self._early = None
         if self.waiting_k is not None:  # a newer state while waiting: command the old step now
             self._finish_step()
         self.plant_gone = False
@@ -363,7 +375,9 @@ class ZoneNode:
             if reset:
                 self.log.info("new run or restarted plant (step %d after %d): resetting", k, self.k_cur)
                 self.logic = self._new_logic()
-                self.plans = {n: {} for n in self.neighbours}
+                # only what the neighbours sent since the plant went away is of the new run
+                self.plans = self._early or {n: {} for n in self.neighbours}
+                self._early = None
                 self.last_k = self.k_cur = -1
             resync = self.k_cur < 0 and k > 0
         if resync:  # outside the lock: it queries the plant (the callbacks only queue states meanwhile)

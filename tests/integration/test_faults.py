@@ -167,3 +167,30 @@ def test_malformed_and_foreign_messages_change_nothing(
         assert zones[z].get("foreign", 0) > 0, (z, zones[z])
     assert zones["west"].get("bad plan", 0) > 0  # west listens to central's plan
     assert zones["central"].get("foreign", 0) > 0
+
+
+def test_zones_serve_a_second_plant_run_from_scratch(
+    spawn_node, router: zenoh.Session, endpoint: str, tmp_path: Path
+) -> None:
+    """The zones keep running after a plant run ends; a second plant run resets them (the main
+    thread's reset path) and gives the same trajectory as the first, equal to ``simulate``."""
+    b = "tworuns"
+    common = ["--connect", endpoint, "--building", b]
+    zones = {z: spawn_node(f"zone {z}", "zone_controller", z, DEFAULT_SCENARIO, *common) for z in ZONES}
+    outs = []
+    for run in range(2):
+        out = tmp_path / f"out{run}"
+        plant = spawn_node(f"plant {run}", "plant_sim", DEFAULT_SCENARIO, *common, "--out", str(out))
+        if run == 0:
+            wait_for_liveliness(router, keys.all_alive(b), 7, timeout_s=30)
+        assert plant.proc.wait(timeout=60) == 0
+        outs.append(out)
+    assert all(z.proc.poll() is None for z in zones.values()), "a zone died between the runs"
+    ref = simulate(parse_scenario(builtin_text(DEFAULT_SCENARIO), "test")).recorder
+    runs = [read_csv(o / "timeseries.csv")[3] for o in outs]
+    for f in ("t_room_c", "t_supply_c"):
+        np.testing.assert_allclose(runs[1][f], runs[0][f], rtol=0, atol=1e-9, err_msg=f)
+        np.testing.assert_allclose(runs[1][f], ref.num[f][: len(runs[1][f])], rtol=0, atol=1e-9, err_msg=f)
+    assert len(runs[1]["t_room_c"]) == ref.n_done
+    for z in ZONES:
+        assert "resetting" in zones[z].log_path.read_text(), z
