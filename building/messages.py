@@ -1,18 +1,19 @@
 """Wire messages of the zonempc protocol (msgpack), decoupled from the wire format.
 
-Every message is a frozen dataclass. ``to_bytes()`` encodes it as a msgpack map (the *envelope*)::
+Every message is a frozen dataclass. ``to_bytes()`` encodes it as a msgpack array (the *envelope*)::
 
-    {"v": SCHEMA_VERSION, "type": "<type name>", "body": {<one entry per dataclass field>}}
+    [SCHEMA_VERSION, "<type name>", <the dataclass fields in field order>]
 
-The fields live in ``body`` rather than beside ``v`` because ``Command`` has a field named ``v``
-(the decoupled input). Only plain ``int``/``float``/``str``/``list``/``dict`` go on the wire.
+(a ``History``'s rows are arrays of the ``HistoryRow`` fields the same way). Only plain
+``int``/``float``/``str`` and arrays go on the wire; the layout is in docs/protocol.md.
 
 ``Cls.from_bytes(data, *, n_zones=None, n_pred=None)`` validates everything and raises
-``MessageError`` (a ``ValueError``) on any problem: not msgpack, not a map, wrong schema version,
+``MessageError`` (a ``ValueError``) on any problem: not msgpack, not an array, wrong schema version,
 wrong type name, a missing field, a wrong type (``bool`` is not an ``int``; an ``int`` is accepted
 for a ``float`` field), a non-finite number, a negative step ``k`` or count, inconsistent or
-(when ``n_zones``/``n_pred`` are given) unexpected lengths. Unknown extra fields in ``body`` are
-ignored (additive changes keep the schema version; see docs/protocol.md).
+(when ``n_zones``/``n_pred`` are given) unexpected lengths. Items after the last known field are
+ignored (fields may be added at the end; see docs/protocol.md). ``decode_state``/``decode_plan``/
+``decode_command`` are the same decoders in one frame for the well-formed case (the nodes' hot path).
 
 Constructors validate and normalise too: sequences (lists, tuples, 1-D numpy arrays) become tuples
 of plain ``float``/``str``, numpy scalars become ``float``/``int``. So
@@ -58,8 +59,9 @@ __all__ = [
 ]
 
 _unpackb: Final = msgpack.unpackb
+_packb: Final = msgpack.packb
 
-SCHEMA_VERSION: Final = 1
+SCHEMA_VERSION: Final = 2
 """Version of the wire schema, sent as ``"v"`` in every envelope; receivers reject any other."""
 
 _log = logging.getLogger(__name__)
@@ -208,12 +210,16 @@ def _clean_floats(x: object) -> list[float] | tuple[float, ...] | None:
 
 
 def _pack(type_name: str, body: dict[str, Any]) -> bytes:
-    data: bytes = msgpack.packb({"v": SCHEMA_VERSION, "type": type_name, "body": body}, use_bin_type=True)
+    """``[SCHEMA_VERSION, type, field values in field order]`` (a History's rows: arrays too)."""
+    values = tuple(body.values())
+    if type_name == "history":
+        values = (values[0], tuple(tuple(row.values()) for row in values[1]))
+    data: bytes = _packb((SCHEMA_VERSION, type_name, *values), use_bin_type=True)
     return data
 
 
 def _open_envelope(data: object) -> tuple[str, dict[str, Any]]:
-    """Return ``(type name, body)`` of an encoded message, or raise ``MessageError``."""
+    """Return ``(type name, body)`` of an encoded message (the fields by name), or raise ``MessageError``."""
     if type(data) is not bytes:
         if not isinstance(data, bytes | bytearray | memoryview):
             raise MessageError(f"expected bytes, got {type(data).__name__}")
@@ -222,17 +228,21 @@ def _open_envelope(data: object) -> tuple[str, dict[str, Any]]:
         doc = msgpack.unpackb(data, raw=False, strict_map_key=True, use_list=False)  # arrays as tuples
     except Exception as exc:  # msgpack raises ValueError, TypeError, StackError, ExtraData, ...
         raise MessageError(f"not a msgpack document ({type(exc).__name__}: {exc})") from exc
-    if type(doc) is not dict:
-        raise MessageError(f"expected a msgpack map, got {type(doc).__name__} {doc!r:.60}")
-    version = doc.get("v")
+    if type(doc) is not tuple or len(doc) < 2:
+        raise MessageError(f"expected a msgpack array [v, type, ...], got {type(doc).__name__} {doc!r:.60}")
+    version, type_name = doc[0], doc[1]
     if type(version) is not int or version != SCHEMA_VERSION:  # type(True) is bool, not int
         raise MessageError(f"unsupported schema version {version!r:.20} (this side speaks {SCHEMA_VERSION})")
-    type_name = doc.get("type")
     if type(type_name) is not str or type_name not in MESSAGE_TYPES:
         raise MessageError(f"unknown message type {type_name!r:.40} (known: {', '.join(MESSAGE_TYPES)})")
-    body = doc.get("body")
-    if type(body) is not dict:
-        raise MessageError(f"{type_name}: expected a map in 'body', got {type(body).__name__}")
+    cls = MESSAGE_TYPES[type_name]
+    names = [n for n, _ in _field_specs(cls)]
+    body = dict(zip(names, doc[2:], strict=False))  # missing trailing (optional) fields: absent
+    if type_name == "history" and "rows" in body and type(body["rows"]) is tuple:
+        row_names = [n for n, _ in _field_specs(HistoryRow)]
+        body["rows"] = tuple(
+            dict(zip(row_names, row, strict=False)) if type(row) is tuple else row for row in body["rows"]
+        )
     return type_name, body
 
 
@@ -274,7 +284,7 @@ class _Wire:
         return self.TYPE
 
     def to_bytes(self) -> bytes:
-        """Encode as a msgpack envelope ``{"v", "type", "body"}``."""
+        """Encode as a msgpack envelope ``[SCHEMA_VERSION, type, fields...]``."""
         return _pack(self.TYPE, self._body())
 
     @classmethod
@@ -412,9 +422,7 @@ class State(_Wire):
             and fc
             and len(room) == len(zones)
         ):
-            return _pack(
-                "state", {"k": k, "t_s": t_s, "zones": zones, "t_room_c": room, "t_out_forecast_c": fc}
-            )
+            return _packb((SCHEMA_VERSION, "state", k, t_s, zones, room, fc))
         return State(k, t_s, zones, t_room_c, t_out_forecast_c).to_bytes()
 
     def to_bytes(self) -> bytes:
@@ -519,7 +527,7 @@ class Plan(_Wire):
             and t_room_c - t_room_c == 0.0
             and pred
         ):
-            return _pack("plan", {"zone": zone, "k": k, "t_room_c": t_room_c, "t_pred_c": pred})
+            return _packb((SCHEMA_VERSION, "plan", zone, k, t_room_c, pred))
         return Plan(zone, k, t_room_c, t_pred_c).to_bytes()
 
     def to_bytes(self) -> bytes:
@@ -609,7 +617,7 @@ class Command(_Wire):
         """``Command(*values).to_bytes()`` (positional, in field order) without building the object
         when the values are already clean (plain floats/ints/strs, a cached zone name)."""
         if len(values) == len(_COMMAND_FIELDS) and _clean_command(values):
-            return _pack("command", dict(zip(_COMMAND_FIELDS, values, strict=True)))
+            return _packb((SCHEMA_VERSION, "command", *values))
         return Command(*values).to_bytes()
 
     def to_bytes(self) -> bytes:
@@ -875,10 +883,14 @@ def decode_state(data: bytes, n_zones: int, n_pred: int) -> State:
     hot path); anything else takes the validating path, which raises the precise ``MessageError``."""
     try:
         doc = _unpackb(data, raw=False, strict_map_key=True, use_list=False)
-        ver = doc["v"]
-        b = doc["body"]
-        if type(ver) is int and ver == SCHEMA_VERSION and doc["type"] == "state" and type(b) is dict:
-            k, t_s, zones, room, fc = b["k"], b["t_s"], b["zones"], b["t_room_c"], b["t_out_forecast_c"]
+        if (
+            type(doc) is tuple
+            and len(doc) >= 7
+            and type(doc[0]) is int
+            and doc[0] == SCHEMA_VERSION
+            and doc[1] == "state"
+        ):
+            k, t_s, zones, room, fc = doc[2:7]
             if (
                 type(k) is int
                 and k >= 0
@@ -912,10 +924,14 @@ def decode_plan(data: bytes, n_pred: int) -> Plan:
     """``Plan.from_bytes(data, n_pred=)`` in one frame for the well-formed case (see ``decode_state``)."""
     try:
         doc = _unpackb(data, raw=False, strict_map_key=True, use_list=False)
-        ver = doc["v"]
-        b = doc["body"]
-        if type(ver) is int and ver == SCHEMA_VERSION and doc["type"] == "plan" and type(b) is dict:
-            zone, k, t_room, pred = b["zone"], b["k"], b["t_room_c"], b["t_pred_c"]
+        if (
+            type(doc) is tuple
+            and len(doc) >= 6
+            and type(doc[0]) is int
+            and doc[0] == SCHEMA_VERSION
+            and doc[1] == "plan"
+        ):
+            zone, k, t_room, pred = doc[2:6]
             if (
                 type(zone) is str
                 and zone in _VALID_NAMES
@@ -945,18 +961,14 @@ def decode_command(data: bytes) -> Command:
     path, which raises the precise ``MessageError``."""
     try:
         doc = _unpackb(data, raw=False, strict_map_key=True, use_list=False)
-        ver = doc["v"]
-        b = doc["body"]
-        if type(ver) is int and ver == SCHEMA_VERSION and doc["type"] == "command" and type(b) is dict:
-            zone, k, tsup, v, vmin, vmax = b["zone"], b["k"], b["t_supply_c"], b["v"], b["v_min"], b["v_max"]
-            mode, shift, qps, act, stale, comp = (
-                b["mode"],
-                b["shift"],
-                b["qp_status"],
-                b["active"],
-                b["stale"],
-                b["compute_s"],
-            )
+        if (
+            type(doc) is tuple
+            and len(doc) >= 14
+            and type(doc[0]) is int
+            and doc[0] == SCHEMA_VERSION
+            and doc[1] == "command"
+        ):
+            zone, k, tsup, v, mode, shift, qps, vmin, vmax, act, stale, comp = doc[2:14]
             if (
                 type(zone) is str
                 and zone in _VALID_NAMES

@@ -24,7 +24,7 @@ from integration_helpers import print_logs, wait_for_state
 
 from building import keys
 from building.bus import QueueItem, declare_pub, subscribe_queue, wait_for_liveliness
-from building.messages import Command, MessageError, Plan, State
+from building.messages import SCHEMA_VERSION, Command, MessageError, Plan, State
 from building.scenario import DEFAULT_SCENARIO, builtin_text, parse_scenario
 from building.timeseries import read_csv
 from orchestrator.launch import stop_group
@@ -77,28 +77,29 @@ def _junk(b: str, k: int) -> list[tuple[str, bytes]]:
     rng = np.random.default_rng(k)
     zones = list(ZONES)
     st = State(k=k, t_s=0.0, zones=zones, t_room_c=[21.0] * 6, t_out_forecast_c=[5.0] * 20)
-    doc = msgpack.unpackb(st.to_bytes())
-    nan_state = {**doc, "body": {**doc["body"], "t_room_c": [float("nan")] * 6}}
-    short_state = {**doc, "body": {**doc["body"], "zones": zones[:5], "t_room_c": [21.0] * 5}}
-    other_zones = {**doc, "body": {**doc["body"], "zones": ["a", "b", "c", "d", "e", "f"]}}
+    doc = msgpack.unpackb(st.to_bytes())  # [v, "state", k, t_s, zones, t_room_c, t_out_forecast_c]
+    nan_state = [*doc[:5], [float("nan")] * 6, doc[6]]
+    short_state = [*doc[:4], zones[:5], [21.0] * 5, doc[6]]
+    other_zones = [*doc[:4], ["a", "b", "c", "d", "e", "f"], *doc[5:]]
     plan = Plan(zone="west", k=k, t_room_c=21.0, t_pred_c=[21.0] * 20)
-    pdoc = msgpack.unpackb(plan.to_bytes())
-    plan19 = {**pdoc, "body": {**pdoc["body"], "t_pred_c": [21.0] * 19}}
+    pdoc = msgpack.unpackb(plan.to_bytes())  # [v, "plan", zone, k, t_room_c, t_pred_c]
+    plan19 = [*pdoc[:5], [21.0] * 19]
     cmd = Command("west", k, 35.0, 35.0, "gpc", 0, "skipped", 15.0, 35.0, 0, 0, 0.0)
-    cdoc = msgpack.unpackb(cmd.to_bytes())
-    nan_cmd = {**cdoc, "body": {**cdoc["body"], "zone": "central", "t_supply_c": float("nan")}}
-    v99 = {**cdoc, "v": 99}
+    cdoc = msgpack.unpackb(cmd.to_bytes())  # [v, "command", zone, k, t_supply_c, ...]
+    nan_cmd = [*cdoc[:2], "central", cdoc[3], float("nan"), *cdoc[5:]]
+    v99 = [99, *cdoc[1:]]
     pk = msgpack.packb
     return [
         (keys.plant_state(b), rng.bytes(40)),
-        (keys.plant_state(b), pk({**doc, "v": 2})),
+        (keys.plant_state(b), pk([SCHEMA_VERSION + 1, *doc[1:]])),
+        (keys.plant_state(b), pk({"v": SCHEMA_VERSION, "type": "state"})),  # the old map envelope
         (keys.plant_state(b), pk(nan_state)),
         (keys.plant_state(b), pk(short_state)),
         (keys.plant_state(b), pk(other_zones)),
         (keys.zone_plan(b, "central"), rng.bytes(17)),
         (keys.zone_plan(b, "central"), pk(plan19)),
         (keys.zone_plan(b, "east"), plan.to_bytes()),  # west's plan on east's key: foreign
-        (keys.zone_plan(b, "central"), pk({**pdoc, "type": "command"})),
+        (keys.zone_plan(b, "central"), pk([pdoc[0], "command", *pdoc[2:]])),
         (keys.zone_command(b, "east"), cmd.to_bytes()),  # west's command on east's key: foreign
         (keys.zone_command(b, "central"), pk(nan_cmd)),
         (keys.zone_command(b, "central"), pk(v99)),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 import math
 import threading
@@ -147,16 +148,12 @@ def test_numpy_inputs_become_plain_python() -> None:
 def test_envelope_layout_is_documented_one() -> None:
     plan = Plan(zone="a", k=3, t_room_c=20.0, t_pred_c=(20.5, 21.0))
     doc = msgpack.unpackb(plan.to_bytes())
-    assert doc == {
-        "v": SCHEMA_VERSION,
-        "type": "plan",
-        "body": {"zone": "a", "k": 3, "t_room_c": 20.0, "t_pred_c": [20.5, 21.0]},
-    }
+    assert doc == [SCHEMA_VERSION, "plan", "a", 3, 20.0, [20.5, 21.0]]  # [v, type, fields in order]
     assert set(MESSAGE_TYPES) == {"state", "plan", "command", "history", "scenario"}
 
 
 def test_ints_accepted_for_floats_and_unknown_fields_ignored() -> None:
-    raw = {"v": 1, "type": "plan", "body": {"zone": "a", "k": 1, "t_room_c": 20, "t_pred_c": [21], "x": 1}}
+    raw = [SCHEMA_VERSION, "plan", "a", 1, 20, [21], "a field added later"]
     plan = Plan.from_bytes(msgpack.packb(raw))
     assert plan == Plan(zone="a", k=1, t_room_c=20.0, t_pred_c=(21.0,))
     assert type(plan.t_room_c) is float
@@ -165,8 +162,23 @@ def test_ints_accepted_for_floats_and_unknown_fields_ignored() -> None:
 # --- malformed payloads ------------------------------------------------------------------------
 
 
+def _positional(cls: Any, body: dict[str, Any]) -> list[Any]:
+    """A body map as the wire's positional values: the fields present in field order, then extras."""
+    names = [f.name for f in dataclasses.fields(cls)]
+    return [body[n] for n in names if n in body] + [v for k, v in body.items() if k not in names]
+
+
 def _env(type_name: str, body: object, v: object = SCHEMA_VERSION) -> bytes:
-    return msgpack.packb({"v": v, "type": type_name, "body": body}, use_bin_type=True)
+    """An envelope ``[v, type, values...]``; a map body is laid out by the type's field order."""
+    cls = MESSAGE_TYPES.get(type_name)
+    if isinstance(body, dict) and cls is not None:
+        if type_name == "history" and isinstance(body.get("rows"), list):
+            rows = [_positional(HistoryRow, r) if isinstance(r, dict) else r for r in body["rows"]]
+            body = {**body, "rows": rows}
+        values = _positional(cls, body)
+    else:
+        values = list(body) if isinstance(body, list) else [body]
+    return msgpack.packb([v, type_name, *values], use_bin_type=True)
 
 
 PLAN = {"zone": "a", "k": 1, "t_room_c": 20.0, "t_pred_c": [21.0, 21.5]}
@@ -205,19 +217,21 @@ MALFORMED: list[tuple[str, type, bytes, dict[str, int]]] = [
     ("invalid-msgpack", Plan, b"\xc1", {}),
     ("truncated", Plan, _env("plan", PLAN)[:-3], {}),
     ("trailing-data", Plan, _env("plan", PLAN) + b"\x00", {}),
+    ("a-map", Plan, msgpack.packb({"v": SCHEMA_VERSION, "type": "plan", "body": PLAN}), {}),
     ("not-a-map", Plan, msgpack.packb([1, 2, 3]), {}),
     ("a-scalar", Plan, msgpack.packb(42), {}),
     ("non-str-map-key", Plan, msgpack.packb({1: 2}), {}),
-    ("no-version", Plan, msgpack.packb({"type": "plan", "body": PLAN}), {}),
-    ("wrong-version", Plan, _env("plan", PLAN, v=2), {}),
-    ("version-as-float", Plan, _env("plan", PLAN, v=1.0), {}),
+    ("no-version", Plan, msgpack.packb(["plan", *PLAN.values()]), {}),
+    ("wrong-version", Plan, _env("plan", PLAN, v=SCHEMA_VERSION + 1), {}),
+    ("old-version", Plan, _env("plan", PLAN, v=1), {}),
+    ("version-as-float", Plan, _env("plan", PLAN, v=float(SCHEMA_VERSION)), {}),
     ("version-as-bool", Plan, _env("plan", PLAN, v=True), {}),
     ("unknown-type", Plan, _env("planz", PLAN), {}),
-    ("type-unhashable", Plan, msgpack.packb({"v": 1, "type": ["plan"], "body": PLAN}), {}),
+    ("type-unhashable", Plan, msgpack.packb([SCHEMA_VERSION, ["plan"], *PLAN.values()]), {}),
     ("other-type", Plan, _env("state", STATE), {}),
     ("body-not-map", Plan, _env("plan", [1, 2]), {}),
-    ("no-body", Plan, msgpack.packb({"v": 1, "type": "plan"}), {}),
-    ("flat-fields", Plan, msgpack.packb({"v": 1, "type": "plan", **PLAN}), {}),
+    ("no-body", Plan, msgpack.packb([SCHEMA_VERSION, "plan"]), {}),
+    ("flat-fields", Plan, msgpack.packb({"v": SCHEMA_VERSION, "type": "plan", **PLAN}), {}),
     ("missing-field", Plan, _env("plan", _without(PLAN, "t_pred_c")), {}),
     ("missing-zone", Command, _env("command", _without(CMD, "zone")), {}),
     ("nan", Plan, _env("plan", _with(PLAN, t_room_c=math.nan)), {}),

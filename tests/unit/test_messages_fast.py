@@ -3,6 +3,7 @@ exactly the validating path: the same bytes, equal objects, and the same errors 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
@@ -44,7 +45,8 @@ fields_cmd = (
 
 def _slow_decode(cls: type[Any], data: bytes) -> Any:
     """Decode through the constructor only (what the fast path must agree with)."""
-    body = msgpack.unpackb(data)["body"]
+    doc = msgpack.unpackb(data)  # [v, type, fields in order]
+    body = dict(zip([f.name for f in dataclasses.fields(cls)], doc[2:], strict=False))
     return cls(**body)
 
 
@@ -105,8 +107,17 @@ def test_command_encode_equals_constructor(floats: list[Any], ints: list[Any], m
     _same_outcome(lambda: Command.encode(*vals), lambda: Command(*vals).to_bytes())
 
 
-def _envelope(type_name: str, body: dict[str, Any]) -> bytes:
-    return msgpack.packb({"v": SCHEMA_VERSION, "type": type_name, "body": body})
+_FIELDS = {"state": State, "plan": Plan, "command": Command}
+
+
+def _envelope(type_name: str, body: dict[str, Any], version: Any = SCHEMA_VERSION) -> bytes:
+    """``[v, type, fields in order]``; a field missing from ``body`` shortens the array from there."""
+    values = []
+    for f in dataclasses.fields(_FIELDS[type_name]):
+        if f.name not in body:
+            break
+        values.append(body[f.name])
+    return msgpack.packb([version, type_name, *values])
 
 
 @given(
@@ -176,7 +187,7 @@ def test_decode_state_equals_from_bytes(
 ) -> None:
     State(0, 0.0, ZONES, [20.0] * 3, [5.0])  # caches the zone tuple as valid
     body = {"k": k, "t_s": t_s, "zones": zones, "t_room_c": room, "t_out_forecast_c": fc}
-    data = msgpack.packb({"v": version, "type": "state", "body": body})
+    data = _envelope("state", body, version)
     _same_outcome(lambda: decode_state(data, 3, 2), lambda: State.from_bytes(data, n_zones=3, n_pred=2))
 
 
@@ -192,7 +203,7 @@ def test_decode_plan_equals_from_bytes(
 ) -> None:
     Plan("west", 0, 20.0, [1.0])
     body = {"zone": zone, "k": k, "t_room_c": t_room, "t_pred_c": pred}
-    data = msgpack.packb({"v": SCHEMA_VERSION, "type": type_name, "body": body})
+    data = msgpack.packb([SCHEMA_VERSION, type_name, *body.values()])
     _same_outcome(lambda: decode_plan(data, 3), lambda: Plan.from_bytes(data, n_pred=3))
 
 
@@ -215,7 +226,9 @@ def test_decode_command_equals_from_bytes(
     _same_outcome(lambda: decode_command(data), lambda: Command.from_bytes(data))
 
 
-@pytest.mark.parametrize("junk", [b"", b"\x00\x01garbage", msgpack.packb([1, 2, 3]), msgpack.packb({"v": 1})])
+@pytest.mark.parametrize(
+    "junk", [b"", b"\x00\x01garbage", msgpack.packb([1, 2, 3]), msgpack.packb({"v": SCHEMA_VERSION})]
+)
 def test_decoders_raise_message_error_on_junk(junk: bytes) -> None:
     for decode in (lambda d: decode_state(d, 3, 1), lambda d: decode_plan(d, 3), decode_command):
         with pytest.raises(MessageError):
