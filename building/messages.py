@@ -376,36 +376,6 @@ class State(_Wire):
         _check_len(o, "t_room_c", len(self.t_room_c), len(self.zones), "one per zone")
         _set(self, "t_out_forecast_c", _as_floats(self.t_out_forecast_c, o, "t_out_forecast_c", min_len=1))
 
-    @classmethod
-    def _from_body(cls, body: Mapping[str, Any]) -> State:
-        # fast path for the well-formed case (what every node sends); anything else is validated by
-        # the constructor, which raises the precise error
-        g = body.get
-        k, t_s, zones, t_room, fc = g("k"), g("t_s"), g("zones"), g("t_room_c"), g("t_out_forecast_c")
-        if (
-            type(k) is int
-            and k >= 0
-            and type(t_s) is float
-            and t_s - t_s == 0.0
-            and type(zones) is tuple
-            and type(t_room) is tuple
-            and type(fc) is tuple
-            and len(t_room) == len(zones)
-            and fc
-            and _all_finite_floats(t_room)
-            and _all_finite_floats(fc)
-        ):
-            names = zones
-            if names in _VALID_NAME_TUPLES:
-                obj = _new_obj(cls)
-                _set(obj, "k", k)
-                _set(obj, "t_s", t_s)
-                _set(obj, "zones", names)
-                _set(obj, "t_room_c", t_room)
-                _set(obj, "t_out_forecast_c", fc)
-                return obj
-        return cls(**_kwargs(cls, body))
-
     @staticmethod
     def encode(k: int, t_s: float, zones: tuple[str, ...], t_room_c: Any, t_out_forecast_c: Any) -> bytes:
         """``State(...).to_bytes()`` without building the object when the inputs are already clean
@@ -490,29 +460,6 @@ class Plan(_Wire):
         _set(self, "k", _as_int(self.k, o, "k"))
         _set(self, "t_room_c", _as_float(self.t_room_c, o, "t_room_c"))
         _set(self, "t_pred_c", _as_floats(self.t_pred_c, o, "t_pred_c", min_len=1))
-
-    @classmethod
-    def _from_body(cls, body: Mapping[str, Any]) -> Plan:
-        g = body.get
-        zone, k, t_room, pred = g("zone"), g("k"), g("t_room_c"), g("t_pred_c")
-        if (
-            type(zone) is str
-            and zone in _VALID_NAMES
-            and type(k) is int
-            and k >= 0
-            and type(t_room) is float
-            and t_room - t_room == 0.0
-            and type(pred) is tuple
-            and pred
-            and _all_finite_floats(pred)
-        ):
-            obj = _new_obj(cls)
-            _set(obj, "zone", zone)
-            _set(obj, "k", k)
-            _set(obj, "t_room_c", t_room)
-            _set(obj, "t_pred_c", pred)
-            return obj
-        return cls(**_kwargs(cls, body))
 
     @staticmethod
     def encode(zone: str, k: int, t_room_c: float, t_pred_c: Any) -> bytes:
@@ -601,16 +548,6 @@ class Command(_Wire):
         _set(self, "active", _as_int(self.active, o, "active"))
         _set(self, "stale", _as_int(self.stale, o, "stale"))
         _set(self, "compute_s", _as_float(self.compute_s, o, "compute_s", min_value=0.0))
-
-    @classmethod
-    def _from_body(cls, body: Mapping[str, Any]) -> Command:
-        vals = tuple(map(body.get, _COMMAND_FIELDS))
-        if _clean_command(vals):
-            obj = _new_obj(cls)
-            for name, value in zip(_COMMAND_FIELDS, vals, strict=True):
-                _set(obj, name, value)
-            return obj
-        return cls(**_kwargs(cls, body))
 
     @staticmethod
     def encode(*values: Any) -> bytes:

@@ -1,4 +1,4 @@
-"""The codec's fast paths (``State/Plan/Command.encode`` and the decoders' well-formed case) are
+"""The codec's fast paths (``State/Plan/Command.encode`` and ``decode_state/plan/command``) are
 exactly the validating path: the same bytes, equal objects, and the same errors for bad input."""
 
 from __future__ import annotations
