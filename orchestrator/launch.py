@@ -226,7 +226,9 @@ def run_distributed(
     t0 = time.perf_counter()
     env = {k: v for k, v in os.environ.items() if k not in (bus.ENV_CONNECT, bus.ENV_LISTEN)}
     period = scn.dt_s / speed
-    zone_deadline = min(deadline_s, 0.4 * period) if realtime else deadline_s
+    # a zone waits for a late neighbour's plan at most half the plant's deadline, so that its command
+    # (with the neighbour's older plan) still reaches the plant in time
+    zone_deadline = min(deadline_s, 0.4 * period) if realtime else 0.5 * deadline_s
     with bus.open_session(cfg) as session:
         bus.subscribe_liveliness_queue(session, keys.all_alive(building), events, "alive")
         # progress only: without a progress line, do not make the plant send every State here too

@@ -25,6 +25,7 @@ orchestrator's business (plant_sim imports only ``building``).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -32,6 +33,7 @@ import queue
 import signal
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any
@@ -85,6 +87,10 @@ class PlantError(RuntimeError):
     """The plant cannot run: zones never came up, bad configuration."""
 
 
+class NodeCrash(RuntimeError):
+    """A callback raised (a bug): the plant stops with the traceback (never taken for a user error)."""
+
+
 @dataclass
 class PlantOptions:
     """Run configuration of the plant node (not part of the protocol)."""
@@ -129,6 +135,7 @@ class _Plant:
         self.fc_hist = np.full((self.n_steps, self.n_fc), np.nan)
         self.drops = DropCounter(log)
         self._lock = threading.Lock()
+        self._outbox: list[tuple[Any, bytes]] | None = None  # messages to publish after the lock
         self.q: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()  # work for the main thread
         self._stopped = False
         self.zones_up = threading.Event()  # every zone's token is up
@@ -174,13 +181,42 @@ class _Plant:
         def run(key: str, payload: bytes) -> None:
             try:
                 with self._lock:
-                    if not self._stopped:
-                        fn(key, payload)
+                    if self._stopped:
+                        return
+                    out: list[tuple[Any, bytes]] = []
+                    self._outbox = out
+                    fn(key, payload)
+                    self._outbox = None
+                for pub, data in out:  # after the lock (see _put)
+                    pub.put(data)
             except BaseException as exc:
+                self._outbox = None
                 self._stopped = True
                 self.q.put(("error", exc))
 
         return run
+
+    def _put(self, pub: Any, data: bytes) -> None:
+        """Publish; under the node lock (``_outbox`` set) only after the lock is released. A ``put``
+        waits for Zenoh's one worker thread when its send queue is full, and that thread may be
+        waiting for the lock in a callback: publishing under the lock could stall for seconds."""
+        if self._outbox is None:
+            pub.put(data)
+        else:
+            self._outbox.append((pub, data))
+
+    @contextlib.contextmanager
+    def _locked(self) -> Iterator[None]:
+        """The node lock for the main thread; what is published inside goes out after it (``_put``)."""
+        with self._lock:
+            out: list[tuple[Any, bytes]] = []
+            self._outbox = out
+            try:
+                yield
+            finally:
+                self._outbox = None
+        for pub, data in out:
+            pub.put(data)
 
     # ---------------------------------------------------------------------------------- callbacks
     # (under self._lock)
@@ -242,10 +278,15 @@ class _Plant:
         self.k_open = k
         self.k_next = k + 1
         self._t_room = t_room
-        self.state_pub.put(State.encode(k, k * scn.dt_s, self.names, t_room, fc))
+        self._put(self.state_pub, State.encode(k, k * scn.dt_s, self.names, t_room, fc))
         self.msgs_out += 1
         if self.opts.realtime:
-            self.deadline = self.t_start + (k + 1) * self.period_s
+            due = self._t_sched + (k + 1) * self.period_s
+            late = time.perf_counter() + 0.5 * self.period_s - due
+            if late > 0:  # behind the wall clock: shift the schedule rather than rush steps through
+                self._t_sched += late
+                due += late
+            self.deadline = due
         else:
             self.deadline = time.perf_counter() + self.opts.deadline_s
 
@@ -325,7 +366,7 @@ class _Plant:
     def _serve(self, tag: str, item: Any) -> None:
         """Work the callbacks handed to the main thread: queries (they may block), a callback's error."""
         if tag == "error":
-            raise item
+            raise NodeCrash(f"plant: a callback failed: {item!r}") from item
         if tag == "q-scenario":
             with item:
                 item.reply(keys.scenario(self.b), self.scenario_reply)
@@ -368,7 +409,7 @@ class _Plant:
             try:
                 tag, item = q.get(timeout=max(0.0, min(idle_s, wake - t)))
             except queue.Empty:
-                with self._lock:
+                with self._locked():
                     if self.k_open is not None and now() >= self.deadline and not self._stopped:
                         self._next_step()
                 continue
@@ -393,8 +434,9 @@ class _Plant:
         """Step to the end: the command callbacks close each step when complete (lockstep), the main
         thread at the deadline (or, in real time, at the period's end); queries are served meanwhile."""
         try:
-            with self._lock:
+            with self._locked():
                 self.t_start = time.perf_counter()
+                self._t_sched = self.t_start  # the real-time schedule's origin (shifted when late)
                 self.cpu_start, self.ctx_start = usage()
                 if self.n_steps == 0:
                     self.wall_s, self.cpu_run_s, self.ctx_run = 0.0, 0.0, 0
@@ -403,6 +445,9 @@ class _Plant:
                     self._open_step(0)
             self.serve_until(float("inf"), self.finished)
         finally:
+            # a second Ctrl-C must not cut this short (the callbacks must stop before the results)
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
             with self._lock:
                 self._stopped = True
 

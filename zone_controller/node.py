@@ -35,6 +35,7 @@ import queue
 import signal
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -70,6 +71,10 @@ USAGE_EVERY = 32  # steps between two samples of the CPU used (a system call)
 
 class ZoneError(RuntimeError):
     """The zone cannot run: no scenario, unknown zone, no history."""
+
+
+class NodeCrash(RuntimeError):
+    """A callback raised (a bug): the node stops with the traceback (never taken for a user error)."""
 
 
 def fetch_scenario(session: zenoh.Session, building: str, timeout_s: float) -> Scenario:
@@ -148,7 +153,8 @@ class ZoneNode:
         self.nb_list = [int(j) for j in self.nb_idx]
         self.nb_npred = {n: scn.zones[scn.zone_index(n)].controller.n_pred for n in self.neighbours}
         self.n_fc = max(z.controller.n_pred for z in scn.zones)
-        self._lock = threading.Lock()  # the callbacks' and the main thread's shared state
+        self._lock = threading.Lock()
+        self._outbox: list[tuple[Any, bytes]] | None = None  # messages to publish after the lock
         self.q: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()  # work for the main thread
         self._main_busy = False  # states go to the main thread (a reset or resync is under way)
         self._stopped = False
@@ -159,6 +165,7 @@ class ZoneNode:
         # plans received since the plant went away: the next run's first ones may come before this
         # zone sees that run's first State (kept apart from the books until it does)
         self._early: dict[str, dict[int, NeighbourPlan]] | None = None
+        self._gone_n = 0  # how often the plant went away (a queued State of an earlier plant is old)
         self.last_k = -1  # the last step commanded
         self.k_cur = -1  # the last step begun
         self.waiting_k: int | None = None  # the step whose neighbour plans are awaited
@@ -198,13 +205,42 @@ class ZoneNode:
         def run(key: str, payload: bytes) -> None:
             try:
                 with self._lock:
-                    if not self._stopped:
-                        fn(key, payload)
+                    if self._stopped:
+                        return
+                    out: list[tuple[Any, bytes]] = []
+                    self._outbox = out
+                    fn(key, payload)
+                    self._outbox = None
+                for pub, data in out:  # after the lock (see _put)
+                    pub.put(data)
             except BaseException as exc:
+                self._outbox = None
                 self._stopped = True
                 self.q.put(("error", exc))
 
         return run
+
+    def _put(self, pub: Any, data: bytes) -> None:
+        """Publish; under the node lock (``_outbox`` set) only after the lock is released. A ``put``
+        waits for Zenoh's one worker thread when its send queue is full, and that thread may be
+        waiting for the lock in a callback: publishing under the lock could stall for seconds."""
+        if self._outbox is None:
+            pub.put(data)
+        else:
+            self._outbox.append((pub, data))
+
+    @contextlib.contextmanager
+    def _locked(self) -> Iterator[None]:
+        """The node lock for the main thread; what is published inside goes out after it (``_put``)."""
+        with self._lock:
+            out: list[tuple[Any, bytes]] = []
+            self._outbox = out
+            try:
+                yield
+            finally:
+                self._outbox = None
+        for pub, data in out:
+            pub.put(data)
 
     # ---------------------------------------------------------------------------------- callbacks
     # (all under self._lock)
@@ -228,7 +264,7 @@ class ZoneNode:
         restarted = k_cur >= 0 and k != k_cur + 1 and self.plant_gone
         if self._main_busy or restarted or (k_cur < 0 and k > 0):
             self._main_busy = True  # this and the next states, in order, until the main thread is done
-            self.q.put(("state", st))
+            self.q.put(("state", (st, self._gone_n)))
             return
         self._start_step(st)
 
@@ -275,6 +311,7 @@ class ZoneNode:
         if state == bus.GONE:
             self.log.info("plant is gone (%s); waiting for a plant (a new run resets this zone)", key)
             self.plant_gone = True
+            self._gone_n += 1
             self._early = {n: {} for n in self.neighbours}
 
     def _newest_before(self, z: str, k: int) -> NeighbourPlan | None:
@@ -287,15 +324,19 @@ class ZoneNode:
         return book[max(older)] if older else None
 
     # ---------------------------------------------------------------------------------- steps
-    def _start_step(self, st: State) -> None:
-        """Begin step k: solve with the neighbours' previous plans, publish this zone's plan."""
-        if self._early is not None:  # the plant is back: what came meanwhile belongs to this run
+    def _start_step(self, st: State, fresh: bool = True) -> None:
+        """Begin step k: solve with the neighbours' previous plans, publish this zone's plan.
+
+        ``fresh``: the State came after the plant's latest disappearance (not a backlog of an earlier
+        plant), so the plant is back."""
+        if fresh and self._early is not None:  # the plant is back: what came meanwhile is of this run
             for n, early in self._early.items():
                 self.plans[n].update(early)
             self._early = None
         if self.waiting_k is not None:  # a newer state while waiting: command the old step now
             self._finish_step()
-        self.plant_gone = False
+        if fresh:
+            self.plant_gone = False
         k = st.k
         self.k_cur = k
         if self._use0 is None:
@@ -305,7 +346,7 @@ class ZoneNode:
         t_nb = np.array([tr[j] for j in self.nb_list], dtype=float)
         logic.begin(k, tr[self.i], t_nb, np.array(st.t_out_forecast_c))
         mine = logic.plan({n: self._newest_before(n, k) for n in self.neighbours})
-        self.plan_pub.put(Plan.encode(self.zone, k, mine.t_room_c, mine.t_pred_c))
+        self._put(self.plan_pub, Plan.encode(self.zone, k, mine.t_room_c, mine.t_pred_c))
         self.msgs_out += 1
         self.waiting_k = k
         self.deadline = time.perf_counter() + self.deadline_s
@@ -335,7 +376,8 @@ class ZoneNode:
                 self.stale_plans += 1
             plans[n] = p
         c = self.logic.command(plans)
-        self.cmd_pub.put(
+        self._put(
+            self.cmd_pub,
             Command.encode(  # the fields in order (see Command)
                 self.zone,
                 k,
@@ -349,7 +391,7 @@ class ZoneNode:
                 c.active,
                 c.stale,
                 c.compute_s,
-            )
+            ),
         )
         self.msgs_out += 1
         for book in self.plans.values():  # forget what is no longer needed (usually: step k−1)
@@ -365,10 +407,11 @@ class ZoneNode:
             self.telemetry()
 
     # ---------------------------------------------------------------------------------- main thread
-    def _main_state(self, st: State) -> None:
-        """A state the callbacks handed over: reset and/or resync as needed, then begin the step."""
+    def _main_state(self, st: State, gone_n: int) -> None:
+        """A state the callbacks handed over (``gone_n``: the plant-gone count when it arrived): reset
+        and/or resync as needed, then begin the step."""
         k = st.k
-        with self._lock:
+        with self._locked():
             if self.waiting_k is not None:
                 self._finish_step()
             reset = self.k_cur >= 0 and k != self.k_cur + 1 and (self.plant_gone or k <= self.k_cur)
@@ -382,9 +425,9 @@ class ZoneNode:
             resync = self.k_cur < 0 and k > 0
         if resync:  # outside the lock: it queries the plant (the callbacks only queue states meanwhile)
             self.resync(k)
-        with self._lock:
+        with self._locked():
             if not self._stopped:
-                self._start_step(st)
+                self._start_step(st, fresh=gone_n == self._gone_n)
 
     def resync(self, k: int) -> None:
         """Replay the plant's history of steps < k (restart in the middle of a run). Main thread."""
@@ -430,22 +473,25 @@ class ZoneNode:
                 try:
                     tag, item = self.q.get(timeout=min(idle_s, max(0.0, rem)))
                 except queue.Empty:
-                    with self._lock:
+                    with self._locked():
                         if self.waiting_k is not None and time.perf_counter() >= self.deadline:
                             self._finish_step()
                     continue
                 if tag == "error":
-                    raise item
-                self._main_state(item)
+                    raise NodeCrash(f"zone {self.zone}: a callback failed: {item!r}") from item
+                self._main_state(*item)
                 with self._lock:
                     if self.q.empty():  # the callbacks queue states under the lock: no race
                         self._main_busy = False
         finally:
+            # a second Ctrl-C must not cut this short (the callbacks must stop before the stats)
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
             with self._lock:
                 self._stopped = True
 
     def telemetry(self) -> None:
-        self.tel_pub.put(json.dumps(self.stats()).encode())
+        self._put(self.tel_pub, json.dumps(self.stats()).encode())
 
     def stats(self) -> dict[str, Any]:
         return {
