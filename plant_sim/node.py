@@ -170,27 +170,36 @@ class _Plant:
                 s.declare_queryable(key, lambda query, tag=tag: q.put((tag, query)), complete=True)
             )
         self._decls.append(
-            bus.subscribe_liveliness(s, keys.all_alive(b, "zone"), self._guard(self._cb_alive))
+            bus.subscribe_liveliness(s, keys.all_alive(b, "zone"), self._guard(self._cb_alive, worker=False))
         )
         self._decls.append(bus.subscribe_callback(s, keys.all_commands(b), self._guard(self._cb_command)))
         self.token = bus.declare_alive(s, b, "plant", self.opts.plant_id)  # last: "ready"
 
-    def _guard(self, fn: Any) -> Any:
-        """Wrap a callback: an exception (a bug) stops the run and is re-raised on the main thread."""
+    def _guard(self, fn: Any, *, worker: bool = True) -> Any:
+        """Wrap a callback: an exception (a bug) stops the run and is re-raised on the main thread.
+
+        ``worker``: the callback runs on Zenoh's worker thread (``bus.subscribe_callback``) and may
+        publish under the lock; other threads (liveliness callbacks) publish after it (``_put``).
+        """
+        if not worker:
+
+            def run_deferred(key: str, payload: bytes) -> None:
+                try:
+                    with self._locked():
+                        if not self._stopped:
+                            fn(key, payload)
+                except BaseException as exc:
+                    self._stopped = True
+                    self.q.put(("error", exc))
+
+            return run_deferred
 
         def run(key: str, payload: bytes) -> None:
             try:
                 with self._lock:
-                    if self._stopped:
-                        return
-                    out: list[tuple[Any, bytes]] = []
-                    self._outbox = out
-                    fn(key, payload)
-                    self._outbox = None
-                for pub, data in out:  # after the lock (see _put)
-                    pub.put(data)
+                    if not self._stopped:
+                        fn(key, payload)
             except BaseException as exc:
-                self._outbox = None
                 self._stopped = True
                 self.q.put(("error", exc))
 

@@ -190,31 +190,41 @@ class ZoneNode:
         self.plan_pub = bus.declare_pub(s, keys.zone_plan(b, self.zone))
         self.cmd_pub = bus.declare_pub(s, keys.zone_command(b, self.zone), priority="real_time")
         self.tel_pub = bus.declare_pub(s, keys.zone_telemetry(b, self.zone), priority="data_low", block=False)
-        self._decls.append(bus.subscribe_liveliness(s, keys.all_alive(b, "zone"), self._guard(self._cb_zone)))
+        on_zone = self._guard(self._cb_zone, worker=False)
+        self._decls.append(bus.subscribe_liveliness(s, keys.all_alive(b, "zone"), on_zone))
         self._decls.append(
-            bus.subscribe_liveliness(s, keys.all_alive(b, "plant"), self._guard(self._cb_plant))
+            bus.subscribe_liveliness(s, keys.all_alive(b, "plant"), self._guard(self._cb_plant, worker=False))
         )
         for n in self.neighbours:
             self._decls.append(bus.subscribe_callback(s, keys.zone_plan(b, n), self._guard(self._cb_plan)))
         self._decls.append(bus.subscribe_callback(s, keys.plant_state(b), self._guard(self._cb_state)))
         self.token = bus.declare_alive(s, b, "zone", self.zone)  # last: "ready"
 
-    def _guard(self, fn: Any) -> Any:
-        """Wrap a callback: an exception (a bug) stops the node and is re-raised by ``loop()``."""
+    def _guard(self, fn: Any, *, worker: bool = True) -> Any:
+        """Wrap a callback: an exception (a bug) stops the node and is re-raised by ``loop()``.
+
+        ``worker``: the callback runs on Zenoh's worker thread (``bus.subscribe_callback``) and may
+        publish under the lock; other threads (liveliness callbacks) publish after it (``_put``).
+        """
+        if not worker:
+
+            def run_deferred(key: str, payload: bytes) -> None:
+                try:
+                    with self._locked():
+                        if not self._stopped:
+                            fn(key, payload)
+                except BaseException as exc:
+                    self._stopped = True
+                    self.q.put(("error", exc))
+
+            return run_deferred
 
         def run(key: str, payload: bytes) -> None:
             try:
                 with self._lock:
-                    if self._stopped:
-                        return
-                    out: list[tuple[Any, bytes]] = []
-                    self._outbox = out
-                    fn(key, payload)
-                    self._outbox = None
-                for pub, data in out:  # after the lock (see _put)
-                    pub.put(data)
+                    if not self._stopped:
+                        fn(key, payload)
             except BaseException as exc:
-                self._outbox = None
                 self._stopped = True
                 self.q.put(("error", exc))
 
