@@ -30,7 +30,7 @@ import numpy as np
 
 from building.proc import cpu_s
 from building.scenario import DEFAULT_SCENARIO, builtin_text, parse_scenario
-from orchestrator.launch import run_distributed
+from orchestrator.launch import RunError, run_distributed
 from orchestrator.results import recorder_from_csv
 from orchestrator.simulate import simulate
 
@@ -56,18 +56,24 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="zonempc-bench-") as tmp:
         out = Path(tmp) / "run"
         cpu0 = cpu_s()
-        meta = run_distributed(
-            scn,
-            out,
-            building="bench",
-            connect=[],
-            deadline_s=args.deadline_s,
-            realtime=False,
-            speed=1.0,
-            wait_s=60.0,
-            keep_going=False,
-            zenoh_config=None,
-        )
+        try:
+            meta = run_distributed(
+                scn,
+                out,
+                building="bench",
+                connect=[],
+                deadline_s=args.deadline_s,
+                realtime=False,
+                speed=1.0,
+                wait_s=60.0,
+                keep_going=False,
+                zenoh_config=None,
+            )
+        except RunError:
+            for log in sorted((out / "logs").glob("*.log")):  # before the temporary directory goes
+                tail = log.read_text(errors="replace").splitlines()[-25:]
+                print(f"===== {log.name} (last lines)", *tail, sep="\n")
+            raise
         cpu_orch = cpu_s() - cpu0
         p = meta["plant"]
         n = p["steps_done"]
