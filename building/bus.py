@@ -43,9 +43,9 @@ import re
 import socket
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Final, Literal
+from typing import Any, Final, Literal
 
 import zenoh
 
@@ -62,8 +62,8 @@ __all__ = [
     "GONE",
     "NODE_RUNTIME",
     "BusError",
+    "NodeLock",
     "QueueItem",
-    "Waker",
     "building_from_env",
     "declare_alive",
     "declare_pub",
@@ -444,65 +444,74 @@ def subscribe_liveliness(
     return session.liveliness().declare_subscriber(key, on_sample, history=history)
 
 
-class Waker:
-    """Wakes a main thread blocked in a channel's ``recv()`` (Zenoh handlers have no ``recv(timeout)``).
+class NodeLock:
+    """The lock a node's Zenoh callbacks and its main thread share, and the rules that go with it.
 
-    ``wake()`` puts an empty sample on ``key`` with ``allowed_destination=SESSION_LOCAL``: it never
-    leaves this session and reaches the subscriber whose key expression matches ``key`` (choose a
-    ``key`` inside it that no real node publishes on, e.g. an invalid name chunk such as ``~wake``).
-    Callbacks that enqueue events for the main thread call ``wake()`` after enqueueing; ``arm(t)``
-    makes a daemon thread call ``wake()`` at ``t`` (``time.perf_counter``) — a deadline. Re-arming
-    with a later time does not wake that thread (it re-reads the due time when its sleep ends), so
-    the usual lockstep pattern (a new, later deadline every step) costs no thread switch; a wake
-    that comes after its deadline was superseded is spurious and harmless.
+    ``guard(fn)`` wraps a callback: it runs ``fn`` under the lock unless the node has stopped, and
+    an exception in it (a bug) stops the node and is queued as ``("error", exc)`` on ``errors`` for
+    the main thread to re-raise. ``put(pub, data)`` publishes; inside ``locked()`` (the main thread,
+    or ``guard(fn, worker=False)``: callbacks on other threads than Zenoh's worker) only after the
+    lock is released, because a ``put`` waits for Zenoh's one worker thread when its send queue is
+    full, and that thread may be waiting for the lock in a callback (a stall of seconds). Callbacks
+    on the worker itself publish at once: the lockstep's hot path.
     """
 
-    def __init__(self, session: zenoh.Session, key: str) -> None:
-        self.key = key
-        self._pub = session.declare_publisher(
-            key,
-            congestion_control=zenoh.CongestionControl.DROP,  # a full channel is awake anyway
-            express=True,
-            allowed_destination=zenoh.Locality.SESSION_LOCAL,
-        )
-        self._lock = threading.Lock()
-        self._ev = threading.Event()
-        self._due = float("inf")
-        self._target = float("inf")  # the time the alarm thread sleeps until
-        self._closed = False
-        self._thread = threading.Thread(target=self._run, name=f"waker {key}", daemon=True)
-        self._thread.start()
+    def __init__(self, errors: queue.SimpleQueue[Any]) -> None:
+        self.lock = threading.Lock()
+        self.stopped = False
+        self._errors = errors
+        self._outbox: list[tuple[Any, bytes]] | None = None  # messages to publish after the lock
 
-    def wake(self) -> None:
-        if not self._closed:
-            with contextlib.suppress(zenoh.ZError):  # the session is closing
-                self._pub.put(b"")
+    def guard(self, fn: Callable[[str, bytes], None], *, worker: bool = True) -> Callable[[str, bytes], None]:
+        """``fn`` as a callback (see the class); ``worker=False`` for callbacks on other threads."""
+        if not worker:
 
-    def arm(self, due: float) -> None:
-        """Wake the receiver at ``due`` (perf_counter seconds) unless re-armed before."""
-        with self._lock:
-            self._due = due
-            if due < self._target:
-                self._ev.set()
+            def run_deferred(key: str, payload: bytes) -> None:
+                try:
+                    with self.locked():
+                        if not self.stopped:
+                            fn(key, payload)
+                except BaseException as exc:
+                    self.stopped = True
+                    self._errors.put(("error", exc))
 
-    def close(self) -> None:
-        self._closed = True
-        self._ev.set()
+            return run_deferred
 
-    def _run(self) -> None:
-        while not self._closed:
-            with self._lock:
-                due = self._due
-                self._target = due
-                self._ev.clear()
-            rem = due - time.perf_counter()
-            if rem <= 0:
-                with self._lock:
-                    if self._due == due:
-                        self._due = self._target = float("inf")
-                self.wake()
-                continue
-            self._ev.wait(None if rem == float("inf") else rem)
+        def run(key: str, payload: bytes) -> None:
+            try:
+                with self.lock:
+                    if not self.stopped:
+                        fn(key, payload)
+            except BaseException as exc:
+                self.stopped = True
+                self._errors.put(("error", exc))
+
+        return run
+
+    def put(self, pub: Any, data: bytes) -> None:
+        """Publish now, or inside ``locked()`` after the lock is released."""
+        if self._outbox is None:
+            pub.put(data)
+        else:
+            self._outbox.append((pub, data))
+
+    @contextlib.contextmanager
+    def locked(self) -> Iterator[None]:
+        """The lock for a thread other than Zenoh's worker; what is put inside goes out after it."""
+        with self.lock:
+            out: list[tuple[Any, bytes]] = []
+            self._outbox = out
+            try:
+                yield
+            finally:
+                self._outbox = None
+        for pub, data in out:
+            pub.put(data)
+
+    def stop(self) -> None:
+        """No callback runs any more once this returns (one in progress is waited for)."""
+        with self.lock:
+            self.stopped = True
 
 
 def wait_for_liveliness(

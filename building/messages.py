@@ -898,48 +898,12 @@ def decode_command(data: bytes) -> Command:
     path, which raises the precise ``MessageError``."""
     try:
         doc = _unpackb(data, raw=False, strict_map_key=True, use_list=False)
-        if (
-            type(doc) is tuple
-            and len(doc) >= 14
-            and type(doc[0]) is int
-            and doc[0] == SCHEMA_VERSION
-            and doc[1] == "command"
-        ):
-            zone, k, tsup, v, mode, shift, qps, vmin, vmax, act, stale, comp = doc[2:14]
-            if (
-                type(zone) is str
-                and zone in _VALID_NAMES
-                and type(k) is int
-                and k >= 0
-                and type(tsup) is float
-                and type(v) is float
-                and type(vmin) is float
-                and type(vmax) is float
-                and type(comp) is float
-                and (tsup + v + vmin + vmax + comp) * 0.0 == 0.0  # all finite
-                and comp >= 0.0
-                and type(mode) is str
-                and mode != ""
-                and type(qps) is str
-                and type(shift) is int
-                and type(act) is int
-                and act >= 0
-                and type(stale) is int
-                and stale >= 0
-            ):
+        if type(doc) is tuple and len(doc) >= 14 and type(doc[0]) is int and doc[0] == SCHEMA_VERSION:
+            vals = doc[2:14]
+            if doc[1] == "command" and _clean_command(vals):
                 c = _new_obj(Command)
-                _set(c, "zone", zone)
-                _set(c, "k", k)
-                _set(c, "t_supply_c", tsup)
-                _set(c, "v", v)
-                _set(c, "mode", mode)
-                _set(c, "shift", shift)
-                _set(c, "qp_status", qps)
-                _set(c, "v_min", vmin)
-                _set(c, "v_max", vmax)
-                _set(c, "active", act)
-                _set(c, "stale", stale)
-                _set(c, "compute_s", comp)
+                for name, value in zip(_COMMAND_FIELDS, vals, strict=True):
+                    _set(c, name, value)
                 return c
     except Exception:
         pass

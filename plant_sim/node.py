@@ -25,7 +25,6 @@ orchestrator's business (plant_sim imports only ``building``).
 
 from __future__ import annotations
 
-import contextlib
 import json
 import logging
 import os
@@ -33,7 +32,6 @@ import queue
 import signal
 import threading
 import time
-from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any
@@ -58,29 +56,12 @@ from building.proc import peak_rss_mb, setup_logging, signals_to_interrupt, usag
 from building.profiles import compile_series, forecast_window, horizon_extra
 from building.scenario import DEFAULT_SCENARIO, Scenario, load_scenario
 from building.thermal import network_from_scenario
-from building.timeseries import NUM_FIELDS, Recorder
+from building.timeseries import Recorder
 from plant_sim.thermal import CoupledPlant
 
 __all__ = ["PlantError", "PlantOptions", "PlantResult", "plant_cmd", "run_plant"]
 
 log = logging.getLogger("plant")
-
-# the order of _record_step's rows
-_ROW_FIELDS = (
-    "t_room_c",
-    "setpoint_c",
-    "occupancy",
-    "t_supply_c",
-    "v",
-    "shift",
-    "v_min",
-    "v_max",
-    "active",
-    "stale",
-    "failsafe",
-    "compute_s",
-)
-assert _ROW_FIELDS == NUM_FIELDS, "plant_sim.node._record_step must follow building.timeseries.NUM_FIELDS"
 
 
 class PlantError(RuntimeError):
@@ -114,7 +95,7 @@ class PlantResult:
 
 class _Plant:
     """State of one run. The command and liveliness callbacks (Zenoh's threads) and the main thread
-    share it under ``self._lock``."""
+    share it under ``self._node`` (``bus.NodeLock``)."""
 
     def __init__(self, session: zenoh.Session, scn: Scenario, opts: PlantOptions) -> None:
         self.s = session
@@ -134,10 +115,8 @@ class _Plant:
         self.rec = Recorder(self.names, self.n_steps, scn.dt_s)
         self.fc_hist = np.full((self.n_steps, self.n_fc), np.nan)
         self.drops = DropCounter(log)
-        self._lock = threading.Lock()
-        self._outbox: list[tuple[Any, bytes]] | None = None  # messages to publish after the lock
         self.q: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()  # work for the main thread
-        self._stopped = False
+        self._node = bus.NodeLock(self.q)  # the callbacks' and the main thread's shared state
         self.zones_up = threading.Event()  # every zone's token is up
         self.finished = threading.Event()  # the last step is done
         self.alive: set[str] = set()
@@ -170,65 +149,17 @@ class _Plant:
                 s.declare_queryable(key, lambda query, tag=tag: q.put((tag, query)), complete=True)
             )
         self._decls.append(
-            bus.subscribe_liveliness(s, keys.all_alive(b, "zone"), self._guard(self._cb_alive, worker=False))
+            bus.subscribe_liveliness(
+                s, keys.all_alive(b, "zone"), self._node.guard(self._cb_alive, worker=False)
+            )
         )
-        self._decls.append(bus.subscribe_callback(s, keys.all_commands(b), self._guard(self._cb_command)))
+        self._decls.append(
+            bus.subscribe_callback(s, keys.all_commands(b), self._node.guard(self._cb_command))
+        )
         self.token = bus.declare_alive(s, b, "plant", self.opts.plant_id)  # last: "ready"
 
-    def _guard(self, fn: Any, *, worker: bool = True) -> Any:
-        """Wrap a callback: an exception (a bug) stops the run and is re-raised on the main thread.
-
-        ``worker``: the callback runs on Zenoh's worker thread (``bus.subscribe_callback``) and may
-        publish under the lock; other threads (liveliness callbacks) publish after it (``_put``).
-        """
-        if not worker:
-
-            def run_deferred(key: str, payload: bytes) -> None:
-                try:
-                    with self._locked():
-                        if not self._stopped:
-                            fn(key, payload)
-                except BaseException as exc:
-                    self._stopped = True
-                    self.q.put(("error", exc))
-
-            return run_deferred
-
-        def run(key: str, payload: bytes) -> None:
-            try:
-                with self._lock:
-                    if not self._stopped:
-                        fn(key, payload)
-            except BaseException as exc:
-                self._stopped = True
-                self.q.put(("error", exc))
-
-        return run
-
-    def _put(self, pub: Any, data: bytes) -> None:
-        """Publish; under the node lock (``_outbox`` set) only after the lock is released. A ``put``
-        waits for Zenoh's one worker thread when its send queue is full, and that thread may be
-        waiting for the lock in a callback: publishing under the lock could stall for seconds."""
-        if self._outbox is None:
-            pub.put(data)
-        else:
-            self._outbox.append((pub, data))
-
-    @contextlib.contextmanager
-    def _locked(self) -> Iterator[None]:
-        """The node lock for the main thread; what is published inside goes out after it (``_put``)."""
-        with self._lock:
-            out: list[tuple[Any, bytes]] = []
-            self._outbox = out
-            try:
-                yield
-            finally:
-                self._outbox = None
-        for pub, data in out:
-            pub.put(data)
-
     # ---------------------------------------------------------------------------------- callbacks
-    # (under self._lock)
+    # (under the node lock, see bus.NodeLock)
     def _cb_command(self, key: str, payload: bytes) -> None:
         """A zone's command: keep it for the open step; the last one awaited closes the step."""
         self.msgs_in += 1
@@ -287,7 +218,7 @@ class _Plant:
         self.k_open = k
         self.k_next = k + 1
         self._t_room = t_room
-        self._put(self.state_pub, State.encode(k, k * scn.dt_s, self.names, t_room, fc))
+        self._node.put(self.state_pub, State.encode(k, k * scn.dt_s, self.names, t_room, fc))
         self.msgs_out += 1
         if self.opts.realtime:
             due = self._t_sched + (k + 1) * self.period_s
@@ -334,7 +265,7 @@ class _Plant:
         modes, qps = self._modes, self._qps
         tr, sp, occ = t_room.tolist(), series.setpoint_c[k].tolist(), series.occupancy[k].tolist()
         rows = []
-        for zi, c in enumerate(applied):  # one row per zone, in NUM_FIELDS order (_ROW_FIELDS)
+        for zi, c in enumerate(applied):  # one row per zone, in building.timeseries.NUM_FIELDS order
             t = tr[zi]
             if c is None:  # never commanded: neutral supply air
                 rows.append((t, sp[zi], occ[zi], t, t, 0, t, t, 0, 0, 1.0, 0.0))
@@ -389,7 +320,7 @@ class _Plant:
             except ValueError as exc:
                 query.reply_err(str(exc))
                 return
-            with self._lock:  # a consistent snapshot; the reply is sent outside the lock
+            with self._node.lock:  # a consistent snapshot; the reply is sent outside the lock
                 rec, n_done = self.rec, self.rec.n_done
                 rows = tuple(
                     HistoryRow(
@@ -418,8 +349,8 @@ class _Plant:
             try:
                 tag, item = q.get(timeout=max(0.0, min(idle_s, wake - t)))
             except queue.Empty:
-                with self._locked():
-                    if self.k_open is not None and now() >= self.deadline and not self._stopped:
+                with self._node.locked():
+                    if self.k_open is not None and now() >= self.deadline and not self._node.stopped:
                         self._next_step()
                 continue
             self._serve(tag, item)
@@ -427,7 +358,7 @@ class _Plant:
     # ---------------------------------------------------------------------------------- run
     def wait_for_zones(self) -> None:
         self.serve_until(time.perf_counter() + self.opts.wait_zones_s, self.zones_up)
-        with self._lock:
+        with self._node.lock:
             alive = set(self.alive)
         want = set(self.names)
         if not want <= alive:
@@ -443,7 +374,7 @@ class _Plant:
         """Step to the end: the command callbacks close each step when complete (lockstep), the main
         thread at the deadline (or, in real time, at the period's end); queries are served meanwhile."""
         try:
-            with self._locked():
+            with self._node.locked():
                 self.t_start = time.perf_counter()
                 self._t_sched = self.t_start  # the real-time schedule's origin (shifted when late)
                 self.cpu_start, self.ctx_start = usage()
@@ -457,8 +388,7 @@ class _Plant:
             # a second Ctrl-C must not cut this short (the callbacks must stop before the results)
             signal.signal(signal.SIGINT, signal.SIG_IGN)
             signal.signal(signal.SIGTERM, signal.SIG_IGN)
-            with self._lock:
-                self._stopped = True
+            self._node.stop()
 
     def write(self, out: Path, interrupted: bool) -> dict[str, Any]:
         out.mkdir(parents=True, exist_ok=True)

@@ -35,7 +35,6 @@ import queue
 import signal
 import threading
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -118,8 +117,8 @@ class ZoneNode:
     """One zone controller on an open session. Call ``declare()`` then ``loop()``.
 
     Event-driven (docs/protocol.md, "One step"): the state and plan callbacks run on Zenoh's thread
-    and do the step there, under ``self._lock``; ``loop()`` (the main thread) applies the deadline
-    and handles what must block (a reset or a resync, which queries the plant).
+    and do the step there, under ``self._node`` (``bus.NodeLock``); ``loop()`` (the main thread)
+    applies the deadline and handles what must block (a reset or a resync, which queries the plant).
     """
 
     def __init__(
@@ -153,11 +152,9 @@ class ZoneNode:
         self.nb_list = [int(j) for j in self.nb_idx]
         self.nb_npred = {n: scn.zones[scn.zone_index(n)].controller.n_pred for n in self.neighbours}
         self.n_fc = max(z.controller.n_pred for z in scn.zones)
-        self._lock = threading.Lock()
-        self._outbox: list[tuple[Any, bytes]] | None = None  # messages to publish after the lock
         self.q: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()  # work for the main thread
+        self._node = bus.NodeLock(self.q)  # the callbacks' and the main thread's shared state
         self._main_busy = False  # states go to the main thread (a reset or resync is under way)
-        self._stopped = False
         self.plans: dict[str, dict[int, NeighbourPlan]] = {n: {} for n in self.neighbours}
         self.alive_nb: set[str] = set()
         self.seen_nb: set[str] = set()
@@ -190,70 +187,22 @@ class ZoneNode:
         self.plan_pub = bus.declare_pub(s, keys.zone_plan(b, self.zone))
         self.cmd_pub = bus.declare_pub(s, keys.zone_command(b, self.zone), priority="real_time")
         self.tel_pub = bus.declare_pub(s, keys.zone_telemetry(b, self.zone), priority="data_low", block=False)
-        on_zone = self._guard(self._cb_zone, worker=False)
+        on_zone = self._node.guard(self._cb_zone, worker=False)
         self._decls.append(bus.subscribe_liveliness(s, keys.all_alive(b, "zone"), on_zone))
         self._decls.append(
-            bus.subscribe_liveliness(s, keys.all_alive(b, "plant"), self._guard(self._cb_plant, worker=False))
+            bus.subscribe_liveliness(
+                s, keys.all_alive(b, "plant"), self._node.guard(self._cb_plant, worker=False)
+            )
         )
         for n in self.neighbours:
-            self._decls.append(bus.subscribe_callback(s, keys.zone_plan(b, n), self._guard(self._cb_plan)))
-        self._decls.append(bus.subscribe_callback(s, keys.plant_state(b), self._guard(self._cb_state)))
+            self._decls.append(
+                bus.subscribe_callback(s, keys.zone_plan(b, n), self._node.guard(self._cb_plan))
+            )
+        self._decls.append(bus.subscribe_callback(s, keys.plant_state(b), self._node.guard(self._cb_state)))
         self.token = bus.declare_alive(s, b, "zone", self.zone)  # last: "ready"
 
-    def _guard(self, fn: Any, *, worker: bool = True) -> Any:
-        """Wrap a callback: an exception (a bug) stops the node and is re-raised by ``loop()``.
-
-        ``worker``: the callback runs on Zenoh's worker thread (``bus.subscribe_callback``) and may
-        publish under the lock; other threads (liveliness callbacks) publish after it (``_put``).
-        """
-        if not worker:
-
-            def run_deferred(key: str, payload: bytes) -> None:
-                try:
-                    with self._locked():
-                        if not self._stopped:
-                            fn(key, payload)
-                except BaseException as exc:
-                    self._stopped = True
-                    self.q.put(("error", exc))
-
-            return run_deferred
-
-        def run(key: str, payload: bytes) -> None:
-            try:
-                with self._lock:
-                    if not self._stopped:
-                        fn(key, payload)
-            except BaseException as exc:
-                self._stopped = True
-                self.q.put(("error", exc))
-
-        return run
-
-    def _put(self, pub: Any, data: bytes) -> None:
-        """Publish; under the node lock (``_outbox`` set) only after the lock is released. A ``put``
-        waits for Zenoh's one worker thread when its send queue is full, and that thread may be
-        waiting for the lock in a callback: publishing under the lock could stall for seconds."""
-        if self._outbox is None:
-            pub.put(data)
-        else:
-            self._outbox.append((pub, data))
-
-    @contextlib.contextmanager
-    def _locked(self) -> Iterator[None]:
-        """The node lock for the main thread; what is published inside goes out after it (``_put``)."""
-        with self._lock:
-            out: list[tuple[Any, bytes]] = []
-            self._outbox = out
-            try:
-                yield
-            finally:
-                self._outbox = None
-        for pub, data in out:
-            pub.put(data)
-
     # ---------------------------------------------------------------------------------- callbacks
-    # (all under self._lock)
+    # (all under the node lock, see bus.NodeLock)
     def _cb_state(self, key: str, payload: bytes) -> None:
         """A State: begin its step here, or hand it to the main thread (a reset or resync)."""
         self.msgs_in += 1
@@ -356,7 +305,7 @@ class ZoneNode:
         t_nb = np.array([tr[j] for j in self.nb_list], dtype=float)
         logic.begin(k, tr[self.i], t_nb, np.array(st.t_out_forecast_c))
         mine = logic.plan({n: self._newest_before(n, k) for n in self.neighbours})
-        self._put(self.plan_pub, Plan.encode(self.zone, k, mine.t_room_c, mine.t_pred_c))
+        self._node.put(self.plan_pub, Plan.encode(self.zone, k, mine.t_room_c, mine.t_pred_c))
         self.msgs_out += 1
         self.waiting_k = k
         self.deadline = time.perf_counter() + self.deadline_s
@@ -386,7 +335,7 @@ class ZoneNode:
                 self.stale_plans += 1
             plans[n] = p
         c = self.logic.command(plans)
-        self._put(
+        self._node.put(
             self.cmd_pub,
             Command.encode(  # the fields in order (see Command)
                 self.zone,
@@ -421,7 +370,7 @@ class ZoneNode:
         """A state the callbacks handed over (``gone_n``: the plant-gone count when it arrived): reset
         and/or resync as needed, then begin the step."""
         k = st.k
-        with self._locked():
+        with self._node.locked():
             if self.waiting_k is not None:
                 self._finish_step()
             reset = self.k_cur >= 0 and k != self.k_cur + 1 and (self.plant_gone or k <= self.k_cur)
@@ -435,8 +384,8 @@ class ZoneNode:
             resync = self.k_cur < 0 and k > 0
         if resync:  # outside the lock: it queries the plant (the callbacks only queue states meanwhile)
             self.resync(k)
-        with self._locked():
-            if not self._stopped:
+        with self._node.locked():
+            if not self._node.stopped:
                 self._start_step(st, fresh=gone_n == self._gone_n)
 
     def resync(self, k: int) -> None:
@@ -450,7 +399,7 @@ class ZoneNode:
                 self.log.warning("history query failed: %s", exc)
                 continue
             for data in replies:
-                with self._lock:
+                with self._node.lock:
                     hist = try_decode(History, data, self.drops, n_zones=len(self.names))
                     if hist is not None and hist.zones != self.names:
                         self.drops.drop("foreign", f"history of zones {hist.zones}")
@@ -483,25 +432,24 @@ class ZoneNode:
                 try:
                     tag, item = self.q.get(timeout=min(idle_s, max(0.0, rem)))
                 except queue.Empty:
-                    with self._locked():
+                    with self._node.locked():
                         if self.waiting_k is not None and time.perf_counter() >= self.deadline:
                             self._finish_step()
                     continue
                 if tag == "error":
                     raise NodeCrash(f"zone {self.zone}: a callback failed: {item!r}") from item
                 self._main_state(*item)
-                with self._lock:
+                with self._node.lock:
                     if self.q.empty():  # the callbacks queue states under the lock: no race
                         self._main_busy = False
         finally:
             # a second Ctrl-C must not cut this short (the callbacks must stop before the stats)
             signal.signal(signal.SIGINT, signal.SIG_IGN)
             signal.signal(signal.SIGTERM, signal.SIG_IGN)
-            with self._lock:
-                self._stopped = True
+            self._node.stop()
 
     def telemetry(self) -> None:
-        self._put(self.tel_pub, json.dumps(self.stats()).encode())
+        self._node.put(self.tel_pub, json.dumps(self.stats()).encode())
 
     def stats(self) -> dict[str, Any]:
         return {

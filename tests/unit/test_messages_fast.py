@@ -27,20 +27,7 @@ from building.messages import (
 ZONES = ("central", "west", "east")
 values = st.floats(allow_nan=True, allow_infinity=True, width=64)
 int_like = st.one_of(st.integers(min_value=-3, max_value=2**40), st.booleans())
-fields_cmd = (
-    "zone",
-    "k",
-    "t_supply_c",
-    "v",
-    "mode",
-    "shift",
-    "qp_status",
-    "v_min",
-    "v_max",
-    "active",
-    "stale",
-    "compute_s",
-)
+fields_cmd = tuple(f.name for f in dataclasses.fields(Command))
 
 
 def _slow_decode(cls: type[Any], data: bytes) -> Any:
