@@ -35,6 +35,7 @@ session (``with open_session(cfg) as s:``) or the interpreter hangs at exit.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import json
 import logging
 import os
@@ -381,6 +382,25 @@ def subscribe_queue(
     return session.declare_subscriber(key, on_sample)
 
 
+get_ident = threading.get_ident
+_kept_threads: set[int] = set()
+
+
+def keep_thread_state() -> None:
+    """Keep this (Zenoh) thread's Python thread state from one callback to the next.
+
+    A Zenoh thread is not a Python thread: for each callback, zenoh-python (PyO3) takes the GIL with
+    ``PyGILState_Ensure``, which creates a new thread state (and maps a fresh 16 KiB frame stack),
+    and ``PyGILState_Release`` destroys it again. One extra ``PyGILState_Ensure``, never released,
+    keeps the thread state alive, so a callback reuses it (no mmap/munmap, warm memory). Call it on
+    the thread itself, with the GIL held (in a callback); once per thread.
+    """
+    tid = get_ident()
+    if tid not in _kept_threads:
+        _kept_threads.add(tid)
+        ctypes.pythonapi.PyGILState_Ensure()
+
+
 def subscribe_callback(
     session: zenoh.Session, key: str, fn: Callable[[str, bytes], None]
 ) -> zenoh.Subscriber[None]:
@@ -396,12 +416,16 @@ def subscribe_callback(
     if "*" in key:
 
         def on_sample(sample: zenoh.Sample) -> None:
+            if get_ident() not in _kept_threads:
+                keep_thread_state()
             if sample.kind == put_kind:
                 fn(str(sample.key_expr), sample.payload.to_bytes())
 
     else:
 
         def on_sample(sample: zenoh.Sample) -> None:
+            if get_ident() not in _kept_threads:
+                keep_thread_state()
             if sample.kind == put_kind:
                 fn(key, sample.payload.to_bytes())
 

@@ -5,6 +5,7 @@ and configuration errors are reported as BusError."""
 from __future__ import annotations
 
 import queue
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -24,6 +25,7 @@ from building.bus import (
     make_config,
     open_session,
     split_endpoints,
+    subscribe_callback,
     subscribe_liveliness_queue,
     subscribe_queue,
     wait_for_liveliness,
@@ -167,3 +169,38 @@ def test_config_errors(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
 def test_split_endpoints() -> None:
     assert split_endpoints(" tcp/a:1, ,tcp/b:2 ") == ("tcp/a:1", "tcp/b:2")
     assert split_endpoints(None) == ()
+
+
+def _wait_matching(pub: zenoh.Publisher) -> None:
+    listener_q: queue.Queue[bool] = queue.Queue()
+    listener = pub.declare_matching_listener(lambda status: listener_q.put(status.matching))
+    if not pub.matching_status.matching:
+        assert listener_q.get(timeout=10)
+    listener.undeclare()
+
+
+def test_callbacks_keep_their_thread_state(router: zenoh.Session, client: zenoh.Session) -> None:
+    """A ``subscribe_callback`` callback reuses its thread's Python thread state
+    (``keep_thread_state``): a ``threading.local`` set in one callback is still there in the next
+    one on the same Zenoh thread. (Without it, zenoh-python makes a new thread state for every
+    sample, so the local is gone each time: every count is 1.)"""
+    n = 12
+    got: queue.Queue[tuple[int, int]] = queue.Queue()
+    tl = threading.local()
+
+    def count(_key: str, _payload: bytes) -> None:
+        tl.n = getattr(tl, "n", 0) + 1
+        got.put((threading.get_ident(), tl.n))
+
+    subscribe_callback(client, "testbldg/kept", count)
+    pub = declare_pub(router, "testbldg/kept")
+    _wait_matching(pub)
+    for _ in range(n):
+        pub.put(b"x")
+    per_thread: dict[int, list[int]] = {}
+    for _ in range(n):
+        tid, c = got.get(timeout=10)
+        per_thread.setdefault(tid, []).append(c)
+    assert len(per_thread) < n  # some thread ran two callbacks or more (Zenoh has a few threads)
+    for counts in per_thread.values():
+        assert counts == list(range(1, len(counts) + 1))
