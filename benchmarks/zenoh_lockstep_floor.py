@@ -134,6 +134,8 @@ def plant(args: argparse.Namespace) -> None:
         cfg = bus.make_config(mode="peer", connect=[args.endpoint], listen=["tcp/127.0.0.1:0"])
     else:
         cfg = bus.make_config(mode="router", listen=[args.endpoint])
+        if os.environ.get(bus.ENV_RUNTIME) == bus.NODE_RUNTIME:
+            del os.environ[bus.ENV_RUNTIME]  # as the plant node: a router keeps Zenoh's pools
     with bus.open_session(cfg) as s:
         alive: set[str] = set()
         ev = threading.Event()

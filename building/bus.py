@@ -21,8 +21,10 @@ Environment variables (read by the CLIs and by the helpers named here):
     (``use_node_runtime``): every pool handed over to one worker thread. A node's traffic is a few
     small messages per step, and one thread saves the cross-thread wake-ups that otherwise dominate
     its CPU on a small machine (the lockstep floor ran about 2x faster on two cores,
-    ``benchmarks/zenoh_lockstep_floor.py``). Set the variable to give Zenoh more threads. Routers
-    keep Zenoh's defaults (a single-thread router stalled for seconds when a client was killed).
+    ``benchmarks/zenoh_lockstep_floor.py``). Set the variable to give Zenoh more threads. Routers,
+    a plant in router mode included, keep Zenoh's defaults: a single-thread router that forwards
+    its clients' traffic stalls (for seconds when a client was killed; every step when the zones
+    were its clients).
 
 Threading rule (see docs/protocol.md): the lockstep messages are handled *inside* Zenoh's callback
 (``subscribe_callback``, ``indirect=False``: on Zenoh's own thread, no hand-off), under the node's
@@ -71,6 +73,7 @@ __all__ = [
     "endpoints_from_env",
     "free_tcp_port",
     "get_replies",
+    "keep_thread_state",
     "make_config",
     "open_session",
     "split_endpoints",
@@ -256,12 +259,22 @@ def _cfg_get(cfg: zenoh.Config, key: str) -> object:
         return "?"
 
 
-def use_node_runtime() -> None:
-    """Default ``ZENOH_RUNTIME`` to ``NODE_RUNTIME`` in this process (the plant and zone nodes call
-    it before their first session: Zenoh reads the variable once, when its runtime starts). An
-    explicit value is kept; an empty one (which would make Zenoh panic) is replaced."""
+def use_node_runtime(cfg: zenoh.Config) -> bool:
+    """Default ``ZENOH_RUNTIME`` to ``NODE_RUNTIME`` in this process unless ``cfg`` is a router's;
+    return whether it did. Call it before the first session (Zenoh reads the variable once, when
+    its runtime starts). An explicit value is kept; an empty one (which would make Zenoh panic) is
+    replaced.
+
+    A router keeps Zenoh's pools: it forwards its clients' traffic, and on a single thread a
+    forwarding router stalls (a standalone plant, which embeds the router its zones connect to as
+    clients, missed every deadline and dropped its links)."""
+    if _cfg_get(cfg, "mode") == "router":
+        if os.environ.get(ENV_RUNTIME) == "":
+            del os.environ[ENV_RUNTIME]
+        return False
     if not os.environ.get(ENV_RUNTIME):
         os.environ[ENV_RUNTIME] = NODE_RUNTIME
+    return os.environ[ENV_RUNTIME] == NODE_RUNTIME
 
 
 def open_session(cfg: zenoh.Config) -> zenoh.Session:

@@ -515,7 +515,6 @@ def plant_cmd(
     """Run the simulated building (plant) node: publish states, collect commands, integrate."""
     setup_logging("plant", log_level)
     signals_to_interrupt()
-    bus.use_node_runtime()
     try:
         scn = load_scenario(scenario)
         b = keys.check_name(building or scn.name, "building")
@@ -528,6 +527,8 @@ def plant_cmd(
         cfg = bus.node_config(
             connect, listen, zenoh_config, default_mode="router", listen_mode="router", mode=mode
         )
+        if not bus.use_node_runtime(cfg):  # before the session: Zenoh reads it when it starts
+            log.info("Zenoh thread pools: %s", os.environ.get(bus.ENV_RUNTIME) or "Zenoh's defaults (router)")
         opts = PlantOptions(b, out, deadline_s, realtime, speed, wait_zones_s, max_steps=max_steps)
         run_plant(scn, cfg, opts)
     except (ScenarioError, PlantError, bus.BusError, ValueError) as exc:

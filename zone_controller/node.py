@@ -579,12 +579,13 @@ def zone_cmd(
         os.nice(nice)  # first, so that every thread started later inherits it
     setup_logging(f"zone.{zone}", log_level)
     signals_to_interrupt()
-    bus.use_node_runtime()
     log = logging.getLogger(f"zone.{zone}")
     if nice:
         log.info("CPU priority lowered by %d (nice)", nice)
     try:
         cfg = bus.node_config(connect, listen, zenoh_config, require_endpoint=True)
+        if not bus.use_node_runtime(cfg):  # before the session: Zenoh reads it when it starts
+            log.info("Zenoh thread pools: %s", os.environ.get(bus.ENV_RUNTIME) or "Zenoh's defaults (router)")
         run_zone(
             zone,
             cfg,

@@ -4,6 +4,7 @@ and configuration errors are reported as BusError."""
 
 from __future__ import annotations
 
+import os
 import queue
 import threading
 from collections.abc import Iterator
@@ -15,7 +16,9 @@ import zenoh
 from building import keys
 from building.bus import (
     ALIVE,
+    ENV_RUNTIME,
     GONE,
+    NODE_RUNTIME,
     BusError,
     QueueItem,
     declare_alive,
@@ -28,6 +31,7 @@ from building.bus import (
     subscribe_callback,
     subscribe_liveliness_queue,
     subscribe_queue,
+    use_node_runtime,
     wait_for_liveliness,
 )
 from building.messages import History, HistoryRow, State
@@ -204,3 +208,23 @@ def test_callbacks_keep_their_thread_state(router: zenoh.Session, client: zenoh.
     assert len(per_thread) < n  # some thread ran two callbacks or more (Zenoh has a few threads)
     for counts in per_thread.values():
         assert counts == list(range(1, len(counts) + 1))
+
+
+def test_node_runtime_is_for_nodes_that_do_not_route(monkeypatch: pytest.MonkeyPatch) -> None:
+    """One Zenoh worker thread for a client or peer node; a router keeps Zenoh's pools (an empty
+    value, which would make Zenoh panic, is removed); an explicit value is kept."""
+    monkeypatch.setenv(ENV_RUNTIME, "")  # recorded now, so the variable is restored at the end
+    for mode, env, want_env, want_ret in (
+        ("client", None, NODE_RUNTIME, True),
+        ("peer", "", NODE_RUNTIME, True),
+        ("router", None, None, False),
+        ("router", "", None, False),
+        ("peer", "(app: (worker_threads: 2))", "(app: (worker_threads: 2))", False),
+    ):
+        if env is None:
+            monkeypatch.delenv(ENV_RUNTIME, raising=False)
+        else:
+            monkeypatch.setenv(ENV_RUNTIME, env)
+        cfg = make_config(mode=mode, listen=["tcp/127.0.0.1:0"] if mode != "client" else [])
+        assert use_node_runtime(cfg) is want_ret, (mode, env)
+        assert os.environ.get(ENV_RUNTIME) == want_env, (mode, env)

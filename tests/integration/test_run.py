@@ -122,3 +122,28 @@ def test_sigint_stops_every_process(tmp_path: Path, router: zenoh.Session, endpo
         assert json.loads((out / "kpis.json").read_text())["total"]["heating_kwh"] >= 0.0
     finally:
         stop_group(p, grace_s=2.0)
+
+
+def test_standalone_plant_serves_client_zones(spawn_node, endpoint: str, tmp_path: Path) -> None:
+    """The deployment without an orchestrator: the plant embeds the router (``--listen``) and each
+    zone connects to it as a client, so the plant forwards every plan. The plant keeps Zenoh's
+    thread pools (a router on one worker thread missed every deadline here), and the run equals
+    ``simulate`` with no failsafe or stale step."""
+    b = "standalone"
+    out = tmp_path / "out"
+    plant = spawn_node(
+        "plant", "plant_sim", DEFAULT_SCENARIO, "--listen", endpoint, "--building", b, "--out", str(out)
+    )
+    zones = [
+        spawn_node(f"zone {z}", "zone_controller", z, "--connect", endpoint, "--building", b)
+        for z in ("central", "west", "east", "north", "above", "below")
+    ]
+    assert plant.proc.wait(timeout=80) == 0
+    assert all(z.proc.poll() is None for z in zones), "a zone died"
+    assert "Zenoh's defaults (router)" in plant.log_path.read_text()
+    ref = simulate(load_scenario(DEFAULT_SCENARIO)).recorder
+    _, _, _, num, _ = read_csv(out / "timeseries.csv")
+    for f in ("t_room_c", "t_supply_c"):
+        np.testing.assert_allclose(num[f], ref.num[f], rtol=0, atol=1e-9, err_msg=f)
+    assert int(num["failsafe"].sum()) == 0
+    assert int(num["stale"].sum()) == 0
