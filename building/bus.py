@@ -407,6 +407,12 @@ def keep_thread_state() -> None:
     and ``PyGILState_Release`` destroys it again. One extra ``PyGILState_Ensure``, never released,
     keeps the thread state alive, so a callback reuses it (no mmap/munmap, warm memory). Call it on
     the thread itself, with the GIL held (in a callback); once per thread.
+
+    So per-thread Python state now lasts from one callback to the next: ``threading.local``,
+    context variables, ``np.seterr`` (use ``with np.errstate(...)`` in a callback, never a bare
+    ``seterr``). Close the session before the interpreter exits (``with open_session(...)``), as
+    always: a callback arriving during finalisation is unsupported either way (on 3.12 it would read
+    the freed thread state). Checked against PyO3 0.25 (zenoh-python 1.10), CPython 3.11–3.13.
     """
     tid = get_ident()
     if tid not in _kept_threads:
