@@ -59,17 +59,17 @@ def run(steps: int, thrash_mb: float) -> dict[str, tuple[float, float]]:
         plant._cb_alive(keys.alive(b, "zone", z), bus.ALIVE)
     subs: dict[str, list[tuple[str, Callable[[str, bytes], None]]]] = collections.defaultdict(list)
     for n in zones.values():
-        subs[keys.plant_state(b)].append(("zone: state", n._guard(n._cb_state)))
+        subs[keys.plant_state(b)].append(("zone: state", n._node.guard(n._cb_state)))
         for m in n.neighbours:
-            subs[keys.zone_plan(b, m)].append(("zone: plan", n._guard(n._cb_plan)))
+            subs[keys.zone_plan(b, m)].append(("zone: plan", n._node.guard(n._cb_plan)))
     for z in scn.zone_names:
-        subs[keys.zone_command(b, z)].append(("plant: command", plant._guard(plant._cb_command)))
+        subs[keys.zone_command(b, z)].append(("plant: command", plant._node.guard(plant._cb_command)))
     buf = np.zeros(max(1, int(thrash_mb * 1024 * 1024 / 8)))
     spent: collections.Counter[str] = collections.Counter()
     calls: collections.Counter[str] = collections.Counter()
     plant.t_start = time.perf_counter()
     plant.cpu_start, plant.ctx_start = 0.0, 0
-    with plant._lock:
+    with plant._node.lock:
         plant._open_step(0)
     while inbox:
         key, data = inbox.popleft()
