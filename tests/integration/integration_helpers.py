@@ -43,6 +43,13 @@ def wait_for_state(session: zenoh.Session, building: str, k_min: int, timeout_s:
         sub.undeclare()
 
 
+def run_cli(module: str, *args: str, timeout_s: float = 60.0) -> subprocess.CompletedProcess[str]:
+    """``python -m <module> <args>`` to completion, its output captured (a CLI expected to exit)."""
+    return subprocess.run(
+        [sys.executable, "-m", module, *args], capture_output=True, text=True, timeout=timeout_s, check=False
+    )
+
+
 def children_of(pid: int) -> list[tuple[int, str]]:
     """(pid, command line) of every process whose parent is ``pid``."""
     out = subprocess.run(["ps", "-eo", "pid,ppid,args"], capture_output=True, text=True, check=True).stdout

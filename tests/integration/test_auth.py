@@ -5,12 +5,11 @@ arrives) and rejects one with a wrong password with a one-line error."""
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 import zenoh
+from integration_helpers import run_cli
 
 from building import keys
 from building.bus import free_tcp_port, open_session, wait_for_liveliness
@@ -56,22 +55,8 @@ def test_router_with_user_password(tmp_path: Path) -> None:
             assert keys.alive("auth", "zone", "west") in seen
         finally:
             stop_group(c.proc, grace_s=5.0)
-        r = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "zone_controller",
-                "west",
-                "paper-six-offices",
-                "--building",
-                "auth",
-                "--zenoh-config",
-                str(bad),
-            ],
-            capture_output=True,
-            text=True,
-            timeout=60,
-            check=False,
+        r = run_cli(
+            "zone_controller", "west", "paper-six-offices", "--building", "auth", "--zenoh-config", str(bad)
         )
         assert r.returncode != 0
         assert "Traceback" not in r.stdout + r.stderr

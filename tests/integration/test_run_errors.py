@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from integration_helpers import alive, children_of, wait_for_state
+from integration_helpers import alive, children_of, run_cli, wait_for_state
 
 from building.bus import free_tcp_port
 from orchestrator.launch import stop_group
@@ -46,13 +46,7 @@ def test_dead_zone_fails_the_run_clearly(tmp_path: Path, router: zenoh.Session, 
 
 def test_unreachable_router_is_a_one_line_error(tmp_path: Path) -> None:
     dead = f"tcp/127.0.0.1:{free_tcp_port()}"
-    r = subprocess.run(
-        [sys.executable, "-m", "orchestrator", "run", "--connect", dead, "--out", str(tmp_path / "o")],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=False,
-    )
+    r = run_cli("orchestrator", "run", "--connect", dead, "--out", str(tmp_path / "o"))
     assert r.returncode == 1
     assert dead.split("/")[1] in r.stderr
     assert "Traceback" not in r.stderr + r.stdout
@@ -66,43 +60,13 @@ def test_node_uses_its_zenoh_config_file(tmp_path: Path) -> None:
         f'{{ mode: "client", connect: {{ endpoints: ["tcp/127.0.0.1:{port}"] }},'
         " scouting: { multicast: { enabled: false } } }"
     )
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "zone_controller",
-            "west",
-            "--building",
-            "cfgtest",
-            "--zenoh-config",
-            str(cfg),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=False,
-    )
+    r = run_cli("zone_controller", "west", "--building", "cfgtest", "--zenoh-config", str(cfg))
     assert r.returncode != 0
     assert f"127.0.0.1:{port}" in r.stderr + r.stdout
     assert "Traceback" not in r.stderr + r.stdout
     broken = tmp_path / "broken.json5"
     broken.write_text("{ mode: ")
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "zone_controller",
-            "west",
-            "--building",
-            "cfgtest",
-            "--zenoh-config",
-            str(broken),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=False,
-    )
+    r = run_cli("zone_controller", "west", "--building", "cfgtest", "--zenoh-config", str(broken))
     assert r.returncode != 0
     assert "broken.json5" in r.stderr + r.stdout
     assert "Traceback" not in r.stderr + r.stdout
