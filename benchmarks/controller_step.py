@@ -17,7 +17,7 @@ import dataclasses as dc
 import numpy as np
 
 from building.scenario import DEFAULT_SCENARIO, Scenario, load_scenario
-from building.timeseries import Recorder
+from building.scenario.timeseries import Recorder
 from orchestrator.simulate import simulate
 
 

@@ -28,8 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-from building.proc import cpu_s
 from building.scenario import DEFAULT_SCENARIO, builtin_text, parse_scenario
+from building.transport.proc import cpu_s
 from orchestrator.launch import RunError, run_distributed
 from orchestrator.results import recorder_from_csv
 from orchestrator.simulate import simulate

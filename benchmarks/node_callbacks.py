@@ -20,8 +20,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-from building import bus, keys
 from building.scenario import DEFAULT_SCENARIO, builtin_text, parse_scenario
+from building.transport import bus
+from building.wire import keys
 from plant_sim.node import PlantOptions, _Plant
 from zone_controller.node import ZoneNode
 

@@ -28,7 +28,7 @@ Receive paths (``--variant``):
             rx thread; only ``put``, never a blocking query), the main thread only waits
 
 ``--runtime node`` (the default) runs the plant and zones with the nodes' ``ZENOH_RUNTIME`` (every
-Zenoh pool on one worker thread, ``building.bus.NODE_RUNTIME``), ``--runtime default`` with Zenoh's
+Zenoh pool on one worker thread, ``building.transport.bus.NODE_RUNTIME``), ``--runtime default`` with Zenoh's
 own pools. The nodes use variant ``c`` with the one-worker runtime: 2,300-2,900 steps/s here against
 about 1,150 with Zenoh's pools and 900-1,400 for the queue-based paths (2 cores).
 
@@ -59,7 +59,7 @@ import contextlib
 
 import zenoh
 
-from building import bus
+from building.transport import bus
 
 B = "floor"
 ZONES = ("central", "west", "east", "north", "above", "below")

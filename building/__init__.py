@@ -1,0 +1,3 @@
+"""What the plant, the zone controllers and the orchestrator share: the scenario domain
+(``building.scenario``), the wire format (``building.wire``) and the transport (``building.transport``).
+"""

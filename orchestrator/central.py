@@ -28,7 +28,7 @@ import scipy.sparse as sp
 from scipy.linalg import cho_factor, cho_solve
 
 from building.scenario import ControllerSettings, Scenario
-from building.thermal import network_from_scenario
+from building.scenario.thermal import network_from_scenario
 from plant_sim.thermal import discretise
 from zone_controller.zone import NeighbourPlan, ZoneCommand
 

@@ -19,9 +19,10 @@ from typing import Annotated
 
 import typer
 
-from building import bus, keys
 from building.errors import ScenarioError
 from building.scenario import DEFAULT_SCENARIO, load_scenario
+from building.transport import bus
+from building.wire import keys
 from orchestrator.cli_common import Progress, default_out, fail
 from orchestrator.launch import RunError, run_distributed
 from orchestrator.router import router_cmd

@@ -24,9 +24,10 @@ from typing import Any
 import typer
 import zenoh
 
-from building import bus, keys
-from building.messages import MessageError, State
 from building.scenario import Scenario
+from building.transport import bus
+from building.wire import keys
+from building.wire.messages import MessageError, State
 
 __all__ = [
     "LEAF_NICE",

@@ -16,7 +16,7 @@ from typing import Annotated
 import typer
 import zenoh
 
-from building import bus
+from building.transport import bus
 
 __all__ = ["router_cmd", "router_config", "serve_router"]
 

@@ -13,10 +13,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from building.profiles import Series, compile_series, forecast_window, horizon_extra
 from building.scenario import ControllerSettings, Scenario
-from building.thermal import network_from_scenario
-from building.timeseries import Recorder, put_command
+from building.scenario.series import Series, compile_series, forecast_window, horizon_extra
+from building.scenario.thermal import network_from_scenario
+from building.scenario.timeseries import Recorder, put_command
 from plant_sim.thermal import CoupledPlant
 from zone_controller.factory import ZoneController, make_zone_controller
 from zone_controller.zone import NeighbourPlan

@@ -18,7 +18,7 @@ step whose deadline passed (in real time: every step, at the end of its period) 
 queries, which may block (the callbacks queue them). An exception in a callback stops the run and
 is re-raised on the main thread.
 
-At the end the node writes into ``out``: ``timeseries.csv`` (building.timeseries), ``scenario.toml``,
+At the end the node writes into ``out``: ``timeseries.csv`` (building.scenario.timeseries), ``scenario.toml``,
 ``drops.json`` (dropped messages by reason) and ``plant.json`` (run statistics). KPIs are the
 orchestrator's business (plant_sim imports only ``building``).
 """
@@ -40,11 +40,17 @@ import numpy as np
 import typer
 import zenoh
 
-from building import bus, keys
 from building.errors import ScenarioError
-from building.messages import (
+from building.scenario import DEFAULT_SCENARIO, Scenario, load_scenario
+from building.scenario.series import compile_series, forecast_window, horizon_extra
+from building.scenario.thermal import network_from_scenario
+from building.scenario.timeseries import Recorder
+from building.transport import bus
+from building.transport.proc import peak_rss_mb, setup_logging, signals_to_interrupt, usage
+from building.wire import keys
+from building.wire.drops import DropCounter
+from building.wire.messages import (
     Command,
-    DropCounter,
     History,
     HistoryRow,
     MessageError,
@@ -52,11 +58,6 @@ from building.messages import (
     State,
     decode_command,
 )
-from building.proc import peak_rss_mb, setup_logging, signals_to_interrupt, usage
-from building.profiles import compile_series, forecast_window, horizon_extra
-from building.scenario import DEFAULT_SCENARIO, Scenario, load_scenario
-from building.thermal import network_from_scenario
-from building.timeseries import Recorder
 from plant_sim.thermal import CoupledPlant
 
 __all__ = ["PlantError", "PlantOptions", "PlantResult", "plant_cmd", "run_plant"]
@@ -265,7 +266,7 @@ class _Plant:
         modes, qps = self._modes, self._qps
         tr, sp, occ = t_room.tolist(), series.setpoint_c[k].tolist(), series.occupancy[k].tolist()
         rows = []
-        for zi, c in enumerate(applied):  # one row per zone, in building.timeseries.NUM_FIELDS order
+        for zi, c in enumerate(applied):  # one row per zone, in building.scenario.timeseries.NUM_FIELDS order
             t = tr[zi]
             if c is None:  # never commanded: neutral supply air
                 rows.append((t, sp[zi], occ[zi], t, t, 0, t, t, 0, 0, 1.0, 0.0))
@@ -436,7 +437,7 @@ def run_plant(scn: Scenario, cfg: zenoh.Config, opts: PlantOptions) -> PlantResu
     ------
     PlantError
         If the zones do not all come up within ``opts.wait_zones_s``.
-    building.bus.BusError
+    building.transport.bus.BusError
         If the session cannot be opened.
     """
     keys.check_name(opts.building, "building")

@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import expm
 
-from building.thermal import ThermalNetwork
+from building.scenario.thermal import ThermalNetwork
 
 __all__ = ["CoupledPlant", "discretise"]
 

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from building.thermal import LocalModel
+from building.scenario.thermal import LocalModel
 from zone_controller.carima import Carima
 
 __all__ = ["Decoupler", "coupled_model", "known_input_per_step", "make_decoupler"]

@@ -42,11 +42,15 @@ import numpy as np
 import typer
 import zenoh
 
-from building import bus, keys
 from building.errors import ScenarioError
-from building.messages import (
+from building.scenario import Scenario, load_scenario, parse_scenario
+from building.scenario.series import compile_series, horizon_extra
+from building.transport import bus
+from building.transport.proc import peak_rss_mb, setup_logging, signals_to_interrupt, usage
+from building.wire import keys
+from building.wire.drops import DropCounter
+from building.wire.messages import (
     Command,
-    DropCounter,
     History,
     MessageError,
     Plan,
@@ -56,9 +60,6 @@ from building.messages import (
     decode_state,
     try_decode,
 )
-from building.proc import peak_rss_mb, setup_logging, signals_to_interrupt, usage
-from building.profiles import compile_series, horizon_extra
-from building.scenario import Scenario, load_scenario, parse_scenario
 from zone_controller.factory import ZoneController, make_zone_controller
 from zone_controller.zone import NeighbourPlan
 

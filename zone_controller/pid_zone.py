@@ -19,7 +19,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from building.scenario import ControllerSettings, Scenario
-from building.thermal import local_model, network_from_scenario
+from building.scenario.thermal import local_model, network_from_scenario
 from zone_controller.decoupling import coupled_model, known_input_per_step
 from zone_controller.pid import PidController, fopdt_from_discrete, pid_feedforward_gain, simc_tuning
 from zone_controller.zone import NeighbourPlan, ZoneCommand

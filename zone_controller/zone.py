@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from building.scenario import ControllerSettings, Scenario
-from building.thermal import local_model, network_from_scenario
+from building.scenario.thermal import local_model, network_from_scenario
 from zone_controller.decoupling import Decoupler, coupled_model, known_input_per_step, make_decoupler
 from zone_controller.gpc import Gpc, GpcTuning
 from zone_controller.limits import _TOL, LimitRhs, Limits

@@ -15,7 +15,7 @@ import pytest
 import zenoh
 from integration_helpers import print_logs
 
-from building.bus import free_tcp_port, make_config, open_session
+from building.transport.bus import free_tcp_port, make_config, open_session
 from orchestrator.launch import Child, spawn, stop_group
 
 B = "itest"

@@ -9,9 +9,9 @@ from pathlib import Path
 
 import zenoh
 
-from building import keys
-from building.bus import QueueItem, subscribe_queue
-from building.messages import State
+from building.transport.bus import QueueItem, subscribe_queue
+from building.wire import keys
+from building.wire.messages import State
 
 
 def print_logs(paths: list[Path]) -> None:

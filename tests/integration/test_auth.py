@@ -11,8 +11,8 @@ import pytest
 import zenoh
 from integration_helpers import run_cli
 
-from building import keys
-from building.bus import free_tcp_port, open_session, wait_for_liveliness
+from building.transport.bus import free_tcp_port, open_session, wait_for_liveliness
+from building.wire import keys
 from orchestrator.launch import spawn, stop_group
 
 pytestmark = pytest.mark.integration

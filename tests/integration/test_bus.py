@@ -13,8 +13,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from building import keys
-from building.bus import (
+from building.transport.bus import (
     ALIVE,
     ENV_RUNTIME,
     GONE,
@@ -34,7 +33,8 @@ from building.bus import (
     use_node_runtime,
     wait_for_liveliness,
 )
-from building.messages import History, HistoryRow, State
+from building.wire import keys
+from building.wire.messages import History, HistoryRow, State
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
 

@@ -22,11 +22,11 @@ import pytest
 import zenoh
 from integration_helpers import print_logs, wait_for_state
 
-from building import keys
-from building.bus import QueueItem, declare_pub, subscribe_queue, wait_for_liveliness
-from building.messages import SCHEMA_VERSION, Command, MessageError, Plan, State
 from building.scenario import DEFAULT_SCENARIO, builtin_text, parse_scenario
-from building.timeseries import read_csv
+from building.scenario.timeseries import read_csv
+from building.transport.bus import QueueItem, declare_pub, subscribe_queue, wait_for_liveliness
+from building.wire import keys
+from building.wire.messages import SCHEMA_VERSION, Command, MessageError, Plan, State
 from orchestrator.launch import stop_group
 from orchestrator.simulate import simulate
 

@@ -17,10 +17,10 @@ import numpy as np
 import pytest
 from integration_helpers import print_logs
 
-from building import keys
-from building.bus import node_config, open_session, wait_for_liveliness
 from building.scenario import DEFAULT_SCENARIO, load_scenario
-from building.timeseries import read_csv
+from building.scenario.timeseries import read_csv
+from building.transport.bus import node_config, open_session, wait_for_liveliness
+from building.wire import keys
 from orchestrator.launch import stop_group
 from orchestrator.simulate import simulate
 

@@ -14,7 +14,7 @@ import pytest
 import zenoh
 from integration_helpers import alive, children_of, run_cli, wait_for_state
 
-from building.bus import free_tcp_port
+from building.transport.bus import free_tcp_port
 from orchestrator.launch import stop_group
 
 pytestmark = pytest.mark.integration

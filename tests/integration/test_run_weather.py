@@ -15,14 +15,14 @@ import numpy as np
 import pytest
 
 from building.scenario import builtin_text, load_scenario
-from building.timeseries import read_csv
+from building.scenario.timeseries import read_csv
 from orchestrator.simulate import simulate
 
 pytestmark = pytest.mark.integration
 
 
 def test_run_with_a_local_weather_file(tmp_path: Path) -> None:
-    src = resources.files("building.scenarios") / "sample-winter.epw"
+    src = resources.files("building.scenario.builtin") / "sample-winter.epw"
     with resources.as_file(src) as p:
         shutil.copy(p, tmp_path / "my-weather.epw")
     text = builtin_text("winter-week").replace('file = "sample-winter.epw"', 'file = "my-weather.epw"')

@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from building.profiles import compile_series, forecast_window, horizon_extra
 from building.scenario import load_scenario
-from building.thermal import network_from_scenario
+from building.scenario.series import compile_series, forecast_window, horizon_extra
+from building.scenario.thermal import network_from_scenario
 from orchestrator.central import make_central_zones
 from orchestrator.simulate import simulate
 from plant_sim.thermal import CoupledPlant

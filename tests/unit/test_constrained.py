@@ -18,9 +18,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from building.profiles import compile_series
 from building.scenario import Scenario, load_scenario
-from building.timeseries import Recorder
+from building.scenario.series import compile_series
+from building.scenario.timeseries import Recorder
 from orchestrator.simulate import horizon_extra, simulate
 from zone_controller.zone import NeighbourPlan, ZoneLogic
 

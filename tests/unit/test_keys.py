@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from building import keys
+from building.wire import keys
 
 names = st.from_regex(r"[A-Za-z0-9_-]{1,12}", fullmatch=True)
 

@@ -16,11 +16,11 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from building.errors import MessageError
-from building.messages import (
+from building.wire.drops import DropCounter
+from building.wire.messages import (
     MESSAGE_TYPES,
     SCHEMA_VERSION,
     Command,
-    DropCounter,
     History,
     HistoryRow,
     Plan,

@@ -14,7 +14,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from building.errors import MessageError
-from building.messages import (
+from building.wire.messages import (
     SCHEMA_VERSION,
     Command,
     Plan,

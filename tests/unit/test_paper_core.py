@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from building.scenario import Scenario, load_scenario, parse_scenario
-from building.timeseries import Recorder
+from building.scenario.timeseries import Recorder
 from orchestrator.simulate import simulate
 
 

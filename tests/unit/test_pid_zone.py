@@ -7,8 +7,8 @@ import dataclasses as dc
 
 import numpy as np
 
-from building.profiles import compile_series, horizon_extra
 from building.scenario import load_scenario
+from building.scenario.series import compile_series, horizon_extra
 from orchestrator.simulate import simulate
 from zone_controller.pid_zone import PidZone
 

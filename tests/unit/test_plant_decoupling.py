@@ -13,7 +13,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from building.scenario import DEFAULT_SCENARIO, load_scenario
-from building.thermal import local_model, network_from_scenario
+from building.scenario.thermal import local_model, network_from_scenario
 from plant_sim.thermal import CoupledPlant
 from zone_controller.decoupling import coupled_model, make_decoupler
 

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from building.errors import ScenarioError
-from building.profiles import Profile, compile_series
 from building.scenario import load_scenario, parse_scenario
+from building.scenario.profiles import Profile
+from building.scenario.series import compile_series
 
 H = 3600.0
 DAY = 24 * H

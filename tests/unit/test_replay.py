@@ -13,9 +13,9 @@ import dataclasses as dc
 import numpy as np
 import pytest
 
-from building.profiles import compile_series, forecast_window, horizon_extra
 from building.scenario import load_scenario
-from building.thermal import network_from_scenario
+from building.scenario.series import compile_series, forecast_window, horizon_extra
+from building.scenario.thermal import network_from_scenario
 from orchestrator.simulate import make_zones
 from plant_sim.thermal import CoupledPlant
 from zone_controller.zone import ZoneLogic

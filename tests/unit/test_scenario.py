@@ -12,7 +12,6 @@ import typer
 from typer.testing import CliRunner
 
 from building.errors import ScenarioError
-from building.profiles import Profile
 from building.scenario import (
     DEFAULT_SCENARIO,
     ControllerSettings,
@@ -22,6 +21,7 @@ from building.scenario import (
     load_scenario,
     parse_scenario,
 )
+from building.scenario.profiles import Profile
 from orchestrator.cli_scenarios import scenarios_app
 
 PAPER_D = 0.02384  # eq. 10 numerator

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from building.scenario import load_scenario
-from building.timeseries import NUM_FIELDS, Recorder, read_csv
+from building.scenario.timeseries import NUM_FIELDS, Recorder, read_csv
 from orchestrator.simulate import simulate
 
 

@@ -11,9 +11,10 @@ import typer
 from typer.testing import CliRunner
 
 from building.errors import ScenarioError
-from building.profiles import Profile, compile_series
 from building.scenario import builtin_names, load_scenario, parse_scenario
-from building.weather import (
+from building.scenario.profiles import Profile
+from building.scenario.series import compile_series
+from building.scenario.weather import (
     MAX_GAP_H,
     builtin_epw_names,
     dry_bulb_profile,
@@ -26,7 +27,7 @@ from orchestrator.cli_scenarios import scenarios_app
 H = 3600.0
 DAY = 24 * H
 SAMPLE = "sample-winter.epw"
-SAMPLE_TEXT = resources.files("building.scenarios").joinpath(SAMPLE).read_text(encoding="utf-8")
+SAMPLE_TEXT = resources.files("building.scenario.builtin").joinpath(SAMPLE).read_text(encoding="utf-8")
 SAMPLE_LINES = SAMPLE_TEXT.splitlines()
 HEADER, ROWS = SAMPLE_LINES[:8], SAMPLE_LINES[8:]
 

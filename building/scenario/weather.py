@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from building.errors import ScenarioError
-from building.profiles import Profile
+from building.scenario.profiles import Profile
 
 __all__ = [
     "MAX_GAP_H",
@@ -431,8 +431,8 @@ def read_epw(path: str | Path) -> EpwData:
 
 
 def builtin_epw_names() -> list[str]:
-    """File names of the built-in weather files (``building/scenarios/*.epw``), sorted."""
-    root = resources.files("building.scenarios")
+    """File names of the built-in weather files (``building/scenario/builtin/*.epw``), sorted."""
+    root = resources.files("building.scenario.builtin")
     return sorted(p.name for p in root.iterdir() if p.name.endswith(".epw"))
 
 
@@ -441,7 +441,7 @@ def read_builtin_epw(name: str) -> EpwData:
     names = builtin_epw_names()
     if name not in names:
         raise ScenarioError(f"unknown built-in weather file {name!r} (built-ins: {', '.join(names)})")
-    data = resources.files("building.scenarios").joinpath(name).read_bytes()
+    data = resources.files("building.scenario.builtin").joinpath(name).read_bytes()
     return parse_epw(_decode(data), f"builtin:{name}")
 
 

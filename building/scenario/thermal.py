@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from building.scenario import Scenario
+from building.scenario.spec import Scenario
 
 __all__ = ["LocalModel", "ThermalNetwork", "local_model", "network_from_scenario"]
 

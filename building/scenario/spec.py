@@ -5,9 +5,10 @@ completely at this boundary; everything downstream may trust a :class:`Scenario`
 :class:`~building.errors.ScenarioError` naming the source, the field path (``zones[1].airflow_m3_per_h``,
 0-based indices) and what is wrong.
 
-A weather profile ``{ kind = "epw", file = ... }`` is read while parsing (:mod:`building.weather`): ``file``
-is looked up relative to the directory of ``source`` (unless ``source`` is ``builtin:NAME``), then among
-the built-in weather files of ``building/scenarios/``; the profile keeps the file's hourly values.
+A weather profile ``{ kind = "epw", file = ... }`` is read while parsing
+(:mod:`building.scenario.weather`): ``file`` is looked up relative to the directory of ``source``
+(unless ``source`` is ``builtin:NAME``), then among the built-in weather files of
+``building/scenario/builtin/``; the profile keeps the file's hourly values.
 """
 
 from __future__ import annotations
@@ -23,8 +24,8 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from building.errors import ScenarioError
-from building.profiles import Profile, profile_problem
-from building.weather import (
+from building.scenario.profiles import Profile, profile_problem
+from building.scenario.weather import (
     EpwData,
     builtin_epw_names,
     dry_bulb_profile,
@@ -764,8 +765,8 @@ def parse_scenario(text: str, source: str) -> Scenario:
 
 
 def builtin_names() -> list[str]:
-    """Names of the built-in scenarios (``building/scenarios/*.toml``), sorted."""
-    root = resources.files("building.scenarios")
+    """Names of the built-in scenarios (``building/scenario/builtin/*.toml``), sorted."""
+    root = resources.files("building.scenario.builtin")
     return sorted(p.name.removesuffix(".toml") for p in root.iterdir() if p.name.endswith(".toml"))
 
 
@@ -776,7 +777,7 @@ def builtin_text(name: str) -> str:
         raise ScenarioError(
             f"unknown built-in scenario {name!r}{_suggest(name, names)} (built-ins: {', '.join(names)})"
         )
-    return resources.files("building.scenarios").joinpath(f"{name}.toml").read_text(encoding="utf-8")
+    return resources.files("building.scenario.builtin").joinpath(f"{name}.toml").read_text(encoding="utf-8")
 
 
 def load_scenario(path_or_name: str | Path) -> Scenario:

@@ -1,36 +1,25 @@
-"""Time profiles (setpoints, occupancy, gains, weather) and the compiled per-step series of a scenario.
+"""Time profiles: setpoints, occupancy, gains and weather as scalar functions of time.
 
 Time convention: ``t_s`` is seconds since the scenario start, and ``t_s = 0`` is Monday 00:00.
-Weather files (kind ``"epw"``) are read by :mod:`building.weather`; the profile holds their hourly values.
-Shapes: a profile maps ``(n,)`` times to ``(n,)`` values; a :class:`Series` has one row per step,
-``(n, )`` for building-wide signals and ``(n, n_zones)`` for per-zone signals (rows = time, columns in
-zone order).
+Weather files (kind ``"epw"``) are read by :mod:`building.scenario.weather`; the profile holds their
+hourly values.
+Shapes: a profile maps ``(n,)`` times to ``(n,)`` values. A scenario's profiles sampled on its step
+grid are a :class:`building.scenario.series.Series`.
 """
 
 from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from building.errors import ScenarioError
 
-if TYPE_CHECKING:
-    from building.scenario import Scenario
-
-__all__ = [
-    "PROFILE_KINDS",
-    "Profile",
-    "Series",
-    "compile_series",
-    "forecast_window",
-    "horizon_extra",
-    "profile_problem",
-]
+__all__ = ["PROFILE_KINDS", "Profile", "profile_problem"]
 
 PROFILE_KINDS: tuple[str, ...] = ("constant", "steps", "daily", "weekly", "epw")
 
@@ -65,7 +54,7 @@ class Profile:
     hourly : tuple of float
         epw: values one hour apart, ``hourly[i]`` at ``t_s = hourly_t0_s + 3600 * i``; linear in between,
         the first / last value held before / after them. Build it with
-        :func:`building.weather.dry_bulb_profile`. Not in the repr.
+        :func:`building.scenario.weather.dry_bulb_profile`. Not in the repr.
     hourly_t0_s : float
         epw: the scenario time of ``hourly[0]`` [s] (may be negative).
     file : str
@@ -203,121 +192,8 @@ def profile_problem(p: Mapping[str, Any]) -> tuple[str, str] | None:
     elif kind == "epw" and not p["hourly"]:
         return (
             "hourly",
-            "profile kind 'epw' needs the hourly values (build it with building.weather.dry_bulb_profile,"
+            "profile kind 'epw' needs the hourly values (build it with "
+            "building.scenario.weather.dry_bulb_profile,"
             ' or in a scenario with { kind = "epw", file = ..., start_month = ..., start_day = ... })',
         )
     return None
-
-
-def _frozen(a: np.ndarray) -> np.ndarray:
-    a.setflags(write=False)
-    return a
-
-
-@dataclass(frozen=True, slots=True)
-class Series:
-    """A scenario's inputs sampled at ``t_k = k * dt_s``, held over ``[t_k, t_k+1)``.
-
-    Rows are time (``k = 0 .. n_steps + n_extra - 1``), columns are zones in scenario order.
-    Arrays are read-only.
-
-    Attributes
-    ----------
-    t_s : (n,) ndarray
-        step start times [s].
-    t_out_c : (n,) ndarray
-        outdoor temperature: weather profile plus every outdoor step already started [°C].
-    setpoint_c : (n, n_zones) ndarray
-        room temperature setpoints [°C].
-    occupancy : (n, n_zones) ndarray
-        occupancy in [0, 1] (1 = occupied).
-    gains_w : (n, n_zones) ndarray
-        internal gains: gains profile + ``occupant_gain_w * occupancy`` [W].
-    facade_ua_w_per_k : (n, n_zones) ndarray
-        sum of the zone's facade U·A plus the ``ua_w_per_k`` of its open windows [W/K].
-    """
-
-    t_s: np.ndarray
-    t_out_c: np.ndarray
-    setpoint_c: np.ndarray
-    occupancy: np.ndarray
-    gains_w: np.ndarray
-    facade_ua_w_per_k: np.ndarray
-
-    @property
-    def n(self) -> int:
-        """Number of samples (rows)."""
-        return int(self.t_s.shape[0])
-
-
-def compile_series(scn: Scenario, n_extra: int = 0) -> Series:
-    """Sample every profile and event of a scenario on its step grid.
-
-    Parameters
-    ----------
-    scn : Scenario
-        a validated scenario.
-    n_extra : int
-        extra steps after the end (controllers look ``n_pred`` steps ahead), ``>= 0``.
-
-    Returns
-    -------
-    Series
-        with ``n = scn.n_steps + n_extra`` rows.
-    """
-    if n_extra < 0:
-        raise ValueError(f"n_extra must be >= 0, got {n_extra}")
-    n = scn.n_steps + n_extra
-    t_s = np.arange(n, dtype=float) * scn.dt_s
-
-    t_out_c = scn.t_out_c.sample(t_s)
-    for step in scn.outdoor_steps:
-        t_out_c = t_out_c + np.where(t_s >= step.t_s, step.delta_c, 0.0)
-
-    def per_zone(attr: str) -> np.ndarray:
-        cols = [getattr(z, attr).sample(t_s) for z in scn.zones]
-        return np.stack(cols, axis=1) if cols else np.zeros((n, 0))
-
-    setpoint_c = per_zone("setpoint_c")
-    occupancy = per_zone("occupancy")
-    occupant_gain_w = np.array([z.occupant_gain_w for z in scn.zones])
-    gains_w = per_zone("gains_w") + occupancy * occupant_gain_w
-
-    base_ua = np.zeros(len(scn.zones))
-    for f in scn.facades:
-        base_ua[scn.zone_index(f.zone)] += f.u_w_per_m2k * f.area_m2
-    facade_ua = np.tile(base_ua, (n, 1))
-    for w in scn.windows:
-        is_open = (t_s >= w.start_s) & (t_s < w.start_s + w.duration_s)
-        facade_ua[:, scn.zone_index(w.zone)] += np.where(is_open, w.ua_w_per_k, 0.0)
-
-    return Series(
-        t_s=_frozen(t_s),
-        t_out_c=_frozen(np.asarray(t_out_c, dtype=float)),
-        setpoint_c=_frozen(setpoint_c),
-        occupancy=_frozen(occupancy),
-        gains_w=_frozen(gains_w),
-        facade_ua_w_per_k=_frozen(facade_ua),
-    )
-
-
-def horizon_extra(scn: Scenario, settings: Iterable[Any] = ()) -> int:
-    """Steps of schedule needed beyond the run: the longest horizon plus shift candidates (+2).
-
-    ``compile_series(scn, horizon_extra(scn))`` is what the in-process simulation, the plant node
-    and the zone node all compile, so every process sees the same schedules. ``settings``: extra
-    controller settings (overrides, as in ``compare``) whose horizons count too.
-    """
-    every = [z.controller for z in scn.zones] + list(settings)
-    return max(c.n_pred + c.shift_candidates for c in every) + 2
-
-
-def forecast_window(series: Series, scn: Scenario, k: int, n: int) -> np.ndarray:
-    """Outdoor temperature the controllers see at step k: T0(k … k+n−1), perfect or persistent, (n,).
-
-    ``scn.forecast == "persistent"`` repeats the value held over [t_k, t_k+1); ``"perfect"`` reads the
-    compiled series ahead (it must have ``k + n`` rows: compile with ``horizon_extra``).
-    """
-    if scn.forecast == "persistent":
-        return np.full(n, series.t_out_c[k])
-    return series.t_out_c[k : k + n]

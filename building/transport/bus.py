@@ -37,7 +37,6 @@ session (``with open_session(cfg) as s:``) or the interpreter hangs at exit.
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import json
 import logging
 import os
@@ -52,8 +51,9 @@ from typing import Any, Final, Literal
 
 import zenoh
 
-from building import keys
-from building.messages import DropCounter
+from building.transport.threadstate import KEPT, get_ident, keep_thread_state
+from building.wire import keys
+from building.wire.drops import DropCounter
 
 __all__ = [
     "ALIVE",
@@ -73,7 +73,6 @@ __all__ = [
     "endpoints_from_env",
     "free_tcp_port",
     "get_replies",
-    "keep_thread_state",
     "make_config",
     "open_session",
     "split_endpoints",
@@ -328,7 +327,7 @@ def declare_pub(
     ----------
     session : zenoh.Session
     key : str
-        Concrete key expression (from ``building.keys``).
+        Concrete key expression (from ``building.wire.keys``).
     priority : {"data", "real_time", "data_low"}
         Zenoh priority; ``"data_low"`` is for best-effort streams such as telemetry.
     block : bool
@@ -395,31 +394,6 @@ def subscribe_queue(
     return session.declare_subscriber(key, on_sample)
 
 
-get_ident = threading.get_ident
-_kept_threads: set[int] = set()
-
-
-def keep_thread_state() -> None:
-    """Keep this (Zenoh) thread's Python thread state from one callback to the next.
-
-    A Zenoh thread is not a Python thread: for each callback, zenoh-python (PyO3) takes the GIL with
-    ``PyGILState_Ensure``, which creates a new thread state (and maps a fresh 16 KiB frame stack),
-    and ``PyGILState_Release`` destroys it again. One extra ``PyGILState_Ensure``, never released,
-    keeps the thread state alive, so a callback reuses it (no mmap/munmap, warm memory). Call it on
-    the thread itself, with the GIL held (in a callback); once per thread.
-
-    So per-thread Python state now lasts from one callback to the next: ``threading.local``,
-    context variables, ``np.seterr`` (use ``with np.errstate(...)`` in a callback, never a bare
-    ``seterr``). Close the session before the interpreter exits (``with open_session(...)``), as
-    always: a callback arriving during finalisation is unsupported either way (on 3.12 it would read
-    the freed thread state). Checked against PyO3 0.25 (zenoh-python 1.10), CPython 3.11–3.13.
-    """
-    tid = get_ident()
-    if tid not in _kept_threads:
-        _kept_threads.add(tid)
-        ctypes.pythonapi.PyGILState_Ensure()
-
-
 def subscribe_callback(
     session: zenoh.Session, key: str, fn: Callable[[str, bytes], None]
 ) -> zenoh.Subscriber[None]:
@@ -435,7 +409,7 @@ def subscribe_callback(
     if "*" in key:
 
         def on_sample(sample: zenoh.Sample) -> None:
-            if get_ident() not in _kept_threads:
+            if get_ident() not in KEPT:
                 keep_thread_state()
             if sample.kind == put_kind:
                 fn(str(sample.key_expr), sample.payload.to_bytes())
@@ -443,7 +417,7 @@ def subscribe_callback(
     else:
 
         def on_sample(sample: zenoh.Sample) -> None:
-            if get_ident() not in _kept_threads:
+            if get_ident() not in KEPT:
                 keep_thread_state()
             if sample.kind == put_kind:
                 fn(key, sample.payload.to_bytes())
