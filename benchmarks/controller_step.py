@@ -17,8 +17,8 @@ import dataclasses as dc
 import numpy as np
 
 from building.scenario import DEFAULT_SCENARIO, Scenario, load_scenario
-from building.scenario.timeseries import Recorder
 from orchestrator.simulate import simulate
+from plant_sim.timeseries import Recorder
 
 
 def run(name: str, days: float, **override: object) -> tuple[Scenario, Recorder]:

@@ -20,7 +20,7 @@ Headless: the Agg backend, and only ``matplotlib.figure.Figure`` objects (no pyp
 close). Long runs are decimated for drawing to at most ``_MAX_POINTS`` points per line: step signals
 keep their change points exactly, other signals keep the minimum and maximum of each bucket, so peaks
 survive. Shapes: time series are (n_steps,), per-zone fields (n_steps, n_zones) as in
-``building.scenario.timeseries``.
+``plant_sim.timeseries``.
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ from matplotlib.ticker import MaxNLocator
 
 from building.errors import ScenarioError
 from building.scenario import Scenario, parse_scenario
-from building.scenario.timeseries import read_csv
+from plant_sim.timeseries import read_csv
 
 __all__ = ["ReportError", "RunData", "load_run", "make_comparison_report", "make_report"]
 

@@ -2,7 +2,7 @@
 
 Layout of ``--out DIR``::
 
-    timeseries.csv   one row per step (building.scenario.timeseries)
+    timeseries.csv   one row per step (plant_sim.timeseries)
     kpis.json        orchestrator.kpi.compute_kpis
     scenario.toml    the scenario text the run used
     run.json         command, controller, scenario name, steps, wall time
@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 
 from building.scenario import Scenario
-from building.scenario.timeseries import Recorder, read_csv
 from orchestrator.kpi import Trace, compute_kpis
+from plant_sim.timeseries import Recorder, read_csv
 
 __all__ = ["EVENT_WINDOW_S", "finish_run", "kpis_of", "recorder_from_csv", "trace_of", "write_run"]
 

@@ -1,5 +1,8 @@
 """The whole building in one process, step by step in the order of the distributed runtime.
 
+The plant's side of each step is ``plant_sim.lockstep.Lockstep``, the same object the plant node runs;
+the zones are the same controller objects the zone nodes run.
+
 Per step k (design.md, "One step over Zenoh"): the plant's state(k) goes to every zone; every zone
 solves with its neighbours' plans of k−1 and publishes plan(k); every zone re-solves with the
 neighbours' plan(k) and sends command(k); the plant integrates over dt and records. Plans are handed
@@ -15,9 +18,8 @@ import numpy as np
 
 from building.scenario import ControllerSettings, Scenario
 from building.scenario.series import Series, compile_series, forecast_window, horizon_extra
-from building.scenario.thermal import network_from_scenario
-from building.scenario.timeseries import Recorder, put_command
-from plant_sim.thermal import CoupledPlant
+from plant_sim.lockstep import Lockstep
+from plant_sim.timeseries import Recorder
 from zone_controller.factory import ZoneController, make_zone_controller
 from zone_controller.zone import NeighbourPlan
 
@@ -71,10 +73,7 @@ def simulate(
     ``central=True`` replaces the zone controllers by one centralised MPC (orchestrator.central).
     """
     series = compile_series(scn, horizon_extra(scn, (settings or {}).values()))
-    net = network_from_scenario(scn)
     names = scn.zone_names
-    nz = len(names)
-    plant = CoupledPlant(net, scn.dt_s, np.array([z.t_init_c for z in scn.zones]))
     if central:
         from orchestrator.central import make_central_zones
 
@@ -83,51 +82,26 @@ def simulate(
         zones = make_zones(scn, series, settings)
     idx = {z: i for i, z in enumerate(names)}
     nb_idx = [np.array([idx[n] for n in zl.neighbours], dtype=int) for zl in zones]
-    n_pred_max = max(zl.n_pred for zl in zones)
-    rec = Recorder(names, scn.n_steps, scn.dt_s)
+    lock = Lockstep(scn, series=series, n_forecast=max(zl.n_pred for zl in zones))
     plans_prev: dict[str, NeighbourPlan | None] = dict.fromkeys(names)
-    t_supply = np.empty(nz)
     want = set(plan_steps(scn, series))
     cap_k: list[int] = []
     cap_zone: list[str] = []
     cap_pred: list[np.ndarray] = []
     cap_cand: list[np.ndarray] = []
     cap_shift: list[int] = []
-    cols = {
-        f: np.empty(nz)
-        for f in ("t_supply_c", "v", "shift", "v_min", "v_max", "active", "stale", "compute_s")
-    }
-    zero = np.zeros(nz)
     interrupted = False
     try:
-        for k in range(scn.n_steps):
-            t_room = plant.t_room_c.copy()
-            fc = forecast_window(series, scn, k, n_pred_max)
+        while not lock.done:
+            k, t_room, fc = lock.open()
             for zi, zl in enumerate(zones):
                 zl.begin(k, t_room[zi], t_room[nb_idx[zi]], fc)
             plans = {zl.zone: zl.plan(plans_prev) for zl in zones}  # plans of k−1 are used shifted by one
-            modes, qps = [], []
-            for zi, zl in enumerate(zones):
-                c = zl.command(plans)
-                t_supply[zi] = c.t_supply_c
-                put_command(cols, zi, c)
-                modes.append(c.mode)
-                qps.append(c.qp_status)
-            rec.record(
-                k,
-                float(series.t_out_c[k]),
-                {
-                    "t_room_c": t_room,
-                    "setpoint_c": series.setpoint_c[k],
-                    "occupancy": series.occupancy[k],
-                    "failsafe": zero,
-                    **cols,
-                },
-                modes,
-                qps,
-            )
+            commands = {zl.zone: zl.command(plans) for zl in zones}
+            lock.close(commands)
+            lock.record()
             if k in want:
-                for zi, zl in enumerate(zones):
+                for zl in zones:
                     cand = getattr(zl, "y_cand", None)
                     cap_k.append(k)
                     cap_zone.append(zl.zone)
@@ -135,8 +109,7 @@ def simulate(
                     cap_cand.append(
                         cand.copy() if cand is not None else plans[zl.zone].t_pred_c[:, None].copy()
                     )
-                    cap_shift.append(int(cols["shift"][zi]))
-            plant.step(t_supply, float(series.t_out_c[k]), series.gains_w[k], series.facade_ua_w_per_k[k])
+                    cap_shift.append(commands[zl.zone].shift)
             plans_prev = plans
             if progress is not None and (k + 1) % progress_every == 0:
                 progress(k + 1)
@@ -153,4 +126,4 @@ def simulate(
             "t_pred_cand_c": np.array(cap_cand),
             "shift": np.array(cap_shift),
         }
-    return SimResult(scn, rec, series, captured, interrupted)
+    return SimResult(scn, lock.rec, series, captured, interrupted)

@@ -18,7 +18,7 @@ step whose deadline passed (in real time: every step, at the end of its period) 
 queries, which may block (the callbacks queue them). An exception in a callback stops the run and
 is re-raised on the main thread.
 
-At the end the node writes into ``out``: ``timeseries.csv`` (building.scenario.timeseries), ``scenario.toml``,
+At the end the node writes into ``out``: ``timeseries.csv`` (plant_sim.timeseries), ``scenario.toml``,
 ``drops.json`` (dropped messages by reason) and ``plant.json`` (run statistics). KPIs are the
 orchestrator's business (plant_sim imports only ``building``).
 """
@@ -36,15 +36,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any
 
-import numpy as np
 import typer
 import zenoh
 
 from building.errors import ScenarioError
 from building.scenario import DEFAULT_SCENARIO, Scenario, load_scenario
-from building.scenario.series import compile_series, forecast_window, horizon_extra
-from building.scenario.thermal import network_from_scenario
-from building.scenario.timeseries import Recorder
 from building.transport import bus
 from building.transport.proc import peak_rss_mb, setup_logging, signals_to_interrupt, usage
 from building.wire import keys
@@ -56,9 +52,11 @@ from building.wire.messages import (
     MessageError,
     ScenarioReply,
     State,
-    decode_command,
+    decode,
+    new_run_id,
 )
-from plant_sim.thermal import CoupledPlant
+from plant_sim.lockstep import Lockstep
+from plant_sim.timeseries import Recorder
 
 __all__ = ["PlantError", "PlantOptions", "PlantResult", "plant_cmd", "run_plant"]
 
@@ -107,35 +105,23 @@ class _Plant:
         self.names = scn.zone_names
         self.nz = len(self.names)
         self.idx = {z: i for i, z in enumerate(self.names)}
-        self.series = compile_series(scn, horizon_extra(scn))
-        self.plant = CoupledPlant(
-            network_from_scenario(scn), scn.dt_s, np.array([z.t_init_c for z in scn.zones])
-        )
         self.n_steps = scn.n_steps if opts.max_steps is None else min(scn.n_steps, opts.max_steps)
-        self.n_fc = max(z.controller.n_pred for z in scn.zones)
-        self.rec = Recorder(self.names, self.n_steps, scn.dt_s)
-        self.fc_hist = np.full((self.n_steps, self.n_fc), np.nan)
+        self.lockstep = Lockstep(scn, n_steps=self.n_steps, log=log)  # the plant's side of every step
+        self.rec = self.lockstep.rec
+        self.run_id = new_run_id()  # stamped on every State and History; commands must carry it
         self.drops = DropCounter(log)
         self.q: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()  # work for the main thread
         self._node = bus.NodeLock(self.q)  # the callbacks' and the main thread's shared state
         self.zones_up = threading.Event()  # every zone's token is up
         self.finished = threading.Event()  # the last step is done
         self.alive: set[str] = set()
-        self.last_cmd: list[Command | None] = [None] * self.nz
-        self.failsafe_steps = dict.fromkeys(self.names, 0)
-        self.in_failsafe = dict.fromkeys(self.names, False)
         self.k_open: int | None = None  # the step whose commands are being collected
         self.deadline = float("inf")  # perf_counter time when k_open is closed regardless
         self.got: dict[str, Command] = {}
-        self.got_closed: dict[str, Command] = {}  # the commands of the step being recorded
         self.required: set[str] = set()
         self.k_next = 0  # the next step to publish (for "late" vs "future")
         self.msgs_in = 0
         self.msgs_out = 0
-        nz = self.nz
-        self._t_supply = np.empty(nz)  # the supply air applied in the open step
-        self._modes = [""] * nz
-        self._qps = [""] * nz
         self.period_s = scn.dt_s / opts.speed if opts.realtime else 0.0
         src = scn.source if scn.source.startswith("builtin:") else str(Path(scn.source).resolve())
         self.scenario_reply = ScenarioReply(scn.name, scn.text, src).to_bytes()
@@ -165,9 +151,12 @@ class _Plant:
         """A zone's command: keep it for the open step; the last one awaited closes the step."""
         self.msgs_in += 1
         try:
-            cmd = decode_command(payload)
+            cmd = decode(Command, payload)
         except MessageError as exc:
             self.drops.drop("bad command", str(exc))
+            return
+        if cmd.run != self.run_id:
+            self.drops.drop("other run", f"command of {cmd.zone} for run {cmd.run} (this run: {self.run_id})")
             return
         z = keys.zone_of(key)
         if z is None or cmd.zone != z or z not in self.idx:
@@ -210,16 +199,14 @@ class _Plant:
     # ---------------------------------------------------------------------------------- steps
     def _open_step(self, k: int) -> None:
         """Publish State(k) and start collecting its commands."""
-        scn = self.scn
-        t_room = self.plant.t_room_c.copy()
-        fc = forecast_window(self.series, scn, k, self.n_fc)
-        self.fc_hist[k] = fc
+        k_open, t_room, fc = self.lockstep.open()
+        assert k_open == k
         self.got = {}
         self.required = self.alive & set(self.names)
         self.k_open = k
         self.k_next = k + 1
-        self._t_room = t_room
-        self._node.put(self.state_pub, State.encode(k, k * scn.dt_s, self.names, t_room, fc))
+        st = State(self.run_id, k, k * self.scn.dt_s, self.names, tuple(t_room.tolist()), tuple(fc.tolist()))
+        self._node.put(self.state_pub, st.to_bytes())
         self.msgs_out += 1
         if self.opts.realtime:
             due = self._t_sched + (k + 1) * self.period_s
@@ -231,70 +218,15 @@ class _Plant:
         else:
             self.deadline = time.perf_counter() + self.opts.deadline_s
 
-    def _close_step(self) -> list[Command | None]:
-        """Apply the commands of the open step (a missing one: the zone's last, failsafe) and integrate;
-        return the command applied per zone (None: never commanded) for ``_record_step``."""
-        k = self.k_open
-        assert k is not None
-        self.k_open = None
-        series, names, got, t_room = self.series, self.names, self.got, self._t_room
-        t_supply = self._t_supply
-        applied: list[Command | None] = []
-        for zi, z in enumerate(names):
-            c = got.get(z)
-            if c is not None:
-                self.last_cmd[zi] = c
-                if self.in_failsafe[z]:
-                    log.info("zone %s back at step %d (mode %s)", z, k, c.mode)
-                    self.in_failsafe[z] = False
-            else:
-                c = self.last_cmd[zi]
-                self.failsafe_steps[z] += 1
-                if not self.in_failsafe[z]:
-                    why = "missed the deadline" if z in self.required else "is not alive"
-                    log.warning("zone %s %s at step %d: holding its last command (failsafe)", z, why, k)
-                    self.in_failsafe[z] = True
-            # never commanded: neutral supply air (no heat into the room)
-            t_supply[zi] = t_room[zi] if c is None else c.t_supply_c
-            applied.append(c)
-        self.plant.step(t_supply, float(series.t_out_c[k]), series.gains_w[k], series.facade_ua_w_per_k[k])
-        return applied
-
-    def _record_step(self, k: int, t_room: np.ndarray, applied: list[Command | None]) -> None:
-        """Record step k (after the next State is out: bookkeeping stays off the lockstep's path)."""
-        series, names, got = self.series, self.names, self.got_closed
-        modes, qps = self._modes, self._qps
-        tr, sp, occ = t_room.tolist(), series.setpoint_c[k].tolist(), series.occupancy[k].tolist()
-        rows = []
-        for zi, c in enumerate(applied):  # one row per zone, in building.scenario.timeseries.NUM_FIELDS order
-            t = tr[zi]
-            if c is None:  # never commanded: neutral supply air
-                rows.append((t, sp[zi], occ[zi], t, t, 0, t, t, 0, 0, 1.0, 0.0))
-                modes[zi], qps[zi] = "failsafe", "held"
-            elif names[zi] in got:
-                rows.append(
-                    (t, sp[zi], occ[zi], c.t_supply_c, c.v, c.shift, c.v_min, c.v_max, c.active, c.stale, 0.0,
-                     c.compute_s)
-                )  # fmt: skip
-                modes[zi], qps[zi] = c.mode, c.qp_status
-            else:  # held, not computed this step
-                rows.append(
-                    (t, sp[zi], occ[zi], c.t_supply_c, c.v, c.shift, c.v_min, c.v_max, c.active, c.stale, 1.0,
-                     0.0)
-                )  # fmt: skip
-                modes[zi], qps[zi] = "failsafe", "held"
-        self.rec.record_row(k, float(series.t_out_c[k]), rows, modes, qps)
-
     def _next_step(self) -> None:
         """Close the open step, open the next one (or finish the run after the last), record."""
         k = self.k_open
         assert k is not None
-        t_room = self._t_room
-        applied = self._close_step()
-        self.got_closed = self.got
+        self.k_open = None
+        self.lockstep.close(self.got, self.required)
         if k + 1 < self.n_steps:
             self._open_step(k + 1)
-        self._record_step(k, t_room, applied)
+        self.lockstep.record()  # after the next State is out: off the lockstep's critical path
         if k + 1 >= self.n_steps:
             self.deadline = float("inf")
             self.wall_s = time.perf_counter() - self.t_start
@@ -322,20 +254,20 @@ class _Plant:
                 query.reply_err(str(exc))
                 return
             with self._node.lock:  # a consistent snapshot; the reply is sent outside the lock
-                rec, n_done = self.rec, self.rec.n_done
+                rec, n_done, fcs = self.rec, self.rec.n_done, self.lockstep.forecasts
                 rows = tuple(
                     HistoryRow(
                         k=k,
-                        t_room_c=rec.num["t_room_c"][k].copy(),
+                        t_room_c=tuple(rec.num["t_room_c"][k].tolist()),
                         t_out_c=float(rec.t_out_c[k]),
-                        t_supply_c=rec.num["t_supply_c"][k].copy(),
-                        v=rec.num["v"][k].copy(),
-                        mode=rec.text["mode"][k],
-                        t_out_forecast_c=self.fc_hist[k].copy(),
+                        t_supply_c=tuple(rec.num["t_supply_c"][k].tolist()),
+                        v=tuple(rec.num["v"][k].tolist()),
+                        mode=tuple(rec.text["mode"][k]),
+                        t_out_forecast_c=tuple(fcs[k].tolist()),
                     )
                     for k in range(min(since, n_done), n_done)
                 )
-            query.reply(keys.plant_history(self.b), History(self.names, rows).to_bytes())
+            query.reply(keys.plant_history(self.b), History(self.run_id, self.names, rows).to_bytes())
 
     def serve_until(self, t_end: float, done: threading.Event) -> None:
         """Serve the main thread's work until ``done`` is set or ``t_end`` (perf_counter) passes;
@@ -420,7 +352,8 @@ class _Plant:
             # CPU of the stepping loop, all threads (None when it did not finish)
             "cpu_run_s": getattr(self, "cpu_run_s", None),
             "ctx_switches_run": getattr(self, "ctx_run", None),
-            "failsafe_steps": self.failsafe_steps,
+            "run": self.run_id,
+            "failsafe_steps": self.lockstep.failsafe_steps,
             "messages_in": self.msgs_in,
             "messages_out": self.msgs_out,
             "drops": self.drops.counts(),

@@ -38,6 +38,7 @@ import time
 from pathlib import Path
 from typing import Annotated, Any
 
+import msgspec
 import numpy as np
 import typer
 import zenoh
@@ -50,20 +51,20 @@ from building.transport.proc import peak_rss_mb, setup_logging, signals_to_inter
 from building.wire import keys
 from building.wire.drops import DropCounter
 from building.wire.messages import (
-    Command,
     History,
     MessageError,
     Plan,
     ScenarioReply,
     State,
-    decode_plan,
-    decode_state,
+    decode,
     try_decode,
 )
 from zone_controller.factory import ZoneController, make_zone_controller
 from zone_controller.zone import NeighbourPlan
 
 __all__ = ["ZoneError", "ZoneNode", "fetch_scenario", "zone_cmd"]
+
+_replace = msgspec.structs.replace
 
 TELEMETRY_EVERY = 100  # steps between two telemetry messages (best effort, DROP)
 USAGE_EVERY = 32  # steps between two samples of the CPU used (a system call)
@@ -164,6 +165,7 @@ class ZoneNode:
         # zone sees that run's first State (kept apart from the books until it does)
         self._early: dict[str, dict[int, NeighbourPlan]] | None = None
         self._gone_n = 0  # how often the plant went away (a queued State of an earlier plant is old)
+        self.run_id = 0  # the run of the last State begun
         self.last_k = -1  # the last step commanded
         self.k_cur = -1  # the last step begun
         self.waiting_k: int | None = None  # the step whose neighbour plans are awaited
@@ -208,7 +210,7 @@ class ZoneNode:
         """A State: begin its step here, or hand it to the main thread (a reset or resync)."""
         self.msgs_in += 1
         try:
-            st = decode_state(payload, self.n_zones, self.logic.n_pred)
+            st = decode(State, payload, n_zones=self.n_zones, n_pred=self.logic.n_pred)
         except MessageError as exc:
             self.drops.drop("bad state", str(exc))
             return
@@ -237,7 +239,7 @@ class ZoneNode:
             self.drops.drop("foreign", f"plan on unexpected key {key}")
             return
         try:
-            p = decode_plan(payload, self.nb_npred[z])  # type: ignore[index]
+            p = decode(Plan, payload, n_pred=self.nb_npred[z])  # type: ignore[index]
         except MessageError as exc:
             self.drops.drop("bad plan", str(exc))
             return
@@ -299,6 +301,7 @@ class ZoneNode:
             self.plant_gone = False
         k = st.k
         self.k_cur = k
+        self.run_id = st.run
         if self._use0 is None:
             self._use0 = (self.steps, *usage())
         logic = self.logic
@@ -306,7 +309,8 @@ class ZoneNode:
         t_nb = np.array([tr[j] for j in self.nb_list], dtype=float)
         logic.begin(k, tr[self.i], t_nb, np.array(st.t_out_forecast_c))
         mine = logic.plan({n: self._newest_before(n, k) for n in self.neighbours})
-        self._node.put(self.plan_pub, Plan.encode(self.zone, k, mine.t_room_c, mine.t_pred_c))
+        plan = Plan(self.run_id, self.zone, k, mine.t_room_c, tuple(mine.t_pred_c.tolist()))
+        self._node.put(self.plan_pub, plan.to_bytes())
         self.msgs_out += 1
         self.waiting_k = k
         self.deadline = time.perf_counter() + self.deadline_s
@@ -336,23 +340,7 @@ class ZoneNode:
                 self.stale_plans += 1
             plans[n] = p
         c = self.logic.command(plans)
-        self._node.put(
-            self.cmd_pub,
-            Command.encode(  # the fields in order (see Command)
-                self.zone,
-                k,
-                c.t_supply_c,
-                c.v,
-                c.mode,
-                c.shift,
-                c.qp_status,
-                c.v_min,
-                c.v_max,
-                c.active,
-                c.stale,
-                c.compute_s,
-            ),
-        )
+        self._node.put(self.cmd_pub, _replace(c, run=self.run_id).to_bytes())
         self.msgs_out += 1
         for book in self.plans.values():  # forget what is no longer needed (usually: step k−1)
             book.pop(k - 1, None)

@@ -18,11 +18,13 @@ from __future__ import annotations
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from building.scenario import ControllerSettings, Scenario
 from building.scenario.thermal import local_model, network_from_scenario
+from building.wire.messages import NO_RUN, Command
 from zone_controller.decoupling import Decoupler, coupled_model, known_input_per_step, make_decoupler
 from zone_controller.gpc import Gpc, GpcTuning
 from zone_controller.limits import _TOL, LimitRhs, Limits
@@ -50,22 +52,9 @@ class NeighbourPlan:
         return NeighbourPlan(self.k + 1, float(p[0]), np.append(p[1:], p[-1]), stale=True)
 
 
-@dataclass(slots=True)  # not frozen: one per zone and step (see NeighbourPlan)
-class ZoneCommand:
-    """What a zone sends to the plant for step k, plus what the time series records. Treat as immutable."""
-
-    zone: str
-    k: int
-    t_supply_c: float
-    v: float
-    mode: str  # "gpc" | "gpc-dist" (Λu = 0, eq. 11) | "gpc-nodec" | ...
-    shift: int  # chosen occupancy shift [steps] (eq. 15)
-    qp_status: str  # "skipped" when the unconstrained move met every limit
-    v_min: float  # v-limits of the applied step
-    v_max: float
-    active: int  # bitmask of active constraints (see ACTIVE_* in zone_controller.limits)
-    stale: int  # neighbour plans that were missing or late
-    compute_s: float
+def ZoneCommand(**fields: Any) -> Command:
+    """A controller's command of a step: the wire ``Command`` not yet stamped with a run (``NO_RUN``)."""
+    return Command(NO_RUN, **fields)
 
 
 class _OneProduct:

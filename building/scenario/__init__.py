@@ -2,7 +2,7 @@
 
 ``spec`` (the scenario file: zones, walls, controller settings; parsing and validation), ``profiles``
 (scalar functions of time), ``weather`` (EPW files), ``series`` (the profiles sampled on the step grid),
-``thermal`` (the thermal network the physics implies) and ``timeseries`` (a run's recorded rows). No
+``thermal`` (the thermal network the physics implies). No
 module here knows about the wire or the transport.
 
 The package re-exports ``spec``'s names: ``from building.scenario import Scenario, load_scenario``.

@@ -1,47 +1,59 @@
-"""Wire messages of the zonempc protocol (msgpack), decoupled from the wire format.
+"""Wire messages of the zonempc protocol: each declared once, as a msgspec ``Struct`` (msgpack on the wire).
 
-Every message is a frozen dataclass. ``to_bytes()`` encodes it as a msgpack array (the *envelope*)::
+Every message is a frozen ``msgspec.Struct`` with ``array_like=True``: it travels as one msgpack array
+whose first item is its *tag* (the type name and the schema version), then its fields in declaration
+order::
 
-    [SCHEMA_VERSION, "<type name>", <the dataclass fields in field order>]
+    ["<type>/<SCHEMA_VERSION>", <field 1>, <field 2>, ...]       e.g. ["plan/3", 7, "west", 17, 21.3, [...]]
 
-(a ``History``'s rows are arrays of the ``HistoryRow`` fields the same way). Only plain
-``int``/``float``/``str`` and arrays go on the wire; the layout is in docs/protocol.md.
+(a ``History``'s rows are arrays of the ``HistoryRow`` fields the same way, without a tag). The layout
+is documented in docs/protocol.md; a test checks that page against these classes.
 
-``Cls.from_bytes(data, *, n_zones=None, n_pred=None)`` validates everything and raises
-``MessageError`` (a ``ValueError``) on any problem: not msgpack, not an array, wrong schema version,
-wrong type name, a missing field, a wrong type (``bool`` is not an ``int``; an ``int`` is accepted
-for a ``float`` field), a non-finite number, a negative step ``k`` or count, inconsistent or
-(when ``n_zones``/``n_pred`` are given) unexpected lengths. Items after the last known field are
-ignored (fields may be added at the end; see docs/protocol.md). ``decode_state``/``decode_plan``/
-``decode_command`` are the same decoders in one frame for the well-formed case (the nodes' hot path).
+Checks, in one place per message:
 
-Constructors validate and normalise too: sequences (lists, tuples, 1-D numpy arrays) become tuples
-of plain ``float``/``str``, numpy scalars become ``float``/``int``. So
-``State(k=0, t_s=0.0, zones=names, t_room_c=np_array, t_out_forecast_c=np_array)`` is fine.
+* **types** by msgspec while decoding (``bool`` is not an ``int``; an ``int`` is accepted for a
+  ``float``; a name must match ``[A-Za-z0-9_-]+``; a step or count must be ``>= 0``);
+* **meaning** in the message's ``__post_init__``, which runs both when a message is decoded and when
+  one is constructed: finite numbers, lengths that agree, unique zone names, steps that increase;
+* **the receiver's expectations** (``n_zones``, ``n_pred``) in the message's ``check``.
 
-Shapes: per-zone signals are ``(n_zones,)`` tuples in the order of ``zones``; horizons are
-``(n_pred,)`` tuples; ``History.rows`` is one ``HistoryRow`` per step, oldest first.
-Units: temperatures in °C (``_c``), times in seconds (``_s``).
+``Cls.from_bytes(data, *, n_zones=None, n_pred=None)`` (or ``decode(Cls, data, ...)``) raises
+``MessageError`` (a ``ValueError``) on any problem. Items after the last known field are ignored
+(fields may be added at the end; see docs/protocol.md). ``msg.to_bytes()`` encodes.
+
+Constructors do not convert types: pass tuples of plain ``float`` (``tuple(array.tolist())``), not
+numpy arrays.
+
+Shapes: per-zone signals are ``(n_zones,)`` tuples in the order of ``zones``; horizons are ``(n_pred,)``
+tuples; ``History.rows`` is one ``HistoryRow`` per step, oldest first. Units: temperatures in °C
+(``_c``), times in seconds (``_s``).
+
+The run id. The plant picks one per run (``new_run_id``: a random integer ``>= 1``) and every
+``State``, ``Plan``, ``Command`` and ``History`` carries it: a zone tells a new run (reset), a message
+of an old run (dropped as ``"other run"``) and its own restart in the middle of a run (resync) by it,
+not by step numbers. ``NO_RUN`` (0) marks a command or plan not yet stamped with a run (what a
+controller returns; the node stamps it).
 """
 
 from __future__ import annotations
 
-import logging
 import math
-from collections.abc import Iterable, Mapping
-from dataclasses import MISSING, dataclass, fields
-from numbers import Integral, Real
-from typing import Any, ClassVar, Final, Self, TypeVar
+import secrets
+from typing import Annotated, Any, ClassVar, Final, Self, TypeVar
 
-import msgpack
+import msgspec
 
 from building.errors import MessageError
 from building.wire.drops import DropCounter
 from building.wire.keys import is_valid_name
 
 __all__ = [
+    "BODY_FIELDS",
     "MESSAGE_TYPES",
+    "NO_RUN",
+    "NUMERIC_BODY_FIELDS",
     "SCHEMA_VERSION",
+    "TEXT_BODY_FIELDS",
     "Command",
     "History",
     "HistoryRow",
@@ -50,365 +62,161 @@ __all__ = [
     "Plan",
     "ScenarioReply",
     "State",
+    "decode",
     "decode_any",
-    "decode_command",
-    "decode_plan",
-    "decode_state",
+    "new_run_id",
+    "tag_of",
     "try_decode",
 ]
 
-_unpackb: Final = msgpack.unpackb
-_packb: Final = msgpack.packb
+SCHEMA_VERSION: Final = 3
+"""Version of the wire schema, the part after ``/`` of every message's tag; receivers reject any other."""
 
-SCHEMA_VERSION: Final = 2
-"""Version of the wire schema, sent as ``"v"`` in every envelope; receivers reject any other."""
+NO_RUN: Final = 0
+"""The run id of a plan or command not yet stamped with a run (controllers; the in-process simulation)."""
 
-_log = logging.getLogger(__name__)
+Name = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z0-9_-]+$")]
+"""A building, zone or process name: it becomes a key chunk (docs/protocol.md, "Names")."""
+Step = Annotated[int, msgspec.Meta(ge=0)]
+"""A step index k >= 0."""
+Count = Annotated[int, msgspec.Meta(ge=0)]
+RunId = Annotated[int, msgspec.Meta(ge=0, le=2**63 - 1)]
+"""A run id: 1 … 2**63−1 for a plant's run, ``NO_RUN`` (0) for one not yet stamped."""
 
 
-# --- field coercion (shared by constructors and decoders) ------------------------------------
+def new_run_id() -> int:
+    """A fresh run id for a plant's run: random, >= 1 (53 bits, exact in any JSON or float reader)."""
+    return secrets.randbits(53) | 1
+
+
+def tag_of(type_name: str) -> str:
+    """The tag of a message type on the wire: ``"<type>/<SCHEMA_VERSION>"``."""
+    return f"{type_name}/{SCHEMA_VERSION}"
+
+
+# --- semantic checks (called from __post_init__) ------------------------------------------------
 
 
 def _fail(owner: str, name: str, problem: str) -> MessageError:
     return MessageError(f"{owner}.{name}: {problem}")
 
 
-def _as_int(x: object, owner: str, name: str, *, min_value: int | None = 0) -> int:
-    if type(x) is int and (min_value is None or x >= min_value):  # fast path: a plain int
-        return x
-    if isinstance(x, bool) or not isinstance(x, Integral):
-        raise _fail(owner, name, f"expected int, got {type(x).__name__} {x!r:.60}")
-    value = int(x)
-    if min_value is not None and value < min_value:
-        raise _fail(owner, name, f"must be >= {min_value}, got {value}")
-    return value
+def _finite(owner: str, name: str, *values: float) -> None:
+    total = sum(values)
+    if total - total != 0.0:  # nan or inf somewhere (inf − inf is nan), or the sum overflowed
+        for v in values:
+            if not math.isfinite(v):
+                raise _fail(owner, name, f"must be finite, got {v}")
 
 
-def _as_float(x: object, owner: str, name: str, *, min_value: float | None = None) -> float:
-    # fast path: a plain finite float (x - x is nan for inf and nan)
-    if type(x) is float and x - x == 0.0 and (min_value is None or x >= min_value):
-        return x
-    if isinstance(x, bool) or not isinstance(x, Real):
-        raise _fail(owner, name, f"expected float, got {type(x).__name__} {x!r:.60}")
-    value = float(x)
-    if not math.isfinite(value):
-        raise _fail(owner, name, f"must be finite, got {value}")
-    if min_value is not None and value < min_value:
-        raise _fail(owner, name, f"must be >= {min_value}, got {value}")
-    return value
+def _finite_seq(owner: str, name: str, values: tuple[float, ...], *, min_len: int = 0) -> None:
+    if len(values) < min_len:
+        raise _fail(owner, name, f"expected at least {min_len} values, got {len(values)}")
+    total = sum(values)
+    if total - total != 0.0:  # nan or inf somewhere (or an overflow of the sum: look one by one)
+        for i, v in enumerate(values):
+            if not math.isfinite(v):
+                raise _fail(owner, f"{name}[{i}]", f"must be finite, got {v}")
 
 
-def _as_str(x: object, owner: str, name: str, *, nonempty: bool = False) -> str:
-    if not isinstance(x, str):
-        raise _fail(owner, name, f"expected str, got {type(x).__name__} {x!r:.60}")
-    if nonempty and not x:
-        raise _fail(owner, name, "must not be empty")
-    return x
-
-
-_VALID_NAMES: set[str] = set()  # names already checked (zone and building names repeat every step)
-_VALID_NAME_TUPLES: set[tuple[str, ...]] = set()  # checked name tuples (State.zones)
-_CACHE_MAX: Final = 4096
-
-
-def _as_name(x: object, owner: str, name: str) -> str:
-    if type(x) is str and x in _VALID_NAMES:
-        return x
-    if not is_valid_name(x):
-        raise _fail(owner, name, f"expected a name of [A-Za-z0-9_-]+, got {x!r:.60}")
-    if type(x) is str and len(_VALID_NAMES) < _CACHE_MAX:
-        _VALID_NAMES.add(x)
-    return x
-
-
-def _as_list(x: object, owner: str, name: str) -> list[Any]:
-    if isinstance(x, str | bytes | bytearray | Mapping) or not isinstance(x, Iterable):
-        raise _fail(owner, name, f"expected a list, got {type(x).__name__} {x!r:.60}")
-    if getattr(x, "ndim", 1) != 1:  # a numpy array must be 1-D
-        raise _fail(owner, name, f"expected a 1-D sequence, got shape {getattr(x, 'shape', '?')}")
-    return list(x)
-
-
-_FLOAT_ONLY: Final = frozenset({float})
-
-
-def _all_finite_floats(items: list[Any] | tuple[Any, ...]) -> bool:
-    if not set(map(type, items)) <= _FLOAT_ONLY:  # C-level loop; an empty list passes (lengths are checked)
-        return False
-    total = sum(items)  # nan/inf if any item is; a finite overflow to inf just takes the slow path
-    return bool(total - total == 0.0)
-
-
-def _as_floats(x: object, owner: str, name: str, *, min_len: int = 0) -> tuple[float, ...]:
-    # fast path: a list/tuple (decoded msgpack) or a 1-D numpy array of plain finite floats
-    tp = type(x)
-    if tp is tuple or tp is list:
-        fast: Any = x
-    elif tp.__name__ == "ndarray" and getattr(x, "ndim", None) == 1:
-        fast = x.tolist()  # type: ignore[attr-defined]  # float64 -> the same plain float values
-    else:
-        fast = None
-    if fast is not None and len(fast) >= min_len and _all_finite_floats(fast):
-        return fast if tp is tuple else tuple(fast)
-    items = _as_list(x, owner, name)
-    if len(items) < min_len:
-        raise _fail(owner, name, f"expected at least {min_len} values, got {len(items)}")
-    return tuple(_as_float(v, owner, f"{name}[{i}]") for i, v in enumerate(items))
-
-
-def _as_strs(x: object, owner: str, name: str) -> tuple[str, ...]:
-    return tuple(_as_str(v, owner, f"{name}[{i}]") for i, v in enumerate(_as_list(x, owner, name)))
-
-
-def _as_names(x: object, owner: str, name: str, *, min_len: int = 1) -> tuple[str, ...]:
-    if (type(x) is tuple or type(x) is list) and all(type(v) is str for v in x):  # type: ignore[attr-defined]
-        t = tuple(x)  # type: ignore[arg-type]
-        if t in _VALID_NAME_TUPLES:
-            return t
-    else:
-        t = None
-    items = tuple(_as_name(v, owner, f"{name}[{i}]") for i, v in enumerate(_as_list(x, owner, name)))
-    if len(items) < min_len:
-        raise _fail(owner, name, f"expected at least {min_len} names, got {len(items)}")
-    if len(set(items)) != len(items):
-        raise _fail(owner, name, f"duplicate names in {items!r}")
-    if t is not None and len(_VALID_NAME_TUPLES) < _CACHE_MAX:
-        _VALID_NAME_TUPLES.add(items)
-    return items
-
-
-def _check_len(owner: str, name: str, got: int, expected: int, what: str) -> None:
+def _same_len(owner: str, name: str, got: int, expected: int, what: str) -> None:
     if got != expected:
         raise _fail(owner, name, f"expected length {expected} ({what}), got {got}")
 
 
-_set: Final = object.__setattr__  # normalising a frozen dataclass in __post_init__ (and filling one)
+_CHECKED_ZONES: set[tuple[str, ...]] = set()
+"""Zone-name tuples already found valid (a plant sends the same one every step; checking a tuple of
+names costs a regex per name, a lookup here one hash). Bounded by ``_CHECKED_MAX``."""
+_CHECKED_MAX: Final = 64
 
 
-_new_obj: Final = object.__new__
-"""An empty instance of a frozen dataclass: the decoders' fast path fills it with ``_set`` (no
-``__init__``/``__post_init__``) from values already checked."""
+def _zone_names(owner: str, zones: tuple[str, ...]) -> None:
+    if zones in _CHECKED_ZONES:
+        return
+    if not zones:
+        raise _fail(owner, "zones", "expected at least 1 names, got 0")
+    for i, z in enumerate(zones):
+        if not is_valid_name(z):
+            raise _fail(owner, f"zones[{i}]", f"expected a name of [A-Za-z0-9_-]+, got {z!r:.60}")
+    if len(set(zones)) != len(zones):
+        raise _fail(owner, "zones", f"duplicate names in {zones!r}")
+    if len(_CHECKED_ZONES) < _CHECKED_MAX:
+        _CHECKED_ZONES.add(zones)
 
 
-def _clean_floats(x: object) -> list[float] | tuple[float, ...] | None:
-    """``x`` as a list/tuple of plain finite floats if it already is one or is a 1-D float64 array;
-    else None (the caller then takes the validating path)."""
-    tp = type(x)
-    if tp.__name__ == "ndarray":
-        if x.ndim != 1 or x.dtype.char != "d":  # type: ignore[attr-defined]
-            return None
-        items: Any = x.tolist()  # type: ignore[attr-defined]
-        total = sum(items)
-        return items if total - total == 0.0 else None
-    if (tp is list or tp is tuple) and _all_finite_floats(x):  # type: ignore[arg-type]
-        return x  # type: ignore[return-value]
-    return None
+# --- the messages -------------------------------------------------------------------------------
 
 
-# --- envelope ----------------------------------------------------------------------------------
+class _Wire(msgspec.Struct, array_like=True, frozen=True, gc=False):
+    """Base of the top-level messages: encoding, decoding, the receiver's length checks."""
 
-
-def _pack(type_name: str, body: dict[str, Any]) -> bytes:
-    """``[SCHEMA_VERSION, type, field values in field order]`` (a History's rows: arrays too)."""
-    values = tuple(body.values())
-    if type_name == "history":
-        values = (values[0], tuple(tuple(row.values()) for row in values[1]))
-    data: bytes = _packb((SCHEMA_VERSION, type_name, *values), use_bin_type=True)
-    return data
-
-
-def _open_envelope(data: object) -> tuple[str, dict[str, Any]]:
-    """Return ``(type name, body)`` of an encoded message (the fields by name), or raise ``MessageError``."""
-    if type(data) is not bytes:
-        if not isinstance(data, bytes | bytearray | memoryview):
-            raise MessageError(f"expected bytes, got {type(data).__name__}")
-        data = bytes(data)
-    try:
-        doc = msgpack.unpackb(data, raw=False, strict_map_key=True, use_list=False)  # arrays as tuples
-    except Exception as exc:  # msgpack raises ValueError, TypeError, StackError, ExtraData, ...
-        raise MessageError(f"not a msgpack document ({type(exc).__name__}: {exc})") from exc
-    if type(doc) is not tuple or len(doc) < 2:
-        raise MessageError(f"expected a msgpack array [v, type, ...], got {type(doc).__name__} {doc!r:.60}")
-    version, type_name = doc[0], doc[1]
-    if type(version) is not int or version != SCHEMA_VERSION:  # type(True) is bool, not int
-        raise MessageError(f"unsupported schema version {version!r:.20} (this side speaks {SCHEMA_VERSION})")
-    if type(type_name) is not str or type_name not in MESSAGE_TYPES:
-        raise MessageError(f"unknown message type {type_name!r:.40} (known: {', '.join(MESSAGE_TYPES)})")
-    cls = MESSAGE_TYPES[type_name]
-    names = [n for n, _ in _field_specs(cls)]
-    body = dict(zip(names, doc[2:], strict=False))  # missing trailing (optional) fields: absent
-    if type_name == "history" and "rows" in body and type(body["rows"]) is tuple:
-        row_names = [n for n, _ in _field_specs(HistoryRow)]
-        body["rows"] = tuple(
-            dict(zip(row_names, row, strict=False)) if type(row) is tuple else row for row in body["rows"]
-        )
-    return type_name, body
-
-
-_FIELDS: dict[type, tuple[tuple[str, bool], ...]] = {}
-
-
-def _field_specs(cls: type) -> tuple[tuple[str, bool], ...]:
-    """``(name, optional)`` of every dataclass field of ``cls`` (cached: ``fields()`` is slow)."""
-    specs = _FIELDS.get(cls)
-    if specs is None:
-        specs = _FIELDS[cls] = tuple((f.name, f.default is not MISSING) for f in fields(cls))
-    return specs
-
-
-def _kwargs(cls: type, body: Mapping[str, Any]) -> dict[str, Any]:
-    """Pick the dataclass fields of ``cls`` from a decoded body; every field must be present."""
-    out: dict[str, Any] = {}
-    for fname, optional in _field_specs(cls):
-        if fname not in body:
-            if optional:  # an optional field added later (same schema version)
-                continue
-            raise MessageError(f"{cls.__name__}: missing field {fname!r}")
-        out[fname] = body[fname]
-    return out
-
-
-class _Wire:
-    """Mixin: envelope encoding and decoding for the top-level messages."""
-
-    __slots__ = ()
     TYPE: ClassVar[str]
-
-    def _body(self) -> dict[str, Any]:
-        return {n: _plain(getattr(self, n)) for n, _ in _field_specs(type(self))}
 
     @property
     def type_name(self) -> str:
-        """The wire type name (``"state"``, ``"plan"``, ...)."""
+        """The type name (``"state"``, ``"plan"``, ...); the wire tag is ``tag_of(type_name)``."""
         return self.TYPE
 
     def to_bytes(self) -> bytes:
-        """Encode as a msgpack envelope ``[SCHEMA_VERSION, type, fields...]``."""
-        return _pack(self.TYPE, self._body())
+        """Encode as ``[tag, fields...]``."""
+        return _encode(self)
 
     @classmethod
     def from_bytes(cls, data: bytes, *, n_zones: int | None = None, n_pred: int | None = None) -> Self:
-        """Decode and validate a message of this type.
+        """Decode and validate a message of this type; see ``decode``."""
+        return decode(cls, data, n_zones=n_zones, n_pred=n_pred)
 
-        Parameters
-        ----------
-        data : bytes
-            The payload as received.
-        n_zones, n_pred : int, optional
-            Expected lengths, when the receiver knows them; what each one fixes is stated in the
-            class docstring ("Decoding"). ``None`` checks only internal consistency.
-
-        Raises
-        ------
-        MessageError
-            On any malformed or unexpected content (see the module docstring).
-        """
-        type_name, body = _open_envelope(data)
-        if type_name != cls.TYPE:
-            raise MessageError(f"expected a {cls.TYPE!r} message, got {type_name!r}")
-        msg = cls._from_body(body)
-        msg._check_lengths(n_zones, n_pred)
-        return msg
-
-    @classmethod
-    def _from_body(cls, body: Mapping[str, Any]) -> Self:
-        return cls(**_kwargs(cls, body))
-
-    def _check_lengths(self, n_zones: int | None, n_pred: int | None) -> None:
-        """Check lengths against the receiver's expectation (no-op unless overridden)."""
+    def check(self, n_zones: int | None, n_pred: int | None) -> None:
+        """Check lengths against the receiver's expectation (what each one fixes is in the class
+        docstring, "Decoding"); raise ``MessageError``. ``None`` checks nothing."""
 
 
-def _plain(value: object) -> object:
-    if type(value) is tuple:
-        # msgpack packs a tuple exactly like a list; only nested rows need converting
-        if not value or type(value[0]) in (float, str, int):
-            return value
-        return [_plain(v) for v in value]
-    if isinstance(value, tuple):
-        return [_plain(v) for v in value]
-    if isinstance(value, HistoryRow):
-        return value._body()
-    return value
-
-
-M = TypeVar("M", bound="_Wire")
-
-
-# --- messages ----------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True, slots=True)
-class State(_Wire):
+class State(_Wire, tag=tag_of("state")):
     """Plant state at step ``k``; plant -> everyone, on ``keys.plant_state``.
 
     Attributes
     ----------
+    run : int
+        The plant's run id (``new_run_id``).
     k : int
         Step index, >= 0.
     t_s : float
         Time of step ``k`` [s] (simulation time, or wall time of a real building).
     zones : tuple of str, (n_zones,)
-        Zone names; the order of every per-zone tuple.
+        Zone names, unique, >= 1; the order of every per-zone tuple.
     t_room_c : tuple of float, (n_zones,)
         Measured room temperatures at t_k [°C].
     t_out_forecast_c : tuple of float, (n_forecast,), n_forecast >= 1
-        ``[0]`` is the outdoor temperature held over [t_k, t_k+1) [°C], then the forecast for
-        the following steps (``[j]`` held over [t_k+j, t_k+j+1)).
+        ``[0]`` is the outdoor temperature held over [t_k, t_k+1) [°C], then the forecast for the
+        following steps (``[j]`` held over [t_k+j, t_k+j+1)).
 
     Decoding: ``n_zones`` fixes len(zones); ``n_pred`` is a *minimum* forecast length (a longer
     forecast is fine: the receiver takes what its horizon needs).
     """
 
     TYPE: ClassVar[str] = "state"
-    k: int
+    run: RunId
+    k: Step
     t_s: float
-    zones: tuple[str, ...]
+    zones: tuple[str, ...]  # names: checked in __post_init__ (cached)
     t_room_c: tuple[float, ...]
     t_out_forecast_c: tuple[float, ...]
 
     def __post_init__(self) -> None:
+        _zone_names("State", self.zones)
+        room, fc = self.t_room_c, self.t_out_forecast_c
+        total = self.t_s + sum(room) + sum(fc)
+        if len(room) == len(self.zones) and fc and total - total == 0.0:
+            return  # the well-formed case in one test; else find what is wrong
         o = "State"
-        _set(self, "k", _as_int(self.k, o, "k"))
-        _set(self, "t_s", _as_float(self.t_s, o, "t_s"))
-        _set(self, "zones", _as_names(self.zones, o, "zones"))
-        _set(self, "t_room_c", _as_floats(self.t_room_c, o, "t_room_c"))
-        _check_len(o, "t_room_c", len(self.t_room_c), len(self.zones), "one per zone")
-        _set(self, "t_out_forecast_c", _as_floats(self.t_out_forecast_c, o, "t_out_forecast_c", min_len=1))
+        _finite(o, "t_s", self.t_s)
+        _same_len(o, "t_room_c", len(room), len(self.zones), "one per zone")
+        _finite_seq(o, "t_room_c", room)
+        _finite_seq(o, "t_out_forecast_c", fc, min_len=1)
 
-    @staticmethod
-    def encode(k: int, t_s: float, zones: tuple[str, ...], t_room_c: Any, t_out_forecast_c: Any) -> bytes:
-        """``State(...).to_bytes()`` without building the object when the inputs are already clean
-        (plain ints/floats, float64 arrays or float lists, cached zone names); same bytes, same checks."""
-        room, fc = _clean_floats(t_room_c), _clean_floats(t_out_forecast_c)
-        if (
-            type(k) is int
-            and k >= 0
-            and type(t_s) is float
-            and t_s - t_s == 0.0
-            and type(zones) is tuple
-            and zones in _VALID_NAME_TUPLES
-            and room is not None
-            and fc
-            and len(room) == len(zones)
-        ):
-            return _packb((SCHEMA_VERSION, "state", k, t_s, zones, room, fc))
-        return State(k, t_s, zones, t_room_c, t_out_forecast_c).to_bytes()
-
-    def to_bytes(self) -> bytes:
-        return _pack(
-            "state",
-            {
-                "k": self.k,
-                "t_s": self.t_s,
-                "zones": self.zones,
-                "t_room_c": self.t_room_c,
-                "t_out_forecast_c": self.t_out_forecast_c,
-            },
-        )
-
-    def _check_lengths(self, n_zones: int | None, n_pred: int | None) -> None:
+    def check(self, n_zones: int | None, n_pred: int | None) -> None:
         if n_zones is not None:
-            _check_len("State", "zones", len(self.zones), n_zones, "n_zones")
+            _same_len("State", "zones", len(self.zones), n_zones, "n_zones")
         if n_pred is not None and len(self.t_out_forecast_c) < n_pred:
             raise _fail(
                 "State",
@@ -429,12 +237,13 @@ class State(_Wire):
             raise KeyError(zone) from None
 
 
-@dataclass(frozen=True, slots=True)
-class Plan(_Wire):
+class Plan(_Wire, tag=tag_of("plan")):
     """One zone's predicted trajectory at step ``k``; zone -> neighbours, on ``keys.zone_plan``.
 
     Attributes
     ----------
+    run : int
+        The run id of the ``State`` this plan answers.
     zone : str
         Sending zone (must equal the zone of the key it arrives on; receivers check).
     k : int
@@ -448,163 +257,82 @@ class Plan(_Wire):
     """
 
     TYPE: ClassVar[str] = "plan"
-    zone: str
-    k: int
+    run: RunId
+    zone: Name
+    k: Step
     t_room_c: float
     t_pred_c: tuple[float, ...]
 
     def __post_init__(self) -> None:
-        o = "Plan"
-        _set(self, "zone", _as_name(self.zone, o, "zone"))
-        _set(self, "k", _as_int(self.k, o, "k"))
-        _set(self, "t_room_c", _as_float(self.t_room_c, o, "t_room_c"))
-        _set(self, "t_pred_c", _as_floats(self.t_pred_c, o, "t_pred_c", min_len=1))
+        _finite("Plan", "t_room_c", self.t_room_c)
+        _finite_seq("Plan", "t_pred_c", self.t_pred_c, min_len=1)
 
-    @staticmethod
-    def encode(zone: str, k: int, t_room_c: float, t_pred_c: Any) -> bytes:
-        """``Plan(...).to_bytes()`` without building the object when the inputs are clean."""
-        pred = _clean_floats(t_pred_c)
-        if (
-            type(zone) is str
-            and zone in _VALID_NAMES
-            and type(k) is int
-            and k >= 0
-            and type(t_room_c) is float
-            and t_room_c - t_room_c == 0.0
-            and pred
-        ):
-            return _packb((SCHEMA_VERSION, "plan", zone, k, t_room_c, pred))
-        return Plan(zone, k, t_room_c, t_pred_c).to_bytes()
-
-    def to_bytes(self) -> bytes:
-        return _pack(
-            "plan", {"zone": self.zone, "k": self.k, "t_room_c": self.t_room_c, "t_pred_c": self.t_pred_c}
-        )
-
-    def _check_lengths(self, n_zones: int | None, n_pred: int | None) -> None:
+    def check(self, n_zones: int | None, n_pred: int | None) -> None:
         if n_pred is not None:
-            _check_len("Plan", "t_pred_c", len(self.t_pred_c), n_pred, "n_pred")
+            _same_len("Plan", "t_pred_c", len(self.t_pred_c), n_pred, "n_pred")
 
 
-@dataclass(frozen=True, slots=True)
-class Command(_Wire):
+class Command(_Wire, tag=tag_of("command")):
     """One zone's actuator command for step ``k``; zone -> plant, on ``keys.zone_command``.
+
+    Also what every zone controller returns for a step (with ``run = NO_RUN``; the node stamps the
+    run), and the definition the time series is derived from: the fields after ``k`` are the
+    command's body (``BODY_FIELDS``), recorded per zone and step (plant_sim.timeseries).
 
     Attributes
     ----------
+    run : int
+        The run id of the ``State`` this command answers (``NO_RUN`` before the node stamps it).
     zone : str
         Sending zone (must equal the zone of the key).
     k : int
         Step the command applies to (held over [t_k, t_k+1)), >= 0.
     t_supply_c : float
-        Supply-air temperature Tu [°C] — the physical input.
+        Supply-air temperature Tu [°C]: the physical input.
     v : float
-        Decoupled input v (eq. 4) [°C].
+        Decoupled (virtual) input v of eq. 4 [°C]; the model input in every mode.
     mode : str
-        Controller mode, non-empty: ``"gpc"``, ``"gpc-dist"`` (disturbance compensation on),
-        ``"pid"``, ``"failsafe"``, ...
+        Non-empty: ``gpc``, ``gpc-dist`` (Λu = 0, eq. 11), ``gpc-nodec``, ``pid``, ``central``, ...
     shift : int
-        Occupancy reference shift chosen (eq. 15) [steps], >= 0.
+        Occupancy reference shift chosen (eq. 15) [steps]: > 0 earlier, < 0 delayed.
     qp_status : str
-        Solver outcome (``"unconstrained"``, ``"solved"``, ``"fallback"``, ...).
+        Solver outcome: ``skipped`` (the unconstrained move met every limit), ``solved``, ...
     v_min, v_max : float
-        Limits on v for this step derived from the Tu limits [°C].
+        Limits on v for this step (from the Tu limits through eq. 4) [°C].
     active : int
-        Bitmask of active constraints, >= 0.
+        Bitmask of the constraints active in the solution, >= 0 (zone_controller.limits).
     stale : int
-        Number of neighbour plans that were stale (shifted old plans), >= 0.
+        Neighbour plans that were missing or late this step, >= 0.
     compute_s : float
-        Controller compute time for this step [s], >= 0.
+        Controller compute time of this step [s], >= 0.
 
     Decoding: ``n_zones`` and ``n_pred`` are ignored.
     """
 
     TYPE: ClassVar[str] = "command"
-    zone: str
-    k: int
+    run: RunId
+    zone: Name
+    k: Step
     t_supply_c: float
     v: float
-    mode: str
+    mode: Annotated[str, msgspec.Meta(min_length=1)]
     shift: int
     qp_status: str
     v_min: float
     v_max: float
-    active: int
-    stale: int
+    active: Count
+    stale: Count
     compute_s: float
 
     def __post_init__(self) -> None:
-        o = "Command"
-        _set(self, "zone", _as_name(self.zone, o, "zone"))
-        _set(self, "k", _as_int(self.k, o, "k"))
-        _set(self, "t_supply_c", _as_float(self.t_supply_c, o, "t_supply_c"))
-        _set(self, "v", _as_float(self.v, o, "v"))
-        _set(self, "mode", _as_str(self.mode, o, "mode", nonempty=True))
-        _set(self, "shift", _as_int(self.shift, o, "shift", min_value=None))  # < 0: a delay
-        _set(self, "qp_status", _as_str(self.qp_status, o, "qp_status"))
-        _set(self, "v_min", _as_float(self.v_min, o, "v_min"))
-        _set(self, "v_max", _as_float(self.v_max, o, "v_max"))
-        _set(self, "active", _as_int(self.active, o, "active"))
-        _set(self, "stale", _as_int(self.stale, o, "stale"))
-        _set(self, "compute_s", _as_float(self.compute_s, o, "compute_s", min_value=0.0))
-
-    @staticmethod
-    def encode(*values: Any) -> bytes:
-        """``Command(*values).to_bytes()`` (positional, in field order) without building the object
-        when the values are already clean (plain floats/ints/strs, a cached zone name)."""
-        if len(values) == len(_COMMAND_FIELDS) and _clean_command(values):
-            return _packb((SCHEMA_VERSION, "command", *values))
-        return Command(*values).to_bytes()
-
-    def to_bytes(self) -> bytes:
-        return _pack("command", {f: getattr(self, f) for f in _COMMAND_FIELDS})
+        _finite("Command", "t_supply_c, v, v_min, v_max, compute_s", self.t_supply_c, self.v,
+                self.v_min, self.v_max, self.compute_s)  # fmt: skip
+        if self.compute_s < 0.0:
+            raise _fail("Command", "compute_s", f"must be >= 0, got {self.compute_s}")
 
 
-_COMMAND_FIELDS: Final = (
-    "zone",
-    "k",
-    "t_supply_c",
-    "v",
-    "mode",
-    "shift",
-    "qp_status",
-    "v_min",
-    "v_max",
-    "active",
-    "stale",
-    "compute_s",
-)
-
-
-def _clean_command(vals: tuple[Any, ...]) -> bool:
-    """Are the Command field values (in field order) already what the constructor would keep?"""
-    zone, k, tsup, v, mode, shift, qps, vmin, vmax, act, stale, comp = vals
-    return (
-        type(zone) is str
-        and zone in _VALID_NAMES
-        and type(k) is int
-        and k >= 0
-        and type(tsup) is float
-        and type(v) is float
-        and type(vmin) is float
-        and type(vmax) is float
-        and type(comp) is float
-        and (tsup + v + vmin + vmax + comp) * 0.0 == 0.0  # all finite (nan/inf propagate)
-        and comp >= 0.0
-        and type(mode) is str
-        and mode != ""
-        and type(qps) is str
-        and type(shift) is int
-        and type(act) is int
-        and act >= 0
-        and type(stale) is int
-        and stale >= 0
-    )
-
-
-@dataclass(frozen=True, slots=True)
-class HistoryRow:
-    """One recorded plant step inside ``History`` (not sent on its own).
+class HistoryRow(msgspec.Struct, array_like=True, frozen=True, gc=False):
+    """One recorded plant step inside ``History`` (not sent on its own; no tag).
 
     Attributes
     ----------
@@ -621,12 +349,12 @@ class HistoryRow:
     mode : tuple of str, (n_zones,)
         Mode of each applied command (``"failsafe"`` when the plant held an old one).
     t_out_forecast_c : tuple of float, (n_forecast,), optional
-        The outdoor forecast the plant sent in ``State(k)`` (``[0] == t_out_c``), so that a
-        restarted controller replays exactly what it would have seen. Optional on the wire
-        (``()`` when absent: the receiver then assumes a persistent forecast).
+        The outdoor forecast the plant sent in ``State(k)`` (``[0] == t_out_c``), so that a restarted
+        controller replays exactly what it would have seen. ``()`` when absent: the receiver then
+        assumes a persistent forecast.
     """
 
-    k: int
+    k: Step
     t_room_c: tuple[float, ...]
     t_out_c: float
     t_supply_c: tuple[float, ...]
@@ -636,69 +364,53 @@ class HistoryRow:
 
     def __post_init__(self) -> None:
         o = "HistoryRow"
-        _set(self, "k", _as_int(self.k, o, "k"))
-        _set(self, "t_room_c", _as_floats(self.t_room_c, o, "t_room_c", min_len=1))
-        _set(self, "t_out_c", _as_float(self.t_out_c, o, "t_out_c"))
-        _set(self, "t_supply_c", _as_floats(self.t_supply_c, o, "t_supply_c"))
-        _set(self, "v", _as_floats(self.v, o, "v"))
-        _set(self, "mode", _as_strs(self.mode, o, "mode"))
-        _set(self, "t_out_forecast_c", _as_floats(self.t_out_forecast_c, o, "t_out_forecast_c"))
+        _finite_seq(o, "t_room_c", self.t_room_c, min_len=1)
+        _finite(o, "t_out_c", self.t_out_c)
         n = len(self.t_room_c)
         for name in ("t_supply_c", "v", "mode"):
-            _check_len(o, name, len(getattr(self, name)), n, "len(t_room_c)")
+            _same_len(o, name, len(getattr(self, name)), n, "len(t_room_c)")
+        _finite_seq(o, "t_supply_c", self.t_supply_c)
+        _finite_seq(o, "v", self.v)
+        _finite_seq(o, "t_out_forecast_c", self.t_out_forecast_c)
 
-    def _body(self) -> dict[str, Any]:
-        return {n: _plain(getattr(self, n)) for n, _ in _field_specs(type(self))}
 
-
-@dataclass(frozen=True, slots=True)
-class History(_Wire):
-    """Reply of the ``keys.plant_history`` queryable: the recorded steps, for a resync.
+class History(_Wire, tag=tag_of("history")):
+    """Reply of the ``keys.plant_history`` queryable: the recorded steps of one run, for a resync.
 
     Attributes
     ----------
+    run : int
+        The run these steps belong to.
     zones : tuple of str, (n_zones,)
         Zone names, the order of every per-zone tuple in ``rows``.
     rows : tuple of HistoryRow, (n_rows,)
-        Steps with strictly increasing ``k`` (may be empty).
+        Steps with strictly increasing ``k``, each with one value per zone (may be empty).
 
     Decoding: ``n_zones`` fixes len(zones) (and so every row's length); ``n_pred`` is ignored.
     """
 
     TYPE: ClassVar[str] = "history"
-    zones: tuple[str, ...]
+    run: RunId
+    zones: tuple[str, ...]  # names: checked in __post_init__
     rows: tuple[HistoryRow, ...]
 
     def __post_init__(self) -> None:
         o = "History"
-        _set(self, "zones", _as_names(self.zones, o, "zones"))
-        rows = _as_list(self.rows, o, "rows")
-        for i, row in enumerate(rows):
-            if not isinstance(row, HistoryRow):
-                raise _fail(o, f"rows[{i}]", f"expected HistoryRow, got {type(row).__name__}")
-            _check_len(o, f"rows[{i}]", len(row.t_room_c), len(self.zones), "one value per zone")
-            if i and row.k <= rows[i - 1].k:
-                raise _fail(o, f"rows[{i}].k", f"steps must increase, got {rows[i - 1].k} then {row.k}")
-        _set(self, "rows", tuple(rows))
+        _zone_names(o, self.zones)
+        n = len(self.zones)
+        prev = -1
+        for i, row in enumerate(self.rows):
+            _same_len(o, f"rows[{i}]", len(row.t_room_c), n, "one value per zone")
+            if row.k <= prev:
+                raise _fail(o, f"rows[{i}].k", f"steps must increase, got {prev} then {row.k}")
+            prev = row.k
 
-    @classmethod
-    def _from_body(cls, body: Mapping[str, Any]) -> History:
-        kw = _kwargs(cls, body)
-        rows = _as_list(kw["rows"], "History", "rows")
-        parsed = []
-        for i, row in enumerate(rows):
-            if not isinstance(row, dict):
-                raise _fail("History", f"rows[{i}]", f"expected a map, got {type(row).__name__}")
-            parsed.append(HistoryRow(**_kwargs(HistoryRow, row)))
-        return cls(zones=kw["zones"], rows=tuple(parsed))
-
-    def _check_lengths(self, n_zones: int | None, n_pred: int | None) -> None:
+    def check(self, n_zones: int | None, n_pred: int | None) -> None:
         if n_zones is not None:
-            _check_len("History", "zones", len(self.zones), n_zones, "n_zones")
+            _same_len("History", "zones", len(self.zones), n_zones, "n_zones")
 
 
-@dataclass(frozen=True, slots=True)
-class ScenarioReply(_Wire):
+class ScenarioReply(_Wire, tag=tag_of("scenario")):
     """Reply of the ``keys.scenario`` queryable: the scenario a remote zone needs.
 
     Attributes
@@ -715,14 +427,9 @@ class ScenarioReply(_Wire):
     """
 
     TYPE: ClassVar[str] = "scenario"
-    name: str
+    name: Annotated[str, msgspec.Meta(min_length=1)]
     toml: str
     source: str = ""
-
-    def __post_init__(self) -> None:
-        _set(self, "name", _as_str(self.name, "ScenarioReply", "name", nonempty=True))
-        _set(self, "toml", _as_str(self.toml, "ScenarioReply", "toml"))
-        _set(self, "source", _as_str(self.source, "ScenarioReply", "source"))
 
 
 Message = State | Plan | Command | History | ScenarioReply
@@ -731,116 +438,105 @@ Message = State | Plan | Command | History | ScenarioReply
 MESSAGE_TYPES: Final[dict[str, type[State | Plan | Command | History | ScenarioReply]]] = {
     c.TYPE: c for c in (State, Plan, Command, History, ScenarioReply)
 }
-"""Type name on the wire -> message class."""
+"""Type name -> message class (the wire tag is ``tag_of(name)``)."""
+
+_HEADER: Final = ("run", "zone", "k")
+BODY_FIELDS: Final[tuple[str, ...]] = tuple(f for f in Command.__struct_fields__ if f not in _HEADER)
+"""The command's body: what a zone decides for a step, recorded per zone in the time series."""
+_TYPES: Final = {f.name: f.type for f in msgspec.structs.fields(Command)}
+TEXT_BODY_FIELDS: Final[tuple[str, ...]] = tuple(
+    f for f in BODY_FIELDS if _TYPES[f] is str or getattr(_TYPES[f], "__origin__", None) is str
+)
+"""The body's text fields (``mode``, ``qp_status``)."""
+NUMERIC_BODY_FIELDS: Final[tuple[str, ...]] = tuple(f for f in BODY_FIELDS if f not in TEXT_BODY_FIELDS)
+"""The body's numeric fields, in field order (``t_supply_c``, ``v``, ``shift``, ...)."""
 
 
-def decode_any(data: bytes, *, n_zones: int | None = None, n_pred: int | None = None) -> Message:
-    """Decode a message of any type (dispatching on ``"type"``) and validate it.
+# --- encoding and decoding ----------------------------------------------------------------------
+
+_encode: Final = msgspec.msgpack.Encoder().encode
+_DECODERS: Final[dict[type, msgspec.msgpack.Decoder[Any]]] = {
+    cls: msgspec.msgpack.Decoder(cls) for cls in MESSAGE_TYPES.values()
+}
+_ANY: Final = msgspec.msgpack.Decoder(Message)
+_RAW: Final = msgspec.msgpack.Decoder()
+
+M = TypeVar("M", bound=_Wire)
+
+
+def _explain(data: bytes, exc: msgspec.DecodeError, expected: str | None) -> MessageError:
+    """A precise ``MessageError`` for a payload msgspec refused (the error path only)."""
+    try:
+        doc = _RAW.decode(data)
+    except (msgspec.DecodeError, RecursionError):  # (nested too deep for a generic decode)
+        return MessageError(f"not a msgpack document we can read ({exc})")
+    if not isinstance(doc, list) or not doc:
+        return MessageError(f"expected a msgpack array [tag, ...], got {type(doc).__name__} {doc!r:.60}")
+    tag = doc[0]
+    if isinstance(tag, str) and "/" in tag:
+        name, _, version = tag.partition("/")
+        if version != str(SCHEMA_VERSION):
+            return MessageError(
+                f"unsupported schema version {version!r:.20} (this side speaks {SCHEMA_VERSION})"
+            )
+        if name not in MESSAGE_TYPES:
+            return MessageError(f"unknown message type {name!r:.40} (known: {', '.join(MESSAGE_TYPES)})")
+        if expected is not None and name != expected:
+            return MessageError(f"expected a {expected!r} message, got {name!r}")
+    elif isinstance(tag, int) and not isinstance(tag, bool):  # schema versions 1 and 2: [v, "type", ...]
+        return MessageError(f"unsupported schema version {tag!r:.20} (this side speaks {SCHEMA_VERSION})")
+    else:
+        return MessageError(f'expected a tag "<type>/{SCHEMA_VERSION}" first, got {tag!r:.40}')
+    where = expected.capitalize() if expected else name.capitalize()
+    return MessageError(f"{where}: {exc}")
+
+
+def decode(cls: type[M], data: bytes, *, n_zones: int | None = None, n_pred: int | None = None) -> M:
+    """Decode and validate a message of type ``cls``.
+
+    Parameters
+    ----------
+    cls : type
+        ``State``, ``Plan``, ``Command``, ``History`` or ``ScenarioReply``.
+    data : bytes
+        The payload as received.
+    n_zones, n_pred : int, optional
+        Expected lengths, when the receiver knows them (see the class docstring, "Decoding").
 
     Raises
     ------
     MessageError
-        On any malformed or unexpected content.
+        On any malformed or unexpected content (see the module docstring).
     """
-    type_name, body = _open_envelope(data)
-    msg = MESSAGE_TYPES[type_name]._from_body(body)
-    msg._check_lengths(n_zones, n_pred)
+    try:
+        msg: M = _DECODERS[cls].decode(data)
+    except (msgspec.DecodeError, MessageError) as exc:
+        if isinstance(exc, MessageError):
+            raise
+        cause = exc.__cause__  # a MessageError raised in __post_init__ is wrapped by msgspec
+        if isinstance(cause, MessageError):
+            raise MessageError(str(cause)) from None
+        raise _explain(data, exc, cls.TYPE) from None
+    except TypeError as exc:  # not bytes-like
+        raise MessageError(f"expected bytes, got {type(data).__name__}") from exc
+    if n_zones is not None or n_pred is not None:
+        msg.check(n_zones, n_pred)
     return msg
 
 
-def decode_state(data: bytes, n_zones: int, n_pred: int) -> State:
-    """``State.from_bytes(data, n_zones=, n_pred=)`` in one frame for the well-formed case (a zone's
-    hot path); anything else takes the validating path, which raises the precise ``MessageError``."""
+def decode_any(data: bytes, *, n_zones: int | None = None, n_pred: int | None = None) -> Message:
+    """Decode a message of any type (by its tag) and validate it; raises ``MessageError``."""
     try:
-        doc = _unpackb(data, raw=False, strict_map_key=True, use_list=False)
-        if (
-            type(doc) is tuple
-            and len(doc) >= 7
-            and type(doc[0]) is int
-            and doc[0] == SCHEMA_VERSION
-            and doc[1] == "state"
-        ):
-            k, t_s, zones, room, fc = doc[2:7]
-            if (
-                type(k) is int
-                and k >= 0
-                and type(t_s) is float
-                and t_s - t_s == 0.0
-                and type(zones) is tuple
-                and len(zones) == n_zones
-                and zones in _VALID_NAME_TUPLES
-                and type(room) is tuple
-                and len(room) == n_zones
-                and type(fc) is tuple
-                and len(fc) >= n_pred
-                and len(fc) > 0
-                and set(map(type, room)) <= _FLOAT_ONLY
-                and set(map(type, fc)) <= _FLOAT_ONLY
-                and (sum(room) + sum(fc)) * 0.0 == 0.0  # all finite
-            ):
-                st = _new_obj(State)
-                _set(st, "k", k)
-                _set(st, "t_s", t_s)
-                _set(st, "zones", zones)
-                _set(st, "t_room_c", room)
-                _set(st, "t_out_forecast_c", fc)
-                return st
-    except Exception:
-        pass
-    return State.from_bytes(data, n_zones=n_zones, n_pred=n_pred)
-
-
-def decode_plan(data: bytes, n_pred: int) -> Plan:
-    """``Plan.from_bytes(data, n_pred=)`` in one frame for the well-formed case (see ``decode_state``)."""
-    try:
-        doc = _unpackb(data, raw=False, strict_map_key=True, use_list=False)
-        if (
-            type(doc) is tuple
-            and len(doc) >= 6
-            and type(doc[0]) is int
-            and doc[0] == SCHEMA_VERSION
-            and doc[1] == "plan"
-        ):
-            zone, k, t_room, pred = doc[2:6]
-            if (
-                type(zone) is str
-                and zone in _VALID_NAMES
-                and type(k) is int
-                and k >= 0
-                and type(t_room) is float
-                and type(pred) is tuple
-                and len(pred) == n_pred
-                and len(pred) > 0
-                and set(map(type, pred)) <= _FLOAT_ONLY
-                and (t_room + sum(pred)) * 0.0 == 0.0  # all finite
-            ):
-                p = _new_obj(Plan)
-                _set(p, "zone", zone)
-                _set(p, "k", k)
-                _set(p, "t_room_c", t_room)
-                _set(p, "t_pred_c", pred)
-                return p
-    except Exception:
-        pass
-    return Plan.from_bytes(data, n_pred=n_pred)
-
-
-def decode_command(data: bytes) -> Command:
-    """``Command.from_bytes(data)`` in one frame for the well-formed case (the plant's hot path: a
-    cold call costs per Python frame and per object touched); anything else takes the validating
-    path, which raises the precise ``MessageError``."""
-    try:
-        doc = _unpackb(data, raw=False, strict_map_key=True, use_list=False)
-        if type(doc) is tuple and len(doc) >= 14 and type(doc[0]) is int and doc[0] == SCHEMA_VERSION:
-            vals = doc[2:14]
-            if doc[1] == "command" and _clean_command(vals):
-                c = _new_obj(Command)
-                for name, value in zip(_COMMAND_FIELDS, vals, strict=True):
-                    _set(c, name, value)
-                return c
-    except Exception:
-        pass
-    return Command.from_bytes(data)
+        msg: Message = _ANY.decode(data)
+    except msgspec.DecodeError as exc:
+        cause = exc.__cause__
+        if isinstance(cause, MessageError):
+            raise MessageError(str(cause)) from None
+        raise _explain(data, exc, None) from None
+    except TypeError as exc:
+        raise MessageError(f"expected bytes, got {type(data).__name__}") from exc
+    msg.check(n_zones, n_pred)
+    return msg
 
 
 def try_decode(
@@ -853,7 +549,7 @@ def try_decode(
 ) -> M | None:
     """Decode ``data`` as ``cls``; on ``MessageError`` count a drop ``"bad <type>"`` and return None."""
     try:
-        return cls.from_bytes(data, n_zones=n_zones, n_pred=n_pred)
+        return decode(cls, data, n_zones=n_zones, n_pred=n_pred)
     except MessageError as exc:
         drops.drop(f"bad {cls.TYPE}", str(exc))
         return None

@@ -67,7 +67,9 @@ def test_state_router_to_client(router: zenoh.Session, client: zenoh.Session) ->
     wait_for_liveliness(router, keys.all_alive(B, "zone"), {keys.alive(B, "zone", "west")}, timeout_s=10)
 
     pub = declare_pub(router, keys.plant_state(B))
-    sent = State(k=3, t_s=1500.0, zones=("west", "east"), t_room_c=(20.5, 21.0), t_out_forecast_c=(5.0, 4.5))
+    sent = State(
+        run=11, k=3, t_s=1500.0, zones=("west", "east"), t_room_c=(20.5, 21.0), t_out_forecast_c=(5.0, 4.5)
+    )
     pub.put(sent.to_bytes())
     tag, key, payload = q.get(timeout=10)
     assert (tag, key) == ("state", keys.plant_state(B))
@@ -119,7 +121,7 @@ def test_history_query(router: zenoh.Session, client: zenoh.Session) -> None:
 
     def on_query(query: zenoh.Query) -> None:  # what the plant node will do
         since = keys.parse_since(query.parameters)
-        reply = History(zones=("west",), rows=tuple(r for r in rows if r.k >= since))
+        reply = History(run=11, zones=("west",), rows=tuple(r for r in rows if r.k >= since))
         query.reply(keys.plant_history(B), reply.to_bytes())
 
     router.declare_queryable(keys.plant_history(B), on_query)

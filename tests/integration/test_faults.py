@@ -23,12 +23,12 @@ import zenoh
 from integration_helpers import print_logs, wait_for_state
 
 from building.scenario import DEFAULT_SCENARIO, builtin_text, parse_scenario
-from building.scenario.timeseries import read_csv
 from building.transport.bus import QueueItem, declare_pub, subscribe_queue, wait_for_liveliness
 from building.wire import keys
 from building.wire.messages import SCHEMA_VERSION, Command, MessageError, Plan, State
 from orchestrator.launch import stop_group
 from orchestrator.simulate import simulate
+from plant_sim.timeseries import read_csv
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 
@@ -72,20 +72,20 @@ def test_killed_zone_goes_failsafe_and_restarted_zone_resumes(
     assert "resynced from the plant's history" in west2.log_path.read_text()
 
 
-def _junk(b: str, k: int) -> list[tuple[str, bytes]]:
-    """Malformed and foreign payloads for step k, with the key each is published on."""
+def _junk(b: str, k: int, run: int) -> list[tuple[str, bytes]]:
+    """Malformed and foreign payloads for step k of run ``run``, with the key each is published on."""
     rng = np.random.default_rng(k)
     zones = list(ZONES)
-    st = State(k=k, t_s=0.0, zones=zones, t_room_c=[21.0] * 6, t_out_forecast_c=[5.0] * 20)
-    doc = msgpack.unpackb(st.to_bytes())  # [v, "state", k, t_s, zones, t_room_c, t_out_forecast_c]
+    st = State(run=run, k=k, t_s=0.0, zones=tuple(zones), t_room_c=(21.0,) * 6, t_out_forecast_c=(5.0,) * 20)
+    doc = msgpack.unpackb(st.to_bytes())  # [tag, run, k, t_s, zones, t_room_c, t_out_forecast_c]
     nan_state = [*doc[:5], [float("nan")] * 6, doc[6]]
     short_state = [*doc[:4], zones[:5], [21.0] * 5, doc[6]]
     other_zones = [*doc[:4], ["a", "b", "c", "d", "e", "f"], *doc[5:]]
-    plan = Plan(zone="west", k=k, t_room_c=21.0, t_pred_c=[21.0] * 20)
-    pdoc = msgpack.unpackb(plan.to_bytes())  # [v, "plan", zone, k, t_room_c, t_pred_c]
+    plan = Plan(run=run, zone="west", k=k, t_room_c=21.0, t_pred_c=(21.0,) * 20)
+    pdoc = msgpack.unpackb(plan.to_bytes())  # [tag, run, zone, k, t_room_c, t_pred_c]
     plan19 = [*pdoc[:5], [21.0] * 19]
-    cmd = Command("west", k, 35.0, 35.0, "gpc", 0, "skipped", 15.0, 35.0, 0, 0, 0.0)
-    cdoc = msgpack.unpackb(cmd.to_bytes())  # [v, "command", zone, k, t_supply_c, ...]
+    cmd = Command(run, "west", k, 35.0, 35.0, "gpc", 0, "skipped", 15.0, 35.0, 0, 0, 0.0)
+    cdoc = msgpack.unpackb(cmd.to_bytes())  # [tag, run, zone, k, t_supply_c, ...]
     nan_cmd = [*cdoc[:2], "central", cdoc[3], float("nan"), *cdoc[5:]]
     v99 = [99, *cdoc[1:]]
     pk = msgpack.packb
@@ -99,7 +99,7 @@ def _junk(b: str, k: int) -> list[tuple[str, bytes]]:
         (keys.zone_plan(b, "central"), rng.bytes(17)),
         (keys.zone_plan(b, "central"), pk(plan19)),
         (keys.zone_plan(b, "east"), plan.to_bytes()),  # west's plan on east's key: foreign
-        (keys.zone_plan(b, "central"), pk([pdoc[0], "command", *pdoc[2:]])),
+        (keys.zone_plan(b, "central"), pk(["command/3", *pdoc[1:]])),
         (keys.zone_command(b, "east"), cmd.to_bytes()),  # west's command on east's key: foreign
         (keys.zone_command(b, "central"), pk(nan_cmd)),
         (keys.zone_command(b, "central"), pk(v99)),
@@ -140,7 +140,7 @@ def test_malformed_and_foreign_messages_change_nothing(
             if st.zones != ZONES or st.k % 3:
                 continue
             k = st.k
-            for key, data in _junk(b, k):
+            for key, data in _junk(b, k, st.run):
                 pub = pubs.get(key) or pubs.setdefault(key, declare_pub(router, key))
                 pub.put(data)
                 sent += 1

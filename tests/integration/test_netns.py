@@ -18,11 +18,11 @@ import pytest
 from integration_helpers import print_logs
 
 from building.scenario import DEFAULT_SCENARIO, load_scenario
-from building.scenario.timeseries import read_csv
 from building.transport.bus import node_config, open_session, wait_for_liveliness
 from building.wire import keys
 from orchestrator.launch import stop_group
 from orchestrator.simulate import simulate
+from plant_sim.timeseries import read_csv
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 

@@ -16,9 +16,9 @@ import zenoh
 from integration_helpers import alive, children_of, print_logs, wait_for_state
 
 from building.scenario import DEFAULT_SCENARIO, load_scenario
-from building.scenario.timeseries import read_csv
 from orchestrator.launch import stop_group
 from orchestrator.simulate import simulate
+from plant_sim.timeseries import read_csv
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(90)]
 

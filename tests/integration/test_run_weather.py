@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from building.scenario import builtin_text, load_scenario
-from building.scenario.timeseries import read_csv
 from orchestrator.simulate import simulate
+from plant_sim.timeseries import read_csv
 
 pytestmark = pytest.mark.integration
 

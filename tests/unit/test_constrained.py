@@ -20,8 +20,8 @@ from hypothesis import strategies as st
 
 from building.scenario import Scenario, load_scenario
 from building.scenario.series import compile_series
-from building.scenario.timeseries import Recorder
 from orchestrator.simulate import horizon_extra, simulate
+from plant_sim.timeseries import Recorder
 from zone_controller.zone import NeighbourPlan, ZoneLogic
 
 

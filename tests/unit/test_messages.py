@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import logging
 import math
+import re
 import threading
 from typing import Any
 
 import msgpack
-import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
@@ -27,6 +26,8 @@ from building.wire.messages import (
     ScenarioReply,
     State,
     decode_any,
+    new_run_id,
+    tag_of,
     try_decode,
 )
 
@@ -37,12 +38,14 @@ temps = st.floats(min_value=-60, max_value=80, allow_nan=False)
 finite = st.floats(allow_nan=False, allow_infinity=False)
 steps = st.integers(min_value=0, max_value=2**40)
 counts = st.integers(min_value=0, max_value=2**31)
+runs = st.integers(min_value=0, max_value=2**63 - 1)
 
 
 @st.composite
 def states(draw: st.DrawFn) -> State:
     zones = draw(st.lists(names, min_size=1, max_size=8, unique=True))
     return State(
+        run=draw(runs),
         k=draw(steps),
         t_s=draw(finite),
         zones=tuple(zones),
@@ -52,10 +55,16 @@ def states(draw: st.DrawFn) -> State:
 
 
 plans = st.builds(
-    Plan, zone=names, k=steps, t_room_c=temps, t_pred_c=st.lists(temps, min_size=1, max_size=30).map(tuple)
+    Plan,
+    run=runs,
+    zone=names,
+    k=steps,
+    t_room_c=temps,
+    t_pred_c=st.lists(temps, min_size=1, max_size=30).map(tuple),
 )
 commands = st.builds(
     Command,
+    run=runs,
     zone=names,
     k=steps,
     t_supply_c=temps,
@@ -89,7 +98,7 @@ def histories(draw: st.DrawFn) -> History:
         )
         for k in ks
     )
-    return History(zones=zones, rows=rows)
+    return History(run=draw(runs), zones=zones, rows=rows)
 
 
 any_message = st.one_of(states(), plans, commands, histories(), scenarios)
@@ -128,34 +137,57 @@ def test_decode_any_round_trip(m: Any) -> None:
     assert decode_any(m.to_bytes()) == m
 
 
-def test_numpy_inputs_become_plain_python() -> None:
-    s = State(
-        k=np.int64(4),
-        t_s=np.float64(2000.0),
-        zones=("a", "b"),
-        t_room_c=np.array([20.5, 21.0]),
-        t_out_forecast_c=np.array([5.0, 5.5, 6.0], dtype=np.float32),
-    )
-    assert type(s.k) is int
-    assert all(type(x) is float for x in (s.t_s, *s.t_room_c, *s.t_out_forecast_c))
-    assert s.t_out_c == 5.0
-    assert s.room("b") == 21.0
+def test_decoded_values_are_plain_python() -> None:
+    s = State(run=7, k=4, t_s=2000.0, zones=("a", "b"), t_room_c=(20.5, 21.0), t_out_forecast_c=(5, 5.5, 6.0))
+    d = State.from_bytes(s.to_bytes())
+    assert d == s
+    assert type(d.k) is int
+    assert all(type(x) is float for x in (d.t_s, *d.t_room_c, *d.t_out_forecast_c))  # 5 (an int) -> 5.0
+    assert d.t_out_c == 5.0
+    assert d.room("b") == 21.0
     with pytest.raises(KeyError):
-        s.room("c")
-    assert State.from_bytes(s.to_bytes()) == s
+        d.room("c")
 
 
 def test_envelope_layout_is_documented_one() -> None:
-    plan = Plan(zone="a", k=3, t_room_c=20.0, t_pred_c=(20.5, 21.0))
+    plan = Plan(run=9, zone="a", k=3, t_room_c=20.0, t_pred_c=(20.5, 21.0))
     doc = msgpack.unpackb(plan.to_bytes())
-    assert doc == [SCHEMA_VERSION, "plan", "a", 3, 20.0, [20.5, 21.0]]  # [v, type, fields in order]
+    assert doc == [f"plan/{SCHEMA_VERSION}", 9, "a", 3, 20.0, [20.5, 21.0]]  # [tag, fields in order]
+    assert tag_of("plan") == doc[0]
     assert set(MESSAGE_TYPES) == {"state", "plan", "command", "history", "scenario"}
 
 
+def test_protocol_page_lists_every_field_in_order() -> None:
+    """docs/protocol.md's field tables are the messages' fields, in order (the page is the contract)."""
+    from pathlib import Path
+
+    page = (Path(__file__).parents[2] / "docs" / "protocol.md").read_text()
+    for name, cls in [*MESSAGE_TYPES.items(), ("historyrow", HistoryRow)]:
+        heading = f"### `{cls.__name__}`"
+        assert heading in page, heading
+        section = re.split(r"\n##+ ", page.split(heading, 1)[1], maxsplit=1)[0]
+        documented = [
+            cell.strip().strip("`")
+            for line in section.splitlines()
+            if line.startswith("| `")
+            for cell in [line.split("|")[1]]
+        ]
+        # a row may document two fields at once ("`v_min`, `v_max`")
+        flat = [f.strip().strip("`") for d in documented for f in d.split(",")]
+        assert flat == list(cls.__struct_fields__), (name, flat)
+
+
+def test_run_ids_are_fresh_and_never_no_run() -> None:
+    ids = {new_run_id() for _ in range(1000)}
+    assert len(ids) == 1000
+    assert min(ids) >= 1
+    assert max(ids) < 2**53
+
+
 def test_ints_accepted_for_floats_and_unknown_fields_ignored() -> None:
-    raw = [SCHEMA_VERSION, "plan", "a", 1, 20, [21], "a field added later"]
+    raw = [tag_of("plan"), 1, "a", 1, 20, [21], "a field added later"]
     plan = Plan.from_bytes(msgpack.packb(raw))
-    assert plan == Plan(zone="a", k=1, t_room_c=20.0, t_pred_c=(21.0,))
+    assert plan == Plan(run=1, zone="a", k=1, t_room_c=20.0, t_pred_c=(21.0,))
     assert type(plan.t_room_c) is float
 
 
@@ -164,12 +196,12 @@ def test_ints_accepted_for_floats_and_unknown_fields_ignored() -> None:
 
 def _positional(cls: Any, body: dict[str, Any]) -> list[Any]:
     """A body map as the wire's positional values: the fields present in field order, then extras."""
-    names = [f.name for f in dataclasses.fields(cls)]
+    names = list(cls.__struct_fields__)
     return [body[n] for n in names if n in body] + [v for k, v in body.items() if k not in names]
 
 
 def _env(type_name: str, body: object, v: object = SCHEMA_VERSION) -> bytes:
-    """An envelope ``[v, type, values...]``; a map body is laid out by the type's field order."""
+    """An envelope ``["<type>/<v>", values...]``; a map body is laid out by the type's field order."""
     cls = MESSAGE_TYPES.get(type_name)
     if isinstance(body, dict) and cls is not None:
         if type_name == "history" and isinstance(body.get("rows"), list):
@@ -178,12 +210,20 @@ def _env(type_name: str, body: object, v: object = SCHEMA_VERSION) -> bytes:
         values = _positional(cls, body)
     else:
         values = list(body) if isinstance(body, list) else [body]
-    return msgpack.packb([v, type_name, *values], use_bin_type=True)
+    return msgpack.packb([f"{type_name}/{v}", *values], use_bin_type=True)
 
 
-PLAN = {"zone": "a", "k": 1, "t_room_c": 20.0, "t_pred_c": [21.0, 21.5]}
-STATE = {"k": 1, "t_s": 500.0, "zones": ["a", "b"], "t_room_c": [20.0, 21.0], "t_out_forecast_c": [5.0]}
+PLAN = {"run": 5, "zone": "a", "k": 1, "t_room_c": 20.0, "t_pred_c": [21.0, 21.5]}
+STATE = {
+    "run": 5,
+    "k": 1,
+    "t_s": 500.0,
+    "zones": ["a", "b"],
+    "t_room_c": [20.0, 21.0],
+    "t_out_forecast_c": [5.0],
+}
 CMD = {
+    "run": 5,
     "zone": "a",
     "k": 1,
     "t_supply_c": 30.0,
@@ -199,7 +239,7 @@ CMD = {
 }
 ROW = {"k": 0, "t_room_c": [20.0, 21.0], "t_out_c": 5.0, "t_supply_c": [30.0, 30.0], "v": [1.0, 2.0]}
 ROW |= {"mode": ["gpc", "gpc"]}
-HIST = {"zones": ["a", "b"], "rows": [ROW]}
+HIST = {"run": 5, "zones": ["a", "b"], "rows": [ROW]}
 
 
 def _with(base: dict[str, Any], **changes: Any) -> dict[str, Any]:
@@ -223,14 +263,17 @@ MALFORMED: list[tuple[str, type, bytes, dict[str, int]]] = [
     ("non-str-map-key", Plan, msgpack.packb({1: 2}), {}),
     ("no-version", Plan, msgpack.packb(["plan", *PLAN.values()]), {}),
     ("wrong-version", Plan, _env("plan", PLAN, v=SCHEMA_VERSION + 1), {}),
-    ("old-version", Plan, _env("plan", PLAN, v=1), {}),
+    ("version-2-envelope", Plan, msgpack.packb([2, "plan", *list(PLAN.values())[1:]]), {}),
     ("version-as-float", Plan, _env("plan", PLAN, v=float(SCHEMA_VERSION)), {}),
-    ("version-as-bool", Plan, _env("plan", PLAN, v=True), {}),
+    ("version-as-bool", Plan, msgpack.packb([True, "plan", *PLAN.values()]), {}),
     ("unknown-type", Plan, _env("planz", PLAN), {}),
-    ("type-unhashable", Plan, msgpack.packb([SCHEMA_VERSION, ["plan"], *PLAN.values()]), {}),
+    ("tag-unhashable", Plan, msgpack.packb([["plan"], *PLAN.values()]), {}),
+    ("missing-run", Plan, _env("plan", _without(PLAN, "run")), {}),
+    ("negative-run", Plan, _env("plan", _with(PLAN, run=-1)), {}),
+    ("run-as-float", State, _env("state", _with(STATE, run=5.0)), {}),
     ("other-type", Plan, _env("state", STATE), {}),
     ("body-not-map", Plan, _env("plan", [1, 2]), {}),
-    ("no-body", Plan, msgpack.packb([SCHEMA_VERSION, "plan"]), {}),
+    ("no-body", Plan, msgpack.packb([tag_of("plan")]), {}),
     ("flat-fields", Plan, msgpack.packb({"v": SCHEMA_VERSION, "type": "plan", **PLAN}), {}),
     ("missing-field", Plan, _env("plan", _without(PLAN, "t_pred_c")), {}),
     ("missing-zone", Command, _env("command", _without(CMD, "zone")), {}),
@@ -261,6 +304,7 @@ MALFORMED: list[tuple[str, type, bytes, dict[str, int]]] = [
     ("state-no-zones", State, _env("state", _with(STATE, zones=[], t_room_c=[])), {}),
     ("state-duplicate-zones", State, _env("state", _with(STATE, zones=["a", "a"])), {}),
     ("state-zone-not-str", State, _env("state", _with(STATE, zones=["a", 2])), {}),
+    ("state-bad-zone-name", State, _env("state", _with(STATE, zones=["a", "b c"])), {}),
     ("history-row-not-map", History, _env("history", _with(HIST, rows=[[1, 2]])), {}),
     ("history-row-missing", History, _env("history", _with(HIST, rows=[_without(ROW, "v")])), {}),
     ("history-row-short", History, _env("history", _with(HIST, rows=[_with(ROW, v=[1.0])])), {}),
@@ -309,10 +353,19 @@ def test_corrupted_bytes_raise_message_error_or_decode(m: Any, pos: int, byte: i
 @pytest.mark.parametrize(
     "make",
     [
-        lambda: Plan(zone="a", k=-1, t_room_c=20.0, t_pred_c=(1.0,)),
-        lambda: Plan(zone="a", k=0, t_room_c=20.0, t_pred_c=np.zeros((2, 2))),
-        lambda: State(k=0, t_s=0.0, zones=("a",), t_room_c=(1.0, 2.0), t_out_forecast_c=(1.0,)),
-        lambda: History(zones=("a",), rows=({"k": 0},)),
+        lambda: Plan(run=1, zone="a", k=0, t_room_c=20.0, t_pred_c=()),
+        lambda: Plan(run=1, zone="a", k=0, t_room_c=math.nan, t_pred_c=(1.0,)),
+        lambda: State(run=1, k=0, t_s=0.0, zones=("a",), t_room_c=(1.0, 2.0), t_out_forecast_c=(1.0,)),
+        lambda: State(run=1, k=0, t_s=0.0, zones=("a", "a"), t_room_c=(1.0, 2.0), t_out_forecast_c=(1.0,)),
+        lambda: Command(1, "a", 0, math.inf, 0.0, "gpc", 0, "s", 0.0, 1.0, 0, 0, 0.0),
+        lambda: History(
+            run=1,
+            zones=("a",),
+            rows=(
+                HistoryRow(1, (1.0,), 2.0, (3.0,), (4.0,), ("gpc",)),
+                HistoryRow(1, (1.0,), 2.0, (3.0,), (4.0,), ("gpc",)),
+            ),
+        ),
     ],
 )
 def test_constructors_validate(make: Any) -> None:
@@ -355,7 +408,7 @@ def test_drop_counter_is_thread_safe() -> None:
 
 def test_try_decode_counts_bad_messages() -> None:
     drops = DropCounter(logging.getLogger("test.drops.try"))
-    good = Plan(zone="a", k=0, t_room_c=20.0, t_pred_c=(1.0,))
+    good = Plan(run=1, zone="a", k=0, t_room_c=20.0, t_pred_c=(1.0,))
     assert try_decode(Plan, good.to_bytes(), drops) == good
     assert try_decode(Plan, b"junk", drops) is None
     assert try_decode(Plan, good.to_bytes(), drops, n_pred=3) is None

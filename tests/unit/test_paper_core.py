@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 from building.scenario import Scenario, load_scenario, parse_scenario
-from building.scenario.timeseries import Recorder
 from orchestrator.simulate import simulate
+from plant_sim.timeseries import Recorder
 
 
 def run(scn: Scenario, **override: object) -> Recorder:

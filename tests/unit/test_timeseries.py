@@ -4,11 +4,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import msgspec
 import numpy as np
 
 from building.scenario import load_scenario
-from building.scenario.timeseries import NUM_FIELDS, Recorder, read_csv
+from building.wire.messages import BODY_FIELDS, NO_RUN, Command
 from orchestrator.simulate import simulate
+from plant_sim.timeseries import INT_FIELDS, NUM_FIELDS, PLANT_FIELDS, STR_FIELDS, Recorder, read_csv
 
 
 def test_csv_round_trip(tmp_path: Path) -> None:
@@ -27,18 +29,61 @@ def test_csv_round_trip(tmp_path: Path) -> None:
     assert set(text["qp_status"][0]) <= {"skipped", "Solved", "AlmostSolved"}
 
 
-def test_one_row_and_unrecorded_fields(tmp_path: Path) -> None:
+def test_one_row_and_unrecorded_steps(tmp_path: Path) -> None:
     rec = Recorder(("a", "b"), 3, 500.0)
-    rec.record(0, 4.0, {"t_room_c": [21.0, 20.5]}, ["gpc", "pid"], ["skipped", "none"])
+    cmds = [
+        Command(NO_RUN, "a", 0, 30.0, 1.5, "gpc", 2, "skipped", -1.0, 4.0, 5, 1, 1e-4),
+        Command(NO_RUN, "b", 0, 25.0, 0.5, "pid", 0, "none", -2.0, 3.0, 0, 0, 2e-4),
+    ]
+    rec.record_step(0, 4.0, [21.0, 20.5], [22.0, 22.0], [0.0, 1.0], cmds, [False, True])
     path = tmp_path / "one.csv"
     rec.write_csv(path)
     zones, t_s, _, num, text = read_csv(path)
     assert zones == ("a", "b")
     assert t_s.shape == (1,)
     assert num["t_room_c"].tolist() == [[21.0, 20.5]]
-    assert num["shift"].tolist() == [[-1.0, -1.0]]  # an integer field never recorded reads back as -1
-    assert np.isnan(num["v"]).all()
+    assert num["shift"].tolist() == [[2.0, 0.0]]
+    assert num["failsafe"].tolist() == [[0.0, 1.0]]
     assert text["mode"] == [["gpc", "pid"]]
+    assert rec.n_done == 1
+    assert np.isnan(rec.num["v"][1:]).all()  # steps never recorded stay NaN (and are not written)
+
+
+def test_columns_and_rows_are_derived_from_the_command() -> None:
+    """Every field of the wire Command after (run, zone, k) is a column, recorded as the command carries
+    it; nothing here names a field by hand, so a field added to Command must show up on its own."""
+    fields = msgspec.structs.fields(Command)
+    body = [f for f in fields if f.name not in ("run", "zone", "k")]
+    assert [f.name for f in body] == list(BODY_FIELDS)
+    assert set(NUM_FIELDS) | set(STR_FIELDS) == set(PLANT_FIELDS) | set(BODY_FIELDS)
+    assert NUM_FIELDS[: len(PLANT_FIELDS)] == PLANT_FIELDS
+    # a command with a distinct value in every body field, recorded, reads back field by field
+    values: list[object] = []
+    for i, f in enumerate(body):
+        if f.type is str or getattr(f.type, "__origin__", None) is str:
+            values.append(f"text{i}")
+        elif f.type is int or getattr(f.type, "__origin__", None) is int:
+            values.append(10 + i)
+        else:
+            values.append(0.25 + i)
+    cmd = Command(NO_RUN, "a", 0, *values)
+    rec = Recorder(("a",), 1, 500.0)
+    rec.record_step(0, 0.0, [20.0], [21.0], [1.0], [cmd], [False])
+    for f in BODY_FIELDS:
+        got = rec.text[f][0][0] if f in STR_FIELDS else rec.num[f][0, 0]
+        assert got == getattr(cmd, f), f
+        assert (f in INT_FIELDS) == (type(getattr(cmd, f)) is int), f
+    # the controllers return that same Command (the zone node only stamps the run on it)
+    res_scn = load_scenario("paper-constrained")
+    from building.scenario.series import compile_series, horizon_extra
+    from zone_controller.factory import make_zone_controller
+
+    s = compile_series(res_scn, horizon_extra(res_scn))
+    zl = make_zone_controller("central", res_scn, s.setpoint_c[:, 0], s.occupancy[:, 0])
+    n_nb = len(zl.neighbours)
+    zl.begin(0, 21.0, np.full(n_nb, 21.0), np.full(zl.n_pred, 5.0))
+    zl.plan(None)
+    assert type(zl.command(None)) is Command
 
 
 def test_interrupted_simulation_keeps_the_steps_done(tmp_path: Path) -> None:

@@ -4,53 +4,50 @@ Both the in-process simulation and the plant node record with it, so a distribut
 ``simulate`` run produce the same file. Rows are steps k (time t_k = k·dt_s, the state at t_k and the
 command held over [t_k, t_k+1)); per-zone columns are named ``<zone>.<field>``.
 
+The columns are derived from the wire's ``Command`` (building.wire.messages): the plant's own fields
+(``PLANT_FIELDS``) then the command's body, numeric (``NUMERIC_BODY_FIELDS``) and text
+(``TEXT_BODY_FIELDS``). A field added to ``Command`` is a new column with no edit here.
+
 Shapes: numeric per-zone fields are (n_steps, n_zones); ``t_s``/``t_out_c`` are (n_steps,).
 """
 
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Final
 
+import msgspec
 import numpy as np
 
-__all__ = ["COMMAND_FIELDS", "NUM_FIELDS", "STR_FIELDS", "Recorder", "put_command", "read_csv"]
+from building.wire.messages import NUMERIC_BODY_FIELDS, TEXT_BODY_FIELDS, Command
 
-NUM_FIELDS: tuple[str, ...] = (
-    "t_room_c",
-    "setpoint_c",
-    "occupancy",
-    "t_supply_c",
-    "v",
-    "shift",
-    "v_min",
-    "v_max",
-    "active",
-    "stale",
-    "failsafe",
-    "compute_s",
+__all__ = ["INT_FIELDS", "NUM_FIELDS", "PLANT_FIELDS", "STR_FIELDS", "Recorder", "read_csv"]
+
+PLANT_FIELDS: Final[tuple[str, ...]] = ("t_room_c", "setpoint_c", "occupancy", "failsafe")
+"""What the plant records per zone besides the command: the room temperature at t_k, the schedule, and
+whether the zone's command was held (1: failsafe) rather than computed for this step (0)."""
+NUM_FIELDS: Final[tuple[str, ...]] = PLANT_FIELDS + NUMERIC_BODY_FIELDS
+"""Numeric per-zone columns: the plant's, then the command's numeric body fields in their order."""
+STR_FIELDS: Final[tuple[str, ...]] = TEXT_BODY_FIELDS
+"""Text per-zone columns: the command's text fields (``mode``, ``qp_status``)."""
+_CMD_TYPES: Final = {f.name: f.type for f in msgspec.structs.fields(Command)}
+INT_FIELDS: Final[frozenset[str]] = frozenset(
+    {"failsafe"}
+    | {
+        f
+        for f in NUMERIC_BODY_FIELDS
+        if _CMD_TYPES[f] is int or getattr(_CMD_TYPES[f], "__origin__", None) is int
+    }
 )
-STR_FIELDS: tuple[str, ...] = ("mode", "qp_status")
-_INT_FIELDS = {"shift", "active", "stale", "failsafe"}
-# the numeric fields a zone's command carries (ZoneCommand and the wire's Command share these names)
-COMMAND_FIELDS: tuple[str, ...] = (
-    "t_supply_c",
-    "v",
-    "shift",
-    "v_min",
-    "v_max",
-    "active",
-    "stale",
-    "compute_s",
-)
-
-
-def put_command(cols: dict[str, np.ndarray], zi: int, command: object) -> None:
-    """Copy a command's numeric fields into column ``zi`` of the per-step buffers ``cols``."""
-    for f in COMMAND_FIELDS:
-        cols[f][zi] = getattr(command, f)
+"""Columns written as integers (``-1`` for a missing value)."""
+_FIELDS: Final = Command.__struct_fields__
+_num_of: Final = operator.itemgetter(*(_FIELDS.index(f) for f in NUMERIC_BODY_FIELDS))
+_text_of: Final = operator.itemgetter(*(_FIELDS.index(f) for f in TEXT_BODY_FIELDS))
+_astuple: Final = msgspec.structs.astuple
 
 
 @dataclass
@@ -71,40 +68,31 @@ class Recorder:
         self.t_s = np.arange(n) * self.dt_s
         self.t_out_c = np.full(n, np.nan)
         # one (n_steps, n_zones, n_fields) block; num[f] are its column views, so that a whole step can
-        # be stored in one assignment (record_row, the plant's hot path)
+        # be stored in one assignment (record_step)
         self._block = np.full((n, nz, len(NUM_FIELDS)), np.nan)
         self.num = {f: self._block[:, :, j] for j, f in enumerate(NUM_FIELDS)}
         self.text = {f: [[""] * nz for _ in range(n)] for f in STR_FIELDS}
 
-    def record(
+    def record_step(
         self,
         k: int,
         t_out_c: float,
-        values: dict[str, Sequence[float]],
-        modes: Sequence[str],
-        qp_status: Sequence[str],
+        t_room_c: Sequence[float],
+        setpoint_c: Sequence[float],
+        occupancy: Sequence[float],
+        applied: Sequence[Command],
+        failsafe: Sequence[bool],
     ) -> None:
-        """Store step k: ``values`` maps numeric field names to (n_zones,) sequences."""
+        """Store step k: per zone (in ``zones`` order) the room temperature at t_k, the schedule, the
+        command applied over [t_k, t_k+1) and whether it was held (failsafe) instead of computed."""
         self.t_out_c[k] = t_out_c
-        for name, vals in values.items():
-            self.num[name][k] = vals
-        self.text["mode"][k] = list(modes)
-        self.text["qp_status"][k] = list(qp_status)
-        self.n_done = max(self.n_done, k + 1)
-
-    def record_row(
-        self,
-        k: int,
-        t_out_c: float,
-        row: Sequence[Sequence[float]],
-        modes: Sequence[str],
-        qp_status: Sequence[str],
-    ) -> None:
-        """Store step k in one assignment: ``row[zi]`` holds zone zi's values in ``NUM_FIELDS`` order."""
-        self.t_out_c[k] = t_out_c
-        self._block[k] = row
-        self.text["mode"][k] = list(modes)
-        self.text["qp_status"][k] = list(qp_status)
+        self._block[k] = [
+            (t, sp, occ, 1.0 if fs else 0.0, *_num_of(_astuple(c)))
+            for t, sp, occ, c, fs in zip(t_room_c, setpoint_c, occupancy, applied, failsafe, strict=True)
+        ]
+        texts = [_text_of(_astuple(c)) for c in applied]
+        for j, f in enumerate(STR_FIELDS):
+            self.text[f][k] = [tx[j] for tx in texts]
         self.n_done = max(self.n_done, k + 1)
 
     def write_csv(self, path: Path) -> None:
@@ -115,11 +103,11 @@ class Recorder:
         for z in zones:
             header += [f"{z}.{f}" for f in NUM_FIELDS] + [f"{z}.{f}" for f in STR_FIELDS]
         fmt_parts = ["%d", "%.10g", "%.10g"]
-        per_zone = ["%d" if f in _INT_FIELDS else "%.12g" for f in NUM_FIELDS] + ["%s"] * len(STR_FIELDS)
+        per_zone = ["%d" if f in INT_FIELDS else "%.12g" for f in NUM_FIELDS] + ["%s"] * len(STR_FIELDS)
         fmt_parts += per_zone * len(zones)
         fmt = ",".join(fmt_parts) + "\n"
         num = np.stack([self.num[f][:n] for f in NUM_FIELDS], axis=2)  # (n, nz, n_fields)
-        num_int = {i for i, f in enumerate(NUM_FIELDS) if f in _INT_FIELDS}
+        num_int = {i for i, f in enumerate(NUM_FIELDS) if f in INT_FIELDS}
         with path.open("w", newline="") as fh:
             fh.write(",".join(header) + "\n")
             for k in range(n):

@@ -1,0 +1,148 @@
+"""The plant's side of the lockstep, one definition for ``zonempc simulate`` and the plant node.
+
+Per step k (docs/protocol.md, "One step"):
+
+1. ``open()`` returns what ``State(k)`` carries: the room temperatures at t_k and the outdoor forecast
+   over the longest horizon;
+2. the zones answer with their ``Command(k)``s (in memory, or over the bus);
+3. ``close(commands)`` applies them over [t_k, t_k+1): a zone without a command of step k keeps its
+   last one (failsafe; never commanded: neutral supply air, Tu = T), integrates the coupled model;
+4. ``record()`` stores the closed step in the ``Recorder`` (the plant node calls it after the next
+   ``State`` is out, keeping the bookkeeping off the lockstep's critical path; ``simulate`` right away).
+
+Pure: no clock, no bus, no threads. Shapes: per-zone vectors are (n_zones,) in scenario order.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping
+
+import msgspec
+import numpy as np
+
+from building.scenario import Scenario
+from building.scenario.series import Series, compile_series, forecast_window, horizon_extra
+from building.scenario.thermal import network_from_scenario
+from building.wire.messages import NO_RUN, Command
+from plant_sim.thermal import CoupledPlant
+from plant_sim.timeseries import Recorder
+
+__all__ = ["Lockstep"]
+
+_replace = msgspec.structs.replace
+
+
+class Lockstep:
+    """The plant's part of every step of one run of ``scn``.
+
+    Parameters
+    ----------
+    scn : Scenario
+    n_steps : int, optional
+        Steps of the run (default ``scn.n_steps``).
+    series : Series, optional
+        The compiled schedules (default ``compile_series(scn, horizon_extra(scn))``; ``simulate``
+        passes one compiled for longer horizons when controllers are overridden).
+    n_forecast : int, optional
+        Forecast length of each State (default: the longest horizon of the scenario's zones).
+    log : logging.Logger, optional
+        Where a zone's entering and leaving the failsafe is logged.
+    """
+
+    def __init__(
+        self,
+        scn: Scenario,
+        *,
+        n_steps: int | None = None,
+        series: Series | None = None,
+        n_forecast: int | None = None,
+        log: logging.Logger | None = None,
+    ) -> None:
+        self.scn = scn
+        self.names = scn.zone_names
+        self.n_steps = scn.n_steps if n_steps is None else n_steps
+        self.series = series if series is not None else compile_series(scn, horizon_extra(scn))
+        self.n_forecast = n_forecast or max(z.controller.n_pred for z in scn.zones)
+        self.plant = CoupledPlant(
+            network_from_scenario(scn), scn.dt_s, np.array([z.t_init_c for z in scn.zones])
+        )
+        self.rec = Recorder(self.names, self.n_steps, scn.dt_s)
+        self.forecasts = np.full((self.n_steps, self.n_forecast), np.nan)  # what each State(k) sent
+        self.log = log or logging.getLogger("plant")
+        nz = len(self.names)
+        self.k = 0  # the next step to open
+        self.last_cmd: list[Command | None] = [None] * nz
+        self.failsafe_steps = dict.fromkeys(self.names, 0)
+        self.in_failsafe = dict.fromkeys(self.names, False)
+        self._t_supply = np.empty(nz)
+        self._t_room = self.plant.t_room_c.copy()
+        self._closed: tuple[int, np.ndarray, list[Command], list[bool]] | None = None
+
+    @property
+    def done(self) -> bool:
+        """Every step of the run is closed."""
+        return self.k >= self.n_steps
+
+    def open(self) -> tuple[int, np.ndarray, np.ndarray]:
+        """Open the next step: ``(k, t_room_c (n_zones,), t_out_forecast_c (n_forecast,))``."""
+        k = self.k
+        if k >= self.n_steps:
+            raise IndexError(f"the run has {self.n_steps} steps; step {k} cannot be opened")
+        self._t_room = self.plant.t_room_c.copy()
+        fc = forecast_window(self.series, self.scn, k, self.n_forecast)
+        self.forecasts[k] = fc
+        return k, self._t_room, fc
+
+    def close(
+        self, commands: Mapping[str, Command], required: frozenset[str] | set[str] = frozenset()
+    ) -> None:
+        """Apply the open step's commands (by zone; a missing one: the zone's last, failsafe), integrate.
+
+        ``required``: the zones that were expected to answer (for the log: "missed the deadline"
+        rather than "is not alive").
+        """
+        k = self.k
+        series, t_room, t_supply = self.series, self._t_room, self._t_supply
+        applied: list[Command] = []
+        held: list[bool] = []
+        for zi, z in enumerate(self.names):
+            c = commands.get(z)
+            if c is not None:
+                self.last_cmd[zi] = c
+                if self.in_failsafe[z]:
+                    self.log.info("zone %s back at step %d (mode %s)", z, k, c.mode)
+                    self.in_failsafe[z] = False
+                applied.append(c)
+                held.append(False)
+                t_supply[zi] = c.t_supply_c
+                continue
+            self.failsafe_steps[z] += 1
+            if not self.in_failsafe[z]:
+                why = "missed the deadline" if z in required else "is not alive"
+                self.log.warning("zone %s %s at step %d: holding its last command (failsafe)", z, why, k)
+                self.in_failsafe[z] = True
+            last = self.last_cmd[zi]
+            t = float(t_room[zi])
+            if last is None:  # never commanded: neutral supply air (no heat into the room)
+                c = Command(NO_RUN, z, k, t, t, "failsafe", 0, "held", t, t, 0, 0, 0.0)
+            else:
+                c = _replace(last, k=k, mode="failsafe", qp_status="held", compute_s=0.0)
+            applied.append(c)
+            held.append(True)
+            t_supply[zi] = c.t_supply_c
+        self.plant.step(t_supply, float(series.t_out_c[k]), series.gains_w[k], series.facade_ua_w_per_k[k])
+        self._closed = (k, t_room, applied, held)
+        self.k = k + 1
+
+    def record(self) -> None:
+        """Record the step closed last (once)."""
+        if self._closed is None:
+            return
+        k, t_room, applied, held = self._closed
+        self._closed = None
+        s = self.series
+        self.rec.record_step(
+            k, float(s.t_out_c[k]), t_room.tolist(), s.setpoint_c[k].tolist(), s.occupancy[k].tolist(),
+            applied, held,
+        )  # fmt: skip
