@@ -311,7 +311,8 @@ def compute_kpis(
         "rho_kg_per_m3": tr.rho_kg_per_m3,
         "cp_j_per_kgk": tr.cp_j_per_kgk,
     }
-    return _clean({"zones": zones_out, "total": total, "events": events, "settings": settings})
+    out: dict[str, Any] = _clean({"zones": zones_out, "total": total, "events": events, "settings": settings})
+    return out
 
 
 # (key, header, format) of the table columns

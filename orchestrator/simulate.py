@@ -77,7 +77,7 @@ def simulate(
     if central:
         from orchestrator.central import make_central_zones
 
-        zones: list = make_central_zones(scn, series.setpoint_c, series.occupancy)
+        zones: list[ZoneController] = make_central_zones(scn, series.setpoint_c, series.occupancy)
     else:
         zones = make_zones(scn, series, settings)
     idx = {z: i for i, z in enumerate(names)}

@@ -114,15 +114,17 @@ class Profile:
                 xp.append(self.hours[0] + 24.0)
                 fp.append(self.values[0])
             hour = np.mod(t, _DAY_S) / _HOUR_S
-            return np.interp(hour, xp, fp)
+            daily: np.ndarray = np.interp(hour, xp, fp)
+            return daily
         if self.kind == "weekly":
             day = np.mod(np.floor_divide(t, _DAY_S), 7).astype(int)
             hour = np.mod(t, _DAY_S) / _HOUR_S
             inside = np.isin(day, self.days) & (hour >= self.start_h) & (hour < self.end_h)
             return np.where(inside, self.value_in, self.value_out)
         if self.kind == "epw":
-            xp = self.hourly_t0_s + 3600.0 * np.arange(len(self.hourly))
-            return np.interp(t, xp, np.array(self.hourly))
+            t_hours = self.hourly_t0_s + 3600.0 * np.arange(len(self.hourly))
+            hourly: np.ndarray = np.interp(t, t_hours, np.array(self.hourly))
+            return hourly
         raise ScenarioError(f"profile kind {self.kind!r} cannot be sampled")
 
     def value_range(self) -> tuple[float, float]:

@@ -117,7 +117,7 @@ def horizon_extra(scn: Scenario, settings: Iterable[Any] = ()) -> int:
     controller settings (overrides, as in ``compare``) whose horizons count too.
     """
     every = [z.controller for z in scn.zones] + list(settings)
-    return max(c.n_pred + c.shift_candidates for c in every) + 2
+    return int(max(c.n_pred + c.shift_candidates for c in every)) + 2
 
 
 def forecast_window(series: Series, scn: Scenario, k: int, n: int) -> np.ndarray:

@@ -330,10 +330,7 @@ class _Table:
         return self.data[key]
 
     def number(self, key: str, default: Any = _REQUIRED, *, check: str = "") -> float:
-        v = self.get(key, default)
-        if v is None:
-            return v
-        return _check_number(self, key, v, check)
+        return _check_number(self, key, self.get(key, default), check)
 
     def integer(self, key: str, default: Any = _REQUIRED) -> int:
         v = self.get(key, default)

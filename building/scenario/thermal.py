@@ -59,7 +59,8 @@ class ThermalNetwork:
         g_fac = self.g_facade_w_per_k if g_facade_w_per_k is None else g_facade_w_per_k
         loss = self.g_flow_w_per_k + g_fac + self.g_boundary_w_per_k + self.g_wall_w_per_k.sum(axis=1)
         a = self.g_wall_w_per_k - np.diag(loss)
-        return a / self.c_j_per_k[:, None]
+        out: np.ndarray = a / self.c_j_per_k[:, None]
+        return out
 
 
 @dataclass(frozen=True, slots=True)

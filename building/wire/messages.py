@@ -171,7 +171,7 @@ class _Wire(msgspec.Struct, array_like=True, frozen=True, gc=False):
         docstring, "Decoding"); raise ``MessageError``. ``None`` checks nothing."""
 
 
-class State(_Wire, tag=tag_of("state")):
+class State(_Wire, tag=tag_of("state"), frozen=True):
     """Plant state at step ``k``; plant -> everyone, on ``keys.plant_state``.
 
     Attributes
@@ -237,7 +237,7 @@ class State(_Wire, tag=tag_of("state")):
             raise KeyError(zone) from None
 
 
-class Plan(_Wire, tag=tag_of("plan")):
+class Plan(_Wire, tag=tag_of("plan"), frozen=True):
     """One zone's predicted trajectory at step ``k``; zone -> neighbours, on ``keys.zone_plan``.
 
     Attributes
@@ -272,7 +272,7 @@ class Plan(_Wire, tag=tag_of("plan")):
             _same_len("Plan", "t_pred_c", len(self.t_pred_c), n_pred, "n_pred")
 
 
-class Command(_Wire, tag=tag_of("command")):
+class Command(_Wire, tag=tag_of("command"), frozen=True):
     """One zone's actuator command for step ``k``; zone -> plant, on ``keys.zone_command``.
 
     Also what every zone controller returns for a step (with ``run = NO_RUN``; the node stamps the
@@ -374,7 +374,7 @@ class HistoryRow(msgspec.Struct, array_like=True, frozen=True, gc=False):
         _finite_seq(o, "t_out_forecast_c", self.t_out_forecast_c)
 
 
-class History(_Wire, tag=tag_of("history")):
+class History(_Wire, tag=tag_of("history"), frozen=True):
     """Reply of the ``keys.plant_history`` queryable: the recorded steps of one run, for a resync.
 
     Attributes
@@ -410,7 +410,7 @@ class History(_Wire, tag=tag_of("history")):
             _same_len("History", "zones", len(self.zones), n_zones, "n_zones")
 
 
-class ScenarioReply(_Wire, tag=tag_of("scenario")):
+class ScenarioReply(_Wire, tag=tag_of("scenario"), frozen=True):
     """Reply of the ``keys.scenario`` queryable: the scenario a remote zone needs.
 
     Attributes
