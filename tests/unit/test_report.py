@@ -1,4 +1,4 @@
-"""Tests of the run and comparison reports (orchestrator/report.py) on real in-process runs."""
+"""Tests of the run and comparison reports (orchestrator/report/) on real in-process runs."""
 
 from __future__ import annotations
 
@@ -12,13 +12,8 @@ import numpy as np
 import pytest
 
 from building.scenario import load_scenario
-from orchestrator.report import (
-    ReportError,
-    _decimate_idx,
-    load_run,
-    make_comparison_report,
-    make_report,
-)
+from orchestrator.report import ReportError, load_run, make_comparison_report, make_report
+from orchestrator.report.figures import _decimate_idx
 from orchestrator.results import write_run
 from orchestrator.simulate import simulate
 

@@ -1,55 +1,49 @@
-"""Plots (PNG) and one self-contained ``report.html`` of a run directory or of a compare directory.
+"""The report's figures (PNG), drawn from a :class:`~orchestrator.report.load.RunData`.
 
-A run directory (``orchestrator.results``) holds ``timeseries.csv``, ``kpis.json``, ``run.json`` and,
-when the scenario had TOML text, ``scenario.toml``; an optional ``plans.npz`` holds predicted
-trajectories at chosen steps. :func:`make_report` writes next to them::
+One function per figure; each writes its PNG and returns the caption (``None``: nothing to draw, no
+file written)::
 
-    temperatures.png   room temperature, setpoint, occupancy per zone; outdoor temperature on top
-    supply_air.png     supply-air temperature with its limits and the steps where a limit was active
-    v_limits.png       the virtual input v in its band [v_min, v_max] (paper Fig. 7)
-    modes.png          controller mode, active constraints and occupancy shift per zone over time
-    predictions.png    predicted trajectories (paper Fig. 5), only when plans.npz is present
-    report.html        metadata, KPI tables, the figures with captions; no external resources
+    plot_temperatures  temperatures.png  room temperature, setpoint, occupancy per zone; outdoor on top
+    plot_supply_air    supply_air.png    supply-air temperature with its limits and the steps at a limit
+    plot_v_limits      v_limits.png      the virtual input v in its band [v_min, v_max] (paper Fig. 7)
+    plot_modes         modes.png         controller mode, active constraints and occupancy shift per zone
+    plot_predictions   predictions.png   predicted trajectories (paper Fig. 5), only with plans.npz
+    plot_kpi_bars      kpi_bars.png      total KPIs per controller of a comparison
+    plot_cmp_zone      cmp_<zone>.png    one zone under every controller of a comparison
 
-A compare directory (``zonempc compare``) holds one run directory per controller plus
-``comparison.json`` (``{controller: kpis}``) and ``comparison.csv``; :func:`make_comparison_report`
-writes ``kpi_bars.png``, one ``cmp_<zone>.png`` per zone and ``report.html`` there (and, by default,
-each controller's own report in its sub-directory).
-
-Headless: the Agg backend, and only ``matplotlib.figure.Figure`` objects (no pyplot state, nothing to
-close). Long runs are decimated for drawing to at most ``_MAX_POINTS`` points per line: step signals
-keep their change points exactly, other signals keep the minimum and maximum of each bucket, so peaks
-survive. Shapes: time series are (n_steps,), per-zone fields (n_steps, n_zones) as in
-``building.scenario.timeseries``.
+Headless without touching the process: only ``matplotlib.figure.Figure`` objects, each on its own Agg
+canvas (``FigureCanvasAgg``), no pyplot state and no ``matplotlib.use``, so importing or running the
+report never changes the backend of the process. Long runs are decimated for drawing to at most
+``_MAX_POINTS`` points per line: step signals keep their change points exactly, other signals keep the
+minimum and maximum of each bucket, so peaks survive.
 """
 
 from __future__ import annotations
 
-import html
-import json
 import math
-import time
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import matplotlib
-
-matplotlib.use("Agg")
-
 import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import BoundaryNorm, ListedColormap
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 from matplotlib.ticker import MaxNLocator
 
-from building.errors import ScenarioError
-from building.scenario import Scenario, parse_scenario
-from building.scenario.timeseries import read_csv
+from orchestrator.report.load import RunData, supply_limits
 
-__all__ = ["ReportError", "RunData", "load_run", "make_comparison_report", "make_report"]
+__all__ = [
+    "plot_cmp_zone",
+    "plot_kpi_bars",
+    "plot_modes",
+    "plot_predictions",
+    "plot_supply_air",
+    "plot_temperatures",
+    "plot_v_limits",
+]
 
 _DPI = 110
 _MAX_POINTS = 5000  # per drawn line
@@ -90,162 +84,15 @@ _ACTIVE_CATS: tuple[tuple[str, str], ...] = (
     ("Tu at max (2)", "#cb181d"),
 )
 
-
-class ReportError(RuntimeError):
-    """A run or compare directory cannot be reported on (a file is missing or unreadable)."""
-
-
-# ------------------------------------------------------------------------------------------- loading
-
-
-@dataclass
-class RunData:
-    """One run directory, read back.
-
-    Attributes
-    ----------
-    path : Path
-    zones : tuple of str, (nz,)
-    dt_s : float
-    t_h : (n,) ndarray          sample times [h]
-    t_out_c : (n,) ndarray
-    num : dict of str to (n, nz) ndarray   numeric fields; integer fields recorded as NaN read as NaN
-    text : dict of str to (n, nz) ndarray  ``mode`` and ``qp_status`` (str)
-    kpis, meta : dict           kpis.json, run.json
-    scenario : Scenario or None parsed scenario.toml (None when absent or unparsable, see ``notes``)
-    plans : dict of str to ndarray or None  plans.npz
-    notes : list of str         what could not be shown, for the report
-    """
-
-    path: Path
-    zones: tuple[str, ...]
-    dt_s: float
-    t_h: np.ndarray
-    t_out_c: np.ndarray
-    num: dict[str, np.ndarray]
-    text: dict[str, np.ndarray]
-    kpis: dict[str, Any]
-    meta: dict[str, Any]
-    scenario: Scenario | None = None
-    plans: dict[str, np.ndarray] | None = None
-    notes: list[str] = field(default_factory=list)
-
-    @property
-    def n(self) -> int:
-        return int(self.t_h.shape[0])
-
-    @property
-    def t_end_h(self) -> float:
-        """End of the last step [h] (the last command is held over [t_{n-1}, t_{n-1} + dt))."""
-        return float(self.t_h[-1]) + self.dt_s / 3600.0
-
-    def col(self, name: str, zi: int) -> np.ndarray:
-        return self.num[name][:, zi]
-
-
-def _require(path: Path) -> Path:
-    if not path.is_file():
-        raise ReportError(f"{path.name} missing in {path.parent} (expected {path})")
-    return path
-
-
-def _read_json(path: Path) -> dict[str, Any]:
-    try:
-        data = json.loads(_require(path).read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ReportError(f"{path}: cannot read JSON: {exc}") from exc
-    if not isinstance(data, dict):
-        raise ReportError(f"{path}: expected a JSON object, got {type(data).__name__}")
-    return data
-
-
-def _read_plans(path: Path, zones: tuple[str, ...]) -> dict[str, np.ndarray]:
-    try:
-        with np.load(path, allow_pickle=False) as npz:
-            plans = {k: npz[k] for k in npz.files}
-    except (OSError, ValueError) as exc:
-        raise ReportError(f"{path}: cannot read plans: {exc}") from exc
-    for key in ("k", "zone", "t_pred_c"):
-        if key not in plans:
-            raise ReportError(f"{path}: array {key!r} missing (has {sorted(plans)})")
-    m = plans["k"].shape[0]
-    pred = plans["t_pred_c"]
-    if plans["zone"].shape != (m,) or pred.ndim != 2 or pred.shape[0] != m:
-        raise ReportError(
-            f"{path}: need k (m,), zone (m,), t_pred_c (m, n_pred); got {plans['k'].shape}, "
-            f"{plans['zone'].shape}, {pred.shape}"
-        )
-    cand = plans.get("t_pred_cand_c")
-    if cand is not None and (cand.ndim != 3 or cand.shape[:2] != pred.shape):
-        raise ReportError(f"{path}: t_pred_cand_c must be (m, n_pred, n_cand), got {cand.shape}")
-    if "shift" in plans and plans["shift"].shape != (m,):
-        raise ReportError(f"{path}: shift must be (m,), got {plans['shift'].shape}")
-    unknown = sorted({str(z) for z in plans["zone"]} - set(zones))
-    if unknown:
-        raise ReportError(f"{path}: unknown zones {unknown} (run zones: {', '.join(zones)})")
-    return plans
-
-
-def load_run(run_dir: Path) -> RunData:
-    """Read a run directory (see the module docstring).
-
-    Raises
-    ------
-    ReportError
-        When ``timeseries.csv``, ``kpis.json`` or ``run.json`` is missing or unreadable, the time series
-        is empty, or ``plans.npz`` is malformed. A missing or unparsable ``scenario.toml`` only drops
-        the supply limits from the plots (noted in ``RunData.notes``).
-    """
-    run_dir = Path(run_dir)
-    if not run_dir.is_dir():
-        raise ReportError(f"run directory {run_dir} does not exist")
-    ts_path = _require(run_dir / "timeseries.csv")
-    kpis = _read_json(run_dir / "kpis.json")
-    meta = _read_json(run_dir / "run.json")
-    try:
-        zones, t_s, t_out_c, num, text = read_csv(ts_path)
-    except (OSError, ValueError, KeyError, IndexError, StopIteration) as exc:
-        raise ReportError(f"{ts_path}: cannot read time series: {exc!r}") from exc
-    if t_s.shape[0] == 0 or not zones:
-        raise ReportError(f"{ts_path}: no rows (or no zones) recorded")
-    for name in ("shift", "active", "stale", "failsafe"):  # the CSV writes NaN integers as -1
-        arr = num[name]
-        num[name] = np.where(arr < 0, np.nan, arr)
-    dt_s = float(meta.get("dt_s") or (t_s[1] - t_s[0] if t_s.shape[0] > 1 else 1.0))
-    run = RunData(
-        path=run_dir,
-        zones=zones,
-        dt_s=dt_s,
-        t_h=t_s / 3600.0,
-        t_out_c=t_out_c,
-        num=num,
-        text={k: np.array(v, dtype=str).reshape(t_s.shape[0], len(zones)) for k, v in text.items()},
-        kpis=kpis,
-        meta=meta,
-    )
-    scn_path = run_dir / "scenario.toml"
-    if scn_path.is_file():
-        try:
-            run.scenario = parse_scenario(scn_path.read_text(encoding="utf-8"), str(scn_path))
-        except (OSError, UnicodeDecodeError, ScenarioError) as exc:
-            run.notes.append(f"scenario.toml not used (supply limits not drawn): {exc}")
-    else:
-        run.notes.append("no scenario.toml: supply limits not drawn")
-    plans_path = run_dir / "plans.npz"
-    if plans_path.is_file():
-        run.plans = _read_plans(plans_path, zones)
-    return run
-
-
-def _supply_limits(run: RunData) -> dict[str, tuple[float, float]]:
-    """Zone → (t_supply_min_c, t_supply_max_c) from the scenario (zone overrides applied)."""
-    if run.scenario is None:
-        return {}
-    return {
-        z.name: (z.controller.t_supply_min_c, z.controller.t_supply_max_c)
-        for z in run.scenario.zones
-        if z.name in run.zones
-    }
+# (kpi key, panel title) of kpi_bars.png
+_BAR_KPIS: tuple[tuple[str, str], ...] = (
+    ("discomfort_kh", "discomfort [K·h]"),
+    ("iae_occupied_kh", "IAE occupied [K·h]"),
+    ("heating_kwh", "heating [kWh]"),
+    ("cooling_kwh", "cooling [kWh]"),
+    ("actuator_travel_k", "actuator travel [K]"),
+    ("peak_dev_k", "peak deviation [K]"),
+)
 
 
 # ---------------------------------------------------------------------------------------- decimation
@@ -312,10 +159,16 @@ def _finite_range(*arrays: np.ndarray) -> tuple[float, float] | None:
 
 
 def _new_figure(width_in: float, height_in: float) -> Figure:
-    return Figure(figsize=(width_in, height_in), dpi=_DPI, layout="constrained")
+    """A figure on its own Agg canvas (never the process's pyplot backend)."""
+    fig = Figure(figsize=(width_in, height_in), dpi=_DPI, layout="constrained")
+    FigureCanvasAgg(fig)  # sets fig.canvas
+    return fig
 
 
 def _save(fig: Figure, path: Path) -> None:
+    """Write ``fig`` as PNG through its Agg canvas."""
+    if not isinstance(fig.canvas, FigureCanvasAgg):
+        FigureCanvasAgg(fig)
     fig.savefig(path, dpi=_DPI, facecolor="white")
 
 
@@ -399,7 +252,7 @@ def _finish_time_axis(ax: Any, run: RunData) -> None:
     ax.set_xlabel("time [h]")
 
 
-def _plot_temperatures(run: RunData, path: Path) -> str:
+def plot_temperatures(run: RunData, path: Path) -> str:
     nz = len(run.zones)
     fig = _new_figure(10.0, 1.4 + 1.55 * nz)
     axes = fig.subplots(nz + 1, 1, sharex=True, height_ratios=[0.7] + [1.0] * nz)
@@ -424,7 +277,7 @@ def _plot_temperatures(run: RunData, path: Path) -> str:
         ax.grid(alpha=0.3)
         ax.yaxis.set_major_locator(MaxNLocator(nbins=4))
         _zone_label(ax, zone)
-    handles = [
+    handles: list[Any] = [
         Line2D([], [], color=_C_ROOM, lw=1.3, label="room temperature"),
         Line2D([], [], color=_C_SET, lw=1.0, ls="--", label="setpoint"),
     ]
@@ -452,12 +305,12 @@ def _active_fraction(run: RunData, zi: int, bits: int) -> float:
     return float(np.mean((a[ok].astype(np.int64) & bits) != 0))
 
 
-def _plot_supply_air(run: RunData, path: Path) -> str | None:
+def plot_supply_air(run: RunData, path: Path) -> str | None:
     nz = len(run.zones)
     tu = run.num["t_supply_c"]
     if not np.isfinite(tu).any():
         return None
-    limits = _supply_limits(run)
+    limits = supply_limits(run)
     fig = _new_figure(10.0, 0.9 + 1.45 * nz)
     axes = np.atleast_1d(fig.subplots(nz, 1, sharex=True, squeeze=False)[:, 0])
     shown_min = shown_max = shown_rate = False
@@ -526,7 +379,7 @@ def _plot_supply_air(run: RunData, path: Path) -> str | None:
     )
 
 
-def _plot_v_limits(run: RunData, path: Path) -> str | None:
+def plot_v_limits(run: RunData, path: Path) -> str | None:
     v_min, v_max = run.num["v_min"], run.num["v_max"]
     zis = [
         zi
@@ -631,7 +484,7 @@ def _active_codes(run: RunData) -> np.ndarray:
     return codes
 
 
-def _plot_modes(run: RunData, path: Path) -> str:
+def plot_modes(run: RunData, path: Path) -> str:
     nz = len(run.zones)
     row_h = 0.28 * nz + 0.5
     fig = _new_figure(10.0, 2 * row_h + 2.4)
@@ -717,7 +570,7 @@ def _plot_modes(run: RunData, path: Path) -> str:
     )
 
 
-def _plot_predictions(run: RunData, path: Path) -> str | None:
+def plot_predictions(run: RunData, path: Path) -> str | None:
     plans = run.plans
     if plans is None or plans["k"].shape[0] == 0:
         return None
@@ -792,215 +645,10 @@ def _shade_occupancy_window(ax: Any, run: RunData, zi: int, k_lo: int, k_hi: int
         )
 
 
-# ----------------------------------------------------------------------------------------------- HTML
-
-_CSS = """
-body { font-family: system-ui, -apple-system, "Segoe UI", Roboto, sans-serif; margin: 2em auto;
-       max-width: 1150px; color: #222; line-height: 1.4; padding: 0 1em; }
-h1 { font-size: 1.5em; margin-bottom: 0.2em; } h2 { font-size: 1.15em; margin-top: 1.8em;
-     border-bottom: 1px solid #ddd; padding-bottom: 0.2em; }
-table { border-collapse: collapse; font-size: 0.88em; margin: 0.5em 0; }
-th, td { border: 1px solid #ccc; padding: 0.25em 0.6em; }
-th { background: #f3f3f3; text-align: center; } td.num { text-align: right;
-     font-variant-numeric: tabular-nums; } td.key { font-weight: 600; }
-tr.total td { font-weight: 700; background: #fafafa; border-top: 2px solid #999; }
-figure { margin: 1em 0 2em 0; } figure img { max-width: 100%; border: 1px solid #eee; }
-figcaption { font-size: 0.9em; color: #444; margin-top: 0.3em; max-width: 1100px; }
-.note { color: #8a5a00; font-size: 0.9em; } .small { font-size: 0.85em; color: #555; }
-"""
+# ------------------------------------------------------------------------------------------ comparison
 
 
-def _ms(x: float) -> float:
-    return 1e3 * x
-
-
-# (kpi key, header, format, transform)
-_KPI_COLUMNS: tuple[tuple[str, str, str, Callable[[float], float] | None], ...] = (
-    ("discomfort_kh", "discomfort [K·h]", "{:.3f}", None),
-    ("iae_occupied_kh", "IAE occupied [K·h]", "{:.3f}", None),
-    ("heating_kwh", "heating [kWh]", "{:.3f}", None),
-    ("cooling_kwh", "cooling [kWh]", "{:.3f}", None),
-    ("actuator_travel_k", "travel [K]", "{:.2f}", None),
-    ("peak_dev_k", "peak dev. [K]", "{:.3f}", None),
-    ("settling_max_s", "settling max [s]", "{:.0f}", None),
-    ("compute_median_s", "compute median [ms]", "{:.3f}", _ms),
-    ("compute_p99_s", "compute p99 [ms]", "{:.3f}", _ms),
-)
-
-# (kpi key, panel title) of kpi_bars.png
-_BAR_KPIS: tuple[tuple[str, str], ...] = (
-    ("discomfort_kh", "discomfort [K·h]"),
-    ("iae_occupied_kh", "IAE occupied [K·h]"),
-    ("heating_kwh", "heating [kWh]"),
-    ("cooling_kwh", "cooling [kWh]"),
-    ("actuator_travel_k", "actuator travel [K]"),
-    ("peak_dev_k", "peak deviation [K]"),
-)
-
-
-def _fmt(value: Any, fmt: str, transform: Callable[[float], float] | None = None) -> str:
-    if not isinstance(value, int | float) or isinstance(value, bool) or not math.isfinite(value):
-        return "–"
-    return fmt.format(transform(value) if transform else value)
-
-
-def _kpi_table_html(rows: Sequence[tuple[str, Mapping[str, Any]]], first: str, total_last: bool) -> str:
-    cols = [c for c in _KPI_COLUMNS if any(isinstance(r.get(c[0]), int | float) for _, r in rows)]
-    head = "".join(f"<th>{html.escape(h)}</th>" for _, h, _, _ in cols)
-    out = [f"<table><thead><tr><th>{html.escape(first)}</th>{head}</tr></thead><tbody>"]
-    for i, (name, r) in enumerate(rows):
-        cls = ' class="total"' if total_last and i == len(rows) - 1 else ""
-        cells = "".join(f'<td class="num">{html.escape(_fmt(r.get(k), f, tr))}</td>' for k, _, f, tr in cols)
-        out.append(f'<tr{cls}><td class="key">{html.escape(name)}</td>{cells}</tr>')
-    out.append("</tbody></table>")
-    return "\n".join(out)
-
-
-def _events_table_html(kpis: Mapping[str, Any], zones: Sequence[str]) -> str:
-    events = [e for e in kpis.get("events", []) or [] if isinstance(e, dict)]
-    if not events:
-        return ""
-    head = "".join(f"<th>{html.escape(z)}</th>" for z in zones)
-    out = [
-        "<table><thead><tr><th>event at [h]</th>" + head + "</tr></thead><tbody>",
-    ]
-    for ev in events:
-        per = ev.get("zones", {}) or {}
-        cells = []
-        for z in zones:
-            d = per.get(z, {}) or {}
-            cells.append(
-                f'<td class="num">{_fmt(d.get("peak_dev_k"), "{:.3f}")} K / '
-                f"{_fmt(d.get('settling_s'), '{:.0f}')} s</td>"
-            )
-        out.append(f'<tr><td class="num">{_fmt(ev.get("t_s"), "{:.2f}", lambda t: t / 3600)}</td>')
-        out.append("".join(cells) + "</tr>")
-    out.append("</tbody></table>")
-    return (
-        "<p class='small'>Per disturbance event: peak |T − w| / settling time into the settle band "
-        "(“–”: not settled within the window).</p>\n" + "\n".join(out)
-    )
-
-
-def _meta_table_html(meta: Mapping[str, Any]) -> str:
-    rows = []
-    for key, value in meta.items():
-        if isinstance(value, list | tuple):
-            text = ", ".join(str(v) for v in value)
-        elif isinstance(value, dict):
-            text = json.dumps(value, sort_keys=True)
-        elif isinstance(value, float):
-            text = f"{value:g}"
-        else:
-            text = str(value)
-        rows.append(f'<tr><td class="key">{html.escape(str(key))}</td><td>{html.escape(text)}</td></tr>')
-    return "<table><tbody>\n" + "\n".join(rows) + "\n</tbody></table>"
-
-
-def _settings_note(kpis: Mapping[str, Any]) -> str:
-    s = kpis.get("settings", {}) or {}
-    parts = []
-    if "comfort_band_k" in s:
-        parts.append(f"comfort band ±{_fmt(s.get('comfort_band_k'), '{:g}')} K")
-    if "settle_band_k" in s:
-        parts.append(f"settle band ±{_fmt(s.get('settle_band_k'), '{:g}')} K")
-    if "n_steps" in s and "dt_s" in s:
-        parts.append(f"{s['n_steps']} steps of {_fmt(s.get('dt_s'), '{:g}')} s")
-    if not parts:
-        return ""
-    return f"<p class='small'>KPI settings: {html.escape(', '.join(parts))} (definitions: docs/kpis.md).</p>"
-
-
-def _figure_html(name: str, heading: str, caption: str) -> str:
-    return (
-        f'<h2>{html.escape(heading)}</h2>\n<figure><img src="{html.escape(name)}" '
-        f'alt="{html.escape(heading)}">\n<figcaption>{html.escape(caption)}</figcaption></figure>'
-    )
-
-
-def _page(title: str, body: Sequence[str]) -> str:
-    stamp = time.strftime("%Y-%m-%d %H:%M:%S")
-    return (
-        '<!DOCTYPE html>\n<html lang="en">\n<head>\n<meta charset="utf-8">\n'
-        f"<title>{html.escape(title)}</title>\n<style>{_CSS}</style>\n</head>\n<body>\n"
-        f"<h1>{html.escape(title)}</h1>\n<p class='small'>Generated by zonempc on "
-        f"{html.escape(stamp)}.</p>\n" + "\n".join(body) + "\n</body>\n</html>\n"
-    )
-
-
-def _default_title(meta: Mapping[str, Any], fallback: str) -> str:
-    scenario = meta.get("scenario") or fallback
-    controller = meta.get("controller")
-    return f"{scenario} — {controller}" if controller else str(scenario)
-
-
-# --------------------------------------------------------------------------------------------- public
-
-
-def _write_run_report(run: RunData, title: str | None) -> Path:
-    out = run.path
-    figures: list[tuple[str, str, Callable[[RunData, Path], str | None]]] = [
-        ("temperatures.png", "Room temperatures", _plot_temperatures),
-        ("supply_air.png", "Supply-air temperature and limits", _plot_supply_air),
-        ("v_limits.png", "Virtual input v and its limits (Fig. 7)", _plot_v_limits),
-        ("modes.png", "Controller modes, constraints and shift", _plot_modes),
-        ("predictions.png", "Predictions (Fig. 5)", _plot_predictions),
-    ]
-    body: list[str] = ["<h2>Run</h2>", _meta_table_html(run.meta)]
-    notes = list(run.notes)
-    zones_k = run.kpis.get("zones", {}) or {}
-    total_k = run.kpis.get("total", {}) or {}
-    rows = [(z, zones_k.get(z, {}) or {}) for z in run.zones] + [("total", total_k)]
-    body += ["<h2>Key performance indicators</h2>", _kpi_table_html(rows, "zone", total_last=True)]
-    body.append(_settings_note(run.kpis))
-    body.append(_events_table_html(run.kpis, run.zones))
-    fig_html = []
-    for name, heading, plot in figures:
-        caption = plot(run, out / name)
-        if caption is None:
-            (out / name).unlink(missing_ok=True)  # a stale figure from an earlier report
-            if name == "predictions.png":
-                notes.append("no plans.npz: predictions (Fig. 5) not plotted")
-            elif name == "v_limits.png":
-                notes.append("no finite v_min/v_max in any zone: v-limits not plotted")
-            else:
-                notes.append(f"no data for {name}")
-            continue
-        fig_html.append(_figure_html(name, heading, caption))
-    if notes:
-        body.append("<p class='note'>" + "<br>".join(html.escape(n) for n in notes) + "</p>")
-    body += fig_html
-    page = _page(title or _default_title(run.meta, run.path.name), body)
-    path = out / "report.html"
-    path.write_text(page, encoding="utf-8")
-    return path
-
-
-def make_report(run_dir: Path, *, title: str | None = None) -> Path:
-    """Write the PNGs and ``report.html`` of a run directory into it.
-
-    Parameters
-    ----------
-    run_dir : Path
-        A run directory (``timeseries.csv``, ``kpis.json``, ``run.json``; optional ``scenario.toml``,
-        ``plans.npz``).
-    title : str, optional
-        Page title; default ``"<scenario> — <controller>"`` from run.json.
-
-    Returns
-    -------
-    Path
-        ``run_dir / "report.html"``.
-
-    Raises
-    ------
-    ReportError
-        When a required file is missing or unreadable (the message names it).
-    """
-    return _write_run_report(load_run(Path(run_dir)), title)
-
-
-def _plot_kpi_bars(results: Mapping[str, Mapping[str, Any]], path: Path) -> None:
+def plot_kpi_bars(results: Mapping[str, Mapping[str, Any]], path: Path) -> None:
     names = list(results)
     fig = _new_figure(11.0, 6.2)
     axes = fig.subplots(2, 3).ravel()
@@ -1036,7 +684,7 @@ def _plot_kpi_bars(results: Mapping[str, Mapping[str, Any]], path: Path) -> None
     _save(fig, path)
 
 
-def _plot_cmp_zone(runs: Mapping[str, RunData], zone: str, path: Path) -> None:
+def plot_cmp_zone(runs: Mapping[str, RunData], zone: str, path: Path) -> None:
     fig = _new_figure(10.0, 5.2)
     ax_t, ax_u = fig.subplots(2, 1, sharex=True, height_ratios=[1.4, 1.0])
     ref = next(r for r in runs.values() if zone in r.zones)
@@ -1063,7 +711,7 @@ def _plot_cmp_zone(runs: Mapping[str, RunData], zone: str, path: Path) -> None:
     )
     tu_all = [r.col("t_supply_c", zi) for r, zi in zone_runs]
     _y_span(ax_u, *tu_all, min_span=1.0)
-    lim = _supply_limits(ref).get(zone)
+    lim = supply_limits(ref).get(zone)
     tu_rng = _finite_range(*tu_all)
     if lim is not None and tu_rng is not None:
         for v in lim:  # only the limits the supply air came near (within 1 K), else they squash the plot
@@ -1075,97 +723,3 @@ def _plot_cmp_zone(runs: Mapping[str, RunData], zone: str, path: Path) -> None:
     ax_t.set_title(f"Zone {zone}: controllers compared", fontsize=10, loc="left")
     _finish_time_axis(ax_u, ref)
     _save(fig, path)
-
-
-def make_comparison_report(cmp_dir: Path, *, sub_reports: bool = True) -> Path:
-    """Write ``kpi_bars.png``, ``cmp_<zone>.png`` and ``report.html`` of a compare directory.
-
-    Parameters
-    ----------
-    cmp_dir : Path
-        Holds ``comparison.json`` (``{controller: kpis}``), optionally ``comparison.csv``, and one run
-        directory per controller named after it.
-    sub_reports : bool
-        Also write each controller's own report into its sub-directory (linked from the page).
-
-    Returns
-    -------
-    Path
-        ``cmp_dir / "report.html"``.
-
-    Raises
-    ------
-    ReportError
-        When ``comparison.json`` or a controller's run directory (or a file in it) is missing.
-    """
-    cmp_dir = Path(cmp_dir)
-    if not cmp_dir.is_dir():
-        raise ReportError(f"compare directory {cmp_dir} does not exist")
-    results = _read_json(cmp_dir / "comparison.json")
-    if not results:
-        raise ReportError(f"{cmp_dir / 'comparison.json'}: no controllers in it")
-    for name, k in results.items():
-        if not isinstance(k, dict) or "total" not in k:
-            raise ReportError(f"{cmp_dir / 'comparison.json'}: entry {name!r} is not a KPI dict with 'total'")
-    runs: dict[str, RunData] = {}
-    for name in results:
-        sub = cmp_dir / name
-        if not sub.is_dir():
-            raise ReportError(f"run directory {name}/ of controller {name!r} missing in {cmp_dir}")
-        runs[name] = load_run(sub)
-
-    _plot_kpi_bars(results, cmp_dir / "kpi_bars.png")
-    zones: list[str] = []
-    for run in runs.values():
-        zones += [z for z in run.zones if z not in zones]
-    for zone in zones:
-        _plot_cmp_zone(runs, zone, cmp_dir / f"cmp_{zone}.png")
-
-    body = ["<h2>Controllers</h2>"]
-    meta_rows = []
-    for name, run in runs.items():
-        link = ""
-        if sub_reports:
-            _write_run_report(run, None)
-            link = f' (<a href="{html.escape(name)}/report.html">report</a>)'
-        desc = ", ".join(
-            f"{k}: {run.meta[k]}"
-            for k in ("scenario", "controller", "command", "steps_done")
-            if k in run.meta
-        )
-        meta_rows.append(f"<li><b>{html.escape(name)}</b>{link}: {html.escape(desc)}</li>")
-    body.append("<ul>" + "\n".join(meta_rows) + "</ul>")
-    body.append("<h2>Key performance indicators (totals over zones)</h2>")
-    body.append(
-        _kpi_table_html([(n, k["total"]) for n, k in results.items()], "controller", total_last=False)
-    )
-    first = next(iter(results.values()))
-    body.append(_settings_note(first))
-    if (cmp_dir / "comparison.csv").is_file():
-        body.append(
-            "<p class='small'>The same totals as CSV: <a href='comparison.csv'>comparison.csv</a>.</p>"
-        )
-    body.append(
-        _figure_html(
-            "kpi_bars.png",
-            "KPIs per controller",
-            "Totals over all zones; lower is better in every panel. Discomfort counts only the "
-            "occupied deviation outside the comfort band, IAE all occupied deviation; travel is the "
-            "summed supply-air movement (actuator wear).",
-        )
-    )
-    for zone in zones:
-        body.append(
-            _figure_html(
-                f"cmp_{zone}.png",
-                f"Zone {zone}",
-                f"Room temperature (top) and supply air (bottom) of zone {zone} under each controller, "
-                "with the setpoint (dashed) and occupied periods (green). Compare the transients after "
-                "setpoint steps and disturbances, and how hard each controller drives the supply air.",
-            )
-        )
-    ref_meta = next(iter(runs.values())).meta
-    title = f"{ref_meta.get('scenario') or cmp_dir.name} — comparison of {', '.join(results)}"
-    path = cmp_dir / "report.html"
-    path.write_text(_page(title, body), encoding="utf-8")
-    return path
