@@ -5,7 +5,10 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
+import os
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -77,6 +80,37 @@ def test_report_writes_pngs_and_html(run_dir: Path) -> None:
     assert ">total<" in row
     # the supply air reaches its 24 degC max in central and west: the caption says so
     assert "A supply-air limit was active in central" in page
+
+
+_BACKEND_PROBE = """
+import sys
+import matplotlib
+matplotlib.rcParams["backend"] = "svg"  # a non-Agg backend the process chose before the report
+import orchestrator.report
+after_import = matplotlib.get_backend()
+orchestrator.report.make_report(sys.argv[1])
+print(after_import, matplotlib.get_backend(), "matplotlib.pyplot" in sys.modules)
+"""
+
+
+def test_report_leaves_the_matplotlib_backend_alone(run_dir: Path) -> None:
+    """Importing orchestrator.report and writing a report keep the process's backend (no
+    matplotlib.use, no pyplot): the figures are drawn on their own Agg canvases."""
+    env = {k: v for k, v in os.environ.items() if k != "MPLBACKEND"}
+    proc = subprocess.run(
+        [sys.executable, "-c", _BACKEND_PROBE, str(run_dir)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=env,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    after_import, after_report, pyplot_loaded = proc.stdout.split()
+    assert after_import == "svg", "importing orchestrator.report changed the matplotlib backend"
+    assert after_report == "svg", "make_report changed the matplotlib backend"
+    assert pyplot_loaded == "False", "the report imported matplotlib.pyplot"
+    _assert_png(run_dir / "temperatures.png")
 
 
 def test_report_title_is_escaped(run_dir: Path) -> None:
