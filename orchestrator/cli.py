@@ -48,7 +48,7 @@ def load_or_exit(scenario: str) -> Scenario:
 def simulate(scenario: ScenarioArg = DEFAULT_SCENARIO, out: OutOpt = None, report: ReportOpt = True) -> None:
     """Run the whole building in one process and write timeseries.csv, kpis.json and the KPI table."""
     from orchestrator.kpi import kpi_table
-    from orchestrator.results import write_run
+    from orchestrator.results import controller_meta, write_run
     from orchestrator.simulate import simulate as run_sim
 
     scn = load_or_exit(scenario)
@@ -56,7 +56,7 @@ def simulate(scenario: ScenarioArg = DEFAULT_SCENARIO, out: OutOpt = None, repor
     t0 = time.perf_counter()
     res = run_sim(scn, progress=Progress(scn.n_steps, f"simulate {scn.name}"))
     wall = time.perf_counter() - t0
-    meta = {"command": "simulate", "controller": "gpc", "wall_s": wall, "interrupted": res.interrupted}
+    meta = {"command": "simulate", **controller_meta(scn), "wall_s": wall, "interrupted": res.interrupted}
     kpis = write_run(out, scn, res.recorder, meta, res.plans)
     if res.interrupted:
         typer.echo(

@@ -70,7 +70,7 @@ def run(
 ) -> None:
     """Run the building distributed: a router, the plant and one process per zone over Zenoh."""
     from orchestrator.kpi import kpi_table
-    from orchestrator.results import finish_run
+    from orchestrator.results import controller_meta, finish_run
 
     try:
         scn = load_scenario(scenario)
@@ -101,7 +101,7 @@ def run(
         msg = f"\ninterrupted: every node stopped; logs in {out / 'logs'}"
         if (out / "timeseries.csv").exists():  # the plant wrote the steps done: give them their KPIs
             try:
-                finish_run(out, scn, {"command": "run", "interrupted": True})
+                finish_run(out, scn, {"command": "run", **controller_meta(scn), "interrupted": True})
                 msg += f"; the steps done (with kpis.json) are in {out}"
             except (OSError, ValueError) as exc:
                 msg += f"; the partial time series is in {out} ({exc})"

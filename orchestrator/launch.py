@@ -28,6 +28,7 @@ from building.scenario import Scenario
 from building.transport import bus
 from building.wire import keys
 from building.wire.messages import MessageError, State
+from orchestrator.results import controller_meta
 
 __all__ = [
     "LEAF_NICE",
@@ -319,7 +320,7 @@ def run_distributed(
     plant_stats = json.loads((out / "plant.json").read_text()) if (out / "plant.json").is_file() else {}
     return {
         "command": "run",
-        "controller": "gpc",
+        **controller_meta(scn),
         "distributed": True,
         "endpoint": endpoint,
         "building": building,

@@ -6,12 +6,20 @@ Layout of ``--out DIR``::
     kpis.json        orchestrator.kpi.compute_kpis
     scenario.toml    the scenario text the run used
     run.json         command, controller, scenario name, steps, wall time
+
+``run.json``'s ``controller`` says what ran in the zones. ``zonempc simulate`` and ``zonempc run`` take it
+from the scenario's controller settings (:func:`controller_meta`): ``"gpc"`` or ``"pid"`` when every
+zone runs that controller; a building that mixes them gets ``"mixed: gpc 4, pid 2"`` (zones per kind)
+and a ``zone_controllers`` object ``{zone: kind}`` naming which zone runs which. ``zonempc compare``
+writes the compared controller's name (``gpc``, ``gpc-nodecoupling``, ``pid``, ``pid-ff``, ``central``,
+…), the same in every zone.
 """
 
 from __future__ import annotations
 
 import json
 import platform
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +29,15 @@ from building.scenario import Scenario
 from building.scenario.timeseries import Recorder, read_csv
 from orchestrator.kpi import Trace, compute_kpis
 
-__all__ = ["EVENT_WINDOW_S", "finish_run", "kpis_of", "recorder_from_csv", "trace_of", "write_run"]
+__all__ = [
+    "EVENT_WINDOW_S",
+    "controller_meta",
+    "finish_run",
+    "kpis_of",
+    "recorder_from_csv",
+    "trace_of",
+    "write_run",
+]
 
 EVENT_WINDOW_S = 4 * 3600.0  # peak deviation and settling time are measured over 4 h after each event
 
@@ -44,6 +60,21 @@ def trace_of(scn: Scenario, rec: Recorder) -> Trace:
         compute_s=rec.num["compute_s"][:n],
         events_s=events,
     )
+
+
+def controller_meta(scn: Scenario) -> dict[str, Any]:
+    """run.json's ``controller`` from each zone's controller kind (``scn.zones[i].controller.kind``).
+
+    ``{"controller": "gpc"}`` or ``{"controller": "pid"}`` when every zone runs that kind; a mix gives
+    ``{"controller": "mixed: gpc 4, pid 2", "zone_controllers": {zone: kind, ...}}`` (kinds in
+    alphabetical order, zones in scenario order).
+    """
+    kinds = {z.name: z.controller.kind for z in scn.zones}
+    counts = Counter(kinds.values())
+    if len(counts) == 1:
+        return {"controller": next(iter(counts))}
+    mix = ", ".join(f"{kind} {n}" for kind, n in sorted(counts.items()))
+    return {"controller": f"mixed: {mix}", "zone_controllers": kinds}
 
 
 def kpis_of(scn: Scenario, rec: Recorder) -> dict[str, Any]:

@@ -65,6 +65,7 @@ def test_run_exits_zero_prints_kpis_and_writes_files(run_dir: tuple[Path, int, s
     meta = json.loads((out / "run.json").read_text())
     assert meta["command"] == "run"
     assert meta["distributed"] is True
+    assert meta["controller"] == "gpc"  # every zone of the default scenario runs GPC
     assert meta["steps_done"] == load_scenario(DEFAULT_SCENARIO).n_steps
     drops = json.loads((out / "drops.json").read_text())
     assert drops["plant"] == {}

@@ -1,0 +1,77 @@
+"""run.json's ``controller`` says what the zones ran (orchestrator.results.controller_meta).
+
+``zonempc simulate`` (and ``zonempc run``) take it from the scenario's zone controller settings.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+from typer.testing import CliRunner
+
+from building.scenario import builtin_text, parse_scenario
+from orchestrator.cli import app
+
+WEST_SETPOINT = 'setpoint_c = { kind = "steps", initial = 21.0, times_s = [21600.0], values = [24.0] }\n'
+
+
+def _all_pid_text() -> str:
+    """paper-six-offices with ``kind = "pid"`` in its ``[controller]`` defaults: every zone runs PID."""
+    text = builtin_text("paper-six-offices")
+    assert text.count("[controller]\n") == 1
+    return text.replace("[controller]\n", '[controller]\nkind = "pid"\n')
+
+
+def _west_pid_text() -> str:
+    """paper-six-offices with a ``[zones.controller]`` table that makes only west a PID zone."""
+    text = builtin_text("paper-six-offices")
+    assert text.count(WEST_SETPOINT) == 1
+    return text.replace(WEST_SETPOINT, WEST_SETPOINT + '\n[zones.controller]\nkind = "pid"\n')
+
+
+def _modes(run_dir: Path) -> set[str]:
+    with (run_dir / "timeseries.csv").open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    return {v for row in rows for k, v in row.items() if k.endswith(".mode")}
+
+
+def test_controller_meta_of_uniform_and_mixed_buildings() -> None:
+    from orchestrator.results import controller_meta
+
+    assert controller_meta(parse_scenario(builtin_text("paper-six-offices"), "gpc.toml")) == {
+        "controller": "gpc"
+    }
+    assert controller_meta(parse_scenario(_all_pid_text(), "pid.toml")) == {"controller": "pid"}
+    scn = parse_scenario(_west_pid_text(), "mixed.toml")
+    assert controller_meta(scn) == {
+        "controller": "mixed: gpc 5, pid 1",
+        "zone_controllers": {z.name: ("pid" if z.name == "west" else "gpc") for z in scn.zones},
+    }
+
+
+def test_simulate_of_an_all_pid_scenario_writes_controller_pid(tmp_path: Path) -> None:
+    scn_path = tmp_path / "all-pid.toml"
+    scn_path.write_text(_all_pid_text())
+    assert {z.controller.kind for z in parse_scenario(scn_path.read_text(), str(scn_path)).zones} == {"pid"}
+    out = tmp_path / "run"
+    r = CliRunner().invoke(app, ["simulate", str(scn_path), "--out", str(out), "--no-report"])
+    assert r.exit_code == 0, r.output
+    meta = json.loads((out / "run.json").read_text())
+    assert meta["command"] == "simulate"
+    assert meta["controller"] == "pid"
+    assert "zone_controllers" not in meta
+    assert _modes(out) == {"pid"}  # and the zones did run PID
+
+
+def test_simulate_of_a_mixed_scenario_names_the_zones(tmp_path: Path) -> None:
+    scn_path = tmp_path / "west-pid.toml"
+    scn_path.write_text(_west_pid_text())
+    out = tmp_path / "run"
+    r = CliRunner().invoke(app, ["simulate", str(scn_path), "--out", str(out), "--no-report"])
+    assert r.exit_code == 0, r.output
+    meta = json.loads((out / "run.json").read_text())
+    assert meta["controller"] == "mixed: gpc 5, pid 1"
+    assert meta["zone_controllers"]["west"] == "pid"
+    assert {k for k, v in meta["zone_controllers"].items() if v == "gpc"} == set(meta["zones"]) - {"west"}
