@@ -10,6 +10,10 @@ Controllers (names for ``--controllers``):
 - ``pid-ff``            the PID baseline with the static outdoor feed-forward
 - ``central``           one centralised MPC on the full coupled model (orchestrator.central)
 
+Every controller is the same in all zones, whatever ``kind`` the scenario gives them (a ``gpc*`` entry
+runs GPC in a scenario of PID zones, with the scenario's GPC settings); its name is the ``controller``
+of the run's ``run.json``.
+
 Layout of the output directory::
 
     <controller>/        a run directory each (timeseries.csv, kpis.json, …)
@@ -34,11 +38,11 @@ from orchestrator.simulate import simulate
 __all__ = ["CONTROLLERS", "TOTAL_COLUMNS", "compare", "parse_controllers"]
 
 CONTROLLERS: dict[str, dict[str, Any]] = {
-    "gpc": {},
-    "gpc-nodecoupling": {"decoupling": False},
-    "gpc-nodist": {"disturbance_comp": False},
-    "gpc-noshift": {"shift": False},
-    "pid": {"kind": "pid"},
+    "gpc": {"kind": "gpc"},
+    "gpc-nodecoupling": {"kind": "gpc", "decoupling": False},
+    "gpc-nodist": {"kind": "gpc", "disturbance_comp": False},
+    "gpc-noshift": {"kind": "gpc", "shift": False},
+    "pid": {"kind": "pid", "pid_feedforward": False},
     "pid-ff": {"kind": "pid", "pid_feedforward": True},
     "central": {},
 }

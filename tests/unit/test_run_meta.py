@@ -1,6 +1,7 @@
 """run.json's ``controller`` says what the zones ran (orchestrator.results.controller_meta).
 
-``zonempc simulate`` (and ``zonempc run``) take it from the scenario's zone controller settings.
+``zonempc simulate`` (and ``zonempc run``) take it from the scenario's zone controller settings;
+``zonempc compare`` names the compared controller and runs it in every zone.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from typer.testing import CliRunner
 
 from building.scenario import builtin_text, parse_scenario
 from orchestrator.cli import app
+from orchestrator.compare import compare
 
 WEST_SETPOINT = 'setpoint_c = { kind = "steps", initial = 21.0, times_s = [21600.0], values = [24.0] }\n'
 
@@ -75,3 +77,15 @@ def test_simulate_of_a_mixed_scenario_names_the_zones(tmp_path: Path) -> None:
     assert meta["controller"] == "mixed: gpc 5, pid 1"
     assert meta["zone_controllers"]["west"] == "pid"
     assert {k for k, v in meta["zone_controllers"].items() if v == "gpc"} == set(meta["zones"]) - {"west"}
+
+
+def test_compare_gpc_on_an_all_pid_scenario_runs_gpc(tmp_path: Path) -> None:
+    """A compare entry is the same controller in every zone, whatever kind the scenario gives them."""
+    scn = parse_scenario(_all_pid_text(), "all-pid.toml")
+    compare(scn, ["gpc", "pid"], tmp_path)
+    for name in ("gpc", "pid"):
+        assert json.loads((tmp_path / name / "run.json").read_text())["controller"] == name
+    gpc_modes = _modes(tmp_path / "gpc")
+    assert gpc_modes, "no mode column read"
+    assert "pid" not in gpc_modes
+    assert _modes(tmp_path / "pid") == {"pid"}
