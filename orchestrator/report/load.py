@@ -4,7 +4,7 @@ A run directory (``orchestrator.results``) holds ``timeseries.csv``, ``kpis.json
 when the scenario had TOML text, ``scenario.toml``; an optional ``plans.npz`` holds predicted
 trajectories at chosen steps (``k`` (m,), ``zone`` (m,), ``t_pred_c`` (m, n_pred), optionally
 ``t_pred_cand_c`` (m, n_pred, n_cand) and ``shift`` (m,)). Shapes: time series are (n_steps,), per-zone
-fields (n_steps, n_zones) as in ``building.scenario.timeseries``.
+fields (n_steps, n_zones) as in ``plant_sim.timeseries``.
 
 No plotting here (no matplotlib import): ``figures`` draws from a :class:`RunData`, ``html`` writes the
 page.
@@ -21,7 +21,7 @@ import numpy as np
 
 from building.errors import ScenarioError
 from building.scenario import Scenario, parse_scenario
-from building.scenario.timeseries import read_csv
+from plant_sim.timeseries import read_csv
 
 __all__ = ["ReportError", "RunData", "load_run", "read_json", "supply_limits"]
 
