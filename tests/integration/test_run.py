@@ -18,7 +18,7 @@ from integration_helpers import alive, children_of, print_logs, wait_for_state
 from building.scenario import DEFAULT_SCENARIO, load_scenario
 from orchestrator.launch import stop_group
 from orchestrator.simulate import simulate
-from plant_sim.timeseries import read_csv
+from plant_sim.timeseries import INT_FIELDS, NUM_FIELDS, STR_FIELDS, read_csv
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(90)]
 
@@ -93,12 +93,15 @@ def test_distributed_lockstep_equals_simulate(run_dir: tuple[Path, int, str]) ->
     assert zones == ref.zones
     assert num["t_room_c"].shape == (ref.n_steps, len(zones))
     np.testing.assert_allclose(t_out, ref.t_out_c, rtol=0, atol=1e-9)
-    for f in ("t_room_c", "t_supply_c", "v", "v_min", "v_max"):
-        np.testing.assert_allclose(num[f], ref.num[f], rtol=0, atol=1e-9, err_msg=f)
-    for f in ("shift", "active", "stale", "failsafe"):
-        np.testing.assert_array_equal(num[f], ref.num[f], err_msg=f)
-    assert txt["mode"] == ref.text["mode"]
-    assert txt["qp_status"] == ref.text["qp_status"]
+    for f in NUM_FIELDS:  # every column the time series has, but the timing
+        if f == "compute_s":
+            continue
+        if f in INT_FIELDS:
+            np.testing.assert_array_equal(num[f], ref.num[f], err_msg=f)
+        else:
+            np.testing.assert_allclose(num[f], ref.num[f], rtol=0, atol=1e-9, err_msg=f)
+    for f in STR_FIELDS:
+        assert txt[f] == ref.text[f], f
 
 
 def test_sigint_stops_every_process(tmp_path: Path, router: zenoh.Session, endpoint: str) -> None:
