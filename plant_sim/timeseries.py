@@ -103,7 +103,8 @@ class Recorder:
         for z in zones:
             header += [f"{z}.{f}" for f in NUM_FIELDS] + [f"{z}.{f}" for f in STR_FIELDS]
         fmt_parts = ["%d", "%.10g", "%.10g"]
-        per_zone = ["%d" if f in INT_FIELDS else "%.12g" for f in NUM_FIELDS] + ["%s"] * len(STR_FIELDS)
+        # integers as %s: an int, or "nan" where nothing was recorded (-1 would be a real shift)
+        per_zone = ["%s" if f in INT_FIELDS else "%.12g" for f in NUM_FIELDS] + ["%s"] * len(STR_FIELDS)
         fmt_parts += per_zone * len(zones)
         fmt = ",".join(fmt_parts) + "\n"
         num = np.stack([self.num[f][:n] for f in NUM_FIELDS], axis=2)  # (n, nz, n_fields)
@@ -115,7 +116,7 @@ class Recorder:
                 for zi in range(len(zones)):
                     vals = num[k, zi]
                     row += [
-                        (int(x) if not math.isnan(x) else -1) if i in num_int else x
+                        (int(x) if not math.isnan(x) else "nan") if i in num_int else x
                         for i, x in enumerate(vals)
                     ]
                     row += [self.text[f][k][zi] for f in STR_FIELDS]

@@ -21,8 +21,10 @@ Checks, in one place per message:
 ``MessageError`` (a ``ValueError``) on any problem. Items after the last known field are ignored
 (fields may be added at the end; see docs/protocol.md). ``msg.to_bytes()`` encodes.
 
-Constructors do not convert types: pass tuples of plain ``float`` (``tuple(array.tolist())``), not
-numpy arrays.
+Constructors trust their argument types (msgspec checks types and ranges only when decoding) but run
+the semantic checks: pass tuples of plain ``float`` (``tuple(array.tolist())``) and ``int``, never
+numpy arrays or numpy integers (encoding those fails with ``TypeError``). The nodes build every
+message they send from values they computed themselves; a receiver validates it all again.
 
 Shapes: per-zone signals are ``(n_zones,)`` tuples in the order of ``zones``; horizons are ``(n_pred,)``
 tuples; ``History.rows`` is one ``HistoryRow`` per step, oldest first. Units: temperatures in °C
@@ -75,7 +77,7 @@ SCHEMA_VERSION: Final = 3
 NO_RUN: Final = 0
 """The run id of a plan or command not yet stamped with a run (controllers; the in-process simulation)."""
 
-Name = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z0-9_-]+$")]
+Name = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z0-9_-]+\Z")]  # \Z: "$" would let "west\n" in
 """A building, zone or process name: it becomes a key chunk (docs/protocol.md, "Names")."""
 Step = Annotated[int, msgspec.Meta(ge=0)]
 """A step index k >= 0."""
@@ -101,10 +103,11 @@ def _fail(owner: str, name: str, problem: str) -> MessageError:
     return MessageError(f"{owner}.{name}: {problem}")
 
 
-def _finite(owner: str, name: str, *values: float) -> None:
+def _finite(owner: str, names: str, *values: float) -> None:
+    """``values`` are the fields named in ``names`` (comma-separated), in that order."""
     total = sum(values)
     if total - total != 0.0:  # nan or inf somewhere (inf − inf is nan), or the sum overflowed
-        for v in values:
+        for name, v in zip(names.split(", "), values, strict=True):
             if not math.isfinite(v):
                 raise _fail(owner, name, f"must be finite, got {v}")
 
@@ -510,6 +513,8 @@ def decode(cls: type[M], data: bytes, *, n_zones: int | None = None, n_pred: int
     """
     try:
         msg: M = _DECODERS[cls].decode(data)
+    except RecursionError:  # arrays nested too deep (even among ignored trailing items)
+        raise MessageError(f"{cls.TYPE}: arrays nested too deep") from None
     except (msgspec.DecodeError, MessageError) as exc:
         if isinstance(exc, MessageError):
             raise
@@ -528,6 +533,8 @@ def decode_any(data: bytes, *, n_zones: int | None = None, n_pred: int | None = 
     """Decode a message of any type (by its tag) and validate it; raises ``MessageError``."""
     try:
         msg: Message = _ANY.decode(data)
+    except RecursionError:
+        raise MessageError("arrays nested too deep") from None
     except msgspec.DecodeError as exc:
         cause = exc.__cause__
         if isinstance(cause, MessageError):

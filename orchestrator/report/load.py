@@ -21,7 +21,7 @@ import numpy as np
 
 from building.errors import ScenarioError
 from building.scenario import Scenario, parse_scenario
-from plant_sim.timeseries import read_csv
+from plant_sim.timeseries import INT_FIELDS, read_csv
 
 __all__ = ["ReportError", "RunData", "load_run", "read_json", "supply_limits"]
 
@@ -141,9 +141,9 @@ def load_run(run_dir: Path) -> RunData:
         raise ReportError(f"{ts_path}: cannot read time series: {exc!r}") from exc
     if t_s.shape[0] == 0 or not zones:
         raise ReportError(f"{ts_path}: no rows (or no zones) recorded")
-    for name in ("shift", "active", "stale", "failsafe"):  # the CSV writes NaN integers as -1
-        arr = num[name]
-        num[name] = np.where(arr < 0, np.nan, arr)
+    for name in INT_FIELDS:  # files of before schema 3 wrote a missing integer as -1 (a shift can be -1)
+        if name != "shift":
+            num[name] = np.where(num[name] < 0, np.nan, num[name])
     dt_s = float(meta.get("dt_s") or (t_s[1] - t_s[0] if t_s.shape[0] > 1 else 1.0))
     run = RunData(
         path=run_dir,

@@ -316,6 +316,10 @@ MALFORMED: list[tuple[str, type, bytes, dict[str, int]]] = [
     ("scenario-empty-name", ScenarioReply, _env("scenario", {"name": "", "toml": ""}), {}),
     ("scenario-toml-bytes", ScenarioReply, _env("scenario", {"name": "x", "toml": b"a=1"}), {}),
     ("deep-nesting", Plan, b"\x91" * 100_000 + b"\x00", {}),
+    # deep nesting among the trailing items a receiver ignores (review: a RecursionError escaped)
+    ("deep-trailing", Command, bytes([0x9F]) + _env("command", CMD)[1:] + b"\x91" * 1000 + b"\xc0", {}),
+    ("zone-name-newline", Plan, _env("plan", _with(PLAN, zone="west\n")), {}),
+    ("command-zone-newline", Command, _env("command", _with(CMD, zone="west\n")), {}),
 ]
 
 

@@ -12,6 +12,8 @@ from building.wire.messages import BODY_FIELDS, NO_RUN, Command
 from orchestrator.simulate import simulate
 from plant_sim.timeseries import INT_FIELDS, NUM_FIELDS, PLANT_FIELDS, STR_FIELDS, Recorder, read_csv
 
+_replace = msgspec.structs.replace
+
 
 def test_csv_round_trip(tmp_path: Path) -> None:
     res = simulate(load_scenario("paper-constrained"))
@@ -43,10 +45,16 @@ def test_one_row_and_unrecorded_steps(tmp_path: Path) -> None:
     assert t_s.shape == (1,)
     assert num["t_room_c"].tolist() == [[21.0, 20.5]]
     assert num["shift"].tolist() == [[2.0, 0.0]]
-    assert num["failsafe"].tolist() == [[0.0, 1.0]]
-    assert text["mode"] == [["gpc", "pid"]]
-    assert rec.n_done == 1
-    assert np.isnan(rec.num["v"][1:]).all()  # steps never recorded stay NaN (and are not written)
+    rec.record_step(
+        1, 4.0, [21.0, 20.5], [22.0, 22.0], [0.0, 1.0], [cmds[0], _replace(cmds[1], shift=-1)], [0, 0]
+    )
+    rec.write_csv(path)
+    _, _, _, num, _ = read_csv(path)
+    assert num["shift"][1].tolist() == [2.0, -1.0]  # a delayed shift (-1) is a value, not "missing"
+    assert num["failsafe"][0].tolist() == [0.0, 1.0]
+    assert text["mode"][0] == ["gpc", "pid"]
+    assert rec.n_done == 2
+    assert np.isnan(rec.num["v"][2:]).all()  # steps never recorded stay NaN (and are not written)
 
 
 def test_columns_and_rows_are_derived_from_the_command() -> None:
