@@ -42,12 +42,6 @@ class NeighbourPlan:
     k: int
     t_room_c: float
     t_pred_c: np.ndarray | tuple[float, ...]
-    stale: bool = False
-
-    def shifted(self) -> NeighbourPlan:
-        """The plan moved on by one step (last value held): what a late or missing plan is replaced by."""
-        p = self.t_pred_c
-        return NeighbourPlan(self.k + 1, float(p[0]), np.append(p[1:], p[-1]), stale=True)
 
 
 @dataclass(slots=True)  # not frozen: one per zone and step (see NeighbourPlan)
@@ -334,13 +328,12 @@ class ZoneLogic:
             n_p = len(pred)
             if off == 0 and n_p >= n_c:  # the common case: this step's plan
                 traj[i, 1:] = pred[:n_c]
-                stale += p.stale
                 continue
             seg = pred[off : off + n_c]  # an earlier plan (or a shorter horizon): shifted, last value held
             n_s = len(seg)
             traj[i, 1 : 1 + n_s] = seg
             traj[i, 1 + n_s :] = pred[-1]
-            stale += int(p.stale or off != 0)
+            stale += off != 0
         return stale
 
     def _qp_solver(self) -> QpSolver:
