@@ -1,17 +1,18 @@
 """Generalized Predictive Control of one zone: CARIMA model with a measured disturbance (eq. 6–8, 11).
 
-Numpy only: no Zenoh, no clock. One control step is three calls:
+Numpy only: no Zenoh, no clock. One control step is:
 
 1. ``prepare(y, v_forecast)``: take the new measurement y(k) and the disturbance forecast
    v(k) … v(k+n_pred−1); build the free response plus the known disturbance effect (``base``), and
    decide the eq. 11 mode (Λu = 0 while a future disturbance increment is in the horizon and for n_pred
    steps after the last one).
-2. ``solve(w)`` (any number of times): the unconstrained receding-horizon law of eq. 8,
-   Δu_f = K (w − base), K = (GᵀΛyG + Λu)⁻¹GᵀΛy, and the predicted trajectory ŷ = G Δu_f + base.
+2. the unconstrained receding-horizon law of eq. 8, Δu_f = K (w − base) with the ``gain``
+   K = (GᵀΛyG + Λu)⁻¹GᵀΛy of the mode in force, and the predicted trajectory ŷ = G Δu_f + base
+   (``zone.ZoneLogic`` evaluates it for all its candidate references in one product, together with
+   the rows of its limits);
 3. ``commit(u)``: the input actually applied at k (after any clipping) enters the past.
 
-Shapes: trajectories over the horizon are (n_pred,); move sequences (n_ctrl,); candidate sets
-(n_pred, n_cand) with candidates in columns.
+Shapes: trajectories over the horizon are (n_pred,); move sequences (n_ctrl,).
 """
 
 from __future__ import annotations
@@ -100,22 +101,14 @@ class Gpc:
         """The gain matrix K in force for this step (n_ctrl, n_pred)."""
         return self.k_dist if self.dist_mode else self.k_normal
 
-    @property
-    def lambda_u_now(self) -> float:
-        return 0.0 if self.dist_mode else self.tuning.lambda_u
-
-    def prepare(self, y: float, v_forecast: np.ndarray, *, with_base: bool = True) -> np.ndarray:
-        """Take y(k) and v(k … k+n_pred−1) (n_pred,); return base = free response + disturbance (n_pred,).
-
-        ``with_base=False`` updates the past, the disturbance increments and the eq. 11 mode only; the
-        caller then computes ``base`` itself (``zone.ZoneLogic``'s one-product step) and sets it.
-        """
+    def prepare(self, y: float, v_forecast: np.ndarray) -> np.ndarray:
+        """Take y(k) and v(k … k+n_pred−1) (n_pred,); return base = free response + disturbance (n_pred,)."""
         if not self._started:
             self.reset(y, self.u_prev, float(v_forecast[0]))
         self.y_hist[1:] = self.y_hist[:-1]
         self.y_hist[0] = y
         n = self.tuning.n_pred
-        base = self._p_hist @ self._hist if with_base else self.base  # s y_p + h Δu_p + w Δv_p
+        base = self._p_hist @ self._hist  # s y_p + h Δu_p + w Δv_p
         dv = self.dv_fut
         v0 = float(v_forecast[0])
         dv[0] = v0 - self.v_prev
@@ -127,7 +120,7 @@ class Gpc:
             thr = self.tuning.dist_threshold
             moving = hi > _DIST_EPS or lo < -_DIST_EPS
             self.dist_seen = moving and (hi > thr or lo < -thr)
-            if moving and with_base:
+            if moving:
                 base += self.pred.v @ dv
         else:
             moving = self.dist_seen = False
@@ -136,25 +129,6 @@ class Gpc:
         self.dist_mode = self.tuning.disturbance_comp and (self.dist_seen or self.hold > 0)
         self.base = base
         return base
-
-    def solve(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Unconstrained law for the future setpoint w(k+1 … k+n_pred) (n_pred,).
-
-        Returns
-        -------
-        du : (n_ctrl,) ndarray     future moves Δu(k …)
-        y_pred : (n_pred,) ndarray predicted output ŷ(k+1 …)
-        """
-        du = self.gain @ (w - self.base)
-        return du, self.pred.g @ du + self.base
-
-    def solve_many(self, w_cand: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Vectorised ``solve``: candidate setpoints in columns (n_pred, n_cand).
-
-        Returns du (n_ctrl, n_cand) and y_pred (n_pred, n_cand).
-        """
-        du = self.gain @ (w_cand - self.base[:, None])
-        return du, self.pred.g @ du + self.base[:, None]
 
     def commit(self, u: float) -> None:
         """Record the input u(k) actually applied (after clipping) and close the step."""

@@ -112,16 +112,21 @@ class Limits:
         # the neighbours' part of c as one product with their flattened trajectories (n_nb (n_c+1),):
         # c_j += (e_n − f_n) T̂_n(k+j) + f_n T̂_n(k+j+1)
         n_nb = self.e_nb.size
-        self._p_nb = np.zeros((n_nb, n_c + 1, n_c))
+        nb_map = np.zeros((n_nb, n_c + 1, n_c))
         for i in range(n_nb):
-            self._p_nb[i, np.arange(n_c), np.arange(n_c)] = self.e_nb[i] - self.f_nb[i]
-            self._p_nb[i, np.arange(1, n_c + 1), np.arange(n_c)] += self.f_nb[i]
-        self._p_nb = self._p_nb.reshape(n_nb * (n_c + 1), n_c)
-        self._t_last: np.ndarray | None = None  # Tu trajectory of the last feasibility test
-        self._x_last: np.ndarray | None = None
-        self._t_range = (0.0, 0.0)  # its min and max
-        self._mx: np.ndarray | None = None  # M x of the last x seen (the two phases test the same x)
-        self._mx_x: np.ndarray | None = None
+            nb_map[i, np.arange(n_c), np.arange(n_c)] = self.e_nb[i] - self.f_nb[i]
+            nb_map[i, np.arange(1, n_c + 1), np.arange(n_c)] += self.f_nb[i]
+        self.nb_map = nb_map.reshape(n_nb * (n_c + 1), n_c)  # (n_nb (n_c+1), n_c)
+        # the part of c that does not depend on the moves nor the neighbours, as one map (n_c, n_pred + 2 +
+        # n_c) over [y(k) | base (n_pred) | u(k−1) | Tu feed-forward (n_c)]: e_y ŷ(k … k+n_c−1) + e_v u(k−1)
+        # + ff, with ŷ(k) = y(k) measured and ŷ(k+j) = base_{j−1} (the moves' part of ŷ is in M)
+        own_map = np.zeros((n_c, n_pred + 2 + n_c))
+        own_map[np.arange(n_c), np.arange(n_c)] = self.e_y
+        own_map[:, 1 + n_pred] = self.e_v
+        own_map[:, 2 + n_pred :] = np.eye(n_c)
+        self.own_map = own_map
+        self._range_of: np.ndarray | None = None  # the Tu trajectory admits() tested last …
+        self._range = (0.0, 0.0)  # … and its min and max (active() of the same trajectory reuses them)
 
     def rhs(
         self,
@@ -131,9 +136,8 @@ class Limits:
         base: np.ndarray,
         t_nb_traj_c: np.ndarray,
         tu_ff_c: np.ndarray | None = None,
-        own: np.ndarray | None = None,
     ) -> LimitRhs:
-        """The step's data (``own``: :meth:`own_part` already computed for this step, reused).
+        """The step's data.
 
         Parameters
         ----------
@@ -144,10 +148,9 @@ class Limits:
         t_nb_traj_c : (n_nb, n_c+1)    neighbours' T(k), T̂(k+1), …, T̂(k+n_c)
         tu_ff_c : (n_c,) ndarray       feed-forward added to Tu (scheduled gains), optional
         """
-        if own is None:
-            own = self.own_part(u_prev, y, base, tu_ff_c)
-        # Σ e_n T̂_n(k+j) + f_n (T̂_n(k+j+1) − T̂_n(k+j)), a new array (own is kept for the next call)
-        c = own + t_nb_traj_c.ravel() @ self._p_nb if self.e_nb.size else own.copy()
+        c = self.own_part(u_prev, y, base, tu_ff_c)
+        if self.e_nb.size:  # Σ e_n T̂_n(k+j) + f_n (T̂_n(k+j+1) − T̂_n(k+j))
+            c += t_nb_traj_c.ravel() @ self.nb_map
         return LimitRhs(
             c=c, y=y, base=base, t_supply_prev_c=t_supply_prev_c, off0=float(c[0]) - self.e_v * u_prev
         )
@@ -155,10 +158,10 @@ class Limits:
     def own_part(
         self, u_prev: float, y: float, base: np.ndarray, tu_ff_c: np.ndarray | None = None
     ) -> np.ndarray:
-        """The part of c (n_c,) that does not depend on the neighbours: e_v u(k−1) + e_y ŷ + feed-forward."""
-        c = np.concatenate(((y,), base[: self.n_c - 1]))  # ŷ(k) … ŷ(k+n_c−1), ŷ(k) = y(k) measured
-        c *= self.e_y
-        c += self.e_v * u_prev
+        """The part of c (n_c,) that does not depend on the neighbours: e_v u(k−1) + e_y ŷ + feed-forward
+        (``own_map`` applied; a new array)."""
+        n_pred = self.n_pred
+        c = self.own_map[:, : n_pred + 2] @ np.concatenate(((y,), base, (u_prev,)))
         if tu_ff_c is not None:
             c += tu_ff_c[: self.n_c]
         return c
@@ -187,35 +190,35 @@ class Limits:
         d = self._dbase(r)
         return np.concatenate([self.dy - d, self.dy + d])
 
-    def t_supply_traj(self, x: np.ndarray, r: LimitRhs) -> np.ndarray:
-        """Tu(k … k+n_c−1) (n_c,) for the moves x."""
-        return self.m @ x + r.c
+    def trajectories(self, x: np.ndarray, r: LimitRhs) -> tuple[np.ndarray, np.ndarray | None]:
+        """Tu(k … k+n_c−1) (n_c,) and, with an output-rate limit, Δŷ(k+1 … k+n_pred) (n_pred,) for the
+        moves x (else None): what :meth:`admits` and :meth:`active` test."""
+        dy = self.dg @ x + self._dbase(r) if self.dy is not None else None
+        return self.m @ x + r.c, dy
 
     def feasible(self, x: np.ndarray, r: LimitRhs) -> bool:
         """Does the move sequence x (n_c,) satisfy every hard and soft limit (within _TOL)?"""
-        if x is not self._mx_x:
-            self._mx, self._mx_x = self.m @ x, x
-        t = self._mx + r.c
-        tl = t.tolist()  # min/max of a short list are cheaper in Python than numpy reductions
+        t, dy = self.trajectories(x, r)
+        return self.admits(t, r.t_supply_prev_c, dy)
+
+    def admits(self, t_c: np.ndarray, t_supply_prev_c: float, dy_c: np.ndarray | None) -> bool:
+        """Do the supply air Tu(k … k+n_c−1) (n_c,) and the output steps Δŷ (n_pred,; None without an
+        output-rate limit) meet every hard and soft limit (within _TOL)? The skip test of a step."""
+        tl = t_c.tolist()  # min/max of a short list are cheaper in Python than numpy reductions
         t_lo, t_hi = min(tl), max(tl)
-        self._t_last, self._x_last, self._t_range = t, x, (t_lo, t_hi)
+        self._range_of, self._range = t_c, (t_lo, t_hi)
         if t_lo < self.tu_min - _TOL or t_hi > self.tu_max + _TOL:
             return False
         if self.dtu is not None:
-            if abs(t[0] - r.t_supply_prev_c) > self.dtu + _TOL:
+            if abs(tl[0] - t_supply_prev_c) > self.dtu + _TOL:
                 return False
-            if np.abs(t[1:] - t[:-1]).max(initial=0.0) > self.dtu + _TOL:
+            if np.abs(t_c[1:] - t_c[:-1]).max(initial=0.0) > self.dtu + _TOL:
                 return False
         if self.dy is not None:
-            dy = self.dg @ x + self._dbase(r)
-            if np.abs(dy).max() > self.dy + _TOL:
+            assert dy_c is not None
+            if np.abs(dy_c).max() > self.dy + _TOL:
                 return False
         return True
-
-    def note_trajectory(self, x: np.ndarray, t: np.ndarray, t_lo: float, t_hi: float) -> None:
-        """Record Tu = M x + c computed elsewhere (and its range) as if ``feasible(x, ·)`` had tested it:
-        ``active(x, ·)`` then reads it (the one-product step of ``zone.ZoneLogic``, box limits only)."""
-        self._t_last, self._x_last, self._t_range = t, x, (t_lo, t_hi)
 
     def v_limits(self, r: LimitRhs, t_supply_prev_c: float) -> tuple[float, float]:
         """The range of v(k) the hard limits allow at the applied step (box ∩ rate)."""
@@ -230,29 +233,27 @@ class Limits:
             hi = min(hi, (t_supply_prev_c + self.dtu - off0) / self.e_v)
         return lo, hi
 
-    def active(self, x: np.ndarray, r: LimitRhs | None, slack: float = 0.0) -> int:
-        """Bitmask of binding limits (ACTIVE_*) for the move sequence x (``r`` may be None only for the
-        trajectory last tested or noted, with box limits alone)."""
+    def active(
+        self, t_c: np.ndarray, t_supply_prev_c: float, dy_c: np.ndarray | None, slack: float = 0.0
+    ) -> int:
+        """Bitmask of binding limits (ACTIVE_*) for the applied trajectories: Tu (n_c,) and Δŷ (n_pred,;
+        None without an output-rate limit), as :meth:`trajectories` gives them; ``slack`` the QP's σ."""
         tol = 10 * _TOL
-        if x is self._x_last and self._t_last is not None:  # the trajectory feasible() just tested
-            t = self._t_last
-            t_lo, t_hi = self._t_range
+        if t_c is self._range_of:  # the trajectory admits() just tested
+            t_lo, t_hi = self._range
         else:
-            assert r is not None
-            t = self.m @ x + r.c
-            tl = t.tolist()  # min/max of a short list are cheaper in Python than numpy reductions
+            tl = t_c.tolist()  # min/max of a short list are cheaper in Python than numpy reductions
             t_lo, t_hi = min(tl), max(tl)
         if self.dtu is None and self.dy is None and t_lo > self.tu_min + tol and t_hi < self.tu_max - tol:
             return 0  # the common case: nothing near a limit
-        lo = t - self.tu_min <= tol
-        hi = self.tu_max - t <= tol
+        lo = t_c - self.tu_min <= tol
+        hi = self.tu_max - t_c <= tol
         bits = (ACTIVE_TU_MIN if lo[0] else 0) | (ACTIVE_TU_MAX if hi[0] else 0)
         later = bool(lo[1:].any() or hi[1:].any())
         if self.dtu is not None:
-            assert r is not None
             d = np.empty(self.n_c)
-            d[0] = t[0] - r.t_supply_prev_c
-            d[1:] = t[1:] - t[:-1]
+            d[0] = t_c[0] - t_supply_prev_c
+            d[1:] = t_c[1:] - t_c[:-1]
             bind = self.dtu - np.abs(d) <= tol
             if bind[0]:
                 bits |= ACTIVE_RATE
@@ -260,8 +261,7 @@ class Limits:
         if later:
             bits |= ACTIVE_LATER
         if self.dy is not None:
-            assert r is not None
-            dy = self.dg @ x + self._dbase(r)
-            if slack > _TOL or np.max(np.abs(dy)) >= self.dy - tol:
+            assert dy_c is not None
+            if slack > _TOL or np.max(np.abs(dy_c)) >= self.dy - tol:
                 bits |= ACTIVE_OUTPUT_RATE
         return bits

@@ -25,7 +25,7 @@ from building.scenario import ControllerSettings, Scenario
 from building.scenario.thermal import local_model, network_from_scenario
 from zone_controller.decoupling import Decoupler, coupled_model, known_input_per_step, make_decoupler
 from zone_controller.gpc import Gpc, GpcTuning
-from zone_controller.limits import _TOL, LimitRhs, Limits
+from zone_controller.limits import LimitRhs, Limits
 from zone_controller.qp import QpSolver
 
 __all__ = ["NeighbourPlan", "ZoneCommand", "ZoneLogic"]
@@ -62,58 +62,6 @@ class ZoneCommand:
     compute_s: float
 
 
-class _OneProduct:
-    """The unconstrained plan of a step as one matrix product (no shift candidates, box limits only).
-
-    With z = [past (n_h) | Δv_f or 0 (n_pred) | w (n_pred) | y(k) | u(k−1) | Tu feed-forward (n_c)]
-    (the last block only with gains feed-forward), ``a[mode] @ z`` stacks
-
-    * base = S y_p + H Δu_p + W Δv_p + V Δv_f       (n_pred,)  free response + known disturbance
-    * Δu_f = K (w − base)                            (n_c,)     eq. 8, K of the eq. 11 mode
-    * ŷ = G Δu_f + base                              (n_pred,)  the plan
-    * Tu_own = M Δu_f + e_y [y, ŷ(k+1 …)] + e_v u + ff  (n_c,)  Tu without the neighbours' part
-    * Tu_own(k) without M Δu_f                       (1,)       for off0 (limits.LimitRhs)
-
-    — what Gpc.prepare/solve and Limits.own_part/feasible compute one after the other (the same
-    numbers to rounding: tests/unit/test_zone_one_product.py), in one call: a step's cost on a busy
-    machine is mostly per numpy call and per Python frame.
-    """
-
-    def __init__(self, gpc: Gpc, lim: Limits, with_ff: bool) -> None:
-        p, n, n_c = gpc.pred, gpc.tuning.n_pred, lim.n_c
-        n_h = gpc._hist.size
-        self.i_dv = n_h
-        self.i_w = n_h + n
-        self.i_y = n_h + 2 * n
-        self.i_u = self.i_y + 1
-        self.i_ff = self.i_u + 1 if with_ff else -1
-        n_z = self.i_u + 1 + (n_c if with_ff else 0)
-        self.z = np.zeros(n_z)
-        self.dv_zero = True
-        b = np.zeros((n, n_z))
-        b[:, :n_h] = gpc._p_hist
-        if gpc._has_v:
-            b[:, n_h : n_h + n] = p.v
-        w_sel = np.zeros((n, n_z))
-        w_sel[:, self.i_w : self.i_w + n] = np.eye(n)
-        own = np.zeros((n_c, n_z))
-        own[0, self.i_y] = lim.e_y  # ŷ(k) = y(k) measured
-        own[1:] = lim.e_y * b[: n_c - 1]
-        own[:, self.i_u] += lim.e_v
-        if with_ff:
-            own[:, self.i_ff : self.i_ff + n_c] += np.eye(n_c)
-        self.a: dict[bool, np.ndarray] = {}
-        for dist_mode, k_gain in ((False, gpc.k_normal), (True, gpc.k_dist)):
-            d = k_gain @ (w_sel - b)
-            self.a[dist_mode] = np.vstack([b, d, p.g @ d + b, lim.m @ d + own, own[:1]])
-        self.s_base = slice(0, n)
-        self.s_du = slice(n, n + n_c)
-        self.s_y = slice(n + n_c, 2 * n + n_c)
-        self.s_t = slice(2 * n + n_c, 2 * n + 2 * n_c)
-        self.t_own = np.zeros(n_c)
-        self.own0 = 0.0
-
-
 class ZoneLogic:
     """GPC controller of one zone built from the scenario.
 
@@ -125,6 +73,20 @@ class ZoneLogic:
         The zone's schedules sampled at every step, long enough for k + n_pred + shift_candidates.
     settings : ControllerSettings, optional
         Overrides the zone's own settings (``compare`` uses this).
+    Notes
+    -----
+    The unconstrained step (eq. 8, for each of eq. 15's candidate references) is one product,
+    ``out = z @ step[mode]``, z with a row per candidate (one vector without the shift search)::
+
+        z   = [y(k) | base (n_pred) | u(k−1) | Tu feed-forward (n_c), with gains feed-forward | w (n_pred)]
+        out = [Δu_f (n_c) | ŷ (n_pred) | Tu_own (n_c) | c_own(k) (1) | Δŷ (n_pred), with Δy_max]
+
+    Δu_f = K (w − base) with the K of the eq. 11 mode, ŷ = G Δu_f + base, Tu_own = M Δu_f + c_own with
+    c_own the part of the limits' c that depends on neither the moves nor the neighbours
+    (``Limits.own_map``): Tu is Tu_own plus the neighbours' part, added per phase (``Limits.nb_map``).
+    A step's cost on a busy machine is mostly per numpy call and per Python frame, hence one product.
+    When the moves meet every limit (``Limits.admits``) the solver is skipped; else ``qp_for`` solves
+    the step with ``Limits.rhs``.
     """
 
     def __init__(
@@ -135,19 +97,22 @@ class ZoneLogic:
         occupancy: np.ndarray,
         settings: ControllerSettings | None = None,
     ) -> None:
-        self.zone = zone
         zspec = scn.zones[scn.zone_index(zone)]
         cs = settings or zspec.controller
+        local = local_model(network_from_scenario(scn), zone)
+        dt_s = scn.dt_s
+        occupant_gain_w = zspec.occupant_gain_w
+        self.zone = local.zone
         self.settings = cs
-        self.local = local_model(network_from_scenario(scn), zone)
-        self.neighbours = self.local.neighbours
-        self.dt_s = scn.dt_s
+        self.local = local
+        self.neighbours = local.neighbours
+        self.dt_s = float(dt_s)
         self.decoupler: Decoupler | None = None
         if cs.decoupling:
-            self.decoupler = make_decoupler(self.local, scn.dt_s, cs.tc_s, cs.kc)
+            self.decoupler = make_decoupler(local, self.dt_s, cs.tc_s, cs.kc)
             model = self.decoupler.model
         else:
-            model = coupled_model(self.local, scn.dt_s)
+            model = coupled_model(local, self.dt_s)
         self.gpc = Gpc(
             model,
             GpcTuning(
@@ -168,66 +133,90 @@ class ZoneLogic:
         # delayed candidates read the setpoint up to n_delay steps back: pad the start with its first value
         w_pad = np.concatenate([np.full(n_delay, setpoint_c[0]), setpoint_c])
         self._w_rows_pad = np.lib.stride_tricks.sliding_window_view(w_pad, cs.n_pred)
-        # column order: shifts 0, 1, …, n_cand−1, then delays −1 … −n_delay (ties go to the smaller shift)
+        # candidate order: shifts 0, 1, …, n_cand−1, then delays −1 … −n_delay (ties go to the smaller shift)
         self._shifts = np.concatenate([np.arange(n_cand), -np.arange(1, n_delay + 1)]).astype(int)
         self._cand_rows = self._shifts + n_delay + 1  # row offset from k in _w_rows_pad
+        self._shift_list = self._shifts.tolist()
         self._nb_zero = np.zeros(len(self.neighbours))
         self.k = -1
         self.t_room_c = float("nan")
         self.t_nb_c = self._nb_zero
         self._started = False
-        self._du: np.ndarray = np.zeros(cs.n_ctrl)
-        self._y_pred: np.ndarray = np.zeros(cs.n_pred)
-        self._shift = 0
         self._busy_s = 0.0  # compute time of this step so far (begin + plan + command, not the waits)
         # constraints (eq. 16–17): rows built once from the own model; the solver is built on first need
         g = self.gpc.pred.g
-        if self.decoupler is not None:
-            d = self.decoupler
-            self.limits = Limits(
-                g,
-                d.e_v,
-                d.e_y,
-                d.e_nb,
-                d.f_nb,
-                cs.t_supply_min_c,
-                cs.t_supply_max_c,
-                cs.dt_supply_max_c,
-                cs.dt_room_max_c,
-            )
-        else:
-            self.limits = Limits(
-                g,
-                1.0,
-                0.0,
-                np.zeros(0),
-                np.zeros(0),
-                cs.t_supply_min_c,
-                cs.t_supply_max_c,
-                cs.dt_supply_max_c,
-                cs.dt_room_max_c,
-            )
+        d = self.decoupler
+        self.limits = Limits(
+            g,
+            d.e_v if d is not None else 1.0,
+            d.e_y if d is not None else 0.0,
+            d.e_nb if d is not None else np.zeros(0),
+            d.f_nb if d is not None else np.zeros(0),
+            cs.t_supply_min_c,
+            cs.t_supply_max_c,
+            cs.dt_supply_max_c,
+            cs.dt_room_max_c,
+        )
         self._qp: QpSolver | None = None
-        self.y_cand: np.ndarray | None = None
-        self._own_k = -1  # step of the cached own part of the limits
-        self._own = np.zeros(cs.n_ctrl)
+        self.y_cand: np.ndarray | None = None  # (n_pred, n_cand + n_delay): the candidates' ŷ (Fig. 5)
         # scheduled occupant gains cancelled in the supply air: Tu_ff(k) = −q(k)/g_flow (n_total,)
         self._tu_ff: np.ndarray | None = None
-        if cs.gains_feedforward and zspec.occupant_gain_w > 0:
-            self._tu_ff = (
-                -zspec.occupant_gain_w * np.asarray(occupancy, dtype=float) / self.local.g_flow_w_per_k
-            )
+        if cs.gains_feedforward and occupant_gain_w > 0:
+            self._tu_ff = -occupant_gain_w * np.asarray(occupancy, dtype=float) / local.g_flow_w_per_k
         self._gty = 2.0 * cs.lambda_y * g.T  # q = 2 λy Gᵀ (base − w)
-        self._w_sel = np.zeros(cs.n_pred)
         self._nb_traj = np.zeros((len(self.neighbours), cs.n_ctrl + 1))
         self.t_supply_prev_c = float("nan")
         self.qp_calls = 0
         self.qp_fallbacks = 0
         self.last_qp: object | None = None  # the last QpResult (tests read its duals)
-        # the common case in one product (no shift search, no rate limits); else the step by parts
-        lim = self.limits
-        one = n_cand + n_delay == 1 and lim.dtu is None and lim.dy is None
-        self._one = _OneProduct(self.gpc, lim, self._tu_ff is not None) if one else None
+        self._has_dy = self.limits.dy is not None
+        self._nb_on = self.limits.e_nb.size > 0  # Tu has a neighbours' part (decoupling, neighbours)
+        self._build_step()
+        # the step's unconstrained solution (set by _solve): moves, plan, Tu without the neighbours
+        self._w_sel = self._w_rows[0]
+        self._du = np.zeros(cs.n_ctrl)
+        self._y_pred = np.zeros(cs.n_pred)
+        self._t_own = np.zeros(cs.n_ctrl)
+        self._own0 = 0.0
+        self._dy_pred: np.ndarray | None = None
+        self._nb0 = 0.0  # the neighbours' part of Tu(k), of the last phase
+        self._shift = 0
+
+    def _build_step(self) -> None:
+        """The product of the unconstrained step (see the class docstring): ``_z`` and ``_step``."""
+        gpc, lim = self.gpc, self.limits
+        n, n_c = self.n_pred, lim.n_c
+        n_own = n + 2 + (n_c if self._tu_ff is not None else 0)  # [y | base | u | ff]
+        n_z = n_own + n
+        # z has a row per candidate with the shift search, else it is one vector (cheaper to fill)
+        self._search = self._shifts.size > 1
+        self._z = np.zeros((self._shifts.size, n_z)) if self._search else np.zeros(n_z)
+
+        def ix(cols: int | slice) -> int | slice | tuple[slice, int | slice]:
+            return (slice(None), cols) if self._search else cols
+
+        self._ix_y, self._ix_base, self._ix_u = ix(0), ix(slice(1, n + 1)), ix(n + 1)
+        self._ix_ff, self._ix_w = ix(slice(n + 2, n_own)), ix(slice(n_own, n_z))
+        p_base = np.zeros((n, n_z))
+        p_base[:, 1 : 1 + n] = np.eye(n)
+        p_w = np.zeros((n, n_z))
+        p_w[:, n_own:] = np.eye(n)
+        own = np.zeros((n_c, n_z))
+        own[:, :n_own] = lim.own_map[:, :n_own]
+        self._step: dict[bool, np.ndarray] = {}
+        for dist_mode, k_gain in ((False, gpc.k_normal), (True, gpc.k_dist)):
+            du = k_gain @ (p_w - p_base)
+            y = gpc.pred.g @ du + p_base
+            rows = [du, y, lim.m @ du + own, own[:1]]
+            if lim.dy is not None:  # Δŷ(k+1) = ŷ(k+1) − y(k), Δŷ(k+j) = ŷ(k+j) − ŷ(k+j−1)
+                y_before = np.vstack([np.eye(1, n_z), y[:-1]])
+                rows.append(y - y_before)
+            self._step[dist_mode] = np.ascontiguousarray(np.vstack(rows).T)  # (n_z, n_out)
+        self._s_du = slice(0, n_c)
+        self._s_y = slice(n_c, n_c + n)
+        self._s_t = slice(n_c + n, 2 * n_c + n)
+        self._i_own0 = 2 * n_c + n
+        self._s_dy = slice(2 * n_c + n + 1, 2 * n_c + 2 * n + 1)
 
     # ------------------------------------------------------------------------------------------
     def begin(self, k: int, t_room_c: float, t_nb_c: np.ndarray, t_out_forecast_c: np.ndarray) -> None:
@@ -246,7 +235,7 @@ class ZoneLogic:
             self.gpc.reset(t_room_c, u0, v0)
             self.t_supply_prev_c = self._t_supply_of(u0)
             self._started = True
-        self.gpc.prepare(self.t_room_c, t_out_forecast_c, with_base=self._one is None)
+        self.gpc.prepare(self.t_room_c, t_out_forecast_c)
         self._busy_s = time.perf_counter() - t0
 
     def replay(
@@ -278,31 +267,50 @@ class ZoneLogic:
         return self.decoupler.t_supply(u, self.t_room_c, self.t_nb_c, self._nb_zero)
 
     def _solve(self) -> None:
-        """Unconstrained solution, with the occupancy shift search when enabled (eq. 15)."""
-        if self.n_cand + self.n_delay == 1:
-            self._w_sel = self._w_rows[self.k + 1]
-            self._du, self._y_pred = self.gpc.solve(self._w_sel)
-            self._shift = 0
-            return
-        cs = self.settings
-        k = self.k
-        if self.n_delay:
-            w_cand = self._w_rows_pad[k + self._cand_rows].T  # (n_pred, n_cand + n_delay)
+        """The unconstrained step of every candidate reference in one product (see the class docstring),
+        and the choice among them by eq. 15 when the shift search is on."""
+        g, k, z = self.gpc, self.k, self._z
+        z[self._ix_y] = self.t_room_c
+        z[self._ix_base] = g.base
+        z[self._ix_u] = g.u_prev
+        if self._tu_ff is not None:
+            z[self._ix_ff] = self._tu_ff[k : k + self.limits.n_c]
+        if self._search:  # the candidate references (n_cand + n_delay, n_pred), row s shifted by s
+            w = (
+                self._w_rows_pad[k + self._cand_rows]
+                if self.n_delay
+                else self._w_rows[k + 1 : k + 1 + self.n_cand]
+            )
         else:
-            w_cand = self._w_rows[k + 1 : k + 1 + self.n_cand].T  # (n_pred, n_cand), column s shifted by s
-        du, y_pred = self.gpc.solve_many(w_cand)
-        self.y_cand = y_pred  # (n_pred, n_cand): the candidates' predictions (Fig. 5)
-        w = w_cand[:, 0]
-        gam = self._g_rows[k + 1]
-        err = np.abs(y_pred - w[:, None])
-        cost = cs.delta_y * (err * gam[:, None]).sum(axis=0)
+            w = self._w_rows[k + 1]  # (n_pred,)
+        z[self._ix_w] = w
+        out = z @ self._step[g.dist_mode]  # (n_out,), or (n_cand + n_delay, n_out)
+        if self._search:
+            s = self._choose(out, w)
+            out, w = out[s], w[s]
+            self._shift = self._shift_list[s]
+        self._w_sel = w
+        self._du = out[self._s_du]
+        self._y_pred = out[self._s_y]
+        self._t_own = out[self._s_t]
+        self._own0 = float(out[self._i_own0])
+        self._dy_pred = out[self._s_dy] if self._has_dy else None
+
+    def _choose(self, out: np.ndarray, w: np.ndarray) -> int:
+        """Eq. 15: the candidate (row of ``out`` and ``w``) of least J, scored against the true setpoint."""
+        cs = self.settings
+        y_pred = out[:, self._s_y]  # (n_cand + n_delay, n_pred)
+        self.y_cand = y_pred.T  # the candidates' predictions (Fig. 5)
+        gam = self._g_rows[self.k + 1]
+        err = np.abs(y_pred - w[0])
+        cost = cs.delta_y * (err * gam).sum(axis=1)
         if cs.delta_y_unocc:
-            cost += cs.delta_y_unocc * (err * (1.0 - gam)[:, None]).sum(axis=0)
-        cost += cs.delta_u * np.abs(du).sum(axis=0)
-        s = int(np.argmin(cost))
-        self._shift = int(self._shifts[s])
-        self._w_sel = w_cand[:, s]
-        self._du, self._y_pred = du[:, s], y_pred[:, s]
+            cost += cs.delta_y_unocc * (err * (1.0 - gam)).sum(axis=1)
+        cost += cs.delta_u * np.abs(out[:, self._s_du]).sum(axis=1)
+        # ties go to the first candidate (the smaller shift), also when equal references rounded apart
+        # (the rows of one matrix product need not round alike)
+        best = float(cost.min())
+        return int(np.argmax(cost <= best + 1e-12 * (1.0 + abs(best))))
 
     def _neighbour_traj(self, nb_plans: Mapping[str, NeighbourPlan | None] | None) -> int:
         """Fill the neighbours' T(k), T̂(k+1 … k+n_c) (n_nb, n_c+1); return how many were stale/missing.
@@ -336,6 +344,26 @@ class ZoneLogic:
             stale += off != 0
         return stale
 
+    def _tu_traj(self, nb_plans: Mapping[str, NeighbourPlan | None] | None) -> tuple[np.ndarray, int]:
+        """Tu(k … k+n_c−1) (n_c,) of the unconstrained moves with these neighbour plans; the stale count."""
+        stale = self._neighbour_traj(nb_plans)
+        if not self._nb_on:
+            return self._t_own, stale
+        nb = self._nb_traj.ravel() @ self.limits.nb_map
+        self._nb0 = float(nb[0])
+        return self._t_own + nb, stale
+
+    def _rhs(self) -> LimitRhs:
+        """The limits' right-hand sides with the neighbours' trajectories last filled in."""
+        g = self.gpc
+        ff = self._tu_ff[self.k : self.k + self.limits.n_c] if self._tu_ff is not None else None
+        return self.limits.rhs(g.u_prev, self.t_supply_prev_c, self.t_room_c, g.base, self._nb_traj, ff)
+
+    def limits_rhs(self, nb_plans: Mapping[str, NeighbourPlan | None] | None) -> tuple[LimitRhs, int]:
+        """The step's limit right-hand sides with the given neighbour plans, and the stale count."""
+        stale = self._neighbour_traj(nb_plans)
+        return self._rhs(), stale
+
     def _qp_solver(self) -> QpSolver:
         if self._qp is None:
             cs = self.settings
@@ -366,108 +394,36 @@ class ZoneLogic:
         x[0] = u - u_prev
         return x, f"fallback-{res.status}", 0.0
 
-    def _constrained(self, r: LimitRhs) -> tuple[np.ndarray, str, float]:
-        """The unconstrained moves when they meet every limit (solver skipped), else the QP's."""
-        if self.limits.feasible(self._du, r):
-            return self._du, "skipped", 0.0
-        return self.qp_for(r)
-
-    def limits_rhs(self, nb_plans: Mapping[str, NeighbourPlan | None] | None) -> tuple[LimitRhs, int]:
-        """The step's limit right-hand sides with the given neighbour plans, and the stale count."""
-        stale = self._neighbour_traj(nb_plans)
-        g = self.gpc
-        if self._own_k != self.k:  # the own part is the same for both phases of a step
-            ff = self._tu_ff[self.k : self.k + self.limits.n_c] if self._tu_ff is not None else None
-            self._own = self.limits.own_part(g.u_prev, self.t_room_c, g.base, ff)
-            self._own_k = self.k
-        r = self.limits.rhs(
-            g.u_prev, self.t_supply_prev_c, self.t_room_c, g.base, self._nb_traj, own=self._own
-        )
-        return r, stale
-
     # -- the two phases of a step --------------------------------------------------------------
     def plan(self, nb_plans: Mapping[str, NeighbourPlan | None] | None = None) -> NeighbourPlan:
         """Step 2: solve with the neighbours' previous plans; return this zone's plan of step k."""
         t0 = time.perf_counter()
-        if self._one is not None:
-            self._one_product()
-            if self._box_check(nb_plans) is not None:  # the unconstrained move meets every limit
-                y_pred = self._y_pred
-                plan = NeighbourPlan(self.k, self.t_room_c, y_pred)
-                self._busy_s += time.perf_counter() - t0
-                return plan
+        self._solve()
+        t, _ = self._tu_traj(nb_plans)
+        if self.limits.admits(t, self.t_supply_prev_c, self._dy_pred):  # the solver is skipped
+            y_pred = self._y_pred
         else:
-            self._solve()
-        r, _ = self.limits_rhs(nb_plans)
-        x, _, _ = self._constrained(r)
-        y_pred = self._y_pred if x is self._du else self.gpc.pred.g @ x + self.gpc.base
+            x, _, _ = self.qp_for(self._rhs())
+            y_pred = self.gpc.pred.g @ x + self.gpc.base
         plan = NeighbourPlan(self.k, self.t_room_c, y_pred)  # a fresh array each step: no copy needed
         self._busy_s += time.perf_counter() - t0
         return plan
 
-    def _one_product(self) -> None:
-        """The unconstrained step by ``_OneProduct`` (sets base, Δu_f, ŷ as ``_solve`` would)."""
-        one, g, k = self._one, self.gpc, self.k
-        assert one is not None
-        z = one.z
-        z[: one.i_dv] = g._hist
-        if g.moving:
-            z[one.i_dv : one.i_w] = g.dv_fut
-            one.dv_zero = False
-        elif not one.dv_zero:
-            z[one.i_dv : one.i_w] = 0.0
-            one.dv_zero = True
-        w = self._w_rows[k + 1]
-        z[one.i_w : one.i_y] = w
-        z[one.i_y] = self.t_room_c
-        z[one.i_u] = g.u_prev
-        if one.i_ff >= 0:
-            assert self._tu_ff is not None
-            z[one.i_ff :] = self._tu_ff[k : k + self.limits.n_c]
-        out = one.a[g.dist_mode] @ z
-        g.base = out[one.s_base]
-        self._w_sel = w
-        self._du = out[one.s_du]
-        self._y_pred = out[one.s_y]
-        one.t_own = out[one.s_t]
-        one.own0 = float(out[-1])
-        self._shift = 0
-        self._own_k = -1  # the step by parts (a QP) computes its own part itself
-
-    def _box_check(self, nb_plans: Mapping[str, NeighbourPlan | None] | None) -> tuple[int, float] | None:
-        """With ``_one_product``'s moves: (stale plans, off0) if Tu stays in its box with these
-        neighbour plans (the trajectory is noted for ``Limits.active``), else None."""
-        one, lim = self._one, self.limits
-        assert one is not None
-        stale = self._neighbour_traj(nb_plans)
-        if lim.e_nb.size:  # decoupled: the neighbours' part of Tu
-            nb = self._nb_traj.ravel() @ lim._p_nb
-            t = one.t_own + nb
-            off0 = one.own0 + float(nb[0]) - lim.e_v * self.gpc.u_prev
-        else:
-            t = one.t_own
-            off0 = one.own0 - lim.e_v * self.gpc.u_prev
-        tl = t.tolist()
-        t_lo, t_hi = min(tl), max(tl)
-        if t_lo < lim.tu_min - _TOL or t_hi > lim.tu_max + _TOL:
-            return None
-        lim.note_trajectory(self._du, t, t_lo, t_hi)
-        return stale, off0
-
     def command(self, nb_plans: Mapping[str, NeighbourPlan | None] | None = None) -> ZoneCommand:
         """Step 3: limits from the neighbours' plans of step k, re-solve if needed, map v to Tu, commit."""
         t0 = time.perf_counter()
-        lim = self.limits
-        box = self._box_check(nb_plans) if self._one is not None else None
-        r: LimitRhs | None
-        if box is not None:
-            stale, off0 = box
-            r, x, status, slack = None, self._du, "skipped", 0.0
+        lim, g = self.limits, self.gpc
+        t, stale = self._tu_traj(nb_plans)
+        dy = self._dy_pred
+        if lim.admits(t, self.t_supply_prev_c, dy):  # the unconstrained moves meet every limit
+            x, status, slack = self._du, "skipped", 0.0
+            off0 = self._own0 + self._nb0 - lim.e_v * g.u_prev
         else:
-            r, stale = self.limits_rhs(nb_plans)
-            x, status, slack = self._constrained(r)
+            r = self._rhs()
+            x, status, slack = self.qp_for(r)
+            t, dy = lim.trajectories(x, r)
             off0 = r.off0
-        u = float(self.gpc.u_prev + x[0])
+        u = float(g.u_prev + x[0])
         v_min, v_max = lim.v_limits_at(off0, self.t_supply_prev_c)
         t_supply = lim.e_v * u + off0
         # the hard limits hold exactly (a solver tolerance must not leak into the actuator); the box wins
@@ -479,10 +435,10 @@ class ZoneLogic:
         if t_supply < lo or t_supply > hi:
             t_supply = min(max(t_supply, lo), hi)
             u = (t_supply - off0) / lim.e_v
-        active = lim.active(x, r, slack)
-        self.gpc.commit(u)
+        active = lim.active(t, self.t_supply_prev_c, dy, slack)
+        g.commit(u)
         self.t_supply_prev_c = t_supply
-        mode = "gpc-dist" if self.gpc.dist_mode else "gpc"
+        mode = "gpc-dist" if g.dist_mode else "gpc"
         if self.decoupler is None:
             mode += "-nodec"
         return ZoneCommand(
