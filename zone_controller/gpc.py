@@ -6,10 +6,10 @@ Numpy only: no Zenoh, no clock. One control step is:
    v(k) … v(k+n_pred−1); build the free response plus the known disturbance effect (``base``), and
    decide the eq. 11 mode (Λu = 0 while a future disturbance increment is in the horizon and for n_pred
    steps after the last one).
-2. the unconstrained receding-horizon law of eq. 8, Δu_f = K (w − base) with the ``gain``
-   K = (GᵀΛyG + Λu)⁻¹GᵀΛy of the mode in force, and the predicted trajectory ŷ = G Δu_f + base
-   (``zone.ZoneLogic`` evaluates it for all its candidate references in one product, together with
-   the rows of its limits);
+2. the unconstrained receding-horizon law of eq. 8, Δu_f = K (w − base) with
+   K = (GᵀΛyG + Λu)⁻¹GᵀΛy (``k_normal``, or ``k_dist`` with Λu = 0 in the eq. 11 mode
+   ``dist_mode``), and the predicted trajectory ŷ = G Δu_f + base (``zone.ZoneLogic`` evaluates it
+   for all its candidate references in one product, together with the rows of its limits);
 3. ``commit(u)``: the input actually applied at k (after any clipping) enters the past.
 
 Shapes: trajectories over the horizon are (n_pred,); move sequences (n_ctrl,).
@@ -81,7 +81,6 @@ class Gpc:
         self.dv_fut = np.zeros(t.n_pred)
         self.dist_seen = False
         self.dist_mode = False
-        self.moving = False
         self._v_now = 0.0
         self._started = False
 
@@ -95,11 +94,6 @@ class Gpc:
         self.v_prev = float(v)
         self.hold = 0
         self._started = True
-
-    @property
-    def gain(self) -> np.ndarray:
-        """The gain matrix K in force for this step (n_ctrl, n_pred)."""
-        return self.k_dist if self.dist_mode else self.k_normal
 
     def prepare(self, y: float, v_forecast: np.ndarray) -> np.ndarray:
         """Take y(k) and v(k … k+n_pred−1) (n_pred,); return base = free response + disturbance (n_pred,)."""
@@ -123,8 +117,7 @@ class Gpc:
             if moving:
                 base += self.pred.v @ dv
         else:
-            moving = self.dist_seen = False
-        self.moving = moving  # a disturbance increment to act on (V Δv_f is in base)
+            self.dist_seen = False
         self._v_now = v0
         self.dist_mode = self.tuning.disturbance_comp and (self.dist_seen or self.hold > 0)
         self.base = base
