@@ -1,6 +1,7 @@
 """Build the controller of one zone from its settings (``kind``): GPC (ZoneLogic) or the PID baseline.
 
-Used by the in-process simulation and by the zone node alike.
+Used by the in-process simulation and by the zone node alike; both drive it as a
+:class:`~zone_controller.controller.ZoneController`.
 """
 
 from __future__ import annotations
@@ -8,12 +9,11 @@ from __future__ import annotations
 import numpy as np
 
 from building.scenario import ControllerSettings, Scenario
+from zone_controller.controller import ZoneController
 from zone_controller.pid_zone import PidZone
 from zone_controller.zone import ZoneLogic
 
 __all__ = ["ZoneController", "make_zone_controller"]
-
-ZoneController = ZoneLogic | PidZone
 
 
 def make_zone_controller(
@@ -26,7 +26,7 @@ def make_zone_controller(
     """The zone's controller; ``settings`` overrides the scenario's (``compare`` uses this)."""
     cs = settings or scn.zones[scn.zone_index(zone)].controller
     if cs.kind == "pid":
-        return PidZone(zone, scn, setpoint_c, occupancy, cs)
+        return PidZone.from_scenario(zone, scn, setpoint_c, occupancy, cs)
     if cs.kind == "gpc":
-        return ZoneLogic(zone, scn, setpoint_c, occupancy, cs)
+        return ZoneLogic.from_scenario(zone, scn, setpoint_c, occupancy, cs)
     raise ValueError(f"zone {zone!r}: unknown controller kind {cs.kind!r} (gpc, pid)")

@@ -19,47 +19,51 @@ from collections.abc import Mapping
 import numpy as np
 
 from building.scenario import ControllerSettings, Scenario
-from building.scenario.thermal import local_model, network_from_scenario
+from building.scenario.thermal import LocalModel, local_model, network_from_scenario
+from zone_controller.controller import check_schedules
 from zone_controller.decoupling import coupled_model, known_input_per_step
-from zone_controller.pid import PidController, fopdt_from_discrete, pid_feedforward_gain, simc_tuning
+from zone_controller.pid import PidController, fopdt_from_discrete, simc_tuning
 from zone_controller.zone import NeighbourPlan, ZoneCommand
 
 __all__ = ["PidZone"]
 
 
 class PidZone:
-    """PID controller of one zone; ``begin`` / ``plan`` / ``command`` as ZoneLogic."""
+    """PID controller of one zone; ``begin`` / ``plan`` / ``command`` as ZoneLogic.
+
+    Parameters
+    ----------
+    local : LocalModel
+        The zone's own physics and its neighbours; its ``zone`` names the controller.
+    dt_s : float
+        The control step.
+    settings : ControllerSettings
+        Horizon (of the plan), supply-air limits, ``pid_feedforward``.
+    setpoint_c : (n_total,) ndarray
+        The zone's setpoint at every step it runs.
+    """
 
     def __init__(
-        self,
-        zone: str,
-        scn: Scenario,
-        setpoint_c: np.ndarray,
-        occupancy: np.ndarray,
-        settings: ControllerSettings | None = None,
+        self, local: LocalModel, dt_s: float, settings: ControllerSettings, setpoint_c: np.ndarray
     ) -> None:
-        self.zone = zone
-        cs = settings or scn.zones[scn.zone_index(zone)].controller
+        cs = settings
+        self.zone = local.zone
         self.settings = cs
-        self.local = local_model(network_from_scenario(scn), zone)
-        self.neighbours = self.local.neighbours
+        self.local = local
+        self.neighbours = local.neighbours
         self.n_pred = cs.n_pred
-        self.dt_s = scn.dt_s
-        m = coupled_model(self.local, scn.dt_s)
+        self.dt_s = float(dt_s)
+        m = coupled_model(local, self.dt_s)
         self.a, self.b, self.d = float(-m.a[1]), float(m.b[0]), float(m.d[0])
-        k_gain, tau_s, theta_s = fopdt_from_discrete(self.a, self.b, scn.dt_s)
+        k_gain, tau_s, theta_s = fopdt_from_discrete(self.a, self.b, self.dt_s)
         self.tuning = simc_tuning(k_gain, tau_s, theta_s)
         k_ff = 0.0
-        if getattr(cs, "pid_feedforward", False) and self.local.g_facade_w_per_k > 0:
-            k_ff = pid_feedforward_gain(
-                self.local.g_facade_w_per_k,
-                scn.physics.rho_kg_per_m3,
-                scn.physics.cp_j_per_kgk,
-                scn.zones[scn.zone_index(zone)].airflow_m3_per_h,
-            )
+        if cs.pid_feedforward and local.g_facade_w_per_k > 0:
+            # pid.pid_feedforward_gain: −UA/(ρ c_p Q), ρ c_p Q being the supply air's conductance
+            k_ff = -local.g_facade_w_per_k / local.g_flow_w_per_k
         self.pid = PidController(
             self.tuning,
-            scn.dt_s,
+            self.dt_s,
             u_min=cs.t_supply_min_c,
             u_max=cs.t_supply_max_c,
             du_max=cs.dt_supply_max_c,
@@ -74,6 +78,23 @@ class PidZone:
         self._busy_s = 0.0
         self._c0 = 0.0
         self._powers = self.a ** np.arange(1, cs.n_pred + 1)
+
+    @classmethod
+    def from_scenario(
+        cls,
+        zone: str,
+        scn: Scenario,
+        setpoint_c: np.ndarray,
+        occupancy: np.ndarray,
+        settings: ControllerSettings | None = None,
+    ) -> PidZone:
+        """The PID of ``zone`` in ``scn``; ``settings`` overrides the zone's own (``compare``).
+
+        ``setpoint_c`` (n_total,) must cover the run (``occupancy`` is not used by the PID).
+        """
+        cs = settings or scn.zones[scn.zone_index(zone)].controller
+        check_schedules(scn.n_steps, setpoint_c, occupancy)
+        return cls(local_model(network_from_scenario(scn), zone), scn.dt_s, cs, setpoint_c)
 
     def begin(self, k: int, t_room_c: float, t_nb_c: np.ndarray, t_out_forecast_c: np.ndarray) -> None:
         t0 = time.perf_counter()

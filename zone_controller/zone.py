@@ -22,7 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from building.scenario import ControllerSettings, Scenario
-from building.scenario.thermal import local_model, network_from_scenario
+from building.scenario.thermal import LocalModel, local_model, network_from_scenario
+from zone_controller.controller import check_schedules
 from zone_controller.decoupling import Decoupler, coupled_model, known_input_per_step, make_decoupler
 from zone_controller.gpc import Gpc, GpcTuning
 from zone_controller.limits import LimitRhs, Limits
@@ -63,16 +64,22 @@ class ZoneCommand:
 
 
 class ZoneLogic:
-    """GPC controller of one zone built from the scenario.
+    """GPC controller of one zone, built from its own inputs (:meth:`from_scenario` extracts them).
 
     Parameters
     ----------
-    zone : str
-    scn : Scenario
+    local : LocalModel
+        The zone's own physics and its neighbours (``building.scenario.thermal.local_model``); its
+        ``zone`` names the controller.
+    dt_s : float
+        The control step.
+    settings : ControllerSettings
     setpoint_c, occupancy : (n_total,) ndarray
-        The zone's schedules sampled at every step, long enough for k + n_pred + shift_candidates.
-    settings : ControllerSettings, optional
-        Overrides the zone's own settings (``compare`` uses this).
+        The zone's schedules sampled at every step, long enough for k + n_pred + shift_candidates at
+        every step k it runs.
+    occupant_gain_w : float
+        The heat of full occupancy [W], cancelled in the supply air with ``settings.gains_feedforward``.
+
     Notes
     -----
     The unconstrained step (eq. 8, for each of eq. 15's candidate references) is one product,
@@ -91,17 +98,14 @@ class ZoneLogic:
 
     def __init__(
         self,
-        zone: str,
-        scn: Scenario,
+        local: LocalModel,
+        dt_s: float,
+        settings: ControllerSettings,
         setpoint_c: np.ndarray,
         occupancy: np.ndarray,
-        settings: ControllerSettings | None = None,
+        occupant_gain_w: float = 0.0,
     ) -> None:
-        zspec = scn.zones[scn.zone_index(zone)]
-        cs = settings or zspec.controller
-        local = local_model(network_from_scenario(scn), zone)
-        dt_s = scn.dt_s
-        occupant_gain_w = zspec.occupant_gain_w
+        cs = settings
         self.zone = local.zone
         self.settings = cs
         self.local = local
@@ -124,9 +128,7 @@ class ZoneLogic:
         n_delay = cs.shift_delays if cs.shift else 0
         self.n_cand = n_cand
         self.n_delay = n_delay
-        need = scn.n_steps + cs.n_pred + n_cand
-        if setpoint_c.shape[0] < need or occupancy.shape[0] < need:
-            raise ValueError(f"schedules must cover {need} steps, got {setpoint_c.shape[0]}")
+        check_schedules(cs.n_pred + n_cand, setpoint_c, occupancy)
         # w(k+1+s … k+n_pred+s) for all k, s: row r of the window view is setpoint[r : r + n_pred]
         self._w_rows = np.lib.stride_tricks.sliding_window_view(setpoint_c, cs.n_pred)
         self._g_rows = np.lib.stride_tricks.sliding_window_view(occupancy, cs.n_pred)
@@ -181,6 +183,27 @@ class ZoneLogic:
         self._dy_pred: np.ndarray | None = None
         self._nb0 = 0.0  # the neighbours' part of Tu(k), of the last phase
         self._shift = 0
+
+    @classmethod
+    def from_scenario(
+        cls,
+        zone: str,
+        scn: Scenario,
+        setpoint_c: np.ndarray,
+        occupancy: np.ndarray,
+        settings: ControllerSettings | None = None,
+    ) -> ZoneLogic:
+        """The controller of ``zone`` in ``scn``; ``settings`` overrides the zone's own (``compare``).
+
+        ``setpoint_c``, ``occupancy`` (n_total,) must cover the run plus the horizon and the candidates.
+        """
+        zspec = scn.zones[scn.zone_index(zone)]
+        cs = settings or zspec.controller
+        check_schedules(
+            scn.n_steps + cs.n_pred + (cs.shift_candidates if cs.shift else 1), setpoint_c, occupancy
+        )
+        local = local_model(network_from_scenario(scn), zone)
+        return cls(local, scn.dt_s, cs, setpoint_c, occupancy, zspec.occupant_gain_w)
 
     def _build_step(self) -> None:
         """The product of the unconstrained step (see the class docstring): ``_z`` and ``_step``."""

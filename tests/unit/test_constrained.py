@@ -97,7 +97,7 @@ def test_fig7_v_limits_move_with_neighbour_predictions() -> None:
     scn = load_scenario("paper-constrained")
     se = compile_series(scn, horizon_extra(scn))
     zi = scn.zone_index("central")
-    zl = ZoneLogic("central", scn, se.setpoint_c[:, zi], se.occupancy[:, zi])
+    zl = ZoneLogic.from_scenario("central", scn, se.setpoint_c[:, zi], se.occupancy[:, zi])
     t_nb = np.full(len(zl.neighbours), 21.0)
     zl.begin(0, 21.0, t_nb, se.t_out_c[:20])
     flat = {z: NeighbourPlan(0, 21.0, np.full(20, 21.0)) for z in zl.neighbours}
@@ -124,7 +124,7 @@ def _zone_at_random_state(seed: int, **override: object) -> tuple[ZoneLogic, dic
     se = compile_series(scn, horizon_extra(scn))
     zi = scn.zone_index("west")
     cs = dc.replace(scn.zones[zi].controller, **override)
-    zl = ZoneLogic("west", scn, se.setpoint_c[:, zi], se.occupancy[:, zi], cs)
+    zl = ZoneLogic.from_scenario("west", scn, se.setpoint_c[:, zi], se.occupancy[:, zi], cs)
     rng = np.random.default_rng(seed)
     n_nb = len(zl.neighbours)
     y = rng.uniform(17, 25)

@@ -28,7 +28,7 @@ def test_pid_zone_tracks_and_its_plan_is_unbiased() -> None:
     assert tu.max() <= 35.0
     # rebuild the PID zone at the final state and check its published prediction
     se = compile_series(scn, horizon_extra(scn))
-    pz = PidZone("west", scn, se.setpoint_c[:, wi], se.occupancy[:, wi], settings["west"])
+    pz = PidZone.from_scenario("west", scn, se.setpoint_c[:, wi], se.occupancy[:, wi], settings["west"])
     k = scn.n_steps - 1
     t_all = rec.num["t_room_c"][k]
     nb = [scn.zone_index(z) for z in pz.neighbours]

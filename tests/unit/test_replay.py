@@ -47,7 +47,9 @@ def test_replay_rebuilds_the_controller_state(decoupling: bool) -> None:
     for zi, z in enumerate(names):
         live = zones[zi]
         assert isinstance(live, ZoneLogic)
-        fresh = ZoneLogic(z, scn, series.setpoint_c[:, zi], series.occupancy[:, zi], settings[z])
+        fresh = ZoneLogic.from_scenario(
+            z, scn, series.setpoint_c[:, zi], series.occupancy[:, zi], settings[z]
+        )
         for k, t, fc, v, tu in rows:
             fresh.replay(k, t[zi], t[nb_idx[zi]], fc, v[zi], tu[zi])
         g0, g1 = live.gpc, fresh.gpc

@@ -1,0 +1,76 @@
+"""What every zone controller offers the lockstep: the ``ZoneController`` protocol.
+
+``orchestrator.simulate`` and the zone node (``zone_controller.node``) drive a controller through this
+interface alone, per step k (design.md, "One step over Zenoh"):
+
+1. ``begin(k, t_room_c, t_nb_c, t_out_forecast_c)`` with the plant's state of step k;
+2. ``plan(nb_plans_prev)`` with the neighbours' plans of k−1: this zone's plan of step k;
+3. ``command(nb_plans)`` with the neighbours' plans of step k: the supply air of step k.
+
+``replay`` re-enters a past step from the plant's history without solving (a restarted zone node).
+Implemented by :class:`~zone_controller.zone.ZoneLogic` (GPC), :class:`~zone_controller.pid_zone.PidZone`
+(the PID baseline) and :class:`~orchestrator.central.CentralZone` (one zone's face of the centralised
+MPC). Each is built from its own inputs; the first two also by ``from_scenario``.
+
+Shapes: ``t_nb_c`` (n_nb,) in ``neighbours`` order; ``t_out_forecast_c`` T0(k … k+n_pred−1) (≥ n_pred,).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
+
+import numpy as np
+
+if TYPE_CHECKING:  # zone.py builds on this module (check_schedules)
+    from zone_controller.zone import NeighbourPlan, ZoneCommand
+
+__all__ = ["ZoneController", "check_schedules"]
+
+
+@runtime_checkable
+class ZoneController(Protocol):
+    """One zone's controller in the lockstep (see the module docstring for the call order).
+
+    Attributes
+    ----------
+    zone : str                    the zone it controls
+    neighbours : tuple of str     the zones whose plans it reads, (n_nb,)
+    n_pred : int                  the length of its plans' ``t_pred_c`` [steps]
+    """
+
+    zone: str
+    neighbours: tuple[str, ...]
+    n_pred: int
+
+    def begin(self, k: int, t_room_c: float, t_nb_c: np.ndarray, t_out_forecast_c: np.ndarray) -> None:
+        """Take the plant's state of step k: the own and the neighbours' temperatures, T0(k …)."""
+        ...
+
+    def plan(self, nb_plans: Mapping[str, NeighbourPlan | None] | None = None) -> NeighbourPlan:
+        """This zone's plan of step k, from the neighbours' plans of k−1 (None: not heard of)."""
+        ...
+
+    def command(self, nb_plans: Mapping[str, NeighbourPlan | None] | None = None) -> ZoneCommand:
+        """The command of step k, from the neighbours' plans of step k; closes the step."""
+        ...
+
+    def replay(
+        self,
+        k: int,
+        t_room_c: float,
+        t_nb_c: np.ndarray,
+        t_out_forecast_c: np.ndarray,
+        v_applied: float,
+        t_supply_c: float | None = None,
+    ) -> None:
+        """Re-enter step k from the plant's history without solving: ``v_applied`` is the command's
+        ``v`` (the model input), ``t_supply_c`` the supply air applied."""
+        ...
+
+
+def check_schedules(need: int, setpoint_c: np.ndarray, occupancy: np.ndarray) -> None:
+    """Raise ValueError unless both schedules (n_total,) cover ``need`` steps."""
+    n = min(setpoint_c.shape[0], occupancy.shape[0])
+    if n < need:
+        raise ValueError(f"schedules must cover {need} steps, got {n}")
