@@ -145,16 +145,18 @@ class CentralMpc:
         self.status = "skipped"
         self.qp_calls = 0
         self.compute_s = 0.0
+        self.replay_k = -1  # the step the zones are replaying (CentralZone.replay) …
+        self.replay_tu = np.zeros(n)  # … and the supply air they applied then (NaN: not yet in)
 
     def _e_known(self, t_out_c: np.ndarray) -> np.ndarray:
         """(len, n) exogenous rates from the outdoor forecast (facades nominal, gains unknown)."""
         net = self.net
         return (np.outer(t_out_c, net.g_facade_w_per_k) + net.q_boundary_w) * self.inv_c
 
-    def solve(self) -> None:
-        """Solve step ``self.k`` with ``self.t_room_c`` and ``self.t_out_fc`` set by the zones."""
-        t0 = time.perf_counter()
-        n, n_pred = self.n, self.n_pred
+    def _advance(self) -> np.ndarray:
+        """What solving and replaying step ``self.k`` share: the known inputs over the horizon
+        (n_pred, n), the disturbance estimate from the last step and the eq. 11 mode."""
+        n_pred = self.n_pred
         t = self.t_room_c
         e_fc = self._e_known(self.t_out_fc[:n_pred])  # (n_pred, n)
         if self._q_sched is not None:
@@ -167,7 +169,6 @@ class CentralMpc:
             t1, tu1, e1 = self._last
             resid = t - (self.phi @ t1 + self.gam_u @ tu1 + self.gam_e @ e1)
             self.d_hat = np.linalg.solve(self.gam_e, resid)
-        e_all = (e_fc + self.d_hat).ravel()
         # eq. 11: an outdoor-temperature increment in the forecast switches Λu to 0 (and N2 steps after)
         fc = self.t_out_fc[:n_pred]
         prev = fc[0] if self._t_out_prev is None else self._t_out_prev
@@ -176,6 +177,23 @@ class CentralMpc:
         self.mode = "dist" if (seen or self.hold_steps > 0) else "normal"
         self.hold_steps = n_pred if seen else max(0, self.hold_steps - 1)
         self._t_out_prev = float(fc[0])
+        return e_fc
+
+    def _close(self, e_fc: np.ndarray, tu: np.ndarray) -> None:
+        """Step ``self.k`` is done with the supply air ``tu`` (n,) applied."""
+        self.t_supply_c = tu
+        self._last = (self.t_room_c.copy(), tu.copy(), e_fc[0] + 0.0)
+        self.tu_prev = tu
+        self.k_solved = self.k
+
+    def solve(self) -> None:
+        """Solve step ``self.k`` with ``self.t_room_c`` and ``self.t_out_fc`` set by the zones."""
+        t0 = time.perf_counter()
+        n, n_pred = self.n, self.n_pred
+        t = self.t_room_c
+        e_fc = self._advance()
+        assert self.tu_prev is not None
+        e_all = (e_fc + self.d_hat).ravel()
         x0 = self.f @ t + self.gu_hold @ self.tu_prev + self.ge @ e_all
         w = self._choose_reference(x0)
         q = self._gty @ (x0 - w)
@@ -197,12 +215,14 @@ class CentralMpc:
         if self.dtu is not None:
             tu = np.clip(tu, self.tu_prev - self.dtu, self.tu_prev + self.dtu)
         tu = np.clip(tu, self.tu_min, self.tu_max)  # the box wins over the rate limit
-        self.t_supply_c = tu
         self.pred = (x0 + self.theta @ x).reshape(n_pred, n)
-        self._last = (t.copy(), tu.copy(), e_fc[0] + 0.0)
-        self.tu_prev = tu
-        self.k_solved = self.k
+        self._close(e_fc, tu)
         self.compute_s = time.perf_counter() - t0
+
+    def replay(self, t_supply_c: np.ndarray) -> None:
+        """Re-enter step ``self.k`` (``t_room_c``, ``t_out_fc`` set) without solving: every zone's
+        supply air applied then (n,) closes it, as :meth:`solve` would have."""
+        self._close(self._advance(), np.array(t_supply_c, dtype=float))
 
     def _choose_reference(self, x0: np.ndarray) -> np.ndarray:
         """The (shifted) reference (n_pred n,) of this step: eq. 15 over the whole building."""
@@ -225,6 +245,7 @@ class CentralMpc:
 
     def _rhs(self) -> np.ndarray:
         n_c = self.n_ctrl * self.n
+        assert self.tu_prev is not None
         tu_prev = np.tile(self.tu_prev, self.n_ctrl)
         parts = [self.tu_max - tu_prev, tu_prev - self.tu_min]
         if self.dtu is not None:
@@ -233,7 +254,8 @@ class CentralMpc:
 
 
 class CentralZone:
-    """The per-zone face of :class:`CentralMpc` in the simulation loop (begin / plan / command)."""
+    """The per-zone face of :class:`CentralMpc` (a ``zone_controller.controller.ZoneController``):
+    ``begin`` / ``plan`` / ``command`` / ``replay`` as the zone controllers."""
 
     def __init__(self, zone: str, index: int, central: CentralMpc, neighbours: tuple[str, ...]) -> None:
         self.zone = zone
@@ -247,6 +269,26 @@ class CentralZone:
         c.k = k
         c.t_room_c[self.i] = t_room_c
         c.t_out_fc = np.asarray(t_out_forecast_c, dtype=float)
+
+    def replay(
+        self,
+        k: int,
+        t_room_c: float,
+        t_nb_c: np.ndarray,
+        t_out_forecast_c: np.ndarray,
+        v_applied: float,
+        t_supply_c: float | None = None,
+    ) -> None:
+        """Re-enter a past step (resync): the central MPC closes step k once every zone's is in."""
+        self.begin(k, t_room_c, t_nb_c, t_out_forecast_c)
+        c = self.central
+        if c.k_solved == k:
+            raise ValueError(f"zone {self.zone}: step {k} is already closed")
+        if c.replay_k != k:
+            c.replay_k, c.replay_tu = k, np.full(c.n, np.nan)
+        c.replay_tu[self.i] = t_supply_c if t_supply_c is not None else v_applied  # v is Tu here
+        if not np.isnan(c.replay_tu).any():
+            c.replay(c.replay_tu)
 
     def plan(self, nb_plans: Mapping[str, NeighbourPlan | None] | None = None) -> NeighbourPlan:
         c = self.central

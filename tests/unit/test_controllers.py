@@ -1,0 +1,119 @@
+"""Every zone controller is a ``ZoneController``: GPC, PID and the centralised MPC's per-zone face offer
+the same attributes and methods with the same signatures; each is built from its own inputs, and
+``from_scenario`` only extracts them. The centralised MPC, replayed from a run's history, resumes with
+the state of the uninterrupted run (as the zones do: tests/unit/test_replay.py)."""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import inspect
+
+import numpy as np
+import pytest
+
+from building.scenario import load_scenario
+from building.scenario.series import compile_series, forecast_window, horizon_extra
+from building.scenario.thermal import local_model, network_from_scenario
+from orchestrator.central import CentralZone, make_central_zones
+from plant_sim.thermal import CoupledPlant
+from zone_controller.controller import ZoneController
+from zone_controller.factory import make_zone_controller
+from zone_controller.pid_zone import PidZone
+from zone_controller.zone import ZoneLogic
+
+_METHODS = ("begin", "plan", "command", "replay")
+
+
+def _as_protocol(gpc: ZoneLogic, pid: PidZone, central: CentralZone) -> list[ZoneController]:
+    """The static half of the check: a type checker (mypy) accepts each as a ZoneController."""
+    return [gpc, pid, central]
+
+
+def _controllers() -> list[ZoneController]:
+    scn = load_scenario("paper-six-offices")
+    se = compile_series(scn, horizon_extra(scn))
+    zi = scn.zone_index("west")
+    pid = dc.replace(scn.zones[zi].controller, kind="pid")
+    gpc = ZoneLogic.from_scenario("west", scn, se.setpoint_c[:, zi], se.occupancy[:, zi])
+    assert type(make_zone_controller("west", scn, se.setpoint_c[:, zi], se.occupancy[:, zi])) is ZoneLogic
+    ctrl = make_zone_controller("west", scn, se.setpoint_c[:, zi], se.occupancy[:, zi], pid)
+    assert isinstance(ctrl, PidZone)
+    return _as_protocol(gpc, ctrl, make_central_zones(scn, se.setpoint_c, se.occupancy)[zi])
+
+
+def test_every_controller_is_a_zone_controller_with_the_protocols_signatures() -> None:
+    ctrls = _controllers()
+    assert [type(c) for c in ctrls] == [ZoneLogic, PidZone, CentralZone]
+    for c in ctrls:
+        assert isinstance(c, ZoneController), type(c).__name__
+        assert c.zone == "west"
+        assert isinstance(c.neighbours, tuple)
+        assert c.n_pred == 20
+        for m in _METHODS:
+            want = inspect.signature(getattr(ZoneController, m))
+            assert inspect.signature(getattr(type(c), m)) == want, f"{type(c).__name__}.{m}"
+
+
+def test_from_scenario_only_extracts_the_inputs() -> None:
+    scn = load_scenario("paper-compare")  # shift with delays, gains feed-forward
+    se = compile_series(scn, horizon_extra(scn))
+    zi = scn.zone_index("central")
+    zspec = scn.zones[zi]
+    local = local_model(network_from_scenario(scn), "central")
+    sp, occ = se.setpoint_c[:, zi], se.occupancy[:, zi]
+    built = [
+        ZoneLogic.from_scenario("central", scn, sp, occ),
+        ZoneLogic(local, scn.dt_s, zspec.controller, sp, occ, zspec.occupant_gain_w),
+    ]
+    t_nb = np.full(len(local.neighbours), 20.0)
+    for k in range(30):
+        fc = forecast_window(se, scn, k, 20)
+        cmds = []
+        for zl in built:
+            zl.begin(k, 20.0 + 0.05 * k, t_nb, fc)
+            zl.plan()
+            cmds.append(zl.command())
+        assert dc.replace(cmds[0], compute_s=0.0) == dc.replace(cmds[1], compute_s=0.0)
+    with pytest.raises(ValueError, match="schedules must cover"):
+        ZoneLogic.from_scenario("central", scn, sp[: scn.n_steps], occ[: scn.n_steps])
+    with pytest.raises(ValueError, match="schedules must cover"):
+        PidZone.from_scenario("central", scn, sp[:10], occ[:10])
+
+
+def test_central_replay_rebuilds_the_mpc_state() -> None:
+    scn = load_scenario("paper-compare")  # gains feed-forward, the shift, an outdoor step (eq. 11)
+    series = compile_series(scn, horizon_extra(scn))
+    names = scn.zone_names
+    plant = CoupledPlant(network_from_scenario(scn), scn.dt_s, np.array([z.t_init_c for z in scn.zones]))
+    live = make_central_zones(scn, series.setpoint_c, series.occupancy)
+    nb_idx = [np.array([names.index(n) for n in zl.neighbours], dtype=int) for zl in live]
+
+    def step(zones: list[CentralZone], k: int, t: np.ndarray, fc: np.ndarray) -> np.ndarray:
+        for zl in zones:
+            zl.begin(k, t[zl.i], t[nb_idx[zl.i]], fc)
+        for zl in zones:
+            zl.plan()
+        return np.array([zl.command().t_supply_c for zl in zones])
+
+    rows = []
+    modes = set()
+    k_stop, n_after = 150, 5  # past the eq. 11 window of the outdoor step at k = 79, back in "normal"
+    for k in range(k_stop + n_after):
+        t = plant.t_room_c.copy()
+        fc = forecast_window(series, scn, k, 20)
+        tu = step(live, k, t, fc)
+        rows.append((k, t, fc, tu))
+        modes.add(live[0].central.mode)
+        plant.step(tu, float(series.t_out_c[k]), series.gains_w[k], series.facade_ua_w_per_k[k])
+    assert modes == {"normal", "dist"}
+    fresh = make_central_zones(scn, series.setpoint_c, series.occupancy)
+    for k, t, fc, tu in rows[:k_stop]:
+        for zl in reversed(fresh):  # any order within a step
+            zl.replay(k, t[zl.i], t[nb_idx[zl.i]], fc, tu[zl.i], tu[zl.i])
+    assert fresh[0].central.k_solved == k_stop - 1
+    cold = make_central_zones(scn, series.setpoint_c, series.occupancy)
+    worst_cold = 0.0
+    for k, t, fc, tu in rows[k_stop:]:
+        np.testing.assert_allclose(step(fresh, k, t, fc), tu, rtol=0, atol=1e-9)
+        worst_cold = max(worst_cold, float(np.abs(step(cold, k, t, fc) - tu).max()))
+    assert worst_cold > 1e-6  # without the replay the MPC would not have resumed where it was
