@@ -152,7 +152,8 @@ class CentralMpc:
     def _e_known(self, t_out_c: np.ndarray) -> np.ndarray:
         """(len, n) exogenous rates from the outdoor forecast (facades nominal, gains unknown)."""
         net = self.net
-        return (np.outer(t_out_c, net.g_facade_w_per_k) + net.q_boundary_w) * self.inv_c
+        e: np.ndarray = (np.outer(t_out_c, net.g_facade_w_per_k) + net.q_boundary_w) * self.inv_c
+        return e
 
     def _advance(self) -> np.ndarray:
         """What solving and replaying step ``self.k`` share: the known inputs over the horizon

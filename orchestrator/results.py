@@ -109,7 +109,7 @@ def write_run(
     """Write the run directory and return the KPIs; ``plans`` (optional) goes to plans.npz."""
     out.mkdir(parents=True, exist_ok=True)
     if plans:
-        np.savez(out / "plans.npz", **plans)
+        np.savez(out / "plans.npz", **plans)  # type: ignore[arg-type]  # numpy's stub: savez(file, *args, **kwds)
     rec.write_csv(out / "timeseries.csv")
     return _write_meta(out, scn, rec, meta)
 

@@ -11,7 +11,7 @@ over in memory here, over Zenoh in ``zonempc run``; the zone logic is the same o
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -77,13 +77,13 @@ def simulate(
     if central:
         from orchestrator.central import make_central_zones
 
-        zones: list[ZoneController] = make_central_zones(scn, series.setpoint_c, series.occupancy)
+        zones: Sequence[ZoneController] = make_central_zones(scn, series.setpoint_c, series.occupancy)
     else:
         zones = make_zones(scn, series, settings)
     idx = {z: i for i, z in enumerate(names)}
     nb_idx = [np.array([idx[n] for n in zl.neighbours], dtype=int) for zl in zones]
     lock = Lockstep(scn, series=series, n_forecast=max(zl.n_pred for zl in zones))
-    plans_prev: dict[str, NeighbourPlan | None] = dict.fromkeys(names)
+    plans_prev: Mapping[str, NeighbourPlan | None] = dict.fromkeys(names)
     want = set(plan_steps(scn, series))
     cap_k: list[int] = []
     cap_zone: list[str] = []
@@ -103,12 +103,11 @@ def simulate(
             if k in want:
                 for zl in zones:
                     cand = getattr(zl, "y_cand", None)
+                    pred = np.array(plans[zl.zone].t_pred_c, dtype=float)  # (n_pred,)
                     cap_k.append(k)
                     cap_zone.append(zl.zone)
-                    cap_pred.append(plans[zl.zone].t_pred_c.copy())
-                    cap_cand.append(
-                        cand.copy() if cand is not None else plans[zl.zone].t_pred_c[:, None].copy()
-                    )
+                    cap_pred.append(pred)
+                    cap_cand.append(cand.copy() if cand is not None else pred[:, None])
                     cap_shift.append(commands[zl.zone].shift)
             plans_prev = plans
             if progress is not None and (k + 1) % progress_every == 0:

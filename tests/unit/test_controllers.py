@@ -8,6 +8,7 @@ from __future__ import annotations
 import dataclasses as dc
 import inspect
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -73,7 +74,9 @@ def test_from_scenario_only_extracts_the_inputs() -> None:
             zl.begin(k, 20.0 + 0.05 * k, t_nb, fc)
             zl.plan()
             cmds.append(zl.command())
-        assert dc.replace(cmds[0], compute_s=0.0) == dc.replace(cmds[1], compute_s=0.0)
+        assert msgspec.structs.replace(cmds[0], compute_s=0.0) == msgspec.structs.replace(
+            cmds[1], compute_s=0.0
+        )
     with pytest.raises(ValueError, match="schedules must cover"):
         ZoneLogic.from_scenario("central", scn, sp[: scn.n_steps], occ[: scn.n_steps])
     with pytest.raises(ValueError, match="schedules must cover"):
