@@ -28,10 +28,11 @@ Environment variables (read by the CLIs and by the helpers named here):
 
 Threading rule (see docs/protocol.md): the lockstep messages are handled *inside* Zenoh's callback
 (``subscribe_callback``, ``indirect=False``: on Zenoh's own thread, no hand-off), under the node's
-lock; such a callback must never block on Zenoh (a ``get()`` there deadlocks) nor wait for the
-main thread. Everything that blocks (queries, deadlines, a resync) runs on the main thread, fed
-through a ``queue.SimpleQueue``. Callback subscribers run on non-daemon threads: always close the
-session (``with open_session(cfg) as s:``) or the interpreter hangs at exit.
+lock (``NodeLock``); such a callback must never block on Zenoh (a ``get()`` whose replies it waits
+for deadlocks there; a ``get()`` with a callback handler returns at once and is fine) nor wait for
+the main thread. The main thread applies the deadlines. Callback subscribers run on non-daemon
+threads: always close the session (``with open_session(cfg) as s:``) or the interpreter hangs at
+exit. ``building.transport.zenohbus.ZenohBus`` puts these rules behind the nodes' bus interface.
 """
 
 from __future__ import annotations
@@ -47,10 +48,11 @@ import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Any, Final, Literal
+from typing import Any, Final, Literal, ParamSpec
 
 import zenoh
 
+from building.transport.base import ALIVE, GONE
 from building.transport.threadstate import KEPT, get_ident, keep_thread_state
 from building.wire import keys
 from building.wire.drops import DropCounter
@@ -65,6 +67,7 @@ __all__ = [
     "GONE",
     "NODE_RUNTIME",
     "BusError",
+    "LockedPublisher",
     "NodeLock",
     "QueueItem",
     "building_from_env",
@@ -96,10 +99,8 @@ NODE_RUNTIME: Final = (
 )
 """Default ``ZENOH_RUNTIME`` of every zonempc process: all of Zenoh's pools on one worker thread."""
 
-ALIVE: Final = b"alive"
-"""Payload item that ``subscribe_liveliness_queue`` enqueues when a token appears."""
-GONE: Final = b"gone"
-"""Payload item that ``subscribe_liveliness_queue`` enqueues when a token disappears."""
+# ALIVE and GONE (building.transport.base): what the liveliness helpers report for a token that
+# appears and one that disappears.
 
 QueueItem = tuple[str, str, bytes]
 """What the subscriber helpers enqueue: ``(tag, key_expr, payload)``."""
@@ -461,38 +462,33 @@ def subscribe_liveliness(
     return session.liveliness().declare_subscriber(key, on_sample, history=history)
 
 
+P = ParamSpec("P")
+
+
 class NodeLock:
     """The lock a node's Zenoh callbacks and its main thread share, and the rules that go with it.
 
     ``guard(fn)`` wraps a callback: it runs ``fn`` under the lock unless the node has stopped, and
     an exception in it (a bug) stops the node and is queued as ``("error", exc)`` on ``errors`` for
-    the main thread to re-raise. ``put(pub, data)`` publishes; inside ``locked()`` (the main thread,
-    or ``guard(fn, worker=False)``: callbacks on other threads than Zenoh's worker) only after the
-    lock is released, because a ``put`` waits for Zenoh's one worker thread when its send queue is
-    full, and that thread may be waiting for the lock in a callback (a stall of seconds). Callbacks
-    on the worker itself publish at once: the lockstep's hot path.
+    the main thread to re-raise. ``put(pub, data)`` (or ``publisher(pub).put(data)``) publishes;
+    inside ``locked()`` (the main thread, or ``guard(fn, worker=False)``/``deferred(fn)``: callbacks
+    on other threads than Zenoh's worker) only after the lock is released, because a ``put`` waits
+    for Zenoh's one worker thread when its send queue is full, and that thread may be waiting for
+    the lock in a callback (a stall of seconds). Callbacks on the worker itself publish at once: the
+    lockstep's hot path. ``later(fn, arg)`` defers any such call (a query's reply) the same way.
     """
 
     def __init__(self, errors: queue.SimpleQueue[Any]) -> None:
         self.lock = threading.Lock()
         self.stopped = False
         self._errors = errors
-        self._outbox: list[tuple[Any, bytes]] | None = None  # messages to publish after the lock
+        # calls to make after the lock is released: (pub.put or a reply, its argument)
+        self._outbox: list[tuple[Callable[[Any], None], Any]] | None = None
 
     def guard(self, fn: Callable[[str, bytes], None], *, worker: bool = True) -> Callable[[str, bytes], None]:
         """``fn`` as a callback (see the class); ``worker=False`` for callbacks on other threads."""
         if not worker:
-
-            def run_deferred(key: str, payload: bytes) -> None:
-                try:
-                    with self.locked():
-                        if not self.stopped:
-                            fn(key, payload)
-                except BaseException as exc:
-                    self.stopped = True
-                    self._errors.put(("error", exc))
-
-            return run_deferred
+            return self.deferred(fn)
 
         def run(key: str, payload: bytes) -> None:
             try:
@@ -505,30 +501,76 @@ class NodeLock:
 
         return run
 
+    def deferred(self, fn: Callable[P, None]) -> Callable[P, None]:
+        """``fn`` as a callback on a thread other than Zenoh's worker: under ``locked()``, so what it
+        publishes goes out after the lock is released; errors as in ``guard``."""
+
+        def run_deferred(*args: P.args, **kwargs: P.kwargs) -> None:
+            try:
+                with self.locked():
+                    if not self.stopped:
+                        fn(*args, **kwargs)
+            except BaseException as exc:
+                self.stopped = True
+                self._errors.put(("error", exc))
+
+        return run_deferred
+
     def put(self, pub: Any, data: bytes) -> None:
         """Publish now, or inside ``locked()`` after the lock is released."""
         if self._outbox is None:
             pub.put(data)
         else:
-            self._outbox.append((pub, data))
+            self._outbox.append((pub.put, data))
+
+    def later(self, fn: Callable[[Any], None], arg: Any) -> None:
+        """``fn(arg)`` now, or inside ``locked()`` after the lock is released."""
+        if self._outbox is None:
+            fn(arg)
+        else:
+            self._outbox.append((fn, arg))
+
+    def publisher(self, pub: Any) -> LockedPublisher:
+        """``pub`` with a ``put`` that follows the rule of ``put`` above."""
+        return LockedPublisher(self, pub)
 
     @contextlib.contextmanager
     def locked(self) -> Iterator[None]:
         """The lock for a thread other than Zenoh's worker; what is put inside goes out after it."""
         with self.lock:
-            out: list[tuple[Any, bytes]] = []
+            out: list[tuple[Callable[[Any], None], Any]] = []
             self._outbox = out
             try:
                 yield
             finally:
                 self._outbox = None
-        for pub, data in out:
-            pub.put(data)
+        for fn, arg in out:
+            fn(arg)
 
     def stop(self) -> None:
         """No callback runs any more once this returns (one in progress is waited for)."""
         with self.lock:
             self.stopped = True
+
+
+class LockedPublisher:
+    """A Zenoh publisher whose ``put`` follows ``NodeLock.put`` (one Python call on the hot path)."""
+
+    __slots__ = ("_node", "_pub")
+
+    def __init__(self, node: NodeLock, pub: Any) -> None:
+        self._node = node
+        self._pub = pub
+
+    def put(self, data: bytes, /) -> None:
+        out = self._node._outbox
+        if out is None:
+            self._pub.put(data)
+        else:
+            out.append((self._pub.put, data))
+
+    def undeclare(self) -> None:
+        self._pub.undeclare()
 
 
 def wait_for_liveliness(
