@@ -1,11 +1,12 @@
 """The nodes' own work per lockstep step, warm and with the CPU caches thrashed (printed, not asserted).
 
-The plant and the six zone nodes of the default building run in this one process with their real
-callbacks, codec and logic, the Zenoh publishers replaced by an in-memory queue (no Zenoh, no other
-process). Every message is delivered to its subscribers' callbacks as Zenoh would; only the time
-inside the callbacks is counted. With ``--thrash-mb M`` a buffer of M MB is written before every
-callback, which evicts the caches the way the other processes on a busy two-core machine do: in the
-distributed run each callback starts cold, and that, not the warm cost, is what it costs there.
+The plant and the six zone nodes of the default building run in this one process: their real state
+machines (``PlantNode``, ``ZoneNode``), codec and logic, on the in-memory bus
+(``building.transport.memory``: no Zenoh, no other process). Every message is delivered to its
+subscribers' callbacks as Zenoh would; only the time inside the callbacks is counted. With
+``--thrash-mb M`` a buffer of M MB is written before every callback, which evicts the caches the way
+the other processes on a busy two-core machine do: in the distributed run each callback starts cold,
+and that, not the warm cost, is what it costs there.
 
 Usage: ``python benchmarks/node_callbacks.py [--steps 300] [--thrash-mb 0 16 64]``.
 """
@@ -21,20 +22,41 @@ from collections.abc import Callable
 import numpy as np
 
 from building.scenario import DEFAULT_SCENARIO, builtin_text, parse_scenario
-from building.transport import bus
-from building.wire import keys
-from plant_sim.node import PlantOptions, _Plant
+from building.transport.memory import MemoryBus, MemoryNetwork
+from plant_sim.node import PlantNode, PlantOptions
 from zone_controller.node import ZoneNode
 
+_KINDS = {"state": "zone: state", "plan": "zone: plan", "command": "plant: command"}
 
-class _Queue:
-    """A publisher stand-in: ``put`` appends ``(key, payload)`` to the shared inbox."""
 
-    def __init__(self, inbox: collections.deque[tuple[str, bytes]], key: str) -> None:
-        self.inbox, self.key = inbox, key
+class _TimedBus(MemoryBus):
+    """A memory bus whose subscriber callbacks are timed (by the last chunk of their key)."""
 
-    def put(self, data: bytes) -> None:
-        self.inbox.append((self.key, data))
+    def __init__(self, net: MemoryNetwork, name: str, meter: _Meter) -> None:
+        super().__init__(net, name)
+        self.meter = meter
+
+    def subscribe(self, key: str, fn: Callable[[str, bytes], None]):  # type: ignore[no-untyped-def]
+        return super().subscribe(key, self.meter.timed(_KINDS[key.rsplit("/", 1)[1]], fn))
+
+
+class _Meter:
+    def __init__(self, thrash_mb: float) -> None:
+        self.thrash_mb = thrash_mb
+        self.buf = np.zeros(max(1, int(thrash_mb * 1024 * 1024 / 8)))
+        self.spent: collections.defaultdict[str, float] = collections.defaultdict(float)
+        self.calls: collections.Counter[str] = collections.Counter()
+
+    def timed(self, kind: str, fn: Callable[[str, bytes], None]) -> Callable[[str, bytes], None]:
+        def run(key: str, payload: bytes) -> None:
+            if self.thrash_mb:
+                self.buf += 1.0
+            t0 = time.perf_counter()
+            fn(key, payload)
+            self.spent[kind] += time.perf_counter() - t0
+            self.calls[kind] += 1
+
+        return run
 
 
 def run(steps: int, thrash_mb: float) -> dict[str, tuple[float, float]]:
@@ -44,47 +66,22 @@ def run(steps: int, thrash_mb: float) -> dict[str, tuple[float, float]]:
     )
     scn = parse_scenario(text, "bench")
     b = "bench"
-    inbox: collections.deque[tuple[str, bytes]] = collections.deque()
-    plant = _Plant(None, scn, PlantOptions(b))  # type: ignore[arg-type]  # no session: no declare()
-    plant.state_pub = _Queue(inbox, keys.plant_state(b))  # type: ignore[assignment]
-    zones = {}
-    for z in scn.zone_names:
-        n = ZoneNode(None, scn, z, b)  # type: ignore[arg-type]
-        n.plan_pub = _Queue(inbox, keys.zone_plan(b, z))  # type: ignore[assignment]
-        n.cmd_pub = _Queue(inbox, keys.zone_command(b, z))  # type: ignore[assignment]
-        n.tel_pub = _Queue(inbox, "telemetry")  # type: ignore[assignment]
-        zones[z] = n
-    for z, n in zones.items():
-        for m in n.neighbours:
-            n._cb_zone(keys.alive(b, "zone", m), bus.ALIVE)
-        plant._cb_alive(keys.alive(b, "zone", z), bus.ALIVE)
-    subs: dict[str, list[tuple[str, Callable[[str, bytes], None]]]] = collections.defaultdict(list)
-    for n in zones.values():
-        subs[keys.plant_state(b)].append(("zone: state", n._node.guard(n._cb_state)))
-        for m in n.neighbours:
-            subs[keys.zone_plan(b, m)].append(("zone: plan", n._node.guard(n._cb_plan)))
-    for z in scn.zone_names:
-        subs[keys.zone_command(b, z)].append(("plant: command", plant._node.guard(plant._cb_command)))
-    buf = np.zeros(max(1, int(thrash_mb * 1024 * 1024 / 8)))
-    spent: collections.Counter[str] = collections.Counter()
-    calls: collections.Counter[str] = collections.Counter()
-    plant.t_start = time.perf_counter()
-    plant.cpu_start, plant.ctx_start = 0.0, 0
-    with plant._node.lock:
-        plant._open_step(0)
-    while inbox:
-        key, data = inbox.popleft()
-        for kind, fn in subs.get(key, ()):
-            if thrash_mb:
-                buf += 1.0
-            t0 = time.perf_counter()
-            fn(key, data)
-            spent[kind] += time.perf_counter() - t0
-            calls[kind] += 1
+    net = MemoryNetwork()
+    meter = _Meter(thrash_mb)
+    zones = [ZoneNode(_TimedBus(net, z, meter), scn, z, b, clock=net.clock) for z in scn.zone_names]
+    plant = PlantNode(_TimedBus(net, "plant", meter), scn, PlantOptions(b), clock=net.clock)
+    nodes: list[ZoneNode | PlantNode] = [*zones, plant]
+    for n in nodes:
+        n.declare()
+        n.announce()
+    net.pump()  # the tokens
+    plant.start()
+    net.pump()
     n_done = plant.rec.n_done
-    drops = [plant.drops.total, *(n.drops.total for n in zones.values())]
+    drops = [plant.drops.total, *(n.drops.total for n in zones)]
     if n_done != scn.n_steps or any(drops):
         raise SystemExit(f"the exchange did not complete: {n_done} steps, drops {drops}")
+    spent, calls = meter.spent, meter.calls
     out = {k: (spent[k] / calls[k] * 1e6, calls[k] / n_done) for k in spent}
     out["step"] = (sum(spent.values()) / n_done * 1e6, 1.0)
     return out

@@ -1,22 +1,23 @@
-"""The plant node: the simulated building as its own process on the Zenoh bus.
+"""The plant node: the simulated building as its own process on the bus.
 
-Per step k (docs/protocol.md, "One step"): publish ``State(k)`` (room temperatures in scenario order,
-the outdoor forecast over the longest horizon), wait for the ``Command(k)`` of every alive zone up to
-a deadline, hold the last command of a zone that missed it (recorded as ``failsafe``), integrate the
-coupled model over [t_k, t_k+1) exactly as ``orchestrator.simulate`` does (same inputs, same order),
-record, go on. It also serves the scenario (``keys.scenario``) and the recorded history
-(``keys.plant_history``, ``?since=k``) and watches the zones' liveliness tokens.
+``PlantNode`` is the plant's state machine, written against ``building.transport.base.Bus``: the
+process runs it on Zenoh (``run_plant``, via ``building.transport.zenohbus.ZenohBus``), the unit tests
+on the in-memory bus. Per step k (docs/protocol.md, "One step"): publish ``State(k)`` (room
+temperatures in scenario order, the outdoor forecast over the longest horizon, the run id), collect
+the ``Command(k)`` of every alive zone up to a deadline, hold the last command of a zone that missed
+it (recorded as ``failsafe``), integrate the coupled model over [t_k, t_k+1) — all of it
+``plant_sim.lockstep.Lockstep``, the same object ``orchestrator.simulate`` runs — record, go on. It
+also serves the scenario (``keys.scenario``) and the recorded history (``keys.plant_history``,
+``?since=k``) and watches the zones' liveliness tokens.
 
-Lockstep by default (the next step starts as soon as every command is in); ``realtime=True`` runs the
-same exchange on a wall clock with period ``dt_s / speed`` (the period is then the deadline).
+Each ``PlantNode`` is one run, with its own run id (``new_run_id``) on every ``State`` and
+``History``; a command of another run is dropped (``"other run"``).
 
-Threading: event-driven. The command callback runs on Zenoh's own thread (``bus.subscribe_callback``)
-and, under the node's lock, closes the step when the last awaited command is in: it applies the
-commands, integrates, records and publishes the next ``State`` there, with no thread hand-off. The
-liveliness callback does the same when an awaited zone's token goes away. The main thread closes a
-step whose deadline passed (in real time: every step, at the end of its period) and serves the
-queries, which may block (the callbacks queue them). An exception in a callback stops the run and
-is re-raised on the main thread.
+Lockstep by default (the step closes as soon as every awaited command is in, inside the callback of
+the last one: no thread hand-off); ``realtime=True`` runs the same exchange on a wall clock with
+period ``dt_s / speed`` (the period is then the deadline). Deadlines are applied by ``tick()``,
+which the main loop (or a test) calls at ``next_deadline()`` on an injectable clock. A callback that
+raised stops the run and is re-raised on the main thread (``NodeCrash``).
 
 At the end the node writes into ``out``: ``timeseries.csv`` (plant_sim.timeseries), ``scenario.toml``,
 ``drops.json`` (dropped messages by reason) and ``plant.json`` (run statistics). KPIs are the
@@ -28,10 +29,9 @@ from __future__ import annotations
 import json
 import logging
 import os
-import queue
 import signal
-import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any
@@ -42,7 +42,9 @@ import zenoh
 from building.errors import ScenarioError
 from building.scenario import DEFAULT_SCENARIO, Scenario, load_scenario
 from building.transport import bus
+from building.transport.base import ALIVE, Bus, Clock, Query
 from building.transport.proc import peak_rss_mb, setup_logging, signals_to_interrupt, usage
+from building.transport.zenohbus import NodeCrash, ZenohBus
 from building.wire import keys
 from building.wire.drops import DropCounter
 from building.wire.messages import (
@@ -58,17 +60,13 @@ from building.wire.messages import (
 from plant_sim.lockstep import Lockstep
 from plant_sim.timeseries import Recorder
 
-__all__ = ["PlantError", "PlantOptions", "PlantResult", "plant_cmd", "run_plant"]
+__all__ = ["NodeCrash", "PlantError", "PlantNode", "PlantOptions", "PlantResult", "plant_cmd", "run_plant"]
 
 log = logging.getLogger("plant")
 
 
 class PlantError(RuntimeError):
     """The plant cannot run: zones never came up, bad configuration."""
-
-
-class NodeCrash(RuntimeError):
-    """A callback raised (a bug): the plant stops with the traceback (never taken for a user error)."""
 
 
 @dataclass
@@ -92,62 +90,82 @@ class PlantResult:
     stats: dict[str, Any] = field(default_factory=dict)
 
 
-class _Plant:
-    """State of one run. The command and liveliness callbacks (Zenoh's threads) and the main thread
-    share it under ``self._node`` (``bus.NodeLock``)."""
+class PlantNode:
+    """The state machine of one plant run on a ``Bus``: ``declare()``, ``announce()``, wait for
+    ``zones_up``, ``start()``, then the bus calls the ``on_*`` handlers and the main loop calls
+    ``tick()`` at ``next_deadline()`` until ``finished`` (``building.transport.base.Ticking``).
 
-    def __init__(self, session: zenoh.Session, scn: Scenario, opts: PlantOptions) -> None:
-        self.s = session
+    Parameters
+    ----------
+    bus : building.transport.base.Bus
+    scn : Scenario
+    opts : PlantOptions
+    clock : callable
+        Time source of the deadlines and the run's wall time [s] (default ``time.perf_counter``).
+    wake : callable, optional
+        Called when the main loop should look again (every zone is up; the run is finished).
+    run_id : int, optional
+        This run's id (default ``new_run_id()``).
+    """
+
+    def __init__(
+        self,
+        bus: Bus,
+        scn: Scenario,
+        opts: PlantOptions,
+        *,
+        clock: Clock = time.perf_counter,
+        wake: Callable[[], None] | None = None,
+        run_id: int | None = None,
+    ) -> None:
+        self.bus = bus
         self.scn = scn
         self.opts = opts
-        b = opts.building
-        self.b = b
+        self.clock = clock
+        self._wake = wake or _nothing
+        self.b = opts.building
         self.names = scn.zone_names
         self.nz = len(self.names)
         self.idx = {z: i for i, z in enumerate(self.names)}
         self.n_steps = scn.n_steps if opts.max_steps is None else min(scn.n_steps, opts.max_steps)
         self.lockstep = Lockstep(scn, n_steps=self.n_steps, log=log)  # the plant's side of every step
         self.rec = self.lockstep.rec
-        self.run_id = new_run_id()  # stamped on every State and History; commands must carry it
+        self.run_id = new_run_id() if run_id is None else run_id  # on every State and History
         self.drops = DropCounter(log)
-        self.q: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()  # work for the main thread
-        self._node = bus.NodeLock(self.q)  # the callbacks' and the main thread's shared state
-        self.zones_up = threading.Event()  # every zone's token is up
-        self.finished = threading.Event()  # the last step is done
+        self.zones_up = False  # every zone's token is up
+        self.finished = False  # the last step is closed
         self.alive: set[str] = set()
         self.k_open: int | None = None  # the step whose commands are being collected
-        self.deadline = float("inf")  # perf_counter time when k_open is closed regardless
+        self.deadline = float("inf")  # clock time when k_open is closed regardless
         self.got: dict[str, Command] = {}
         self.required: set[str] = set()
         self.k_next = 0  # the next step to publish (for "late" vs "future")
         self.msgs_in = 0
         self.msgs_out = 0
         self.period_s = scn.dt_s / opts.speed if opts.realtime else 0.0
+        self.t_start: float | None = None
+        self.wall_s: float | None = None
+        self.cpu_run_s: float | None = None
+        self.ctx_run: int | None = None
         src = scn.source if scn.source.startswith("builtin:") else str(Path(scn.source).resolve())
         self.scenario_reply = ScenarioReply(scn.name, scn.text, src).to_bytes()
-        self._decls: list[Any] = []
 
     # ---------------------------------------------------------------------------------- setup
     def declare(self) -> None:
-        s, b, q = self.s, self.b, self.q
-        self.state_pub = bus.declare_pub(s, keys.plant_state(b))
-        for tag, key in (("q-scenario", keys.scenario(b)), ("q-history", keys.plant_history(b))):
-            self._decls.append(
-                s.declare_queryable(key, lambda query, tag=tag: q.put((tag, query)), complete=True)
-            )
-        self._decls.append(
-            bus.subscribe_liveliness(
-                s, keys.all_alive(b, "zone"), self._node.guard(self._cb_alive, worker=False)
-            )
-        )
-        self._decls.append(
-            bus.subscribe_callback(s, keys.all_commands(b), self._node.guard(self._cb_command))
-        )
-        self.token = bus.declare_alive(s, b, "plant", self.opts.plant_id)  # last: "ready"
+        """Declare the publisher, the queryables and the subscribers (the token comes last)."""
+        bus, b = self.bus, self.b
+        self.state_pub = bus.publisher(keys.plant_state(b))
+        bus.serve(keys.scenario(b), self.on_scenario_query)
+        bus.serve(keys.plant_history(b), self.on_history_query)
+        bus.watch(keys.all_alive(b, "zone"), self.on_zone)
+        bus.subscribe(keys.all_commands(b), self.on_command)
+
+    def announce(self) -> None:
+        """Declare the liveliness token: "ready" (after ``declare``)."""
+        self.token = self.bus.declare_token(keys.alive(self.b, "plant", self.opts.plant_id))
 
     # ---------------------------------------------------------------------------------- callbacks
-    # (under the node lock, see bus.NodeLock)
-    def _cb_command(self, key: str, payload: bytes) -> None:
+    def on_command(self, key: str, payload: bytes) -> None:
         """A zone's command: keep it for the open step; the last one awaited closes the step."""
         self.msgs_in += 1
         try:
@@ -178,17 +196,19 @@ class _Plant:
         if not self.opts.realtime and self.required <= self.got.keys():
             self._next_step()
 
-    def _cb_alive(self, key: str, state: bytes) -> None:
+    def on_zone(self, key: str, state: bytes) -> None:
+        """A zone's token came or went; one gone is no longer waited for (it is held: failsafe)."""
         z = keys.zone_of(key)
         if z is None or z not in self.idx:
             self.drops.log_once(f"unknown zone token {key}", f"ignoring token of unknown zone: {key}")
             return
-        if state == bus.ALIVE:
+        if state == ALIVE:
             if z not in self.alive:
                 log.info("zone %s is alive", z)
             self.alive.add(z)
-            if len(self.alive) == self.nz:
-                self.zones_up.set()
+            if not self.zones_up and len(self.alive) == self.nz:
+                self.zones_up = True
+                self._wake()
             return
         log.info("zone %s is gone%s", z, "" if self.k_open is None else f" (step {self.k_open})")
         self.alive.discard(z)
@@ -196,7 +216,44 @@ class _Plant:
         if not self.opts.realtime and self.k_open is not None and self.required <= self.got.keys():
             self._next_step()
 
+    def on_scenario_query(self, query: Query) -> None:
+        query.reply(self.scenario_reply)
+
+    def on_history_query(self, query: Query) -> None:
+        """The recorded steps ``k >= since`` of this run (a restarted zone's resync)."""
+        try:
+            since = keys.parse_since(query.parameters)
+        except ValueError as exc:
+            query.reply_err(str(exc))
+            return
+        rec, n_done, fcs = self.rec, self.rec.n_done, self.lockstep.forecasts
+        rows = tuple(
+            HistoryRow(
+                k=k,
+                t_room_c=tuple(rec.num["t_room_c"][k].tolist()),
+                t_out_c=float(rec.t_out_c[k]),
+                t_supply_c=tuple(rec.num["t_supply_c"][k].tolist()),
+                v=tuple(rec.num["v"][k].tolist()),
+                mode=tuple(rec.text["mode"][k]),
+                t_out_forecast_c=tuple(fcs[k].tolist()),
+            )
+            for k in range(min(since, n_done), n_done)
+        )
+        query.reply(History(self.run_id, self.names, rows).to_bytes())
+
     # ---------------------------------------------------------------------------------- steps
+    def start(self) -> None:
+        """Open step 0 (publish ``State(0)``); every zone alive now is awaited."""
+        self.t_start = self.clock()
+        self._t_sched = self.t_start  # the real-time schedule's origin (shifted when late)
+        self.cpu_start, self.ctx_start = usage()
+        if self.n_steps == 0:
+            self.wall_s, self.cpu_run_s, self.ctx_run = 0.0, 0.0, 0
+            self.finished = True
+            self._wake()
+        else:
+            self._open_step(0)
+
     def _open_step(self, k: int) -> None:
         """Publish State(k) and start collecting its commands."""
         k_open, t_room, fc = self.lockstep.open()
@@ -206,17 +263,17 @@ class _Plant:
         self.k_open = k
         self.k_next = k + 1
         st = State(self.run_id, k, k * self.scn.dt_s, self.names, tuple(t_room.tolist()), tuple(fc.tolist()))
-        self._node.put(self.state_pub, st.to_bytes())
+        self.state_pub.put(st.to_bytes())
         self.msgs_out += 1
         if self.opts.realtime:
             due = self._t_sched + (k + 1) * self.period_s
-            late = time.perf_counter() + 0.5 * self.period_s - due
+            late = self.clock() + 0.5 * self.period_s - due
             if late > 0:  # behind the wall clock: shift the schedule rather than rush steps through
                 self._t_sched += late
                 due += late
             self.deadline = due
         else:
-            self.deadline = time.perf_counter() + self.opts.deadline_s
+            self.deadline = self.clock() + self.opts.deadline_s
 
     def _next_step(self) -> None:
         """Close the open step, open the next one (or finish the run after the last), record."""
@@ -229,100 +286,23 @@ class _Plant:
         self.lockstep.record()  # after the next State is out: off the lockstep's critical path
         if k + 1 >= self.n_steps:
             self.deadline = float("inf")
-            self.wall_s = time.perf_counter() - self.t_start
+            self.wall_s = self.clock() - (self.t_start if self.t_start is not None else 0.0)
             cpu, ctx = usage()
             self.cpu_run_s, self.ctx_run = cpu - self.cpu_start, ctx - self.ctx_start
-            self.finished.set()
-            self.q.put(("wake", None))  # the main thread may be asleep until a far wake-up time
+            self.finished = True
+            self._wake()
 
-    # ---------------------------------------------------------------------------------- main thread
-    def _serve(self, tag: str, item: Any) -> None:
-        """Work the callbacks handed to the main thread: queries (they may block), a callback's error."""
-        if tag == "error":
-            raise NodeCrash(f"plant: a callback failed: {item!r}") from item
-        if tag == "q-scenario":
-            with item:
-                item.reply(keys.scenario(self.b), self.scenario_reply)
-        elif tag == "q-history":
-            self._on_history(item)
+    # ---------------------------------------------------------------------------------- deadlines
+    def next_deadline(self) -> float:
+        """The clock time when the open step is closed regardless (``inf``: no step open)."""
+        return self.deadline
 
-    def _on_history(self, query: Any) -> None:
-        with query:
-            try:
-                since = keys.parse_since(query.parameters)
-            except ValueError as exc:
-                query.reply_err(str(exc))
-                return
-            with self._node.lock:  # a consistent snapshot; the reply is sent outside the lock
-                rec, n_done, fcs = self.rec, self.rec.n_done, self.lockstep.forecasts
-                rows = tuple(
-                    HistoryRow(
-                        k=k,
-                        t_room_c=tuple(rec.num["t_room_c"][k].tolist()),
-                        t_out_c=float(rec.t_out_c[k]),
-                        t_supply_c=tuple(rec.num["t_supply_c"][k].tolist()),
-                        v=tuple(rec.num["v"][k].tolist()),
-                        mode=tuple(rec.text["mode"][k]),
-                        t_out_forecast_c=tuple(fcs[k].tolist()),
-                    )
-                    for k in range(min(since, n_done), n_done)
-                )
-            query.reply(keys.plant_history(self.b), History(self.run_id, self.names, rows).to_bytes())
+    def tick(self) -> None:
+        """Close the open step if its deadline passed (in real time: the period ended) and open the next."""
+        if self.k_open is not None and self.clock() >= self.deadline:
+            self._next_step()
 
-    def serve_until(self, t_end: float, done: threading.Event) -> None:
-        """Serve the main thread's work until ``done`` is set or ``t_end`` (perf_counter) passes;
-        in a run, close a step whose deadline passed (and, in real time, open the next)."""
-        q, now = self.q, time.perf_counter
-        idle_s = 0.25  # the longest sleep: deadlines are only ever moved later
-        while not done.is_set():
-            t = now()
-            if t >= t_end:
-                return
-            wake = min(t_end, self.deadline)  # a racy read is fine: only a wake-up time
-            try:
-                tag, item = q.get(timeout=max(0.0, min(idle_s, wake - t)))
-            except queue.Empty:
-                with self._node.locked():
-                    if self.k_open is not None and now() >= self.deadline and not self._node.stopped:
-                        self._next_step()
-                continue
-            self._serve(tag, item)
-
-    # ---------------------------------------------------------------------------------- run
-    def wait_for_zones(self) -> None:
-        self.serve_until(time.perf_counter() + self.opts.wait_zones_s, self.zones_up)
-        with self._node.lock:
-            alive = set(self.alive)
-        want = set(self.names)
-        if not want <= alive:
-            missing = sorted(want - alive)
-            raise PlantError(
-                f"zones not alive after {self.opts.wait_zones_s:g} s: {', '.join(missing)} "
-                f"(alive: {', '.join(sorted(alive)) or 'none'}); "
-                f"are the zone controllers running and connected to the same router and building "
-                f"{self.b!r}?"
-            )
-
-    def run(self) -> None:
-        """Step to the end: the command callbacks close each step when complete (lockstep), the main
-        thread at the deadline (or, in real time, at the period's end); queries are served meanwhile."""
-        try:
-            with self._node.locked():
-                self.t_start = time.perf_counter()
-                self._t_sched = self.t_start  # the real-time schedule's origin (shifted when late)
-                self.cpu_start, self.ctx_start = usage()
-                if self.n_steps == 0:
-                    self.wall_s, self.cpu_run_s, self.ctx_run = 0.0, 0.0, 0
-                    self.finished.set()
-                else:
-                    self._open_step(0)
-            self.serve_until(float("inf"), self.finished)
-        finally:
-            # a second Ctrl-C must not cut this short (the callbacks must stop before the results)
-            signal.signal(signal.SIGINT, signal.SIG_IGN)
-            signal.signal(signal.SIGTERM, signal.SIG_IGN)
-            self._node.stop()
-
+    # ---------------------------------------------------------------------------------- results
     def write(self, out: Path, interrupted: bool) -> dict[str, Any]:
         out.mkdir(parents=True, exist_ok=True)
         self.rec.write_csv(out / "timeseries.csv")
@@ -334,10 +314,10 @@ class _Plant:
         (out / "plant.json").write_text(json.dumps(stats, indent=2) + "\n")
         return stats
 
-    def stats(self, interrupted: bool) -> dict[str, Any]:
-        wall = getattr(self, "wall_s", None)
+    def stats(self, interrupted: bool = False) -> dict[str, Any]:
+        wall = self.wall_s
         if wall is None:
-            wall = time.perf_counter() - getattr(self, "t_start", time.perf_counter())
+            wall = 0.0 if self.t_start is None else self.clock() - self.t_start
         n = self.rec.n_done
         return {
             "building": self.b,
@@ -350,8 +330,8 @@ class _Plant:
             "wall_s": wall,
             "steps_per_s": n / wall if wall > 0 else None,
             # CPU of the stepping loop, all threads (None when it did not finish)
-            "cpu_run_s": getattr(self, "cpu_run_s", None),
-            "ctx_switches_run": getattr(self, "ctx_run", None),
+            "cpu_run_s": self.cpu_run_s,
+            "ctx_switches_run": self.ctx_run,
             "run": self.run_id,
             "failsafe_steps": self.lockstep.failsafe_steps,
             "messages_in": self.msgs_in,
@@ -359,6 +339,10 @@ class _Plant:
             "drops": self.drops.counts(),
             "peak_rss_mb": peak_rss_mb(),
         }
+
+
+def _nothing() -> None:
+    pass
 
 
 def run_plant(scn: Scenario, cfg: zenoh.Config, opts: PlantOptions) -> PlantResult:
@@ -372,11 +356,15 @@ def run_plant(scn: Scenario, cfg: zenoh.Config, opts: PlantOptions) -> PlantResu
         If the zones do not all come up within ``opts.wait_zones_s``.
     building.transport.bus.BusError
         If the session cannot be opened.
+    NodeCrash
+        When a callback raised (a bug), with its traceback.
     """
     keys.check_name(opts.building, "building")
     with bus.open_session(cfg) as session:
-        p = _Plant(session, scn, opts)
+        zb = ZenohBus(session, "plant")
+        p = PlantNode(zb, scn, opts, wake=zb.wake)
         p.declare()
+        p.announce()
         log.info(
             "plant %s serving %s (%d zones, %d steps) on building %r; waiting for zones",
             opts.plant_id,
@@ -387,16 +375,29 @@ def run_plant(scn: Scenario, cfg: zenoh.Config, opts: PlantOptions) -> PlantResu
         )
         interrupted = False
         try:
-            p.wait_for_zones()
+            if not zb.serve_until(p, lambda: p.zones_up, t_end=time.perf_counter() + opts.wait_zones_s):
+                with zb.locked():
+                    alive = set(p.alive)
+                missing = sorted(set(p.names) - alive)
+                raise PlantError(
+                    f"zones not alive after {opts.wait_zones_s:g} s: {', '.join(missing)} "
+                    f"(alive: {', '.join(sorted(alive)) or 'none'}); "
+                    f"are the zone controllers running and connected to the same router and building "
+                    f"{opts.building!r}?"
+                )
             log.info("all zones alive; stepping (%s)", "realtime" if opts.realtime else "lockstep")
-            p.run()
+            with zb.locked():
+                p.start()
+            zb.serve_until(p, lambda: p.finished)
         except KeyboardInterrupt:
             interrupted = True
             log.warning("interrupted at step %d", p.rec.n_done)
         finally:
-            # a second Ctrl-C must not cut the writing of the results short
+            # a second Ctrl-C must not cut the writing of the results short; the callbacks stop
+            # before the results are read
             signal.signal(signal.SIGINT, signal.SIG_IGN)
             signal.signal(signal.SIGTERM, signal.SIG_IGN)
+            zb.stop()
             stats = p.write(opts.out, interrupted) if opts.out is not None else p.stats(interrupted)
         log.info(
             "done: %d steps in %.3f s (%s steps/s); drops %s; failsafe steps %s",

@@ -1,42 +1,52 @@
-"""The zone node: one office's GPC controller as its own process on the Zenoh bus.
+"""The zone node: one office's GPC controller as its own process on the bus.
 
-Start-up: open a session; get the scenario (a local file, or the plant's ``keys.scenario``
-queryable, retried until a deadline); build ``ZoneLogic``; declare the subscribers (state, the
-neighbours' plans, the zones' liveliness), the publishers, and last the liveliness token
-``keys.alive(b, "zone", z)`` — the readiness signal.
+``ZoneNode`` is the zone's state machine, written against ``building.transport.base.Bus``: the
+processes run it on Zenoh (``building.transport.zenohbus.ZenohBus``, via ``run_zone``), the unit tests
+on the in-memory bus (``building.transport.memory``). It never blocks: messages arrive as callbacks,
+the history query of a resync is issued and its replies come back as callbacks, and deadlines are
+applied by ``tick()``, which the main loop (or a test) calls at ``next_deadline()`` on an injectable
+clock.
+
+Start-up (``run_zone``): open a session; get the scenario (a local file, or the plant's
+``keys.scenario`` queryable, retried until a deadline); build the ``ZoneNode``; ``declare()`` the
+subscribers (state, the neighbours' plans, the zones' liveliness) and publishers, then
+``announce()`` the liveliness token ``keys.alive(b, "zone", z)`` — the readiness signal.
 
 Per ``State(k)`` (docs/protocol.md, "One step"): ``begin`` with the own and the neighbours'
-temperatures, ``plan`` with the neighbours' previous plans shifted to k, publish ``Plan(k)``; wait for
-each alive neighbour's ``Plan(k)`` up to a deadline (else its previous plan shifted, stale);
+temperatures, ``plan`` with the neighbours' previous plans, publish ``Plan(k)``; wait for each alive
+neighbour's ``Plan(k)`` up to a deadline (else its previous plan, shifted by the controller: stale);
 ``command``; publish ``Command(k)`` (REAL_TIME, BLOCK, express).
 
-A zone that (re)starts while the run is under way (its first ``State`` has k > 0) fetches the plant's
-history since 0 and ``replay``s every past step, so it resumes with the controller state of an
-uninterrupted run.
+Runs (docs/protocol.md, "The run id"). Every lockstep message carries the plant's run id:
 
-Threading: event-driven. The state and plan subscribers' callbacks run on Zenoh's own thread
-(``bus.subscribe_callback``) and do the step there, under the node's lock: a ``State`` begins it and
-publishes the plan, the last awaited neighbour plan (or a neighbour's token going away) commands it.
-The main thread commands a step whose deadline passed, and does what blocks: a reset or a resync
-(which queries the plant's history; the callbacks queue the states meanwhile). An exception in a
-callback stops the node and is re-raised on the main thread. SIGINT/SIGTERM end the loop and the
-``with`` block closes the session (no hang at exit).
+* a ``State`` of a run this zone has not seen starts that run: a reset (a new controller; the plans
+  already received for that run are kept, every other plan is dropped as ``"other run"``); if its
+  step is k > 0 the zone *resyncs*: it queries the plant's history of the run (``History.run`` must
+  match, else it starts cold with a warning), replays every step before the newest ``State`` it has
+  by then, and begins that step — with the controller state of an uninterrupted run;
+* a ``State`` of the current run with k <= the step taken on is dropped (``"duplicate"``,
+  ``"late"``), one of a run left behind as ``"other run"``;
+* a neighbour's ``Plan`` of another run is kept if that run has not been seen yet (a neighbour that
+  got the next run's first ``State`` first), else dropped (``"other run"``).
+
 Bad or foreign messages are dropped, counted (``DropCounter``) and logged once; the counts are logged,
-published as telemetry and written to ``--stats`` at exit.
+published as telemetry and written to ``--stats`` at exit. SIGINT/SIGTERM end the main loop and the
+``with`` block closes the session (no hang at exit).
 """
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import json
 import logging
 import os
-import queue
 import signal
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Final
 
 import msgspec
 import numpy as np
@@ -47,10 +57,13 @@ from building.errors import ScenarioError
 from building.scenario import Scenario, load_scenario, parse_scenario
 from building.scenario.series import compile_series, horizon_extra
 from building.transport import bus
+from building.transport.base import ALIVE, Bus, Clock
 from building.transport.proc import peak_rss_mb, setup_logging, signals_to_interrupt, usage
+from building.transport.zenohbus import ZenohBus
 from building.wire import keys
 from building.wire.drops import DropCounter
 from building.wire.messages import (
+    NO_RUN,
     History,
     MessageError,
     Plan,
@@ -66,16 +79,17 @@ __all__ = ["ZoneError", "ZoneNode", "fetch_scenario", "zone_cmd"]
 
 _replace = msgspec.structs.replace
 
-TELEMETRY_EVERY = 100  # steps between two telemetry messages (best effort, DROP)
-USAGE_EVERY = 32  # steps between two samples of the CPU used (a system call)
+TELEMETRY_EVERY: Final = 100  # steps between two telemetry messages (best effort, DROP)
+USAGE_EVERY: Final = 32  # steps between two samples of the CPU used (a system call)
+HISTORY_TIMEOUT_S: Final = 2.0  # timeout of one history query [s]
+HISTORY_RETRY_S: Final = 0.05  # pause before asking again when no history came [s]
+LEFT_RUNS: Final = 8  # runs left behind that are remembered (their messages: "other run")
+AHEAD_RUNS: Final = 2  # runs not begun yet whose plans are kept
+AHEAD_PLANS: Final = 4  # plans kept per neighbour of such a run
 
 
 class ZoneError(RuntimeError):
     """The zone cannot run: no scenario, unknown zone, no history."""
-
-
-class NodeCrash(RuntimeError):
-    """A callback raised (a bug): the node stops with the traceback (never taken for a user error)."""
 
 
 def fetch_scenario(session: zenoh.Session, building: str, timeout_s: float) -> Scenario:
@@ -115,33 +129,69 @@ def fetch_scenario(session: zenoh.Session, building: str, timeout_s: float) -> S
     raise ZoneError(f"no scenario from {keys.scenario(building)} after {timeout_s:g} s ({last})")
 
 
-class ZoneNode:
-    """One zone controller on an open session. Call ``declare()`` then ``loop()``.
+class _Resync:
+    """A resync under way: the history replayed so far, towards the newest ``State`` of the run."""
 
-    Event-driven (docs/protocol.md, "One step"): the state and plan callbacks run on Zenoh's thread
-    and do the step there, under ``self._node`` (``bus.NodeLock``); ``loop()`` (the main thread)
-    applies the deadline and handles what must block (a reset or a resync, which queries the plant).
+    __slots__ = ("gen", "got", "next_k", "progress", "replayed", "retry_at", "target", "until", "wrong_run")
+
+    def __init__(self, target: State, gen: int, until: float) -> None:
+        self.target = target  # the newest State of the run: the step to begin once replayed
+        self.gen = gen  # tells this resync's replies from an abandoned one's
+        self.until = until  # clock time after which the zone starts with what it has
+        self.next_k = 0  # the next step to replay
+        self.replayed = 0
+        self.progress = False  # the last query replayed something
+        self.got = False  # some history of the run arrived
+        self.wrong_run: int | None = None  # the run of a history of another run
+        self.retry_at = float("inf")  # clock time to ask again (nothing came; the plant may be late)
+
+
+class ZoneNode:
+    """One zone controller's state machine on a ``Bus``. Call ``declare()``, ``announce()``, then
+    drive it: the bus calls the ``on_*`` handlers, the main loop calls ``tick()`` at
+    ``next_deadline()`` (see the module docstring; ``building.transport.base.Ticking``).
+
+    Parameters
+    ----------
+    bus : building.transport.base.Bus
+    scn : Scenario
+    zone : str
+        The zone this node controls (a zone of ``scn``).
+    building : str
+        The building name: the second chunk of every key.
+    deadline_s : float
+        How long to wait for the neighbours' plans of a step [s].
+    clock : callable
+        Time source of the deadlines [s] (default ``time.perf_counter``).
+    wake : callable, optional
+        Called when the next deadline moved earlier outside ``tick()`` (the Zenoh main loop's
+        ``wake``); the deadline of a step just begun needs no wake-up (the loop polls).
+    log : logging.Logger, optional
     """
 
     def __init__(
         self,
-        session: zenoh.Session,
+        bus: Bus,
         scn: Scenario,
         zone: str,
         building: str,
         *,
         deadline_s: float = 2.0,
+        clock: Clock = time.perf_counter,
+        wake: Callable[[], None] | None = None,
         log: logging.Logger | None = None,
     ) -> None:
         if zone not in scn.zone_names:
             raise ZoneError(
                 f"zone {zone!r} is not in scenario {scn.name} (zones: {', '.join(scn.zone_names)})"
             )
-        self.s = session
+        self.bus = bus
         self.scn = scn
         self.zone = zone
         self.b = building
         self.deadline_s = deadline_s
+        self.clock = clock
+        self._wake = wake or _nothing
         self.log = log or logging.getLogger(f"zone.{zone}")
         self.drops = DropCounter(self.log)
         self.names = scn.zone_names
@@ -149,27 +199,26 @@ class ZoneNode:
         self.i = scn.zone_index(zone)
         self.series = compile_series(scn, horizon_extra(scn))
         self.logic = self._new_logic()
+        self._used = False  # the controller has state (a step begun or replayed): a new run needs a new one
         self.neighbours: tuple[str, ...] = tuple(self.logic.neighbours)
         self.nb_idx = np.array([scn.zone_index(n) for n in self.neighbours], dtype=int)
         self.nb_list = [int(j) for j in self.nb_idx]
         self.nb_npred = {n: scn.zones[scn.zone_index(n)].controller.n_pred for n in self.neighbours}
         self.n_fc = max(z.controller.n_pred for z in scn.zones)
-        self.q: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()  # work for the main thread
-        self._node = bus.NodeLock(self.q)  # the callbacks' and the main thread's shared state
-        self._main_busy = False  # states go to the main thread (a reset or resync is under way)
+        self.run = NO_RUN  # the run under way (of the last State taken on)
+        self.runs_seen = 0
+        self._left: collections.deque[int] = collections.deque(maxlen=LEFT_RUNS)  # runs left behind
         self.plans: dict[str, dict[int, NeighbourPlan]] = {n: {} for n in self.neighbours}
+        # plans of runs not begun yet: run -> neighbour -> step -> plan (a neighbour may begin first)
+        self._ahead: dict[int, dict[str, dict[int, NeighbourPlan]]] = {}
         self.alive_nb: set[str] = set()
         self.seen_nb: set[str] = set()
-        self.plant_gone = False
-        # plans received since the plant went away: the next run's first ones may come before this
-        # zone sees that run's first State (kept apart from the books until it does)
-        self._early: dict[str, dict[int, NeighbourPlan]] | None = None
-        self._gone_n = 0  # how often the plant went away (a queued State of an earlier plant is old)
-        self.run_id = 0  # the run of the last State begun
         self.last_k = -1  # the last step commanded
-        self.k_cur = -1  # the last step begun
+        self.k_cur = -1  # the newest step of the run taken on (begun, or the target of a resync)
         self.waiting_k: int | None = None  # the step whose neighbour plans are awaited
-        self.deadline = float("inf")  # perf_counter time when waiting_k is commanded regardless
+        self.deadline = float("inf")  # clock time when waiting_k is commanded regardless
+        self._resync: _Resync | None = None
+        self._resync_gen = 0
         self.steps = 0
         self.msgs_in = 0
         self.msgs_out = 0
@@ -178,7 +227,6 @@ class ZoneNode:
         # (steps done, CPU [s], context switches) at the first step and at the last one sampled
         self._use0: tuple[int, float, int] | None = None
         self._use1: tuple[int, float, int] | None = None
-        self._decls: list[Any] = []
 
     def _new_logic(self) -> ZoneController:
         s = self.series
@@ -186,51 +234,49 @@ class ZoneNode:
 
     # ---------------------------------------------------------------------------------- setup
     def declare(self) -> None:
-        s, b = self.s, self.b
-        self.plan_pub = bus.declare_pub(s, keys.zone_plan(b, self.zone))
-        self.cmd_pub = bus.declare_pub(s, keys.zone_command(b, self.zone), priority="real_time")
-        self.tel_pub = bus.declare_pub(s, keys.zone_telemetry(b, self.zone), priority="data_low", block=False)
-        on_zone = self._node.guard(self._cb_zone, worker=False)
-        self._decls.append(bus.subscribe_liveliness(s, keys.all_alive(b, "zone"), on_zone))
-        self._decls.append(
-            bus.subscribe_liveliness(
-                s, keys.all_alive(b, "plant"), self._node.guard(self._cb_plant, worker=False)
-            )
-        )
+        """Declare the publishers and subscribers (the token comes last: ``announce``)."""
+        bus, b = self.bus, self.b
+        self.plan_pub = bus.publisher(keys.zone_plan(b, self.zone))
+        self.cmd_pub = bus.publisher(keys.zone_command(b, self.zone), priority="real_time")
+        self.tel_pub = bus.publisher(keys.zone_telemetry(b, self.zone), priority="data_low", block=False)
+        bus.watch(keys.all_alive(b, "zone"), self.on_zone)
         for n in self.neighbours:
-            self._decls.append(
-                bus.subscribe_callback(s, keys.zone_plan(b, n), self._node.guard(self._cb_plan))
-            )
-        self._decls.append(bus.subscribe_callback(s, keys.plant_state(b), self._node.guard(self._cb_state)))
-        self.token = bus.declare_alive(s, b, "zone", self.zone)  # last: "ready"
+            bus.subscribe(keys.zone_plan(b, n), self.on_plan)
+        bus.subscribe(keys.plant_state(b), self.on_state)
+
+    def announce(self) -> None:
+        """Declare the liveliness token: "ready" (after ``declare``)."""
+        self.token = self.bus.declare_token(keys.alive(self.b, "zone", self.zone))
 
     # ---------------------------------------------------------------------------------- callbacks
-    # (all under the node lock, see bus.NodeLock)
-    def _cb_state(self, key: str, payload: bytes) -> None:
-        """A State: begin its step here, or hand it to the main thread (a reset or resync)."""
+    def on_state(self, key: str, payload: bytes) -> None:
+        """A State: begin its step; a new run resets (and may resync) first."""
         self.msgs_in += 1
         try:
             st = decode(State, payload, n_zones=self.n_zones, n_pred=self.logic.n_pred)
         except MessageError as exc:
             self.drops.drop("bad state", str(exc))
             return
-        k, k_cur = st.k, self.k_cur
         if st.zones != self.names:
             self.drops.drop("foreign", f"state with zones {st.zones}")
             return
-        if k <= k_cur and not self.plant_gone:
-            self.drops.drop("late", f"state of step {k} after {k_cur}")
+        if st.run != self.run:
+            self._new_run(st)
             return
-        # a new run after the plant went away (reset) or a start in the middle of one (resync): work
-        # for the main thread (an older state without a plant restart was dropped as late above)
-        restarted = k_cur >= 0 and k != k_cur + 1 and self.plant_gone
-        if self._main_busy or restarted or (k_cur < 0 and k > 0):
-            self._main_busy = True  # this and the next states, in order, until the main thread is done
-            self.q.put(("state", (st, self._gone_n)))
+        k = st.k
+        if k <= self.k_cur:
+            if k == self.k_cur:
+                self.drops.drop("duplicate", f"second state of step {k}")
+            else:
+                self.drops.drop("late", f"state of step {k} after {self.k_cur}")
+            return
+        if self._resync is not None:  # the run moved on while resyncing: aim at this step
+            self._resync.target = st
+            self.k_cur = k
             return
         self._start_step(st)
 
-    def _cb_plan(self, key: str, payload: bytes) -> None:
+    def on_plan(self, key: str, payload: bytes) -> None:
         """A neighbour's plan: store it; the last one awaited commands the step."""
         self.msgs_in += 1
         z = keys.zone_of(key)
@@ -243,13 +289,12 @@ class ZoneNode:
         except MessageError as exc:
             self.drops.drop("bad plan", str(exc))
             return
-        k = p.k
-        if self._early is not None and p.zone == z:  # the plant went away: keep it for a next run too
-            self._early[z][k] = NeighbourPlan(k, p.t_room_c, p.t_pred_c)
-            if k < self.k_cur:
-                return  # not of the run under way
         if p.zone != z:
             self.drops.drop("foreign", f"plan of zone {p.zone!r} on key {key}")
+            return
+        k = p.k
+        if p.run != self.run:
+            self._plan_of_other_run(z, p)  # type: ignore[arg-type]
         elif k < self.k_cur:
             self.drops.drop("late", f"plan of {z} for step {k} (now {self.k_cur})")
         elif k in book:
@@ -259,23 +304,162 @@ class ZoneNode:
             if k == self.waiting_k:
                 self._try_finish()
 
-    def _cb_zone(self, key: str, state: bytes) -> None:
+    def on_zone(self, key: str, state: bytes) -> None:
+        """A zone's token came or went: a neighbour gone is no longer waited for."""
         z = keys.zone_of(key)
         if z in self.plans:
-            self.seen_nb.add(z)
-            if state == bus.ALIVE:
-                self.alive_nb.add(z)
+            self.seen_nb.add(z)  # type: ignore[arg-type]
+            if state == ALIVE:
+                self.alive_nb.add(z)  # type: ignore[arg-type]
             else:
-                self.alive_nb.discard(z)
+                self.alive_nb.discard(z)  # type: ignore[arg-type]
                 self._try_finish()  # no longer waiting for its plan
 
-    def _cb_plant(self, key: str, state: bytes) -> None:
-        if state == bus.GONE:
-            self.log.info("plant is gone (%s); waiting for a plant (a new run resets this zone)", key)
-            self.plant_gone = True
-            self._gone_n += 1
-            self._early = {n: {} for n in self.neighbours}
+    # ---------------------------------------------------------------------------------- runs
+    def _plan_of_other_run(self, z: str, p: Plan) -> None:
+        """Keep a plan of a run not seen yet (for when it begins here); drop one of a run left behind."""
+        run = p.run
+        if run == NO_RUN or run in self._left:
+            self.drops.drop("other run", f"plan of {z} for run {run} (this run: {self.run})")
+            return
+        ahead = self._ahead.get(run)
+        if ahead is None:
+            if len(self._ahead) >= AHEAD_RUNS:  # a stranger's run ids: keep the newest few only
+                old = next(iter(self._ahead))
+                self._count_dropped(self._ahead.pop(old), old)
+            ahead = self._ahead[run] = {n: {} for n in self.neighbours}
+        book = ahead[z]
+        book[p.k] = NeighbourPlan(p.k, p.t_room_c, p.t_pred_c)
+        if len(book) > AHEAD_PLANS:
+            del book[min(book)]
+            self.drops.drop("other run", f"too many plans of {z} for run {run}, not begun here")
 
+    def _count_dropped(self, books: dict[str, dict[int, NeighbourPlan]], run: int) -> None:
+        for z, book in books.items():
+            for _ in book:
+                self.drops.drop("other run", f"plan of {z} for run {run}, never begun here")
+
+    def _new_run(self, st: State) -> None:
+        """Take on the run of ``st``: reset, keep that run's plans, begin (k = 0) or resync (k > 0)."""
+        run, k = st.run, st.k
+        if run == NO_RUN or run in self._left:
+            self.drops.drop("other run", f"state of run {run}, step {k} (this run: {self.run})")
+            return
+        if self.run != NO_RUN:
+            self._left.append(self.run)
+            abandoned = "" if self.waiting_k is None else f"; step {self.waiting_k} of it abandoned"
+            self.log.info(
+                "new run %d at step %d after run %d (last step %d%s): resetting",
+                run, k, self.run, self.k_cur, abandoned,
+            )  # fmt: skip
+        if self._used:
+            self.logic = self._new_logic()
+            self._used = False
+        self.run = run
+        self.runs_seen += 1
+        books = self._ahead.pop(run, None)
+        for other, dropped in self._ahead.items():
+            self._count_dropped(dropped, other)
+        self._ahead.clear()
+        self.plans = books if books is not None else {n: {} for n in self.neighbours}
+        self.k_cur = self.last_k = -1
+        self.waiting_k = None
+        self.deadline = float("inf")
+        self._resync = None
+        if k == 0:
+            self._start_step(st)
+        else:
+            self._start_resync(st)
+
+    # ---------------------------------------------------------------------------------- resync
+    def _start_resync(self, st: State) -> None:
+        self.k_cur = st.k
+        self._resync_gen += 1
+        self._resync = _Resync(st, self._resync_gen, self.clock() + max(5.0, 2 * self.deadline_s))
+        self.log.info("run %d is at step %d: resyncing from the plant's history", st.run, st.k)
+        self._ask_history()
+
+    def _ask_history(self) -> None:
+        rs = self._resync
+        assert rs is not None
+        gen = rs.gen
+        rs.retry_at = float("inf")
+        rs.progress = False
+        self.bus.query(
+            keys.history_selector(self.b, rs.next_k),
+            lambda payload: self._on_history(gen, payload),
+            lambda errors: self._on_history_done(gen, errors),
+            timeout_s=HISTORY_TIMEOUT_S,
+        )
+
+    def _on_history(self, gen: int, payload: bytes) -> None:
+        """A history reply: replay its steps before the target (in order, each once)."""
+        rs = self._resync
+        if rs is None or rs.gen != gen:
+            return  # of a resync given up or superseded
+        hist = try_decode(History, payload, self.drops, n_zones=self.n_zones)
+        if hist is None:
+            return
+        if hist.zones != self.names:
+            self.drops.drop("foreign", f"history of zones {hist.zones}")
+            return
+        if hist.run != self.run:
+            rs.wrong_run = hist.run
+            return
+        rs.got = True
+        target_k = rs.target.k
+        for row in hist.rows:
+            if row.k < rs.next_k:
+                continue
+            if row.k >= target_k:
+                break
+            t = np.array(row.t_room_c)
+            fc = np.array(row.t_out_forecast_c) if row.t_out_forecast_c else np.full(self.n_fc, row.t_out_c)
+            # the command's v is the model input in every mode (v, or Tu minus any gains feed-forward)
+            self.logic.replay(row.k, t[self.i], t[self.nb_idx], fc, row.v[self.i], row.t_supply_c[self.i])
+            self._used = True
+            rs.next_k = row.k + 1
+            rs.replayed += 1
+            rs.progress = True
+
+    def _on_history_done(self, gen: int, errors: tuple[str, ...]) -> None:
+        """The history query ended: begin the target step, ask again, or start with what there is."""
+        rs = self._resync
+        if rs is None or rs.gen != gen:
+            return
+        if errors:
+            self.log.warning("history query: %s", "; ".join(errors))
+        if rs.next_k >= rs.target.k:
+            self._end_resync()
+        elif rs.wrong_run is not None and not rs.got:
+            self.log.warning(
+                "the plant's history is of run %d, not %d: starting cold at step %d",
+                rs.wrong_run, self.run, rs.target.k,
+            )  # fmt: skip
+            self._end_resync(cold=True)
+        elif rs.progress:  # the run moved on since the plant answered: ask for the rest at once
+            self._ask_history()
+        elif self.clock() < rs.until:
+            rs.retry_at = self.clock() + HISTORY_RETRY_S
+            self._wake()
+        else:
+            self._end_resync(cold=not rs.got)
+
+    def _end_resync(self, *, cold: bool = False) -> None:
+        rs = self._resync
+        assert rs is not None
+        self._resync = None
+        k = rs.target.k
+        if cold:
+            self.log.warning("no history from the plant: starting cold at step %d", k)
+        else:
+            self.resynced_at.append(k)
+            self.log.info(
+                "resynced from the plant's history: replayed %d steps before step %d", rs.replayed, k
+            )
+        self._start_step(rs.target)
+
+    # ---------------------------------------------------------------------------------- steps
     def _newest_before(self, z: str, k: int) -> NeighbourPlan | None:
         """The newest plan of ``z`` from before step k (the controller shifts it on); None if none."""
         book = self.plans[z]
@@ -285,35 +469,25 @@ class ZoneNode:
         older = [kk for kk in book if kk < k]
         return book[max(older)] if older else None
 
-    # ---------------------------------------------------------------------------------- steps
-    def _start_step(self, st: State, fresh: bool = True) -> None:
-        """Begin step k: solve with the neighbours' previous plans, publish this zone's plan.
-
-        ``fresh``: the State came after the plant's latest disappearance (not a backlog of an earlier
-        plant), so the plant is back."""
-        if fresh and self._early is not None:  # the plant is back: what came meanwhile is of this run
-            for n, early in self._early.items():
-                self.plans[n].update(early)
-            self._early = None
+    def _start_step(self, st: State) -> None:
+        """Begin step k: solve with the neighbours' previous plans, publish this zone's plan."""
         if self.waiting_k is not None:  # a newer state while waiting: command the old step now
             self._finish_step()
-        if fresh:
-            self.plant_gone = False
         k = st.k
         self.k_cur = k
-        self.run_id = st.run
         if self._use0 is None:
             self._use0 = (self.steps, *usage())
         logic = self.logic
+        self._used = True
         tr = st.t_room_c  # a tuple of floats
         t_nb = np.array([tr[j] for j in self.nb_list], dtype=float)
         logic.begin(k, tr[self.i], t_nb, np.array(st.t_out_forecast_c))
         mine = logic.plan({n: self._newest_before(n, k) for n in self.neighbours})
-        plan = Plan(self.run_id, self.zone, k, mine.t_room_c, tuple(mine.t_pred_c.tolist()))
-        self._node.put(self.plan_pub, plan.to_bytes())
+        plan = Plan(self.run, self.zone, k, mine.t_room_c, tuple(mine.t_pred_c.tolist()))
+        self.plan_pub.put(plan.to_bytes())
         self.msgs_out += 1
         self.waiting_k = k
-        self.deadline = time.perf_counter() + self.deadline_s
+        self.deadline = self.clock() + self.deadline_s
         self._try_finish()
 
     def _try_finish(self) -> None:
@@ -340,7 +514,7 @@ class ZoneNode:
                 self.stale_plans += 1
             plans[n] = p
         c = self.logic.command(plans)
-        self._node.put(self.cmd_pub, _replace(c, run=self.run_id).to_bytes())
+        self.cmd_pub.put(_replace(c, run=self.run).to_bytes())
         self.msgs_out += 1
         for book in self.plans.values():  # forget what is no longer needed (usually: step k−1)
             book.pop(k - 1, None)
@@ -354,96 +528,36 @@ class ZoneNode:
         if self.steps % TELEMETRY_EVERY == 0:
             self.telemetry()
 
-    # ---------------------------------------------------------------------------------- main thread
-    def _main_state(self, st: State, gone_n: int) -> None:
-        """A state the callbacks handed over (``gone_n``: the plant-gone count when it arrived): reset
-        and/or resync as needed, then begin the step."""
-        k = st.k
-        with self._node.locked():
-            if self.waiting_k is not None:
-                self._finish_step()
-            reset = self.k_cur >= 0 and k != self.k_cur + 1 and (self.plant_gone or k <= self.k_cur)
-            if reset:
-                self.log.info("new run or restarted plant (step %d after %d): resetting", k, self.k_cur)
-                self.logic = self._new_logic()
-                # only what the neighbours sent since the plant went away is of the new run
-                self.plans = self._early or {n: {} for n in self.neighbours}
-                self._early = None
-                self.last_k = self.k_cur = -1
-            resync = self.k_cur < 0 and k > 0
-        if resync:  # outside the lock: it queries the plant (the callbacks only queue states meanwhile)
-            self.resync(k)
-        with self._node.locked():
-            if not self._node.stopped:
-                self._start_step(st, fresh=gone_n == self._gone_n)
+    # ---------------------------------------------------------------------------------- deadlines
+    def next_deadline(self) -> float:
+        """The clock time of the next deadline: the awaited plans', or the resync's (``inf``: none)."""
+        rs = self._resync
+        if rs is None:
+            return self.deadline
+        return min(self.deadline, rs.retry_at, rs.until + HISTORY_TIMEOUT_S)
 
-    def resync(self, k: int) -> None:
-        """Replay the plant's history of steps < k (restart in the middle of a run). Main thread."""
-        t_end = time.monotonic() + max(5.0, 2 * self.deadline_s)
-        hist: History | None = None
-        while hist is None and time.monotonic() < t_end:
-            try:
-                replies = bus.get_replies(self.s, keys.history_selector(self.b, 0), timeout_s=2.0)
-            except bus.BusError as exc:
-                self.log.warning("history query failed: %s", exc)
-                continue
-            for data in replies:
-                with self._node.lock:
-                    hist = try_decode(History, data, self.drops, n_zones=len(self.names))
-                    if hist is not None and hist.zones != self.names:
-                        self.drops.drop("foreign", f"history of zones {hist.zones}")
-                        hist = None
-                if hist is not None:
-                    break
-        if hist is None:
-            self.log.warning("no history from the plant: starting cold at step %d", k)
-            return
-        n = 0
-        for row in hist.rows:
-            if row.k >= k:
-                break
-            t = np.array(row.t_room_c)
-            fc = np.array(row.t_out_forecast_c) if row.t_out_forecast_c else np.full(self.n_fc, row.t_out_c)
-            tu = row.t_supply_c[self.i]
-            # the command's v is the model input in every mode (v, or Tu minus any gains feed-forward)
-            self.logic.replay(row.k, t[self.i], t[self.nb_idx], fc, row.v[self.i], tu)
-            n += 1
-        self.resynced_at.append(k)
-        self.log.info("resynced from the plant's history: replayed %d steps before step %d", n, k)
+    def tick(self) -> None:
+        """Command a step whose plans are overdue; ask for the history again, or give up on it."""
+        now = self.clock()
+        if self.waiting_k is not None and now >= self.deadline:
+            self._finish_step()
+        rs = self._resync
+        if rs is not None:
+            if now >= rs.until + HISTORY_TIMEOUT_S:  # the query never ended: go on without it
+                self._end_resync(cold=not rs.got)
+            elif now >= rs.retry_at:
+                self._ask_history()
 
-    def loop(self) -> None:
-        """Apply the deadline and serve the main thread's work until interrupted
-        (KeyboardInterrupt from SIGINT/SIGTERM); re-raises an exception of a callback."""
-        idle_s = min(1.0, self.deadline_s / 4)
-        try:
-            while True:
-                rem = self.deadline - time.perf_counter()  # a racy read is fine: only a wake-up time
-                try:
-                    tag, item = self.q.get(timeout=min(idle_s, max(0.0, rem)))
-                except queue.Empty:
-                    with self._node.locked():
-                        if self.waiting_k is not None and time.perf_counter() >= self.deadline:
-                            self._finish_step()
-                    continue
-                if tag == "error":
-                    raise NodeCrash(f"zone {self.zone}: a callback failed: {item!r}") from item
-                self._main_state(*item)
-                with self._node.lock:
-                    if self.q.empty():  # the callbacks queue states under the lock: no race
-                        self._main_busy = False
-        finally:
-            # a second Ctrl-C must not cut this short (the callbacks must stop before the stats)
-            signal.signal(signal.SIGINT, signal.SIG_IGN)
-            signal.signal(signal.SIGTERM, signal.SIG_IGN)
-            self._node.stop()
-
+    # ---------------------------------------------------------------------------------- reporting
     def telemetry(self) -> None:
-        self._node.put(self.tel_pub, json.dumps(self.stats()).encode())
+        self.tel_pub.put(json.dumps(self.stats()).encode())
 
     def stats(self) -> dict[str, Any]:
         return {
             "zone": self.zone,
             "building": self.b,
+            "run": self.run,
+            "runs": self.runs_seen,
             "last_k": self.last_k,
             "steps": self.steps,
             "stale_plans": self.stale_plans,
@@ -464,6 +578,10 @@ class ZoneNode:
         }
 
 
+def _nothing() -> None:
+    pass
+
+
 def run_zone(
     zone: str,
     cfg: zenoh.Config,
@@ -474,7 +592,13 @@ def run_zone(
     scenario_timeout_s: float,
     stats_path: Path | None,
 ) -> dict[str, Any]:
-    """Run one zone controller until SIGINT/SIGTERM; return its statistics."""
+    """Run one zone controller on Zenoh until SIGINT/SIGTERM; return its statistics.
+
+    Raises
+    ------
+    NodeCrash
+        When a callback raised (a bug), with its traceback.
+    """
     log = logging.getLogger(f"zone.{zone}")
     keys.check_name(zone, "zone")
     scn = load_scenario(scenario) if scenario else None
@@ -485,12 +609,14 @@ def run_zone(
         raise ZoneError("no building: give --building NAME (or ZONEMPC_BUILDING) or a scenario file")
     node: ZoneNode | None = None
     with bus.open_session(cfg) as session:
+        zb = ZenohBus(session, f"zone {zone}")
         try:
             if scn is None:
                 log.info("getting the scenario of building %r from the plant", b)
                 scn = fetch_scenario(session, b, scenario_timeout_s)
-            node = ZoneNode(session, scn, zone, b, deadline_s=deadline_s, log=log)
+            node = ZoneNode(zb, scn, zone, b, deadline_s=deadline_s, wake=zb.wake, log=log)
             node.declare()
+            node.announce()
             log.info(
                 "zone %s of %s ready (neighbours: %s); building %r",
                 zone,
@@ -498,13 +624,15 @@ def run_zone(
                 ", ".join(node.neighbours) or "none",
                 b,
             )
-            node.loop()
+            zb.serve_until(node, _never, idle_s=min(1.0, deadline_s / 4))
         except KeyboardInterrupt:
             pass
         finally:
-            # a second Ctrl-C must not cut the clean-up short (the stats file, the session close)
+            # a second Ctrl-C must not cut the clean-up short (the stats file, the session close);
+            # the callbacks stop before the stats are read
             signal.signal(signal.SIGINT, signal.SIG_IGN)
             signal.signal(signal.SIGTERM, signal.SIG_IGN)
+            zb.stop()
             if node is not None:
                 stats = node.stats()
                 log.info(
@@ -520,6 +648,10 @@ def run_zone(
                     stats_path.parent.mkdir(parents=True, exist_ok=True)
                     stats_path.write_text(json.dumps(stats, indent=2) + "\n")
     return node.stats() if node is not None else {}
+
+
+def _never() -> bool:
+    return False
 
 
 def zone_cmd(

@@ -48,7 +48,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Any, Final, Literal, ParamSpec
+from typing import Any, Final, Literal, ParamSpec, TypeAlias
 
 import zenoh
 
@@ -356,11 +356,11 @@ def declare_alive(session: zenoh.Session, building: str, role: str, ident: str) 
 # --- subscribing -----------------------------------------------------------------------------
 
 
-AnyQueue = queue.Queue | queue.SimpleQueue
+AnyQueue: TypeAlias = "queue.Queue[QueueItem] | queue.SimpleQueue[QueueItem]"
 """A ``queue.Queue`` or (cheaper: C put/get, no Python-level Condition) a ``queue.SimpleQueue``."""
 
 
-def _enqueue(q: AnyQueue[QueueItem], item: QueueItem, drops: DropCounter) -> None:
+def _enqueue(q: AnyQueue, item: QueueItem, drops: DropCounter) -> None:
     try:
         q.put_nowait(item)
     except queue.Full:
@@ -370,7 +370,7 @@ def _enqueue(q: AnyQueue[QueueItem], item: QueueItem, drops: DropCounter) -> Non
 def subscribe_queue(
     session: zenoh.Session,
     key: str,
-    q: AnyQueue[QueueItem],
+    q: AnyQueue,
     tag: str,
     *,
     drops: DropCounter | None = None,
@@ -429,7 +429,7 @@ def subscribe_callback(
 def subscribe_liveliness_queue(
     session: zenoh.Session,
     key: str,
-    q: AnyQueue[QueueItem],
+    q: AnyQueue,
     tag: str,
     *,
     history: bool = True,
