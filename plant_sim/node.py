@@ -103,7 +103,7 @@ class PlantNode:
     clock : callable
         Time source of the deadlines and the run's wall time [s] (default ``time.perf_counter``).
     wake : callable, optional
-        Called when the main loop should look again (every zone is up; the run is finished).
+        Called when the main loop should look again (the run is finished).
     run_id : int, optional
         This run's id (default ``new_run_id()``).
     """
@@ -206,9 +206,13 @@ class PlantNode:
             if z not in self.alive:
                 log.info("zone %s is alive", z)
             self.alive.add(z)
-            if not self.zones_up and len(self.alive) == self.nz:
+            # no wake-up for the main loop here: it sees zones_up within its poll (0.25 s), and that
+            # pause matters — a zone's token at the plant does not mean its neighbours know its
+            # subscribers yet (declarations propagate asynchronously, zenoh-notes §7.9): starting at
+            # once lost a neighbour's Plan(0) now and then (central stale at step 0, in about 1 of
+            # 5 runs of benchmarks/distributed_step.py on a loaded machine)
+            if len(self.alive) == self.nz:
                 self.zones_up = True
-                self._wake()
             return
         log.info("zone %s is gone%s", z, "" if self.k_open is None else f" (step {self.k_open})")
         self.alive.discard(z)
