@@ -57,7 +57,12 @@ def test_callbacks_that_publish_go_to_the_back_of_the_queue() -> None:
     s = net.session("s")
     order: list[str] = []
     pong = s.publisher("pong")
-    s.subscribe("ping", lambda k, p: (order.append("ping"), pong.put(b"")))
+
+    def ping(key: str, payload: bytes) -> None:
+        order.append("ping")
+        pong.put(b"")
+
+    s.subscribe("ping", ping)
     s.subscribe("pong", lambda k, p: order.append("pong"))
     s.subscribe("other", lambda k, p: order.append("other"))
     s.publisher("ping").put(b"")

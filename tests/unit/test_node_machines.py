@@ -1,0 +1,417 @@
+"""The real plant and zone state machines (``PlantNode``, ``ZoneNode``: what the processes run) driven
+over the in-memory bus, in this process, with a manual clock: a normal run, a second run, late and
+duplicated messages, a lost plan, a zone restarted mid-run, the plant gone, a zone gone, malformed
+payloads. Every run that should match ``orchestrator.simulate.simulate`` is compared with it to 1e-9
+on every recorded column but the compute time.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import re
+from collections.abc import Callable
+
+import msgpack
+import numpy as np
+import pytest
+
+from building.scenario import Scenario, builtin_text, parse_scenario
+from building.scenario.series import compile_series, forecast_window, horizon_extra
+from building.transport.memory import ManualClock, MemoryNetwork
+from building.wire import keys
+from building.wire.messages import SCHEMA_VERSION, Command, History, HistoryRow, Plan, State
+from orchestrator.simulate import simulate
+from plant_sim.node import PlantNode, PlantOptions
+from plant_sim.timeseries import NUM_FIELDS, Recorder
+from zone_controller.node import ZoneNode
+
+B = "unit"
+STEPS = 96  # 13.3 h of the default building at dt = 500 s: the morning's occupancy starts included
+ZONE_DEADLINE_S = 1.0
+PLANT_DEADLINE_S = 2.0
+STATE = keys.plant_state(B)
+
+
+@functools.cache
+def _scenario() -> Scenario:
+    text = re.sub(
+        r"(?m)^duration_s\s*=.*$", f"duration_s = {STEPS * 500.0:.1f}", builtin_text("paper-six-offices")
+    )
+    return parse_scenario(text, "unit")
+
+
+@functools.cache
+def _reference() -> Recorder:
+    return simulate(_scenario()).recorder
+
+
+def _step_of(payload: bytes) -> int:
+    """k of a State ``[tag, run, k, ...]``, Plan or Command ``[tag, run, zone, k, ...]``."""
+    doc = msgpack.unpackb(payload)
+    return int(doc[2] if doc[0].startswith("state/") else doc[3])
+
+
+def _state_k(k: int, run: int | None = None) -> Callable[[bytes], bool]:
+    def where(payload: bytes) -> bool:
+        st = State.from_bytes(payload)
+        return st.k == k and (run is None or st.run == run)
+
+    return where
+
+
+def assert_equals_simulate(rec: Recorder, ref: Recorder, upto: int | None = None) -> None:
+    """Every recorded column but compute_s equal to 1e-9 (steps < ``upto``, default all)."""
+    n = ref.n_done if upto is None else upto
+    assert rec.n_done >= n
+    np.testing.assert_allclose(rec.t_out_c[:n], ref.t_out_c[:n], rtol=0, atol=1e-9)
+    for f in NUM_FIELDS:
+        if f != "compute_s":
+            np.testing.assert_allclose(rec.num[f][:n], ref.num[f][:n], rtol=0, atol=1e-9, err_msg=f)
+    for f, rows in rec.text.items():
+        assert rows[:n] == ref.text[f][:n], f
+
+
+class Building:
+    """A plant and the six zone nodes on one in-memory network with a manual clock."""
+
+    def __init__(self) -> None:
+        self.scn = _scenario()
+        self.clock = ManualClock()
+        self.net = MemoryNetwork(self.clock)
+        self.zones = {z: self.zone(z) for z in self.scn.zone_names}
+        self.plant: PlantNode | None = None
+        self.n_plants = 0
+
+    def zone(self, z: str, name: str | None = None) -> ZoneNode:
+        n = ZoneNode(
+            self.net.session(name or z), self.scn, z, B, deadline_s=ZONE_DEADLINE_S, clock=self.clock
+        )
+        n.declare()
+        n.announce()
+        return n
+
+    def new_plant(self, *, start: bool = True) -> PlantNode:
+        self.n_plants += 1
+        p = PlantNode(
+            self.net.session(f"plant{self.n_plants}"),
+            self.scn,
+            PlantOptions(B, deadline_s=PLANT_DEADLINE_S),
+            clock=self.clock,
+        )
+        p.declare()
+        p.announce()
+        self.net.pump()  # the zones' tokens (history)
+        assert p.zones_up
+        self.plant = p
+        if start:
+            p.start()
+        return p
+
+    def nodes(self) -> list[PlantNode | ZoneNode]:
+        return [n for n in (self.plant, *self.zones.values()) if n is not None and n.bus.open]  # type: ignore[attr-defined]
+
+    def settle(self) -> None:
+        """Run until the plant has finished (or nothing is left to do), applying deadlines."""
+        p = self.plant
+        self.net.settle(self.nodes(), until=(lambda: p.finished) if p is not None else None)
+
+    def drops(self) -> dict[str, dict[str, int]]:
+        out = {z: n.drops.counts() for z, n in self.zones.items()}
+        if self.plant is not None:
+            out["plant"] = self.plant.drops.counts()
+        return out
+
+
+def test_normal_run_equals_simulate() -> None:
+    bld = Building()
+    p = bld.new_plant()
+    bld.settle()
+    assert p.finished
+    assert bld.clock() == 0.0  # no deadline was ever needed
+    assert_equals_simulate(p.rec, _reference())
+    assert not any(bld.drops().values())
+    assert all(z.steps == STEPS and z.stale_plans == 0 and z.run == p.run_id for z in bld.zones.values())
+
+
+def test_second_run_resets_the_zones_and_equals_simulate(caplog: pytest.LogCaptureFixture) -> None:
+    bld = Building()
+    p1 = bld.new_plant()
+    bld.settle()
+    p1.bus.close()  # type: ignore[attr-defined]
+    p2 = bld.new_plant(start=False)
+    assert p2.run_id != p1.run_id
+    # west sees run 2's first State last: central's Plan(0) of run 2 reaches it first and is kept
+    bld.net.hold(STATE, to="west", where=_state_k(0, p2.run_id))
+    with caplog.at_level(logging.INFO):
+        p2.start()
+        bld.net.pump()
+        assert bld.zones["west"].run == p1.run_id
+        bld.net.release()
+        bld.settle()
+    assert p2.finished
+    assert bld.clock() == 0.0  # west did not wait for central's Plan(0): it had kept it
+    assert_equals_simulate(p2.rec, _reference())
+    assert not any(bld.drops().values())
+    for z, n in bld.zones.items():
+        assert (n.run, n.runs_seen, n.steps, n.stale_plans) == (p2.run_id, 2, 2 * STEPS, 0), z
+    assert sum("resetting" in r.getMessage() for r in caplog.records) == 6
+
+
+def test_late_and_duplicated_messages_are_dropped_and_change_nothing() -> None:
+    bld = Building()
+    seen: list[bytes] = []
+    spy = bld.net.session("spy")
+    spy.subscribe(STATE, lambda k, p: seen.append(p))
+    bld.net.duplicate(STATE, where=_state_k(5))
+    bld.net.duplicate(keys.zone_plan(B, "central"), where=lambda p: _step_of(p) == 7)
+    bld.net.duplicate(keys.zone_command(B, "north"), where=lambda p: _step_of(p) == 9)
+    p = bld.new_plant()
+    state3_sent = False
+
+    def replay_state3(key: str, payload: bytes) -> None:  # at step 12, State(3) comes again
+        nonlocal state3_sent
+        if _step_of(payload) == 12 and not state3_sent:
+            state3_sent = True
+            bld.net.inject(STATE, seen[3])
+
+    spy.subscribe(STATE, replay_state3)
+    bld.settle()
+    assert_equals_simulate(p.rec, _reference())
+    for z, n in bld.zones.items():
+        want = {"duplicate": 1, "late": 1}
+        if z != "central":
+            want["duplicate"] += 1  # central's plan twice: every other zone is its neighbour
+        assert n.drops.counts() == want, z
+    assert p.drops.counts() == {"duplicate": 1}
+
+
+def test_a_lost_plan_is_replaced_at_the_deadline_and_counted_stale() -> None:
+    bld = Building()
+    k_lost = 40
+    bld.net.drop(keys.zone_plan(B, "central"), to="west", where=lambda p: _step_of(p) == k_lost)
+    p = bld.new_plant()
+    bld.settle()
+    assert p.finished
+    assert bld.clock() == ZONE_DEADLINE_S  # west waited once, for its deadline (not the plant's)
+    west = bld.zones["west"]
+    assert west.stale_plans == 1
+    wi = bld.scn.zone_index("west")
+    stale = p.rec.num["stale"]
+    assert stale[k_lost, wi] == 1
+    assert stale.sum() == 1
+    assert not p.rec.num["failsafe"].any()
+    assert_equals_simulate(p.rec, _reference(), upto=k_lost)  # the same run up to the lost plan
+
+
+def _spy_plans(bld: Building, zone: str) -> list[tuple[int, tuple[float, ...]]]:
+    out: list[tuple[int, tuple[float, ...]]] = []
+    bld.net.session(f"spy-{zone}").subscribe(
+        keys.zone_plan(B, zone), lambda k, p: out.append((Plan.from_bytes(p).k, Plan.from_bytes(p).t_pred_c))
+    )
+    return out
+
+
+def test_a_zone_restarted_mid_run_replays_the_history_and_commands_as_if_never_gone() -> None:
+    """A new west process starts between two steps, while the old one still holds the token (a
+    restart faster than the lease): it gets its neighbours' plans of step K−1, then State(K) of a
+    run under way, resyncs from the plant's history, and its plans and commands are those of an
+    uninterrupted run (the run stays equal to simulate)."""
+    ref_bld = Building()
+    ref_plans = _spy_plans(ref_bld, "west")
+    ref_bld.new_plant()
+    ref_bld.settle()
+
+    bld = Building()
+    plans = _spy_plans(bld, "west")
+    k_join = 30
+    bld.net.hold(STATE, where=_state_k(k_join - 1))
+    p = bld.new_plant()
+    bld.net.pump()  # up to State(K−1), held
+    west2 = bld.zone("west", "west2")  # subscribed now: gets the plans of K−1, not State(K−1)
+    bld.net.hold(STATE, where=_state_k(k_join))
+    bld.net.release()
+    bld.net.pump()  # step K−1 done by the old west; State(K) held
+    old = bld.zones["west"]
+    assert old.last_k == k_join - 1
+    assert list(west2._ahead[p.run_id]["central"]) == [k_join - 1]  # kept for a run not begun here
+    old.bus.close()  # type: ignore[attr-defined]
+    bld.zones["west"] = west2
+    bld.net.release()
+    bld.settle()
+    assert p.finished
+    assert west2.resynced_at == [k_join]
+    assert west2.steps == STEPS - k_join
+    assert not p.rec.num["failsafe"].any()
+    assert_equals_simulate(p.rec, _reference())
+    assert plans == ref_plans  # old west's up to K−1, then west2's: bit for bit
+    assert not any(bld.drops().values())
+
+
+def test_resync_waits_for_a_lost_query_and_refuses_another_runs_history(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    scn = _scenario()
+    names = scn.zone_names
+    series = compile_series(scn, horizon_extra(scn))
+    n_fc = max(z.controller.n_pred for z in scn.zones)
+    ref = _reference()
+
+    def state(run: int, k: int) -> bytes:
+        fc = forecast_window(series, scn, k, n_fc)
+        return State(
+            run, k, k * scn.dt_s, names, tuple(ref.num["t_room_c"][k].tolist()), tuple(fc.tolist())
+        ).to_bytes()
+
+    def history(run: int, k_end: int) -> bytes:
+        rows = tuple(
+            HistoryRow(
+                k,
+                tuple(ref.num["t_room_c"][k].tolist()),
+                float(ref.t_out_c[k]),
+                tuple(ref.num["t_supply_c"][k].tolist()),
+                tuple(ref.num["v"][k].tolist()),
+                tuple(ref.text["mode"][k]),
+                tuple(forecast_window(series, scn, k, n_fc).tolist()),
+            )
+            for k in range(k_end)
+        )
+        return History(run, names, rows).to_bytes()
+
+    clock = ManualClock()
+    net = MemoryNetwork(clock)
+    fake = net.session("fake-plant")
+    served: list[int] = []
+    fake.serve(keys.plant_history(B), lambda q: q.reply(history(served[0], 3)))
+    plans: list[Plan] = []
+    fake.subscribe(keys.all_plans(B), lambda k, p: plans.append(Plan.from_bytes(p)))
+    zone = ZoneNode(net.session("west"), scn, "west", B, deadline_s=ZONE_DEADLINE_S, clock=clock)
+    zone.declare()
+    zone.announce()
+    pub = fake.publisher(STATE)
+    # 1. a history of another run: start cold at once, with a warning
+    served.append(999)
+    with caplog.at_level(logging.WARNING):
+        pub.put(state(7, 3))
+        net.pump()
+    assert "is of run 999, not 7" in caplog.text
+    assert zone.resynced_at == []
+    assert [(x.run, x.k) for x in plans] == [(7, 3)]
+    # 2. a new run whose first history query is lost: the query times out, the zone asks again
+    served[0] = 8
+    net.drop(keys.plant_history(B))
+    pub.put(state(8, 3))
+    net.settle([zone], until=lambda: len(plans) == 2)
+    assert clock() >= 2.0  # the query's timeout, then one retry
+    assert zone.resynced_at == [3]
+    assert (plans[-1].run, plans[-1].k) == (8, 3)
+
+
+def test_the_plant_gone_zones_keep_serving_and_reset_on_the_next_run() -> None:
+    bld = Building()
+    seen: list[bytes] = []
+    bld.net.session("spy").subscribe(STATE, lambda k, p: seen.append(p))
+    central_plans: list[bytes] = []
+    bld.net.session("spy2").subscribe(keys.zone_plan(B, "central"), lambda k, p: central_plans.append(p))
+    k_gone = 20
+    bld.net.hold(STATE, where=_state_k(k_gone))
+    p1 = bld.new_plant()
+    bld.net.pump()
+    p1.bus.close()  # type: ignore[attr-defined]  # the plant dies with State(K) on the wire
+    bld.net.release()
+    bld.settle()  # the zones answer State(K) (to nobody), then wait
+    assert all(n.last_k == k_gone for n in bld.zones.values())
+    p2 = bld.new_plant()
+    bld.settle()
+    assert p2.finished
+    assert_equals_simulate(p2.rec, _reference())
+    bld.net.inject(STATE, seen[5])  # a State and a Plan of the dead plant's run, arriving late
+    bld.net.inject(keys.zone_plan(B, "central"), central_plans[5])
+    bld.net.pump()
+    for z, n in bld.zones.items():
+        assert (n.run, n.runs_seen, n.stale_plans) == (p2.run_id, 2, 0), z
+        assert n.drops.counts() == {"other run": 1 if z == "central" else 2}, z
+
+
+def test_a_zone_gone_is_held_by_the_plant_failsafe() -> None:
+    bld = Building()
+    k_gone = 25
+    bld.net.hold(STATE, where=_state_k(k_gone))
+    p = bld.new_plant()
+    bld.net.pump()
+    bld.zones["east"].bus.close()  # type: ignore[attr-defined]  # east dies: its token goes
+    del bld.zones["east"]
+    bld.net.release()
+    bld.settle()
+    assert p.finished
+    assert bld.clock() == 0.0  # nobody waits for a zone that is gone
+    ei = bld.scn.zone_index("east")
+    fs = p.rec.num["failsafe"]
+    assert fs[:k_gone].sum() == 0
+    assert np.all(fs[k_gone:, ei] == 1)
+    assert np.delete(fs, ei, axis=1).sum() == 0
+    assert p.lockstep.failsafe_steps["east"] == STEPS - k_gone
+    held = p.rec.num["t_supply_c"][k_gone - 1, ei]
+    np.testing.assert_array_equal(p.rec.num["t_supply_c"][k_gone:, ei], held)
+    assert set(p.rec.text["mode"][k][ei] for k in range(k_gone, STEPS)) == {"failsafe"}
+    assert bld.zones["central"].stale_plans == STEPS - k_gone  # east's plan missing every step
+    assert_equals_simulate(p.rec, _reference(), upto=k_gone)
+
+
+def _junk(run: int, k: int) -> list[tuple[str, bytes]]:
+    """Malformed and foreign payloads for step k of run ``run``, with the key each arrives on."""
+    zones = list(_scenario().zone_names)
+    rng = np.random.default_rng(k)
+    st = State(run, k, 0.0, tuple(zones), (21.0,) * 6, (5.0,) * 20)
+    doc = msgpack.unpackb(st.to_bytes())  # [tag, run, k, t_s, zones, t_room_c, t_out_forecast_c]
+    plan = Plan(run, "west", k, 21.0, (21.0,) * 20)
+    pdoc = msgpack.unpackb(plan.to_bytes())
+    cmd = Command(run, "west", k, 35.0, 35.0, "gpc", 0, "skipped", 15.0, 35.0, 0, 0, 0.0)
+    cdoc = msgpack.unpackb(cmd.to_bytes())
+    pk = msgpack.packb
+    return [
+        (STATE, rng.bytes(40)),
+        (STATE, pk([f"state/{SCHEMA_VERSION + 1}", *doc[1:]])),
+        (STATE, pk([*doc[:5], [float("nan")] * 6, doc[6]])),
+        (STATE, pk([*doc[:4], ["a", "b", "c", "d", "e", "f"], *doc[5:]])),  # another building's zones
+        (STATE, b""),
+        (keys.zone_plan(B, "central"), rng.bytes(17)),
+        (keys.zone_plan(B, "central"), pk([*pdoc[:5], [21.0] * 19])),  # a horizon too short
+        (keys.zone_plan(B, "east"), plan.to_bytes()),  # west's plan on east's key: foreign
+        (keys.zone_command(B, "east"), cmd.to_bytes()),  # west's command on east's key: foreign
+        (keys.zone_command(B, "central"), pk([*cdoc[:2], "central", cdoc[3], float("nan"), *cdoc[5:]])),
+        (keys.zone_command(B, "north"), pk([99, *cdoc[1:]])),
+        (keys.zone_command(B, "north"), rng.bytes(64)),
+    ]
+
+
+def test_malformed_payloads_are_dropped_counted_and_change_nothing() -> None:
+    bld = Building()
+    sent = 0
+
+    def inject(key: str, payload: bytes) -> None:
+        nonlocal sent
+        try:
+            st = State.from_bytes(payload)
+        except ValueError:
+            return  # our own junk
+        if st.zones == bld.scn.zone_names and st.k % 3 == 0:
+            for k, data in _junk(st.run, st.k):
+                bld.net.inject(k, data)
+                sent += 1
+
+    bld.net.session("stranger").subscribe(STATE, inject)
+    p = bld.new_plant()
+    bld.settle()
+    assert sent > 300
+    assert_equals_simulate(p.rec, _reference())
+    assert bld.clock() == 0.0
+    drops = bld.drops()
+    assert set(drops["plant"]) == {"bad command", "foreign"}
+    n = STEPS // 3
+    for z in bld.scn.zone_names:
+        assert drops[z]["bad state"] == 4 * n, z
+        # the other building's state; central also listens to east's key (west's plan on it)
+        assert drops[z]["foreign"] == (2 * n if z == "central" else n), z
+        assert drops[z].get("bad plan", 0) == (0 if z == "central" else 2 * n), z  # central's plan
+    assert drops["plant"] == {"bad command": 3 * n, "foreign": n}
