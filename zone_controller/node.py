@@ -86,6 +86,7 @@ HISTORY_RETRY_S: Final = 0.05  # pause before asking again when no history came 
 LEFT_RUNS: Final = 8  # runs left behind that are remembered (their messages: "other run")
 AHEAD_RUNS: Final = 2  # runs not begun yet whose plans are kept
 AHEAD_PLANS: Final = 4  # plans kept per neighbour of such a run
+_NO_RUN_YET: Final = -1  # the zone's run before its first State: equal to no message's run id
 
 
 class ZoneError(RuntimeError):
@@ -205,7 +206,7 @@ class ZoneNode:
         self.nb_list = [int(j) for j in self.nb_idx]
         self.nb_npred = {n: scn.zones[scn.zone_index(n)].controller.n_pred for n in self.neighbours}
         self.n_fc = max(z.controller.n_pred for z in scn.zones)
-        self.run = NO_RUN  # the run under way (of the last State taken on)
+        self.run = _NO_RUN_YET  # the run under way (of the last State taken on)
         self.runs_seen = 0
         self._left: collections.deque[int] = collections.deque(maxlen=LEFT_RUNS)  # runs left behind
         self.plans: dict[str, dict[int, NeighbourPlan]] = {n: {} for n in self.neighbours}
@@ -345,7 +346,7 @@ class ZoneNode:
         if run == NO_RUN or run in self._left:
             self.drops.drop("other run", f"state of run {run}, step {k} (this run: {self.run})")
             return
-        if self.run != NO_RUN:
+        if self.run != _NO_RUN_YET:
             self._left.append(self.run)
             abandoned = "" if self.waiting_k is None else f"; step {self.waiting_k} of it abandoned"
             self.log.info(
@@ -556,7 +557,7 @@ class ZoneNode:
         return {
             "zone": self.zone,
             "building": self.b,
-            "run": self.run,
+            "run": self.run if self.run != _NO_RUN_YET else None,
             "runs": self.runs_seen,
             "last_k": self.last_k,
             "steps": self.steps,

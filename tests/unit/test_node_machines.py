@@ -415,3 +415,18 @@ def test_malformed_payloads_are_dropped_counted_and_change_nothing() -> None:
         assert drops[z]["foreign"] == (2 * n if z == "central" else n), z
         assert drops[z].get("bad plan", 0) == (0 if z == "central" else 2 * n), z  # central's plan
     assert drops["plant"] == {"bad command": 3 * n, "foreign": n}
+
+
+def test_messages_without_a_run_id_are_dropped() -> None:
+    """Run id 0 (NO_RUN) is never a plant's: a fresh zone takes no such State nor Plan."""
+    scn = _scenario()
+    net = MemoryNetwork()
+    zone = ZoneNode(net.session("west"), scn, "west", B, clock=net.clock)
+    zone.declare()
+    zone.announce()
+    net.inject(STATE, State(0, 0, 0.0, scn.zone_names, (21.0,) * 6, (5.0,) * 20).to_bytes())
+    net.inject(keys.zone_plan(B, "central"), Plan(0, "central", 0, 21.0, (21.0,) * 20).to_bytes())
+    net.pump()
+    assert zone.drops.counts() == {"other run": 2}
+    assert zone.steps == 0
+    assert zone.stats()["run"] is None
