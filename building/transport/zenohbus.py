@@ -24,7 +24,7 @@ from __future__ import annotations
 import contextlib
 import queue
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from typing import Any
 
 import zenoh
@@ -211,11 +211,3 @@ class ZenohBus:
                 if not self.node.stopped:
                     machine.tick()
         return True
-
-    @contextlib.contextmanager
-    def stopping(self) -> Iterator[ZenohBus]:
-        """``with zb.stopping():`` — ``stop()`` on the way out, however it is left."""
-        try:
-            yield self
-        finally:
-            self.stop()
