@@ -295,7 +295,7 @@ class ZoneNode:
             return
         k = p.k
         if p.run != self.run:
-            self._plan_of_other_run(z, p)  # type: ignore[arg-type]
+            self._plan_of_other_run(z, p)
         elif k < self.k_cur:
             self.drops.drop("late", f"plan of {z} for step {k} (now {self.k_cur})")
         elif k in book:
@@ -309,11 +309,11 @@ class ZoneNode:
         """A zone's token came or went: a neighbour gone is no longer waited for."""
         z = keys.zone_of(key)
         if z in self.plans:
-            self.seen_nb.add(z)  # type: ignore[arg-type]
+            self.seen_nb.add(z)
             if state == ALIVE:
-                self.alive_nb.add(z)  # type: ignore[arg-type]
+                self.alive_nb.add(z)
             else:
-                self.alive_nb.discard(z)  # type: ignore[arg-type]
+                self.alive_nb.discard(z)
                 self._try_finish()  # no longer waiting for its plan
 
     # ---------------------------------------------------------------------------------- runs
@@ -484,7 +484,7 @@ class ZoneNode:
         t_nb = np.array([tr[j] for j in self.nb_list], dtype=float)
         logic.begin(k, tr[self.i], t_nb, np.array(st.t_out_forecast_c))
         mine = logic.plan({n: self._newest_before(n, k) for n in self.neighbours})
-        plan = Plan(self.run, self.zone, k, mine.t_room_c, tuple(mine.t_pred_c.tolist()))
+        plan = Plan(self.run, self.zone, k, mine.t_room_c, tuple(np.asarray(mine.t_pred_c).tolist()))
         self.plan_pub.put(plan.to_bytes())
         self.msgs_out += 1
         self.waiting_k = k

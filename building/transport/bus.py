@@ -641,7 +641,7 @@ def wait_for_liveliness(
                 alive.discard(key)
         return alive
     finally:
-        sub.undeclare()
+        sub.undeclare()  # type: ignore[no-untyped-call]
 
 
 # --- queries ---------------------------------------------------------------------------------

@@ -52,13 +52,13 @@ class _Reply:
         try:
             self._q.reply(self._key, payload)
         finally:
-            self._q.drop()
+            self._q.drop()  # type: ignore[no-untyped-call]  # (zenoh-python's stub)
 
     def err(self, message: str) -> None:
         try:
             self._q.reply_err(message)
         finally:
-            self._q.drop()
+            self._q.drop()  # type: ignore[no-untyped-call]  # (zenoh-python's stub)
 
 
 class _ZenohQuery:
