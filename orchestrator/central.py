@@ -31,7 +31,7 @@ from building.scenario import ControllerSettings, Scenario
 from building.scenario.thermal import network_from_scenario
 from building.wire.messages import NO_RUN, Command
 from plant_sim.thermal import discretise
-from zone_controller.zone import NeighbourPlan
+from zone_controller.controller import NeighbourPlan
 
 __all__ = ["CentralMpc", "CentralZone", "make_central_zones"]
 

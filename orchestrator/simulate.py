@@ -20,8 +20,8 @@ from building.scenario import ControllerSettings, Scenario
 from building.scenario.series import Series, compile_series, forecast_window, horizon_extra
 from plant_sim.lockstep import Lockstep
 from plant_sim.timeseries import Recorder
+from zone_controller.controller import NeighbourPlan
 from zone_controller.factory import ZoneController, make_zone_controller
-from zone_controller.zone import NeighbourPlan
 
 __all__ = ["SimResult", "forecast_window", "horizon_extra", "make_zones", "plan_steps", "simulate"]
 

@@ -18,16 +18,27 @@ Shapes: ``t_nb_c`` (n_nb,) in ``neighbours`` order; ``t_out_forecast_c`` T0(k �
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import TYPE_CHECKING, Protocol, runtime_checkable
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
 from building.wire.messages import Command
 
-if TYPE_CHECKING:  # zone.py builds on this module (check_schedules)
-    from zone_controller.zone import NeighbourPlan
+__all__ = ["NeighbourPlan", "ZoneController", "check_schedules"]
 
-__all__ = ["ZoneController", "check_schedules"]
+
+@dataclass(slots=True)  # not frozen: built several times per step, and __init__ of a frozen one is slow
+class NeighbourPlan:
+    """A zone's plan of step k: y(k) and ŷ(k+1 … k+n_pred) (n_pred,). Treat as immutable.
+
+    ``t_pred_c`` is an array, or the tuple of floats a decoded ``Plan`` carries (the zone node stores
+    it as received: one conversion less per plan on the lockstep path).
+    """
+
+    k: int
+    t_room_c: float
+    t_pred_c: np.ndarray | tuple[float, ...]
 
 
 @runtime_checkable

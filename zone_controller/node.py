@@ -72,8 +72,8 @@ from building.wire.messages import (
     decode,
     try_decode,
 )
+from zone_controller.controller import NeighbourPlan
 from zone_controller.factory import ZoneController, make_zone_controller
-from zone_controller.zone import NeighbourPlan
 
 __all__ = ["ZoneError", "ZoneNode", "fetch_scenario", "zone_cmd"]
 

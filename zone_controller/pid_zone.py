@@ -21,10 +21,9 @@ import numpy as np
 from building.scenario import ControllerSettings, Scenario
 from building.scenario.thermal import LocalModel, local_model, network_from_scenario
 from building.wire.messages import NO_RUN, Command
-from zone_controller.controller import check_schedules
+from zone_controller.controller import NeighbourPlan, check_schedules
 from zone_controller.decoupling import coupled_model, known_input_per_step
 from zone_controller.pid import PidController, fopdt_from_discrete, simc_tuning
-from zone_controller.zone import NeighbourPlan
 
 __all__ = ["PidZone"]
 

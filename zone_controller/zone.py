@@ -17,33 +17,19 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass
 
 import numpy as np
 
 from building.scenario import ControllerSettings, Scenario
 from building.scenario.thermal import LocalModel, local_model, network_from_scenario
 from building.wire.messages import NO_RUN, Command
-from zone_controller.controller import check_schedules
+from zone_controller.controller import NeighbourPlan, check_schedules
 from zone_controller.decoupling import Decoupler, coupled_model, known_input_per_step, make_decoupler
 from zone_controller.gpc import Gpc, GpcTuning
 from zone_controller.limits import LimitRhs, Limits
 from zone_controller.qp import QpSolver
 
-__all__ = ["NeighbourPlan", "ZoneLogic"]
-
-
-@dataclass(slots=True)  # not frozen: built several times per step, and __init__ of a frozen one is slow
-class NeighbourPlan:
-    """A zone's plan of step k: y(k) and ŷ(k+1 … k+n_pred) (n_pred,). Treat as immutable.
-
-    ``t_pred_c`` is an array, or the tuple of floats a decoded ``Plan`` carries (the zone node stores
-    it as received: one conversion less per plan on the lockstep path).
-    """
-
-    k: int
-    t_room_c: float
-    t_pred_c: np.ndarray | tuple[float, ...]
+__all__ = ["ZoneLogic"]
 
 
 class ZoneLogic:

@@ -22,7 +22,8 @@ from building.scenario import Scenario, load_scenario
 from building.scenario.series import compile_series
 from orchestrator.simulate import horizon_extra, simulate
 from plant_sim.timeseries import Recorder
-from zone_controller.zone import NeighbourPlan, ZoneLogic
+from zone_controller.controller import NeighbourPlan
+from zone_controller.zone import ZoneLogic
 
 
 def run(scn: Scenario, **override: object) -> Recorder:
