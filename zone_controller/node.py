@@ -398,7 +398,7 @@ class ZoneNode:
         rs = self._resync
         if rs is None or rs.gen != gen:
             return  # of a resync given up or superseded
-        hist = try_decode(History, payload, self.drops, n_zones=self.n_zones)
+        hist = try_decode(History, payload, self.drops, n_zones=self.n_zones, n_pred=self.logic.n_pred)
         if hist is None:
             return
         if hist.zones != self.names:
@@ -451,6 +451,8 @@ class ZoneNode:
         assert rs is not None
         self._resync = None
         k = rs.target.k
+        if not cold and rs.replayed == 0:  # the plant answered for this run, with no step before k
+            cold = True
         if cold:
             self.log.warning("no history from the plant: starting cold at step %d", k)
         else:
@@ -517,11 +519,19 @@ class ZoneNode:
         c = self.logic.command(plans)
         self.cmd_pub.put(_replace(c, run=self.run).to_bytes())
         self.msgs_out += 1
-        for book in self.plans.values():  # forget what is no longer needed (usually: step k−1)
-            book.pop(k - 1, None)
-            if len(book) > 1:
-                for kk in [kk for kk in book if kk < k]:
-                    del book[kk]
+        for book in self.plans.values():  # forget what is no longer needed (usually: step k−1) …
+            if k in book:
+                book.pop(k - 1, None)
+                if len(book) > 1:
+                    for kk in [kk for kk in book if kk < k]:
+                        del book[kk]
+            else:  # … but a lost plan's predecessor stays: the next step shifts it on (stale)
+                older = [kk for kk in book if kk < k]
+                if len(older) > 1:
+                    keep = max(older)
+                    for kk in older:
+                        if kk != keep:
+                            del book[kk]
         self.last_k = k
         self.steps += 1
         if self.steps % USAGE_EVERY == 0:

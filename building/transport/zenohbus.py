@@ -192,7 +192,7 @@ class ZenohBus:
         Raises
         ------
         NodeCrash
-            When a callback raised (the node has stopped).
+            When a callback or ``machine.tick()`` raised (the node has stopped).
         """
         events = self.events
         while not until():
@@ -207,7 +207,11 @@ class ZenohBus:
             else:
                 if tag == "error":
                     raise NodeCrash(f"{self.name}: a callback failed: {item!r}") from item
-            with self.node.locked():
-                if not self.node.stopped:
-                    machine.tick()
+            try:
+                with self.node.locked():
+                    if not self.node.stopped:
+                        machine.tick()
+            except Exception as exc:  # a bug in the deadline handling: never taken for a user error
+                self.node.stopped = True
+                raise NodeCrash(f"{self.name}: a deadline failed: {exc!r}") from exc
         return True

@@ -389,7 +389,8 @@ class History(_Wire, tag=tag_of("history"), frozen=True):
     rows : tuple of HistoryRow, (n_rows,)
         Steps with strictly increasing ``k``, each with one value per zone (may be empty).
 
-    Decoding: ``n_zones`` fixes len(zones) (and so every row's length); ``n_pred`` is ignored.
+    Decoding: ``n_zones`` fixes len(zones) (and so every row's length); ``n_pred`` is the minimum
+    length of a row's forecast when it has one.
     """
 
     TYPE: ClassVar[str] = "history"
@@ -411,6 +412,15 @@ class History(_Wire, tag=tag_of("history"), frozen=True):
     def check(self, n_zones: int | None, n_pred: int | None) -> None:
         if n_zones is not None:
             _same_len("History", "zones", len(self.zones), n_zones, "n_zones")
+        if n_pred is not None:
+            for i, row in enumerate(self.rows):
+                n_fc = len(row.t_out_forecast_c)
+                if 0 < n_fc < n_pred:
+                    raise _fail(
+                        "History",
+                        f"rows[{i}].t_out_forecast_c",
+                        f"expected none or >= n_pred={n_pred}, got {n_fc}",
+                    )
 
 
 class ScenarioReply(_Wire, tag=tag_of("scenario"), frozen=True):

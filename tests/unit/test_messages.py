@@ -311,6 +311,12 @@ MALFORMED: list[tuple[str, type, bytes, dict[str, int]]] = [
     ("history-row-wrong-width", History, _env("history", _with(HIST, zones=["a"])), {}),
     ("history-k-not-increasing", History, _env("history", _with(HIST, rows=[ROW, ROW])), {}),
     ("history-wrong-n-zones", History, _env("history", HIST), {"n_zones": 6}),
+    (
+        "history-short-forecast",
+        History,
+        _env("history", _with(HIST, rows=[_with(ROW, t_out_forecast_c=[1.0])])),
+        {"n_pred": 3},
+    ),
     ("history-nested-garbage", History, _env("history", _with(HIST, rows={"k": [{"x": [None]}]})), {}),
     ("history-mode-not-str", History, _env("history", _with(HIST, rows=[_with(ROW, mode=[1, 2])])), {}),
     ("scenario-empty-name", ScenarioReply, _env("scenario", {"name": "", "toml": ""}), {}),

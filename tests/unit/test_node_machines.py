@@ -11,6 +11,7 @@ import functools
 import logging
 import re
 from collections.abc import Callable
+from typing import Any
 
 import msgpack
 import numpy as np
@@ -202,6 +203,37 @@ def test_a_lost_plan_is_replaced_at_the_deadline_and_counted_stale() -> None:
     assert stale.sum() == 1
     assert not p.rec.num["failsafe"].any()
     assert_equals_simulate(p.rec, _reference(), upto=k_lost)  # the same run up to the lost plan
+
+
+@pytest.mark.parametrize("n_lost", [1, 2])
+def test_after_lost_plans_the_newest_earlier_plan_is_shifted_on(n_lost: int) -> None:
+    """Plans of central for steps K (and K+1) lost on their way to west: west uses central's Plan(K−1),
+    shifted, in every phase until a plan of central arrives again (never "no plan at all")."""
+    bld = Building()
+    k_lost = 40
+    lost = set(range(k_lost, k_lost + n_lost))
+    bld.net.drop(keys.zone_plan(B, "central"), to="west", n=n_lost, where=lambda p: _step_of(p) in lost)
+    west = bld.zones["west"]
+    seen: list[tuple[str, int, int | None]] = []
+    plan0, command0 = west.logic.plan, west.logic.command
+
+    def plan(nb: Any) -> Any:
+        seen.append(("plan", west.k_cur, None if nb["central"] is None else nb["central"].k))
+        return plan0(nb)
+
+    def command(nb: Any) -> Any:
+        seen.append(("command", west.k_cur, None if nb["central"] is None else nb["central"].k))
+        return command0(nb)
+
+    west.logic.plan, west.logic.command = plan, command  # type: ignore[method-assign]
+    bld.new_plant()
+    bld.settle()
+    used = {(phase, k): nb_k for phase, k, nb_k in seen if k_lost <= k <= k_lost + n_lost}
+    for k in range(k_lost, k_lost + n_lost):
+        assert used[("command", k)] == k_lost - 1, (k, used)  # its own plan lost: the one before
+        assert used[("plan", k + 1)] == k_lost - 1, (k, used)  # the previous step's: lost too
+    assert used[("command", k_lost + n_lost)] == k_lost + n_lost  # the plans come again
+    assert west.stale_plans == n_lost
 
 
 def _spy_plans(bld: Building, zone: str) -> list[tuple[int, tuple[float, ...]]]:
