@@ -86,6 +86,9 @@ HISTORY_RETRY_S: Final = 0.05  # pause before asking again when no history came 
 LEFT_RUNS: Final = 8  # runs left behind that are remembered (their messages: "other run")
 AHEAD_RUNS: Final = 2  # runs not begun yet whose plans are kept
 AHEAD_PLANS: Final = 4  # plans kept per neighbour of such a run
+# a neighbour's plans are kept for steps k_cur − 1 … k_cur + PLAN_AHEAD only (others: "late", "future"):
+# in lockstep a neighbour is at most one step ahead (it got State(k+1) first), in real time a step or two
+PLAN_AHEAD: Final = 4
 _NO_RUN_YET: Final = -1  # the zone's run before its first State: equal to no message's run id
 
 
@@ -298,6 +301,8 @@ class ZoneNode:
             self._plan_of_other_run(z, p)
         elif k < self.k_cur:
             self.drops.drop("late", f"plan of {z} for step {k} (now {self.k_cur})")
+        elif k > self.k_cur + PLAN_AHEAD:
+            self.drops.drop("future", f"plan of {z} for step {k} (now {self.k_cur})")
         elif k in book:
             self.drops.drop("duplicate", f"second plan of {z} for step {k}")
         else:
@@ -363,6 +368,10 @@ class ZoneNode:
             self._count_dropped(dropped, other)
         self._ahead.clear()
         self.plans = books if books is not None else {n: {} for n in self.neighbours}
+        for z, book in self.plans.items():  # kept aside: only those within the window of this step
+            for kk in [kk for kk in book if kk > k + PLAN_AHEAD]:
+                del book[kk]
+                self.drops.drop("future", f"plan of {z} for step {kk} (run {run} begins at {k})")
         self.k_cur = self.last_k = -1
         self.waiting_k = None
         self.deadline = float("inf")

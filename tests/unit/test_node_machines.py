@@ -430,3 +430,51 @@ def test_messages_without_a_run_id_are_dropped() -> None:
     assert zone.drops.counts() == {"other run": 2}
     assert zone.steps == 0
     assert zone.stats()["run"] is None
+
+
+def test_plans_for_far_future_steps_are_dropped_and_the_books_stay_small() -> None:
+    """A stranger floods central's plan key with 10,000 plans of the current run for steps beyond the
+    window (k_cur + PLAN_AHEAD) and 10,000 plans of runs never begun: the zones' books stay at a
+    handful of entries, the drops are counted ("future", "other run") and the run equals simulate."""
+    from zone_controller.node import AHEAD_PLANS, AHEAD_RUNS, PLAN_AHEAD
+
+    bld = Building()
+    k_flood, n_flood = 10, 10_000
+    sizes: list[int] = []
+    flooded = False
+
+    def books(n: ZoneNode) -> int:
+        ahead = sum(len(b) for run in n._ahead.values() for b in run.values())
+        return sum(len(b) for b in n.plans.values()) + ahead
+
+    def flood(key: str, payload: bytes) -> None:
+        nonlocal flooded
+        st = State.from_bytes(payload)
+        sizes.append(max(books(n) for n in bld.zones.values()))
+        if st.k != k_flood or flooded:
+            return
+        flooded = True
+        central = keys.zone_plan(B, "central")
+        pred = (21.0,) * 20
+        for j in range(n_flood):
+            bld.net.inject(
+                central, Plan(st.run, "central", k_flood + PLAN_AHEAD + 1 + j, 21.0, pred).to_bytes()
+            )
+            bld.net.inject(central, Plan(10**9 + j, "central", j, 21.0, pred).to_bytes())
+
+    bld.net.session("stranger").subscribe(STATE, flood)
+    p = bld.new_plant()
+    bld.settle()
+    assert flooded
+    assert p.finished
+    assert_equals_simulate(p.rec, _reference())
+    n_nb = max(len(n.neighbours) for n in bld.zones.values())
+    assert max(sizes) <= n_nb * (PLAN_AHEAD + 2) + AHEAD_RUNS * AHEAD_PLANS
+    for z, n in bld.zones.items():
+        if z == "central":
+            assert not n.drops.counts(), z
+            continue
+        # the newest AHEAD_RUNS strangers' runs are still kept aside (one plan each)
+        assert n.drops.counts() == {"future": n_flood, "other run": n_flood - AHEAD_RUNS}, z
+        assert sum(len(b) for run in n._ahead.values() for b in run.values()) <= AHEAD_RUNS * AHEAD_PLANS
+        assert all(len(b) <= PLAN_AHEAD + 2 for b in n.plans.values()), z
