@@ -26,6 +26,8 @@ orchestrator's business (plant_sim imports only ``building``).
 
 from __future__ import annotations
 
+import collections
+import itertools
 import json
 import logging
 import os
@@ -34,8 +36,9 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Final
 
+import numpy as np
 import typer
 import zenoh
 
@@ -64,6 +67,24 @@ __all__ = ["NodeCrash", "PlantError", "PlantNode", "PlantOptions", "PlantResult"
 
 log = logging.getLogger("plant")
 
+# The history the plant keeps and serves (docs/protocol.md, "Queryables"): the last ``history_steps``
+# steps. A restarted GPC zone's controller state is rebuilt exactly by its last n_pred + 2 rows (the
+# CARIMA past: one or two steps of y, Δu, Δv; u_prev, t_supply_prev; the eq. 11 hold of up to n_pred
+# steps), a PID zone's by its last row (velocity form: the integral is the applied output). The
+# default keeps twice the longest horizon plus a margin, at least HISTORY_MIN_STEPS.
+HISTORY_MIN_STEPS: Final = 256
+HISTORY_REPLY_ROWS: Final = 256  # rows per history reply at most (a zone asks again from where it got)
+HISTORY_REPLY_BYTES: Final = 1 << 20  # ... and fewer for a large building: about 1 MiB per reply
+
+
+def default_history_steps(scn: Scenario) -> int:
+    """The steps of history a plant keeps by default: max(HISTORY_MIN_STEPS, 2 · n_pred + 16)."""
+    return max(HISTORY_MIN_STEPS, 2 * max(z.controller.n_pred for z in scn.zones) + 16)
+
+
+# a kept step: k, t_room_c, t_out_c, t_supply_c, v, mode, the forecast of State(k)
+_Row = tuple[int, np.ndarray, float, np.ndarray, np.ndarray, tuple[str, ...], np.ndarray]
+
 
 class PlantError(RuntimeError):
     """The plant cannot run: zones never came up, bad configuration."""
@@ -81,6 +102,8 @@ class PlantOptions:
     wait_zones_s: float = 60.0  # how long to wait for every zone's token before step 0 [s]
     plant_id: str = "sim"
     max_steps: int | None = None  # stop early (tests, benchmarks)
+    history_steps: int | None = None  # steps of history kept and served (None: default_history_steps)
+    history_reply_rows: int = HISTORY_REPLY_ROWS  # rows per history reply at most
 
 
 @dataclass
@@ -132,6 +155,13 @@ class PlantNode:
         self.rec = self.lockstep.rec
         self.run_id = new_run_id() if run_id is None else run_id  # on every State and History
         self.drops = DropCounter(log)
+        # the last history_steps steps: (k, t_room_c, t_out_c, t_supply_c, v, mode, forecast)
+        self.history_steps = opts.history_steps or default_history_steps(scn)
+        n_fc = self.lockstep.n_forecast
+        row_bytes = 9 * (3 * self.nz + n_fc + 2) + 8 * self.nz  # msgpack floats; short mode strings
+        self.history_reply_rows = max(1, min(opts.history_reply_rows, HISTORY_REPLY_BYTES // row_bytes))
+        self._history: collections.deque[_Row] = collections.deque(maxlen=self.history_steps)
+        self._fc_open: np.ndarray | None = None  # the forecast of the open step's State
         self.zones_up = False  # every zone's token is up
         self.finished = False  # the last step is closed
         self.alive: set[str] = set()
@@ -224,26 +254,39 @@ class PlantNode:
         query.reply(self.scenario_reply)
 
     def on_history_query(self, query: Query) -> None:
-        """The recorded steps ``k >= since`` of this run (a restarted zone's resync)."""
+        """The kept steps ``k >= since`` of this run, oldest first, at most ``history_reply_rows`` of
+        them (a restarted zone's resync asks again from the row after the last it got)."""
         try:
             since = keys.parse_since(query.parameters)
         except ValueError as exc:
             query.reply_err(str(exc))
             return
-        rec, n_done, fcs = self.rec, self.rec.n_done, self.lockstep.forecasts
+        hist = self._history
+        start = 0 if not hist else min(max(0, since - hist[0][0]), len(hist))
         rows = tuple(
             HistoryRow(
-                k=k,
-                t_room_c=tuple(rec.num["t_room_c"][k].tolist()),
-                t_out_c=float(rec.t_out_c[k]),
-                t_supply_c=tuple(rec.num["t_supply_c"][k].tolist()),
-                v=tuple(rec.num["v"][k].tolist()),
-                mode=tuple(rec.text["mode"][k]),
-                t_out_forecast_c=tuple(fcs[k].tolist()),
+                k, tuple(t.tolist()), t_out, tuple(tu.tolist()), tuple(v.tolist()), mode, tuple(fc.tolist())
             )
-            for k in range(min(since, n_done), n_done)
+            for k, t, t_out, tu, v, mode, fc in itertools.islice(hist, start, start + self.history_reply_rows)
         )
         query.reply(History(self.run_id, self.names, rows).to_bytes())
+
+    def _keep_history(self, k: int, fc: np.ndarray | None) -> None:
+        """Keep step k (just recorded; ``fc``: its State's forecast) in the history window; the oldest
+        kept step goes."""
+        rec = self.rec
+        assert fc is not None
+        self._history.append(
+            (
+                k,
+                rec.num["t_room_c"][k].copy(),
+                float(rec.t_out_c[k]),
+                rec.num["t_supply_c"][k].copy(),
+                rec.num["v"][k].copy(),
+                tuple(rec.text["mode"][k]),
+                fc,
+            )
+        )
 
     # ---------------------------------------------------------------------------------- steps
     def start(self) -> None:
@@ -262,6 +305,7 @@ class PlantNode:
         """Publish State(k) and start collecting its commands."""
         k_open, t_room, fc = self.lockstep.open()
         assert k_open == k
+        self._fc_open = fc.copy()  # the forecast of State(k), for the history
         self.got = {}
         self.required = self.alive & set(self.names)
         self.k_open = k
@@ -285,9 +329,11 @@ class PlantNode:
         assert k is not None
         self.k_open = None
         self.lockstep.close(self.got, self.required)
+        fc = self._fc_open
         if k + 1 < self.n_steps:
             self._open_step(k + 1)
         self.lockstep.record()  # after the next State is out: off the lockstep's critical path
+        self._keep_history(k, fc)
         if k + 1 >= self.n_steps:
             self.deadline = float("inf")
             self.wall_s = self.clock() - (self.t_start if self.t_start is not None else 0.0)
@@ -439,6 +485,14 @@ def plant_cmd(
         float, typer.Option("--wait-zones", help="How long to wait for every zone's token (s).")
     ] = 60.0,
     max_steps: Annotated[int | None, typer.Option("--max-steps", help="Stop after this many steps.")] = None,
+    history_steps: Annotated[
+        int | None,
+        typer.Option(
+            "--history-steps",
+            min=1,
+            help="Steps of history kept and served to restarted zones (default: max(256, 2 n_pred + 16)).",
+        ),
+    ] = None,
     zenoh_config: Annotated[
         Path | None, typer.Option("--zenoh-config", help="Zenoh JSON5 config file (env ZENOH_CONFIG).")
     ] = None,
@@ -468,7 +522,16 @@ def plant_cmd(
         )
         if not bus.use_node_runtime(cfg):  # before the session: Zenoh reads it when it starts
             log.info("Zenoh thread pools: %s", os.environ.get(bus.ENV_RUNTIME) or "Zenoh's defaults (router)")
-        opts = PlantOptions(b, out, deadline_s, realtime, speed, wait_zones_s, max_steps=max_steps)
+        opts = PlantOptions(
+            b,
+            out,
+            deadline_s,
+            realtime,
+            speed,
+            wait_zones_s,
+            max_steps=max_steps,
+            history_steps=history_steps,
+        )
         run_plant(scn, cfg, opts)
     except (ScenarioError, PlantError, bus.BusError, ValueError) as exc:
         log.error("%s", exc)

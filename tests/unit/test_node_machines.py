@@ -11,6 +11,7 @@ import functools
 import logging
 import re
 from collections.abc import Callable
+from typing import Any
 
 import msgpack
 import numpy as np
@@ -91,12 +92,12 @@ class Building:
         n.announce()
         return n
 
-    def new_plant(self, *, start: bool = True) -> PlantNode:
+    def new_plant(self, *, start: bool = True, **opts: Any) -> PlantNode:
         self.n_plants += 1
         p = PlantNode(
             self.net.session(f"plant{self.n_plants}"),
             self.scn,
-            PlantOptions(B, deadline_s=PLANT_DEADLINE_S),
+            PlantOptions(B, deadline_s=PLANT_DEADLINE_S, **opts),
             clock=self.clock,
         )
         p.declare()
@@ -478,3 +479,77 @@ def test_plans_for_far_future_steps_are_dropped_and_the_books_stay_small() -> No
         assert n.drops.counts() == {"future": n_flood, "other run": n_flood - AHEAD_RUNS}, z
         assert sum(len(b) for run in n._ahead.values() for b in run.values()) <= AHEAD_RUNS * AHEAD_PLANS
         assert all(len(b) <= PLAN_AHEAD + 2 for b in n.plans.values()), z
+
+
+def test_a_zone_restarted_late_resyncs_from_the_bounded_history_window_in_chunks(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """The plant keeps only the last 24 steps (n_pred + 4) and serves at most 5 rows per reply: a west
+    restarted at step 80 asks from 0, gets the window's oldest rows, asks again from where it got to
+    until it reaches step 80, and its plans and commands are those of an uninterrupted run."""
+    ref_bld = Building()
+    ref_plans = _spy_plans(ref_bld, "west")
+    ref_bld.new_plant()
+    ref_bld.settle()
+
+    bld = Building()
+    plans = _spy_plans(bld, "west")
+    asked: list[int] = []
+    bld.net.session("spy-history").serve(  # sees every query, answers none
+        keys.plant_history(B), lambda q: asked.append(keys.parse_since(q.parameters))
+    )
+    k_join, window, per_reply = 80, 24, 5
+    bld.net.hold(STATE, where=_state_k(k_join - 1))
+    p = bld.new_plant(history_steps=window, history_reply_rows=per_reply)
+    bld.net.pump()
+    west2 = bld.zone("west", "west2")
+    bld.net.hold(STATE, where=_state_k(k_join))
+    bld.net.release()
+    bld.net.pump()
+    assert len(p._history) == window
+    assert p._history[0][0] == k_join - window
+    bld.zones["west"].bus.close()  # type: ignore[attr-defined]
+    bld.zones["west"] = west2
+    bld.net.release()
+    with caplog.at_level(logging.INFO):
+        bld.settle()
+    assert p.finished
+    assert west2.resynced_at == [k_join]
+    assert f"replayed {window} steps before step {k_join}" in caplog.text
+    k0 = k_join - window
+    assert asked == [0, *range(k0 + per_reply, k_join, per_reply)]  # 0, then from where it got to
+    assert len(p._history) == window
+    assert not p.rec.num["failsafe"].any()
+    assert_equals_simulate(p.rec, _reference())
+    assert plans == ref_plans
+    assert not any(bld.drops().values())
+
+
+def test_history_replies_carry_the_kept_rows_from_since_at_most_so_many() -> None:
+    net = MemoryNetwork()
+    scn = _scenario()
+    p = PlantNode(net.session("plant"), scn, PlantOptions(B, history_steps=10, history_reply_rows=4))
+    p.declare()
+    z = net.session("zone")
+    replies: list[History] = []
+    errors: list[tuple[str, ...]] = []
+    p.start()
+    for _ in range(25):  # steps 0 … 24 closed with every zone held (none alive)
+        p._next_step()
+    assert [r[0] for r in p._history] == list(range(15, 25))
+    for since in (0, 15, 17, 23, 24, 25, 10**9):
+        z.query(
+            keys.history_selector(B, since),
+            lambda b: replies.append(History.from_bytes(b)),
+            errors.append,
+            timeout_s=1.0,
+        )
+    net.pump()
+    got = [[row.k for row in h.rows] for h in replies]
+    assert got == [[15, 16, 17, 18], [15, 16, 17, 18], [17, 18, 19, 20], [23, 24], [24], [], []]
+    assert errors == [()] * 7
+    ref = p.rec
+    row = replies[2].rows[0]
+    assert row.t_room_c == tuple(ref.num["t_room_c"][17].tolist())
+    assert row.t_out_forecast_c == tuple(p.lockstep.forecasts[17].tolist())
+    assert row.mode == ("failsafe",) * 6

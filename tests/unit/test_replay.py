@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses as dc
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -62,3 +63,43 @@ def test_replay_rebuilds_the_controller_state(decoupling: bool) -> None:
         assert fresh.t_supply_prev_c == pytest.approx(live.t_supply_prev_c, abs=1e-12)
     # the run was not trivial: the controllers were moving and the eq. 11 window was open
     assert any(live.gpc.hold > 0 for live in zones if isinstance(live, ZoneLogic))
+
+
+@pytest.mark.parametrize(
+    ("name", "kind", "rows"),
+    [("paper-disturbance", "gpc", 22), ("paper-compare", "gpc", 22), ("paper-six-offices", "pid", 1)],
+)
+def test_replaying_the_last_rows_only_gives_the_state_of_a_replay_from_0(
+    name: str, kind: str, rows: int
+) -> None:
+    """What the plant's bounded history window relies on: a GPC zone's state is rebuilt exactly by its
+    last n_pred + 2 rows (the CARIMA past of one or two steps, u_prev, and the eq. 11 hold of up to
+    n_pred steps), a PID zone's by its last row (velocity form: the integral is the applied output).
+    Checked by the next command of each zone, at every 7th step of a run."""
+    from orchestrator.simulate import simulate
+    from zone_controller.factory import make_zone_controller
+
+    scn = load_scenario(name)
+    scn = dc.replace(
+        scn, zones=tuple(dc.replace(z, controller=dc.replace(z.controller, kind=kind)) for z in scn.zones)
+    )
+    assert rows == (scn.zones[0].controller.n_pred + 2 if kind == "gpc" else 1)
+    rec = simulate(scn).recorder
+    series = compile_series(scn, horizon_extra(scn))
+    names = scn.zone_names
+    n_fc = max(z.controller.n_pred for z in scn.zones)
+    fcs = [forecast_window(series, scn, k, n_fc) for k in range(rec.n_done)]
+    t_room, v, tu = rec.num["t_room_c"], rec.num["v"], rec.num["t_supply_c"]
+    for zi, z in enumerate(names):
+        nb = np.array([names.index(n) for n in scn.neighbours(z)], dtype=int)
+
+        def replayed(k0: int, k1: int, zi: int = zi, z: str = z, nb: np.ndarray = nb) -> object:
+            c = make_zone_controller(z, scn, series.setpoint_c[:, zi], series.occupancy[:, zi])
+            for k in range(k0, k1):
+                c.replay(k, t_room[k, zi], t_room[k, nb], fcs[k], v[k, zi], tu[k, zi])
+            c.begin(k1, t_room[k1, zi], t_room[k1, nb], fcs[k1])
+            c.plan(None)
+            return msgspec.structs.replace(c.command(None), compute_s=0.0)
+
+        for k in range(rows, rec.n_done, 7):
+            assert replayed(k - rows, k) == replayed(0, k), (z, k)
