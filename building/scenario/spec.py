@@ -59,6 +59,28 @@ NAME_RE = re.compile(r"[A-Za-z0-9_-]+")  # zone and scenario names become Zenoh 
 FORECASTS = ("perfect", "persistent")
 CONTROLLER_KINDS = ("gpc", "pid")
 
+# Physical and size bounds (docs/scenario-format.md, "Bounds"): a scenario outside them is refused
+# when it is loaded, with a one-line ScenarioError naming the field.
+NUMBER_MAX = 1e12  # no number in a scenario exceeds this magnitude (1e308 is refused everywhere)
+T_AIR_MIN_C, T_AIR_MAX_C = -60.0, 80.0  # any air temperature: outdoor, room, setpoint, supply, spaces
+DT_MIN_S, DT_MAX_S = 1.0, 86400.0  # the step: 1 s … 1 day
+DURATION_MAX_S = 10 * 365 * 86400.0  # 10 years
+STEPS_MAX = 1_000_000  # steps of a run (19 years of 10-min steps, 11.5 days of 1-s steps)
+ZONE_STEPS_MAX = 4_000_000  # steps × zones: the recorder keeps ~140 B per zone and step (~560 MB)
+ZONES_MAX = 1000  # measured: a zone process of a 1000-zone building ~70 MB, of 10,000 zones ~900 MB
+HORIZON_MAX = 200  # n_pred, n_ctrl, shift_candidates, shift_delays [steps]
+ARRAY_MAX = 100_000  # entries of any array (profile points, tables of walls, events, ...)
+U_MAX_W_PER_M2K = 10.0  # a surface's U (single glazing ~5.8 W/(m² K), film resistances included)
+AREA_MAX_M2 = 10_000.0  # one surface
+VOLUME_MAX_M3 = 1e6  # one zone's air (a 100 m cube)
+AIRFLOW_MAX_M3_PER_H = 1e6  # one zone's supply air
+POWER_MAX_W = 1e7  # internal and occupant gains of one zone (|value|)
+UA_MAX_W_PER_K = 1e6  # an open window's U·A
+WEIGHT_MAX = 1e9  # λy, λu, δy, δu, δy_unocc
+TC_MAX_S = 1e7  # decoupled time constant (116 days)
+KC_MAX = 1e3  # decoupled gain
+DT_TEMP_MAX_K = T_AIR_MAX_C - T_AIR_MIN_C  # any temperature difference (limits per step, thresholds, steps)
+
 
 # --------------------------------------------------------------------------------------------- model
 
@@ -86,6 +108,18 @@ def controller_problem(c: Mapping[str, Any]) -> tuple[tuple[str, ...], str] | No
             return (name,), f"must be finite, got {value!r}"
     if c["n_pred"] < 1:
         return ("n_pred",), f"need n_pred >= 1, got {c['n_pred']}"
+    for name in ("n_pred", "shift_candidates", "shift_delays"):
+        if c[name] > HORIZON_MAX:
+            return (name,), f"must be <= {HORIZON_MAX} steps, got {c[name]}"
+    for names, hi, unit in (
+        (("lambda_y", "lambda_u", "delta_y", "delta_u", "delta_y_unocc"), WEIGHT_MAX, ""),
+        (("tc_s",), TC_MAX_S, " s"),
+        (("kc",), KC_MAX, ""),
+        (("dt_supply_max_c", "dt_room_max_c", "dist_threshold_c"), DT_TEMP_MAX_K, " K"),
+    ):
+        for name in names:
+            if c[name] is not None and c[name] > hi:
+                return (name,), f"must be <= {hi:g}{unit}, got {c[name]:g}"
     if not 1 <= c["n_ctrl"] <= c["n_pred"]:
         return (
             "n_ctrl",
@@ -362,6 +396,7 @@ class _Table:
         v = self.get(key, default)
         if not isinstance(v, list | tuple):
             self.fail(key, f"expected an array of numbers, got {_type_name(v)}")
+        self.short(key, v)
         sub = _Table(self.source, {}, self.at(key), ())
         return tuple(_check_number(sub, i, x, "") for i, x in enumerate(v))
 
@@ -369,11 +404,27 @@ class _Table:
         v = self.get(key, default)
         if not isinstance(v, list | tuple):
             self.fail(key, f"expected an array of integers, got {_type_name(v)}")
+        self.short(key, v)
         sub = _Table(self.source, {}, self.at(key), ())
         for i, x in enumerate(v):
             if isinstance(x, bool) or not isinstance(x, int):
                 sub.fail(i, f"expected an integer, got {_type_name(x)}")
         return tuple(v)
+
+    def short(self, key: str, v: list[Any] | tuple[Any, ...]) -> None:
+        if len(v) > ARRAY_MAX:
+            self.fail(key, f"at most {ARRAY_MAX} entries, got {len(v)}")
+
+    def within(self, key: str, x: float, lo: float, hi: float, unit: str, what: str = "") -> float:
+        """``x`` (read from ``key``) if ``lo <= x <= hi``, else fail naming the range."""
+        if not lo <= x <= hi:
+            self.fail(key, f"must be within [{lo:g}, {hi:g}]{unit}{what}, got {x:g}")
+        return x
+
+    def below(self, key: str, x: float, hi: float, unit: str) -> float:
+        if x > hi:
+            self.fail(key, f"must be <= {hi:g}{unit}, got {x:g}")
+        return x
 
     def table(self, key: str, allowed: Iterable[str]) -> _Table | None:
         if key not in self.data:
@@ -397,6 +448,7 @@ class _Table:
         v = self.data[key]
         if not isinstance(v, list):
             self.fail(key, f"expected an array of tables [[{self.at(key)}]], got {_type_name(v)}")
+        self.short(key, v)
         allowed = tuple(allowed)
         out = []
         for i, item in enumerate(v):
@@ -412,6 +464,8 @@ def _check_number(t: _Table, key: str | int, v: object, check: str) -> float:
     x = float(v)  # type: ignore[arg-type]
     if not math.isfinite(x):
         t.fail(key, f"must be finite, got {x}")
+    if abs(x) > NUMBER_MAX:
+        t.fail(key, f"must be within ±{NUMBER_MAX:g}, got {v}")
     if check == ">0" and x <= 0:
         t.fail(key, f"must be > 0, got {v}")
     if check == ">=0" and x < 0:
@@ -549,6 +603,21 @@ def _profile(
     return Profile(**kw)
 
 
+def _air(t: _Table, key: str, x: float) -> float:
+    """An air temperature [°C] within [T_AIR_MIN_C, T_AIR_MAX_C]."""
+    return t.within(key, x, T_AIR_MIN_C, T_AIR_MAX_C, " °C", " (air)")
+
+
+def _profile_within(
+    t: _Table, key: str, prof: Profile, lo: float, hi: float, unit: str, what: str
+) -> Profile:
+    """``prof`` (read from ``key``) if all its values lie in ``[lo, hi]``, else fail naming the range."""
+    p_lo, p_hi = prof.value_range()
+    if p_lo < lo or p_hi > hi:
+        t.fail(key, f"must stay within [{lo:g}, {hi:g}]{unit}{what}, got values in [{p_lo:g}, {p_hi:g}]")
+    return prof
+
+
 def _controller_values(t: _Table | None) -> tuple[dict[str, Any], dict[str, str]]:
     """Read a (possibly partial) controller table; return ``(values, path of each value)``."""
     if t is None:
@@ -580,7 +649,7 @@ def _zone(t: _Table, ctrl_values: dict[str, Any], ctrl_paths: dict[str, str]) ->
     if "volume_m3" in t.data:
         if dims:
             t.fail(dims[0], "give either volume_m3 or all of length_m, width_m, height_m, not both")
-        volume_m3 = t.number("volume_m3", check=">0")
+        volume_m3 = t.below("volume_m3", t.number("volume_m3", check=">0"), VOLUME_MAX_M3, " m³")
     elif dims:
         sizes = [t.number(k, check=">0") for k in ("length_m", "width_m", "height_m") if k in t.data]
         if len(sizes) < 3:
@@ -591,9 +660,15 @@ def _zone(t: _Table, ctrl_values: dict[str, Any], ctrl_paths: dict[str, str]) ->
                 f" (with {dims[0]} given, need all of length_m, width_m, height_m)",
             )
         volume_m3 = sizes[0] * sizes[1] * sizes[2]
+        if volume_m3 > VOLUME_MAX_M3:
+            t.fail(
+                dims[0], f"length_m × width_m × height_m must be <= {VOLUME_MAX_M3:g} m³, got {volume_m3:g}"
+            )
     else:
         t.fail(None, "missing required key 'volume_m3' (or all of length_m, width_m, height_m)")
-    airflow = t.number("airflow_m3_per_h", check=">0")
+    airflow = t.below(
+        "airflow_m3_per_h", t.number("airflow_m3_per_h", check=">0"), AIRFLOW_MAX_M3_PER_H, " m³/h"
+    )
     occupancy = _profile(t, "occupancy", _DEFAULT_OCCUPANCY)
     lo, hi = occupancy.value_range()
     if lo < 0.0 or hi > 1.0:
@@ -607,18 +682,45 @@ def _zone(t: _Table, ctrl_values: dict[str, Any], ctrl_paths: dict[str, str]) ->
         at_fault, text = problem
         where = next((paths[f] for f in at_fault if f in paths), f"{t.path}.controller")
         raise ScenarioError(f"{t.source}: {where}: {text}")
+    for key in ("t_supply_min_c", "t_supply_max_c"):  # in a file (code may switch the limits off)
+        if not T_AIR_MIN_C <= values[key] <= T_AIR_MAX_C:
+            where = paths.get(key, f"{t.path}.controller")
+            raise ScenarioError(
+                f"{t.source}: {where}: must be within [{T_AIR_MIN_C:g}, {T_AIR_MAX_C:g}] °C (air),"
+                f" got {values[key]:g}"
+            )
 
     return Zone(
         name=name,
         volume_m3=volume_m3,
         airflow_m3_per_h=airflow,
-        t_init_c=t.number("t_init_c", 21.0),
-        gains_w=_profile(t, "gains_w", _DEFAULT_GAINS),
-        occupant_gain_w=t.number("occupant_gain_w", 0.0, check=">=0"),
-        setpoint_c=_profile(t, "setpoint_c", _DEFAULT_SETPOINT),
+        t_init_c=_air(t, "t_init_c", t.number("t_init_c", 21.0)),
+        gains_w=_profile_within(
+            t, "gains_w", _profile(t, "gains_w", _DEFAULT_GAINS), -POWER_MAX_W, POWER_MAX_W, " W", ""
+        ),
+        occupant_gain_w=t.below(
+            "occupant_gain_w", t.number("occupant_gain_w", 0.0, check=">=0"), POWER_MAX_W, " W"
+        ),
+        setpoint_c=_profile_within(
+            t,
+            "setpoint_c",
+            _profile(t, "setpoint_c", _DEFAULT_SETPOINT),
+            T_AIR_MIN_C,
+            T_AIR_MAX_C,
+            " °C",
+            " (air)",
+        ),
         occupancy=occupancy,
         controller=ControllerSettings(**values),
     )
+
+
+def _area(t: _Table) -> float:
+    return t.below("area_m2", t.number("area_m2", check=">0"), AREA_MAX_M2, " m²")
+
+
+def _u_value(t: _Table) -> float:
+    return t.below("u_w_per_m2k", t.number("u_w_per_m2k", check=">0"), U_MAX_W_PER_M2K, " W/(m² K)")
 
 
 def parse_scenario(text: str, source: str) -> Scenario:
@@ -649,10 +751,16 @@ def parse_scenario(text: str, source: str) -> Scenario:
     head = top.required_table("scenario", _SCENARIO_KEYS)
     name = head.name("name")
     description = head.string("description", "")
-    dt_s = head.number("dt_s", check=">0")
+    dt_s = head.within("dt_s", head.number("dt_s", check=">0"), DT_MIN_S, DT_MAX_S, " s", " (1 s … 1 day)")
     duration_s = head.number("duration_s", check=">0")
     if duration_s < dt_s:
         head.fail("duration_s", f"must be >= dt_s ({dt_s}), got {duration_s}")
+    head.below("duration_s", duration_s, DURATION_MAX_S, " s (10 years)")
+    n_steps = round(duration_s / dt_s)
+    if n_steps > STEPS_MAX:
+        head.fail(
+            "duration_s", f"at most {STEPS_MAX} steps of dt_s, got {n_steps} ({duration_s:g} s / {dt_s:g} s)"
+        )
     forecast = head.string("forecast", "perfect", choices=FORECASTS)
 
     phys = top.table("physics", _PHYSICS_KEYS)
@@ -660,8 +768,18 @@ def parse_scenario(text: str, source: str) -> Scenario:
         Physics()
         if phys is None
         else Physics(
-            rho_kg_per_m3=phys.number("rho_kg_per_m3", Physics().rho_kg_per_m3, check=">0"),
-            cp_j_per_kgk=phys.number("cp_j_per_kgk", Physics().cp_j_per_kgk, check=">0"),
+            rho_kg_per_m3=phys.below(
+                "rho_kg_per_m3",
+                phys.number("rho_kg_per_m3", Physics().rho_kg_per_m3, check=">0"),
+                5.0,
+                " kg/m³",
+            ),
+            cp_j_per_kgk=phys.below(
+                "cp_j_per_kgk",
+                phys.number("cp_j_per_kgk", Physics().cp_j_per_kgk, check=">0"),
+                5000.0,
+                " J/(kg K)",
+            ),
         )
     )
 
@@ -673,6 +791,14 @@ def parse_scenario(text: str, source: str) -> Scenario:
     zone_tables = top.tables("zones", _ZONE_KEYS, required=True)
     if not zone_tables:
         top.fail("zones", "need at least one zone")
+    if len(zone_tables) > ZONES_MAX:
+        top.fail("zones", f"at most {ZONES_MAX} zones, got {len(zone_tables)}")
+    if n_steps * len(zone_tables) > ZONE_STEPS_MAX:
+        head.fail(
+            "duration_s",
+            f"at most {ZONE_STEPS_MAX} zone-steps (steps × zones),"
+            f" got {n_steps} steps × {len(zone_tables)} zones",
+        )
     zones: list[Zone] = []
     first_seen: dict[str, int] = {}
     for i, zt in enumerate(zone_tables):
@@ -700,22 +826,22 @@ def parse_scenario(text: str, source: str) -> Scenario:
                 "zones", f"duplicate wall between {a!r} and {b!r} (also walls[{pairs[key]}]); merge the areas"
             )
         pairs[key] = i
-        walls.append(Wall((a, b), wt.number("area_m2", check=">0"), wt.number("u_w_per_m2k", check=">0")))
+        walls.append(Wall((a, b), _area(wt), _u_value(wt)))
 
     boundaries = tuple(
         Boundary(
             zone=_check_zone_ref(bt, "zone", bt.get("zone"), zone_names),
-            area_m2=bt.number("area_m2", check=">0"),
-            u_w_per_m2k=bt.number("u_w_per_m2k", check=">0"),
-            t_c=bt.number("t_c"),
+            area_m2=_area(bt),
+            u_w_per_m2k=_u_value(bt),
+            t_c=_air(bt, "t_c", bt.number("t_c")),
         )
         for bt in top.tables("boundaries", ("zone", "area_m2", "u_w_per_m2k", "t_c"))
     )
     facades = tuple(
         Facade(
             zone=_check_zone_ref(ft, "zone", ft.get("zone"), zone_names),
-            area_m2=ft.number("area_m2", check=">0"),
-            u_w_per_m2k=ft.number("u_w_per_m2k", check=">0"),
+            area_m2=_area(ft),
+            u_w_per_m2k=_u_value(ft),
         )
         for ft in top.tables("facades", ("zone", "area_m2", "u_w_per_m2k"))
     )
@@ -728,16 +854,31 @@ def parse_scenario(text: str, source: str) -> Scenario:
         kind = et.string("kind", choices=tuple(_EVENT_KEYS))
         et = _Table(source, raw_events[i], et.path, _EVENT_KEYS[kind])  # re-check with the keys of this kind
         if kind == "outdoor_step":
-            outdoor_steps.append(OutdoorStep(t_s=et.number("t_s", check=">=0"), delta_c=et.number("delta_c")))
+            delta = et.within("delta_c", et.number("delta_c"), -DT_TEMP_MAX_K, DT_TEMP_MAX_K, " K", "")
+            outdoor_steps.append(OutdoorStep(t_s=et.number("t_s", check=">=0"), delta_c=delta))
         else:
             windows.append(
                 Window(
                     zone=_check_zone_ref(et, "zone", et.get("zone"), zone_names),
                     start_s=et.number("start_s", check=">=0"),
                     duration_s=et.number("duration_s", check=">0"),
-                    ua_w_per_k=et.number("ua_w_per_k", check=">0"),
+                    ua_w_per_k=et.below(
+                        "ua_w_per_k", et.number("ua_w_per_k", check=">0"), UA_MAX_W_PER_K, " W/K"
+                    ),
                 )
             )
+
+    # the outdoor temperature, steps included, stays a plausible air temperature
+    lo, hi = t_out_c.value_range()
+    lo += sum(min(0.0, e.delta_c) for e in outdoor_steps)
+    hi += sum(max(0.0, e.delta_c) for e in outdoor_steps)
+    if lo < T_AIR_MIN_C or hi > T_AIR_MAX_C:
+        what = " with the outdoor_step events" if outdoor_steps else ""
+        weather.fail(
+            "t_out_c",
+            f"must stay within [{T_AIR_MIN_C:g}, {T_AIR_MAX_C:g}] °C (air){what},"
+            f" got values in [{lo:g}, {hi:g}]",
+        )
 
     return Scenario(
         name=name,

@@ -5,6 +5,7 @@ config file are one-line errors, never tracebacks; `--zenoh-config` is what a no
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -14,6 +15,7 @@ import pytest
 import zenoh
 from integration_helpers import alive, children_of, run_cli, wait_for_state
 
+from building.scenario import builtin_text
 from building.transport.bus import free_tcp_port
 from orchestrator.launch import stop_group
 
@@ -70,3 +72,48 @@ def test_node_uses_its_zenoh_config_file(tmp_path: Path) -> None:
     assert r.returncode != 0
     assert "broken.json5" in r.stderr + r.stdout
     assert "Traceback" not in r.stderr + r.stdout
+
+
+def _bad_scenarios(tmp_path: Path) -> list[tuple[Path, str]]:
+    """The issue's bad inputs as files, with the field each error must name."""
+    base = builtin_text("paper-six-offices")
+    cases = {
+        "setpoint-1e308": (base.replace("t_c = 20.0", "t_c = 1e308", 1), "boundaries[0].t_c"),
+        "dt-1e-9": (re.sub(r"(?m)^dt_s\s*=.*$", "dt_s = 1e-9", base), "scenario.dt_s"),
+        "horizon-10000": (re.sub(r"(?m)^n_pred\s*=.*$", "n_pred = 10000", base), "controller.n_pred"),
+        "zones-10000": (
+            '[scenario]\nname = "huge"\ndt_s = 600.0\nduration_s = 86400.0\n[weather]\nt_out_c = 5.0\n'
+            + "".join(
+                f'[[zones]]\nname = "z{i}"\nvolume_m3 = 48.0\nairflow_m3_per_h = 100.0\n'
+                for i in range(10_000)
+            ),
+            "zones: at most 1000 zones",
+        ),
+    }
+    out = []
+    for name, (text, field) in cases.items():
+        path = tmp_path / f"{name}.toml"
+        path.write_text(text)
+        out.append((path, field))
+    return out
+
+
+@pytest.mark.parametrize("command", ["simulate", "run"])
+def test_out_of_bounds_scenarios_are_one_line_errors(tmp_path: Path, command: str) -> None:
+    """`zonempc simulate|run BAD.toml`: exit 1, one line naming the file and the field, nothing started
+    and nothing written."""
+    procs = []
+    for path, field in _bad_scenarios(tmp_path):  # side by side: each is a Python start-up (~2 s)
+        out = tmp_path / f"out-{path.stem}"
+        argv = [sys.executable, "-m", "orchestrator", command, str(path), "--out", str(out)]
+        procs.append(
+            (path, field, out, subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE))
+        )
+    for path, field, out, p in procs:
+        stdout, stderr = p.communicate(timeout=60)
+        assert p.returncode == 1, (path.name, stdout, stderr)
+        lines = (stdout + stderr).decode().strip().splitlines()
+        assert len(lines) == 1, (path.name, lines)
+        assert path.name in lines[0], lines[0]
+        assert field in lines[0], lines[0]
+        assert not out.exists()

@@ -354,3 +354,193 @@ def test_docs_example_parses() -> None:
     assert s.zone_names == ("a", "b")
     assert s.zones[1].controller.kind == "pid"
     assert s.zones[0].controller.lambda_u == 40.0
+
+
+# ------------------------------------------------------------------------ physical and size bounds
+
+
+def _many(n_zones: int, dt_s: float = 600.0, duration_s: float = 86400.0) -> str:
+    """A chain of ``n_zones`` small offices."""
+    zones = "".join(
+        f'[[zones]]\nname = "z{i}"\nvolume_m3 = 48.0\nairflow_m3_per_h = 100.0\n' for i in range(n_zones)
+    )
+    return (
+        f'[scenario]\nname = "many"\ndt_s = {dt_s}\nduration_s = {duration_s}\n'
+        f"[weather]\nt_out_c = 5.0\n{zones}"
+    )
+
+
+BOUNDS = [
+    pytest.param(
+        _mutate("dt_s = 500.0", "dt_s = 1e-9"),
+        r"scenario\.dt_s: must be within \[1, 86400\] s \(1 s … 1 day\), got 1e-09$",
+        id="dt-tiny",
+    ),
+    pytest.param(
+        _mutate("dt_s = 500.0\nduration_s = 3600.0", "dt_s = 172800.0\nduration_s = 345600.0"),
+        r"scenario\.dt_s: must be within \[1, 86400\] s",
+        id="dt-two-days",
+    ),
+    pytest.param(
+        _mutate("duration_s = 3600.0", "duration_s = 1e9"),
+        r"scenario\.duration_s: must be <= 3\.1536e\+08 s \(10 years\), got 1e\+09$",
+        id="duration-30-years",
+    ),
+    pytest.param(
+        _mutate("dt_s = 500.0\nduration_s = 3600.0", "dt_s = 1.0\nduration_s = 2e6"),
+        r"scenario\.duration_s: at most 1000000 steps of dt_s, got 2000000",
+        id="too-many-steps",
+    ),
+    pytest.param(
+        _many(10, dt_s=1.0, duration_s=500_000.0),
+        r"scenario\.duration_s: at most 4000000 zone-steps \(steps × zones\), got 500000 steps × 10 zones$",
+        id="too-many-zone-steps",
+    ),
+    pytest.param(_many(1001), r"zones: at most 1000 zones, got 1001$", id="too-many-zones"),
+    pytest.param(
+        _mutate("n_pred = 10", "n_pred = 10000"),
+        r"controller\.n_pred: must be <= 200 steps, got 10000$",
+        id="horizon-10000",
+    ),
+    pytest.param(
+        _mutate("n_ctrl = 5", "n_ctrl = 5\nshift_candidates = 201"),
+        r"controller\.shift_candidates: must be <= 200 steps",
+        id="shift-candidates",
+    ),
+    pytest.param(
+        _mutate("lambda_u = 10.0", "shift_delays = 500"),
+        r"zones\[1\]\.controller\.shift_delays: must be <= 200 steps",
+        id="shift-delays",
+    ),
+    pytest.param(
+        _mutate("values = [22.0, 23.0]", "values = [22.0, 1e308]"),
+        r"zones\[0\]\.setpoint_c\.values\[1\]: must be within ±1e\+12, got 1e\+308$",
+        id="setpoint-1e308",
+    ),
+    pytest.param(
+        _mutate("values = [22.0, 23.0]", "values = [22.0, 95.0]"),
+        r"zones\[0\]\.setpoint_c: must stay within \[-60, 80\] °C \(air\), got values in \[21, 95\]$",
+        id="setpoint-hot",
+    ),
+    pytest.param(
+        _mutate("volume_m3 = 48.125", "volume_m3 = 48.125\nt_init_c = -100.0"),
+        r"zones\[0\]\.t_init_c: must be within \[-60, 80\] °C \(air\), got -100$",
+        id="t-init",
+    ),
+    pytest.param(
+        _mutate("n_ctrl = 5", "n_ctrl = 5\nt_supply_max_c = 120.0"),
+        r"controller\.t_supply_max_c: must be within \[-60, 80\] °C \(air\), got 120$",
+        id="supply-max",
+    ),
+    pytest.param(
+        _mutate("lambda_u = 10.0", "t_supply_min_c = -70.0"),
+        r"zones\[1\]\.controller\.t_supply_min_c: must be within \[-60, 80\] °C",
+        id="zone-supply-min",
+    ),
+    pytest.param(
+        _mutate("t_c = 20.0", "t_c = 500.0"),
+        r"boundaries\[0\]\.t_c: must be within \[-60, 80\] °C \(air\), got 500$",
+        id="boundary-t",
+    ),
+    pytest.param(
+        _mutate("t_out_c = 5.0", "t_out_c = 90.0"),
+        r"weather\.t_out_c: must stay within \[-60, 80\] °C \(air\) with the outdoor_step events,"
+        r" got values in \[80, 90\]$",
+        id="outdoor-hot",
+    ),
+    pytest.param(
+        _mutate(
+            "t_out_c = 5.0", 't_out_c = { kind = "daily", hours = [4.0, 16.0], values = [-55.0, -40.0] }'
+        ),
+        r"weather\.t_out_c: must stay within \[-60, 80\] °C \(air\) with the outdoor_step events,"
+        r" got values in \[-65, -40\]$",
+        id="outdoor-cold-with-step",
+    ),
+    pytest.param(
+        _mutate("delta_c = -10.0", "delta_c = -1000.0"),
+        r"events\[0\]\.delta_c: must be within \[-140, 140\] K, got -1000$",
+        id="outdoor-step",
+    ),
+    pytest.param(
+        _mutate("area_m2 = 8.75\nu_w_per_m2k = 0.3", "area_m2 = 8.75\nu_w_per_m2k = 50.0"),
+        r"walls\[0\]\.u_w_per_m2k: must be <= 10 W/\(m² K\), got 50$",
+        id="wall-u",
+    ),
+    pytest.param(
+        _mutate("area_m2 = 8.75", "area_m2 = 1e5"),
+        r"walls\[0\]\.area_m2: must be <= 10000 m², got 100000$",
+        id="wall-area",
+    ),
+    pytest.param(
+        _mutate("u_w_per_m2k = 0.7594", "u_w_per_m2k = 1e308"),
+        r"facades\[0\]\.u_w_per_m2k: must be within ±1e\+12, got 1e\+308$",
+        id="facade-1e308",
+    ),
+    pytest.param(
+        _mutate("area_m2 = 19.25", "area_m2 = 0.0"), r"boundaries\[0\]\.area_m2: must be > 0", id="area-zero"
+    ),
+    pytest.param(
+        _mutate("volume_m3 = 48.125", "volume_m3 = 1e7"),
+        r"zones\[0\]\.volume_m3: must be <= 1e\+06 m³, got 1e\+07$",
+        id="volume",
+    ),
+    pytest.param(
+        _mutate("length_m = 5.5", "length_m = 1e6"),
+        r"zones\[1\]\.length_m: length_m × width_m × height_m must be <= 1e\+06 m³, got 8\.75e\+06$",
+        id="dims-volume",
+    ),
+    pytest.param(
+        _mutate("airflow_m3_per_h = 100.0\nsetpoint_c", "airflow_m3_per_h = 1e7\nsetpoint_c"),
+        r"zones\[0\]\.airflow_m3_per_h: must be <= 1e\+06 m³/h, got 1e\+07$",
+        id="airflow",
+    ),
+    pytest.param(
+        _mutate("volume_m3 = 48.125", "volume_m3 = 48.125\ngains_w = -1e8"),
+        r"zones\[0\]\.gains_w: must stay within \[-1e\+07, 1e\+07\] W, got values in \[-1e\+08, -1e\+08\]$",
+        id="gains",
+    ),
+    pytest.param(
+        _mutate("lambda_u = 10.0", "lambda_u = 1e10"),
+        r"zones\[1\]\.controller\.lambda_u: must be <= 1e\+09, got 1e\+10$",
+        id="weight",
+    ),
+    pytest.param(
+        _mutate("n_ctrl = 5", "n_ctrl = 5\ntc_s = 1e9"),
+        r"controller\.tc_s: must be <= 1e\+07 s",
+        id="tc",
+    ),
+    pytest.param(
+        SMALL + "\n[physics]\nrho_kg_per_m3 = 1000.0\n",
+        r"physics\.rho_kg_per_m3: must be <= 5 kg/m³, got 1000$",
+        id="rho",
+    ),
+    pytest.param(
+        SMALL + '\n[[events]]\nkind = "window"\nzone = "west"\nstart_s = 0.0\nduration_s = 60.0\n'
+        "ua_w_per_k = 1e7\n",
+        r"events\[1\]\.ua_w_per_k: must be <= 1e\+06 W/K",
+        id="window-ua",
+    ),
+    pytest.param(
+        _mutate("times_s = [600.0, 1200.0]", f"times_s = [{', '.join(['1.0'] * 100_001)}]"),
+        r"zones\[0\]\.setpoint_c\.times_s: at most 100000 entries, got 100001$",
+        id="long-array",
+    ),
+]
+
+
+@pytest.mark.parametrize(("text", "pattern"), BOUNDS)
+def test_out_of_bounds_scenario_names_file_and_field(text: str, pattern: str) -> None:
+    with pytest.raises(ScenarioError, match=r"^broken\.toml: " + pattern) as info:
+        parse_scenario(text, "broken.toml")
+    assert "\n" not in str(info.value)
+
+
+def test_bounds_admit_the_largest_allowed_sizes() -> None:
+    """At the bounds, not beyond: 1000 zones, n_pred 200, 4e6 zone-steps, -60 … 80 °C, dt 1 s … 1 day."""
+    assert len(parse_scenario(_many(1000), "ok.toml").zones) == 1000
+    assert parse_scenario(_many(4, dt_s=1.0, duration_s=1e6), "ok.toml").n_steps == 1_000_000
+    assert parse_scenario(_many(1, dt_s=86400.0, duration_s=86400.0 * 3650), "ok.toml").n_steps == 3650
+    text = _mutate("n_pred = 10", "n_pred = 200\nt_supply_min_c = -60.0\nt_supply_max_c = 80.0")
+    text = text.replace("t_out_c = 5.0", "t_out_c = 70.0").replace("delta_c = -10.0", "delta_c = -130.0")
+    scn = parse_scenario(text, "ok.toml")
+    assert scn.zones[0].controller.n_pred == 200
