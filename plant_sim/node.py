@@ -522,16 +522,8 @@ def plant_cmd(
         )
         if not bus.use_node_runtime(cfg):  # before the session: Zenoh reads it when it starts
             log.info("Zenoh thread pools: %s", os.environ.get(bus.ENV_RUNTIME) or "Zenoh's defaults (router)")
-        opts = PlantOptions(
-            b,
-            out,
-            deadline_s,
-            realtime,
-            speed,
-            wait_zones_s,
-            max_steps=max_steps,
-            history_steps=history_steps,
-        )
+        opts = PlantOptions(b, out, deadline_s, realtime, speed, wait_zones_s, max_steps=max_steps)
+        opts.history_steps = history_steps
         run_plant(scn, cfg, opts)
     except (ScenarioError, PlantError, bus.BusError, ValueError) as exc:
         log.error("%s", exc)
