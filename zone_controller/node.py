@@ -28,6 +28,8 @@ Runs (docs/protocol.md, "The run id"). Every lockstep message carries the plant'
   ``"late"``), one of a run left behind as ``"other run"``;
 * a neighbour's ``Plan`` of another run is kept if that run has not been seen yet (a neighbour that
   got the next run's first ``State`` first), else dropped (``"other run"``).
+  One of the current run is kept only for steps ``k_cur … k_cur + PLAN_AHEAD`` (else ``"late"``,
+  ``"future"``), so the books hold a handful of plans per neighbour whatever arrives.
 
 Bad or foreign messages are dropped, counted (``DropCounter``) and logged once; the counts are logged,
 published as telemetry and written to ``--stats`` at exit. SIGINT/SIGTERM end the main loop and the
