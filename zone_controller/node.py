@@ -28,6 +28,8 @@ Runs (docs/protocol.md, "The run id"). Every lockstep message carries the plant'
   ``"late"``), one of a run left behind as ``"other run"``;
 * a neighbour's ``Plan`` of another run is kept if that run has not been seen yet (a neighbour that
   got the next run's first ``State`` first), else dropped (``"other run"``).
+  One of the current run is kept only for steps ``k_cur … k_cur + PLAN_AHEAD`` (else ``"late"``,
+  ``"future"``), so the books hold a handful of plans per neighbour whatever arrives.
 
 Bad or foreign messages are dropped, counted (``DropCounter``) and logged once; the counts are logged,
 published as telemetry and written to ``--stats`` at exit. SIGINT/SIGTERM end the main loop and the
@@ -86,6 +88,9 @@ HISTORY_RETRY_S: Final = 0.05  # pause before asking again when no history came 
 LEFT_RUNS: Final = 8  # runs left behind that are remembered (their messages: "other run")
 AHEAD_RUNS: Final = 2  # runs not begun yet whose plans are kept
 AHEAD_PLANS: Final = 4  # plans kept per neighbour of such a run
+# a neighbour's plans are kept for steps k_cur − 1 … k_cur + PLAN_AHEAD only (others: "late", "future"):
+# in lockstep a neighbour is at most one step ahead (it got State(k+1) first), in real time a step or two
+PLAN_AHEAD: Final = 4
 _NO_RUN_YET: Final = -1  # the zone's run before its first State: equal to no message's run id
 
 
@@ -298,6 +303,8 @@ class ZoneNode:
             self._plan_of_other_run(z, p)
         elif k < self.k_cur:
             self.drops.drop("late", f"plan of {z} for step {k} (now {self.k_cur})")
+        elif k > self.k_cur + PLAN_AHEAD:
+            self.drops.drop("future", f"plan of {z} for step {k} (now {self.k_cur})")
         elif k in book:
             self.drops.drop("duplicate", f"second plan of {z} for step {k}")
         else:
@@ -363,6 +370,10 @@ class ZoneNode:
             self._count_dropped(dropped, other)
         self._ahead.clear()
         self.plans = books if books is not None else {n: {} for n in self.neighbours}
+        for z, book in self.plans.items():  # kept aside: only those within the window of this step
+            for kk in [kk for kk in book if kk > k + PLAN_AHEAD]:
+                del book[kk]
+                self.drops.drop("future", f"plan of {z} for step {kk} (run {run} begins at {k})")
         self.k_cur = self.last_k = -1
         self.waiting_k = None
         self.deadline = float("inf")
