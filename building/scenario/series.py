@@ -1,7 +1,12 @@
 """A scenario's profiles and events compiled on its step grid: the per-step inputs every process sees.
 
-Shapes: a :class:`Series` has one row per step, ``(n,)`` for building-wide signals and ``(n, n_zones)``
-for per-zone signals (rows = time, columns in zone order).
+Two views of the same profiles:
+
+* :class:`Series`, the plant's and the simulation's: every input sampled on the scenario's span,
+  one row per step, ``(n,)`` for building-wide signals and ``(n, n_zones)`` for per-zone signals
+  (rows = time, columns in zone order);
+* :class:`ZoneSchedule`, a zone controller's: its setpoint and occupancy at *any* time, so a zone
+  runs for as long as States arrive (the window of each step is taken from the State's ``t_s``).
 """
 
 from __future__ import annotations
@@ -12,9 +17,16 @@ from typing import Any
 
 import numpy as np
 
+from building.scenario.profiles import Profile
 from building.scenario.spec import Scenario
 
-__all__ = ["Series", "compile_series", "forecast_window", "horizon_extra"]
+__all__ = ["Series", "ZoneSchedule", "compile_series", "forecast_window", "horizon_extra"]
+
+GRID_TOL_S = 1e-6
+"""A time within this of a multiple of ``dt_s`` is taken as that multiple (the step grid) [s]."""
+
+CHUNK_STEPS = 4096
+"""Steps of schedule a :class:`ZoneSchedule` evaluates at once on the step grid."""
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
@@ -129,3 +141,87 @@ def forecast_window(series: Series, scn: Scenario, k: int, n: int) -> np.ndarray
     if scn.forecast == "persistent":
         return np.full(n, series.t_out_c[k])
     return series.t_out_c[k : k + n]
+
+
+class ZoneSchedule:
+    """One zone's setpoint and occupancy profiles, evaluated at any time (docs/model.md, "Schedules").
+
+    ``window(t_s, lo, hi)`` gives both at ``t_s + j·dt_s`` for ``j = lo … hi−1``: the times a step at
+    ``t_s`` needs (the horizon, the shifted references, the gains feed-forward). Times before 0
+    take the value at 0: the schedules begin at the scenario's Monday 00:00.
+
+    On the step grid (``t_s`` within :data:`GRID_TOL_S` of ``n·dt_s``, n an integer: the simulator,
+    and any plant that sends ``t_s = k·dt_s``) the profiles are evaluated at ``m·dt_s`` in chunks of
+    :data:`CHUNK_STEPS` steps, one chunk cached at a time, so a step costs two slices; the values
+    are those of ``compile_series`` at the same steps, for every k. A time off the grid (a gateway's
+    wall time) is evaluated directly at ``t_s + j·dt_s`` (a few numpy calls per step).
+
+    Parameters
+    ----------
+    setpoint_c, occupancy : Profile
+        The zone's profiles (scenario time, docs/protocol.md "t_s").
+    dt_s : float
+        The step, > 0.
+    chunk_steps : int
+        Steps per chunk on the grid (at least the window asked for).
+    """
+
+    __slots__ = ("_b", "_e", "_occ", "_sp", "chunk_steps", "dt_s", "occupancy", "setpoint_c")
+
+    def __init__(
+        self, setpoint_c: Profile, occupancy: Profile, dt_s: float, *, chunk_steps: int = CHUNK_STEPS
+    ) -> None:
+        if not dt_s > 0:
+            raise ValueError(f"dt_s must be > 0, got {dt_s}")
+        self.setpoint_c = setpoint_c
+        self.occupancy = occupancy
+        self.dt_s = float(dt_s)
+        self.chunk_steps = max(1, int(chunk_steps))
+        self._b = 0  # the chunk holds the grid steps [_b, _e)
+        self._e = 0
+        self._sp = np.zeros(0)
+        self._occ = np.zeros(0)
+
+    @classmethod
+    def of_zone(cls, scn: Scenario, zone: str, **kw: Any) -> ZoneSchedule:
+        """The schedule of ``zone`` in ``scn``."""
+        z = scn.zones[scn.zone_index(zone)]
+        return cls(z.setpoint_c, z.occupancy, scn.dt_s, **kw)
+
+    def sample(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Setpoint and occupancy at the times ``t_s`` (n,) (before 0: the value at 0)."""
+        t = np.maximum(np.asarray(t_s, dtype=float), 0.0)
+        return self.setpoint_c.sample(t), self.occupancy.sample(t)
+
+    def grid_step(self, t_s: float) -> int | None:
+        """n if ``t_s`` is on the step grid (within GRID_TOL_S of n·dt_s), else None."""
+        x = t_s / self.dt_s
+        if not abs(x) < 2.0**52:
+            return None
+        n = round(x)
+        return n if abs(t_s - n * self.dt_s) <= GRID_TOL_S else None
+
+    def window(self, t_s: float, lo: int, hi: int) -> tuple[np.ndarray, np.ndarray]:
+        """Setpoint and occupancy at ``t_s + j·dt_s``, ``j = lo … hi−1``: two (hi − lo,) arrays.
+
+        Read-only; on the grid, views of the cached chunk (valid as long as they are held).
+        """
+        n = self.grid_step(t_s)
+        if n is None:
+            return self.sample(t_s + np.arange(lo, hi, dtype=float) * self.dt_s)
+        a, b = n + lo, n + hi
+        if a < self._b or b > self._e:
+            self._fill(a, a + max(self.chunk_steps, hi - lo))
+        i = a - self._b
+        return self._sp[i : i + hi - lo], self._occ[i : i + hi - lo]
+
+    def at(self, t_s: float) -> tuple[float, float]:
+        """Setpoint and occupancy at ``t_s``."""
+        sp, occ = self.window(t_s, 0, 1)
+        return float(sp[0]), float(occ[0])
+
+    def _fill(self, b: int, e: int) -> None:
+        # m·dt_s exactly as compile_series computes the step times (arange of integers, times dt_s)
+        sp, occ = self.sample(np.arange(b, e, dtype=float) * self.dt_s)
+        self._sp, self._occ = _frozen(np.array(sp, dtype=float)), _frozen(np.array(occ, dtype=float))
+        self._b, self._e = b, e

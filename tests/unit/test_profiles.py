@@ -1,4 +1,5 @@
-"""Profiles sampled against hand-computed values; compile_series applies events and gains on the step grid."""
+"""Profiles sampled against hand-computed values; compile_series applies events and gains on the step
+grid; a ZoneSchedule gives a zone's schedules at any time (on the grid: the compiled values)."""
 
 from __future__ import annotations
 
@@ -8,9 +9,9 @@ import numpy as np
 import pytest
 
 from building.errors import ScenarioError
-from building.scenario import load_scenario, parse_scenario
+from building.scenario import Scenario, load_scenario, parse_scenario
 from building.scenario.profiles import Profile
-from building.scenario.series import compile_series
+from building.scenario.series import GRID_TOL_S, ZoneSchedule, compile_series
 
 H = 3600.0
 DAY = 24 * H
@@ -191,3 +192,65 @@ def test_year_compiles_fast() -> None:
 def test_negative_extra_rejected() -> None:
     with pytest.raises(ValueError, match="n_extra"):
         compile_series(parse_scenario(TEXT, "series.toml"), n_extra=-1)
+
+
+# ---- ZoneSchedule: a zone's schedules at any time (the window of each step from its t_s) ----
+
+
+def _builtin_schedules() -> list[tuple[str, object, ZoneSchedule, int]]:
+    out = []
+    for name in ("paper-six-offices", "paper-occupancy", "paper-compare", "winter-week"):
+        scn = load_scenario(name)
+        for i, z in enumerate(scn.zone_names):
+            out.append((f"{name}/{z}", scn, ZoneSchedule.of_zone(scn, z, chunk_steps=97), i))
+    return out
+
+
+def test_schedule_window_equals_the_compiled_series_far_beyond_the_span() -> None:
+    """On the step grid every window is the compiled series' rows, bit for bit, also where the
+    scenario has ended (compiled longer) and across chunk boundaries (chunks of 97 steps)."""
+    for label, scn, sched, i in _builtin_schedules():
+        assert isinstance(scn, Scenario)
+        s = compile_series(scn, n_extra=3 * scn.n_steps)
+        for k in (0, 1, 50, 96, 97, scn.n_steps - 1, scn.n_steps + 17, 2 * scn.n_steps, 3 * scn.n_steps):
+            sp, occ = sched.window(k * scn.dt_s, 0, 35)
+            np.testing.assert_array_equal(sp, s.setpoint_c[k : k + 35, i], err_msg=f"{label} k={k}")
+            np.testing.assert_array_equal(occ, s.occupancy[k : k + 35, i], err_msg=f"{label} k={k}")
+            assert not sp.flags.writeable
+
+
+def test_schedule_before_zero_holds_the_value_at_zero_and_far_steps_work() -> None:
+    scn = load_scenario("paper-occupancy")  # weekly 8-18 h: Sunday night = Monday 00:00 = unoccupied
+    z = scn.zones[scn.zone_index("west")]
+    sched = ZoneSchedule.of_zone(scn, "west")
+    sp, occ = sched.window(0.0, -5, 3)
+    np.testing.assert_array_equal(sp, np.full(8, z.setpoint_c.sample(np.zeros(1))[0]))
+    k = 10**6
+    t = k * scn.dt_s
+    sp, occ = sched.window(t, -2, 30)
+    times = t + np.arange(-2, 30) * scn.dt_s
+    np.testing.assert_array_equal(sp, z.setpoint_c.sample(times))
+    np.testing.assert_array_equal(occ, z.occupancy.sample(times))
+    # a week later (any k), the same weekly pattern
+    week = 7 * DAY
+    np.testing.assert_array_equal(sched.window(10 * H, 0, 50)[1], sched.window(10 * H + 52 * week, 0, 50)[1])
+
+
+def test_schedule_off_the_grid_is_evaluated_at_t_plus_j_dt() -> None:
+    """A gateway's wall time (not a multiple of dt_s): the profiles at t_s + j·dt_s directly."""
+    scn = load_scenario("paper-occupancy")
+    z = scn.zones[scn.zone_index("west")]
+    sched = ZoneSchedule.of_zone(scn, "west")
+    for t in (7 * H + 123.4, 3 * 7 * DAY + 17 * H + 0.5, 1e12 + 0.25, 1e300, -1e300):
+        assert sched.grid_step(t) is None
+        sp, occ = sched.window(t, -3, 20)
+        times = np.maximum(t + np.arange(-3, 20) * scn.dt_s, 0.0)
+        np.testing.assert_array_equal(sp, z.setpoint_c.sample(times))
+        np.testing.assert_array_equal(occ, z.occupancy.sample(times))
+    # within GRID_TOL_S of the grid: the grid's values
+    k = 1234
+    assert sched.grid_step(k * scn.dt_s + 0.5 * GRID_TOL_S) == k
+    np.testing.assert_array_equal(
+        sched.window(k * scn.dt_s + 0.5 * GRID_TOL_S, 0, 30)[1], sched.window(k * scn.dt_s, 0, 30)[1]
+    )
+    assert sched.at(9 * H) == (22.0, 1.0)
