@@ -266,7 +266,11 @@ class CentralZone:
         self.neighbours = neighbours
         self.n_pred = central.n_pred
 
-    def begin(self, k: int, t_room_c: float, t_nb_c: np.ndarray, t_out_forecast_c: np.ndarray) -> None:
+    def begin(
+        self, k: int, t_s: float, t_room_c: float, t_nb_c: np.ndarray, t_out_forecast_c: np.ndarray
+    ) -> None:
+        """The schedules are read at row k (the centralised reference runs in-process, over the
+        scenario's span, where ``t_s = k·dt_s``)."""
         c = self.central
         c.k = k
         c.t_room_c[self.i] = t_room_c
@@ -275,6 +279,7 @@ class CentralZone:
     def replay(
         self,
         k: int,
+        t_s: float,
         t_room_c: float,
         t_nb_c: np.ndarray,
         t_out_forecast_c: np.ndarray,
@@ -282,7 +287,7 @@ class CentralZone:
         t_supply_c: float | None = None,
     ) -> None:
         """Re-enter a past step (resync): the central MPC closes step k once every zone's is in."""
-        self.begin(k, t_room_c, t_nb_c, t_out_forecast_c)
+        self.begin(k, t_s, t_room_c, t_nb_c, t_out_forecast_c)
         c = self.central
         if c.k_solved == k:
             raise ValueError(f"zone {self.zone}: step {k} is already closed")

@@ -49,15 +49,10 @@ def plan_steps(scn: Scenario, series: Series) -> list[int]:
     return sorted({k for k in (ks - 14, ks - 9, ks - 5, ks - 1) if 0 <= k < scn.n_steps})
 
 
-def make_zones(
-    scn: Scenario, series: Series, settings: dict[str, ControllerSettings] | None = None
-) -> list[ZoneController]:
+def make_zones(scn: Scenario, settings: dict[str, ControllerSettings] | None = None) -> list[ZoneController]:
     """One controller per zone (GPC or PID by its settings), with optional per-zone overrides."""
     settings = settings or {}
-    return [
-        make_zone_controller(z, scn, series.setpoint_c[:, i], series.occupancy[:, i], settings.get(z))
-        for i, z in enumerate(scn.zone_names)
-    ]
+    return [make_zone_controller(z, scn, settings.get(z)) for z in scn.zone_names]
 
 
 def simulate(
@@ -79,7 +74,7 @@ def simulate(
 
         zones: Sequence[ZoneController] = make_central_zones(scn, series.setpoint_c, series.occupancy)
     else:
-        zones = make_zones(scn, series, settings)
+        zones = make_zones(scn, settings)
     idx = {z: i for i, z in enumerate(names)}
     nb_idx = [np.array([idx[n] for n in zl.neighbours], dtype=int) for zl in zones]
     lock = Lockstep(scn, series=series, n_forecast=max(zl.n_pred for zl in zones))
@@ -94,8 +89,9 @@ def simulate(
     try:
         while not lock.done:
             k, t_room, fc = lock.open()
+            t_s = k * scn.dt_s  # what the plant node sends as State.t_s
             for zi, zl in enumerate(zones):
-                zl.begin(k, t_room[zi], t_room[nb_idx[zi]], fc)
+                zl.begin(k, t_s, t_room[zi], t_room[nb_idx[zi]], fc)
             plans = {zl.zone: zl.plan(plans_prev) for zl in zones}  # plans of k−1 are used shifted by one
             commands = {zl.zone: zl.command(plans) for zl in zones}
             lock.close(commands)

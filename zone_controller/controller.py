@@ -3,7 +3,8 @@
 ``orchestrator.simulate`` and the zone node (``zone_controller.node``) drive a controller through this
 interface alone, per step k (design.md, "One step over Zenoh"):
 
-1. ``begin(k, t_room_c, t_nb_c, t_out_forecast_c)`` with the plant's state of step k;
+1. ``begin(k, t_s, t_room_c, t_nb_c, t_out_forecast_c)`` with the plant's state of step k at time
+   ``t_s`` (the time its schedules are read at: docs/protocol.md, ``State.t_s``);
 2. ``plan(nb_plans_prev)`` with the neighbours' plans of k−1: this zone's plan of step k;
 3. ``command(nb_plans)`` with the neighbours' plans of step k: the supply air of step k.
 
@@ -25,7 +26,7 @@ import numpy as np
 
 from building.wire.messages import Command
 
-__all__ = ["NeighbourPlan", "ZoneController", "check_schedules"]
+__all__ = ["NeighbourPlan", "ZoneController"]
 
 
 @dataclass(slots=True)  # not frozen: built several times per step, and __init__ of a frozen one is slow
@@ -56,8 +57,11 @@ class ZoneController(Protocol):
     neighbours: tuple[str, ...]
     n_pred: int
 
-    def begin(self, k: int, t_room_c: float, t_nb_c: np.ndarray, t_out_forecast_c: np.ndarray) -> None:
-        """Take the plant's state of step k: the own and the neighbours' temperatures, T0(k …)."""
+    def begin(
+        self, k: int, t_s: float, t_room_c: float, t_nb_c: np.ndarray, t_out_forecast_c: np.ndarray
+    ) -> None:
+        """Take the plant's state of step k at time ``t_s``: the own and the neighbours'
+        temperatures, T0(k …). The schedules of the step are read at ``t_s + j·dt_s``."""
         ...
 
     def plan(self, nb_plans: Mapping[str, NeighbourPlan | None] | None = None) -> NeighbourPlan:
@@ -71,19 +75,13 @@ class ZoneController(Protocol):
     def replay(
         self,
         k: int,
+        t_s: float,
         t_room_c: float,
         t_nb_c: np.ndarray,
         t_out_forecast_c: np.ndarray,
         v_applied: float,
         t_supply_c: float | None = None,
     ) -> None:
-        """Re-enter step k from the plant's history without solving: ``v_applied`` is the command's
-        ``v`` (the model input), ``t_supply_c`` the supply air applied."""
+        """Re-enter step k (at time ``t_s``) from the plant's history without solving: ``v_applied``
+        is the command's ``v`` (the model input), ``t_supply_c`` the supply air applied."""
         ...
-
-
-def check_schedules(need: int, setpoint_c: np.ndarray, occupancy: np.ndarray) -> None:
-    """Raise ValueError unless both schedules (n_total,) cover ``need`` steps."""
-    n = min(setpoint_c.shape[0], occupancy.shape[0])
-    if n < need:
-        raise ValueError(f"schedules must cover {need} steps, got {n}")

@@ -6,8 +6,6 @@ Used by the in-process simulation and by the zone node alike; both drive it as a
 
 from __future__ import annotations
 
-import numpy as np
-
 from building.scenario import ControllerSettings, Scenario
 from zone_controller.controller import ZoneController
 from zone_controller.pid_zone import PidZone
@@ -17,16 +15,13 @@ __all__ = ["ZoneController", "make_zone_controller"]
 
 
 def make_zone_controller(
-    zone: str,
-    scn: Scenario,
-    setpoint_c: np.ndarray,
-    occupancy: np.ndarray,
-    settings: ControllerSettings | None = None,
+    zone: str, scn: Scenario, settings: ControllerSettings | None = None
 ) -> ZoneController:
-    """The zone's controller; ``settings`` overrides the scenario's (``compare`` uses this)."""
+    """The zone's controller, reading the zone's schedules at each step's time (any step);
+    ``settings`` overrides the scenario's (``compare`` uses this)."""
     cs = settings or scn.zones[scn.zone_index(zone)].controller
     if cs.kind == "pid":
-        return PidZone.from_scenario(zone, scn, setpoint_c, occupancy, cs)
+        return PidZone.from_scenario(zone, scn, cs)
     if cs.kind == "gpc":
-        return ZoneLogic.from_scenario(zone, scn, setpoint_c, occupancy, cs)
+        return ZoneLogic.from_scenario(zone, scn, cs)
     raise ValueError(f"zone {zone!r}: unknown controller kind {cs.kind!r} (gpc, pid)")

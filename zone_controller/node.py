@@ -55,7 +55,6 @@ import zenoh
 
 from building.errors import ScenarioError
 from building.scenario import Scenario, load_scenario, parse_scenario
-from building.scenario.series import compile_series, horizon_extra
 from building.transport import bus
 from building.transport.base import ALIVE, Bus, Clock
 from building.transport.proc import peak_rss_mb, setup_logging, signals_to_interrupt, usage
@@ -198,7 +197,7 @@ class ZoneNode:
         self.names = scn.zone_names
         self.n_zones = len(self.names)
         self.i = scn.zone_index(zone)
-        self.series = compile_series(scn, horizon_extra(scn))
+        self.dt_s = scn.dt_s
         self.logic = self._new_logic()
         self._used = False  # the controller has state (a step begun or replayed): a new run needs a new one
         self.neighbours: tuple[str, ...] = tuple(self.logic.neighbours)
@@ -230,8 +229,7 @@ class ZoneNode:
         self._use1: tuple[int, float, int] | None = None
 
     def _new_logic(self) -> ZoneController:
-        s = self.series
-        return make_zone_controller(self.zone, self.scn, s.setpoint_c[:, self.i], s.occupancy[:, self.i])
+        return make_zone_controller(self.zone, self.scn)
 
     # ---------------------------------------------------------------------------------- setup
     def declare(self) -> None:
@@ -409,6 +407,7 @@ class ZoneNode:
             return
         rs.got = True
         target_k = rs.target.k
+        target_t = rs.target.t_s
         for row in hist.rows:
             if row.k < rs.next_k:
                 continue
@@ -416,8 +415,11 @@ class ZoneNode:
                 break
             t = np.array(row.t_room_c)
             fc = np.array(row.t_out_forecast_c) if row.t_out_forecast_c else np.full(self.n_fc, row.t_out_c)
+            t_s = target_t - (target_k - row.k) * self.dt_s  # a row's time: steps are dt_s apart
             # the command's v is the model input in every mode (v, or Tu minus any gains feed-forward)
-            self.logic.replay(row.k, t[self.i], t[self.nb_idx], fc, row.v[self.i], row.t_supply_c[self.i])
+            self.logic.replay(
+                row.k, t_s, t[self.i], t[self.nb_idx], fc, row.v[self.i], row.t_supply_c[self.i]
+            )
             self._used = True
             rs.next_k = row.k + 1
             rs.replayed += 1
@@ -482,7 +484,7 @@ class ZoneNode:
         self._used = True
         tr = st.t_room_c  # a tuple of floats
         t_nb = np.array([tr[j] for j in self.nb_list], dtype=float)
-        logic.begin(k, tr[self.i], t_nb, np.array(st.t_out_forecast_c))
+        logic.begin(k, st.t_s, tr[self.i], t_nb, np.array(st.t_out_forecast_c))
         mine = logic.plan({n: self._newest_before(n, k) for n in self.neighbours})
         plan = Plan(self.run, self.zone, k, mine.t_room_c, tuple(np.asarray(mine.t_pred_c).tolist()))
         self.plan_pub.put(plan.to_bytes())

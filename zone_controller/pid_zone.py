@@ -19,9 +19,10 @@ from collections.abc import Mapping
 import numpy as np
 
 from building.scenario import ControllerSettings, Scenario
+from building.scenario.series import ZoneSchedule
 from building.scenario.thermal import LocalModel, local_model, network_from_scenario
 from building.wire.messages import NO_RUN, Command
-from zone_controller.controller import NeighbourPlan, check_schedules
+from zone_controller.controller import NeighbourPlan
 from zone_controller.decoupling import coupled_model, known_input_per_step
 from zone_controller.pid import PidController, fopdt_from_discrete, simc_tuning
 
@@ -39,12 +40,12 @@ class PidZone:
         The control step.
     settings : ControllerSettings
         Horizon (of the plan), supply-air limits, ``pid_feedforward``.
-    setpoint_c : (n_total,) ndarray
-        The zone's setpoint at every step it runs.
+    schedule : ZoneSchedule
+        The zone's setpoint (read at each step's ``t_s``; the occupancy is not used).
     """
 
     def __init__(
-        self, local: LocalModel, dt_s: float, settings: ControllerSettings, setpoint_c: np.ndarray
+        self, local: LocalModel, dt_s: float, settings: ControllerSettings, schedule: ZoneSchedule
     ) -> None:
         cs = settings
         self.zone = local.zone
@@ -69,7 +70,8 @@ class PidZone:
             du_max=cs.dt_supply_max_c,
             k_ff=k_ff,
         )
-        self._w = setpoint_c
+        self.schedule = schedule
+        self._w = float("nan")  # the setpoint of the step begun
         self.k = -1
         self.t_room_c = float("nan")
         self._t_out = 0.0
@@ -84,19 +86,18 @@ class PidZone:
         cls,
         zone: str,
         scn: Scenario,
-        setpoint_c: np.ndarray,
-        occupancy: np.ndarray,
         settings: ControllerSettings | None = None,
+        schedule: ZoneSchedule | None = None,
     ) -> PidZone:
-        """The PID of ``zone`` in ``scn``; ``settings`` overrides the zone's own (``compare``).
-
-        ``setpoint_c`` (n_total,) must cover the run (``occupancy`` is not used by the PID).
-        """
+        """The PID of ``zone`` in ``scn``; ``settings`` overrides the zone's own (``compare``),
+        ``schedule`` the zone's profiles (default: the scenario's)."""
         cs = settings or scn.zones[scn.zone_index(zone)].controller
-        check_schedules(scn.n_steps, setpoint_c, occupancy)
-        return cls(local_model(network_from_scenario(scn), zone), scn.dt_s, cs, setpoint_c)
+        sched = schedule if schedule is not None else ZoneSchedule.of_zone(scn, zone)
+        return cls(local_model(network_from_scenario(scn), zone), scn.dt_s, cs, sched)
 
-    def begin(self, k: int, t_room_c: float, t_nb_c: np.ndarray, t_out_forecast_c: np.ndarray) -> None:
+    def begin(
+        self, k: int, t_s: float, t_room_c: float, t_nb_c: np.ndarray, t_out_forecast_c: np.ndarray
+    ) -> None:
         t0 = time.perf_counter()
         self.k = k
         self.t_room_c = float(t_room_c)
@@ -105,7 +106,7 @@ class PidZone:
         self._c0 = known_input_per_step(
             self.local, self.dt_s, np.asarray(t_nb_c, dtype=float), decoupled=False
         )
-        w = float(self._w[k])
+        w = self._w = self.schedule.at(t_s)[0]
         if not self._started:
             # bumpless: the supply air that holds the zone where it is (neighbours at their temperatures)
             g = self.local
@@ -122,6 +123,7 @@ class PidZone:
     def replay(
         self,
         k: int,
+        t_s: float,
         t_room_c: float,
         t_nb_c: np.ndarray,
         t_out_forecast_c: np.ndarray,
@@ -129,9 +131,9 @@ class PidZone:
         t_supply_c: float | None = None,
     ) -> None:
         """Re-enter a past step (resync): run the PID on the recorded data, then hold the applied output."""
-        self.begin(k, t_room_c, t_nb_c, t_out_forecast_c)
+        self.begin(k, t_s, t_room_c, t_nb_c, t_out_forecast_c)
         applied = float(t_supply_c if t_supply_c is not None else v_applied)
-        self.pid.reset(t_room_c, float(self._w[k]), applied, self._t_out)
+        self.pid.reset(t_room_c, self._w, applied, self._t_out)
         self._u = applied
 
     def plan(self, nb_plans: Mapping[str, NeighbourPlan | None] | None = None) -> NeighbourPlan:

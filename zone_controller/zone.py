@@ -4,7 +4,8 @@ The same object runs inside ``zonempc simulate`` (plans handed over in memory) a
 node (plans arriving over Zenoh), so both follow one code path. Per step (design.md, "One step over
 Zenoh"):
 
-1. ``begin(k, t_room_c, t_nb_c, t_out_forecast_c)`` with the plant's state of step k;
+1. ``begin(k, t_s, t_room_c, t_nb_c, t_out_forecast_c)`` with the plant's state of step k (its
+   time ``t_s`` picks the schedules' window: the setpoint and occupancy at ``t_s + j·dt_s``);
 2. ``plan(nb_plans_prev)`` solves with the neighbours' plans of k−1 (shifted one step) and returns this
    zone's plan: its predicted temperature trajectory;
 3. ``command(nb_plans)`` with the neighbours' plans of step k recomputes the limits, re-solves when they
@@ -21,9 +22,10 @@ from collections.abc import Mapping
 import numpy as np
 
 from building.scenario import ControllerSettings, Scenario
+from building.scenario.series import ZoneSchedule
 from building.scenario.thermal import LocalModel, local_model, network_from_scenario
 from building.wire.messages import NO_RUN, Command
-from zone_controller.controller import NeighbourPlan, check_schedules
+from zone_controller.controller import NeighbourPlan
 from zone_controller.decoupling import Decoupler, coupled_model, known_input_per_step, make_decoupler
 from zone_controller.gpc import Gpc, GpcTuning
 from zone_controller.limits import LimitRhs, Limits
@@ -43,9 +45,9 @@ class ZoneLogic:
     dt_s : float
         The control step.
     settings : ControllerSettings
-    setpoint_c, occupancy : (n_total,) ndarray
-        The zone's schedules sampled at every step, long enough for k + n_pred + shift_candidates at
-        every step k it runs.
+    schedule : ZoneSchedule
+        The zone's setpoint and occupancy profiles: each step reads them at ``t_s + j·dt_s`` for
+        the j it needs (1 − shift_delays … n_pred + shift_candidates − 1), at any t_s.
     occupant_gain_w : float
         The heat of full occupancy [W], cancelled in the supply air with ``settings.gains_feedforward``.
 
@@ -70,8 +72,7 @@ class ZoneLogic:
         local: LocalModel,
         dt_s: float,
         settings: ControllerSettings,
-        setpoint_c: np.ndarray,
-        occupancy: np.ndarray,
+        schedule: ZoneSchedule,
         occupant_gain_w: float = 0.0,
     ) -> None:
         cs = settings
@@ -97,17 +98,19 @@ class ZoneLogic:
         n_delay = cs.shift_delays if cs.shift else 0
         self.n_cand = n_cand
         self.n_delay = n_delay
-        check_schedules(cs.n_pred + n_cand, setpoint_c, occupancy)
-        # w(k+1+s … k+n_pred+s) for all k, s: row r of the window view is setpoint[r : r + n_pred]
-        self._w_rows = np.lib.stride_tricks.sliding_window_view(setpoint_c, cs.n_pred)
-        self._g_rows = np.lib.stride_tricks.sliding_window_view(occupancy, cs.n_pred)
-        # delayed candidates read the setpoint up to n_delay steps back: pad the start with its first value
-        w_pad = np.concatenate([np.full(n_delay, setpoint_c[0]), setpoint_c])
-        self._w_rows_pad = np.lib.stride_tricks.sliding_window_view(w_pad, cs.n_pred)
+        self.schedule = schedule
+        # the schedule window of a step at t_s: t_s + j·dt_s for j = _lo … _hi−1 (j = 0 for the gains
+        # feed-forward, 1 − n_delay for the most delayed reference, n_pred + n_cand − 1 the most shifted)
+        self._lo = min(0, 1 - n_delay)
+        self._hi = cs.n_pred + n_cand
         # candidate order: shifts 0, 1, …, n_cand−1, then delays −1 … −n_delay (ties go to the smaller shift)
         self._shifts = np.concatenate([np.arange(n_cand), -np.arange(1, n_delay + 1)]).astype(int)
-        self._cand_rows = self._shifts + n_delay + 1  # row offset from k in _w_rows_pad
+        # w(k+1+s … k+n_pred+s) of candidate s: row s of the window, indexed (n_cand + n_delay, n_pred)
+        self._cand_idx = (self._shifts[:, None] + np.arange(1, cs.n_pred + 1)[None, :]) - self._lo
+        self._w1 = slice(1 - self._lo, 1 - self._lo + cs.n_pred)  # the window's j = 1 … n_pred
         self._shift_list = self._shifts.tolist()
+        self._sp_win = np.zeros(self._hi - self._lo)  # the step's window (begin)
+        self._occ_win = np.zeros(self._hi - self._lo)
         self._nb_zero = np.zeros(len(self.neighbours))
         self.k = -1
         self.t_room_c = float("nan")
@@ -130,10 +133,11 @@ class ZoneLogic:
         )
         self._qp: QpSolver | None = None
         self.y_cand: np.ndarray | None = None  # (n_pred, n_cand + n_delay): the candidates' ŷ (Fig. 5)
-        # scheduled occupant gains cancelled in the supply air: Tu_ff(k) = −q(k)/g_flow (n_total,)
-        self._tu_ff: np.ndarray | None = None
-        if cs.gains_feedforward and occupant_gain_w > 0:
-            self._tu_ff = -occupant_gain_w * np.asarray(occupancy, dtype=float) / local.g_flow_w_per_k
+        # scheduled occupant gains cancelled in the supply air: Tu_ff(k … k+n_c−1) = −q/g_flow (n_c,)
+        self._ff_on = bool(cs.gains_feedforward and occupant_gain_w > 0)
+        self._ff_gain = -float(occupant_gain_w)
+        self._tu_ff: np.ndarray | None = np.zeros(cs.n_ctrl) if self._ff_on else None
+        self._ff_slice = slice(-self._lo, -self._lo + cs.n_ctrl)
         self._gty = 2.0 * cs.lambda_y * g.T  # q = 2 λy Gᵀ (base − w)
         self._nb_traj = np.zeros((len(self.neighbours), cs.n_ctrl + 1))
         self.t_supply_prev_c = float("nan")
@@ -144,7 +148,7 @@ class ZoneLogic:
         self._nb_on = self.limits.e_nb.size > 0  # Tu has a neighbours' part (decoupling, neighbours)
         self._build_step()
         # the step's unconstrained solution (set by _solve): moves, plan, Tu without the neighbours
-        self._w_sel = self._w_rows[0]
+        self._w_sel = np.zeros(cs.n_pred)
         self._du = np.zeros(cs.n_ctrl)
         self._y_pred = np.zeros(cs.n_pred)
         self._t_own = np.zeros(cs.n_ctrl)
@@ -158,21 +162,16 @@ class ZoneLogic:
         cls,
         zone: str,
         scn: Scenario,
-        setpoint_c: np.ndarray,
-        occupancy: np.ndarray,
         settings: ControllerSettings | None = None,
+        schedule: ZoneSchedule | None = None,
     ) -> ZoneLogic:
-        """The controller of ``zone`` in ``scn``; ``settings`` overrides the zone's own (``compare``).
-
-        ``setpoint_c``, ``occupancy`` (n_total,) must cover the run plus the horizon and the candidates.
-        """
+        """The controller of ``zone`` in ``scn``; ``settings`` overrides the zone's own (``compare``),
+        ``schedule`` the zone's profiles (default: the scenario's)."""
         zspec = scn.zones[scn.zone_index(zone)]
         cs = settings or zspec.controller
-        check_schedules(
-            scn.n_steps + cs.n_pred + (cs.shift_candidates if cs.shift else 1), setpoint_c, occupancy
-        )
         local = local_model(network_from_scenario(scn), zone)
-        return cls(local, scn.dt_s, cs, setpoint_c, occupancy, zspec.occupant_gain_w)
+        sched = schedule if schedule is not None else ZoneSchedule.of_zone(scn, zone)
+        return cls(local, scn.dt_s, cs, sched, zspec.occupant_gain_w)
 
     def _build_step(self) -> None:
         """The product of the unconstrained step (see the class docstring): ``_z`` and ``_step``."""
@@ -211,10 +210,16 @@ class ZoneLogic:
         self._s_dy = slice(2 * n_c + n + 1, 2 * n_c + 2 * n + 1)
 
     # ------------------------------------------------------------------------------------------
-    def begin(self, k: int, t_room_c: float, t_nb_c: np.ndarray, t_out_forecast_c: np.ndarray) -> None:
-        """Take the plant's state of step k; ``t_out_forecast_c`` holds T0(k … k+n_pred−1)."""
+    def begin(
+        self, k: int, t_s: float, t_room_c: float, t_nb_c: np.ndarray, t_out_forecast_c: np.ndarray
+    ) -> None:
+        """Take the plant's state of step k at time ``t_s`` (the schedules' time, docs/protocol.md);
+        ``t_out_forecast_c`` holds T0(k … k+n_pred−1)."""
         t0 = time.perf_counter()
         self.k = k
+        self._sp_win, self._occ_win = self.schedule.window(t_s, self._lo, self._hi)
+        if self._tu_ff is not None:  # −q/g_flow, as (−gain · γ) / g_flow
+            self._tu_ff = self._ff_gain * self._occ_win[self._ff_slice] / self.local.g_flow_w_per_k
         self.t_room_c = float(t_room_c)
         self.t_nb_c = np.asarray(t_nb_c, dtype=float)
         if not self._started:
@@ -233,6 +238,7 @@ class ZoneLogic:
     def replay(
         self,
         k: int,
+        t_s: float,
         t_room_c: float,
         t_nb_c: np.ndarray,
         t_out_forecast_c: np.ndarray,
@@ -246,7 +252,7 @@ class ZoneLogic:
         ``t_supply_c`` the supply air applied. Replaying steps 0 … k−1 in order rebuilds the
         controller state of an uninterrupted run.
         """
-        self.begin(k, t_room_c, t_nb_c, t_out_forecast_c)
+        self.begin(k, t_s, t_room_c, t_nb_c, t_out_forecast_c)
         self.gpc.commit(float(v_applied))
         if t_supply_c is not None:
             self.t_supply_prev_c = float(t_supply_c)
@@ -261,20 +267,14 @@ class ZoneLogic:
     def _solve(self) -> None:
         """The unconstrained step of every candidate reference in one product (see the class docstring),
         and the choice among them by eq. 15 when the shift search is on."""
-        g, k, z = self.gpc, self.k, self._z
+        g, z = self.gpc, self._z
         z[self._ix_y] = self.t_room_c
         z[self._ix_base] = g.base
         z[self._ix_u] = g.u_prev
         if self._tu_ff is not None:
-            z[self._ix_ff] = self._tu_ff[k : k + self.limits.n_c]
-        if self._search:  # the candidate references (n_cand + n_delay, n_pred), row s shifted by s
-            w = (
-                self._w_rows_pad[k + self._cand_rows]
-                if self.n_delay
-                else self._w_rows[k + 1 : k + 1 + self.n_cand]
-            )
-        else:
-            w = self._w_rows[k + 1]  # (n_pred,)
+            z[self._ix_ff] = self._tu_ff
+        # the candidate references (n_cand + n_delay, n_pred), row s shifted by s; else (n_pred,)
+        w = self._sp_win[self._cand_idx] if self._search else self._sp_win[self._w1]
         z[self._ix_w] = w
         out = z @ self._step[g.dist_mode]  # (n_out,), or (n_cand + n_delay, n_out)
         if self._search:
@@ -293,7 +293,7 @@ class ZoneLogic:
         cs = self.settings
         y_pred = out[:, self._s_y]  # (n_cand + n_delay, n_pred)
         self.y_cand = y_pred.T  # the candidates' predictions (Fig. 5)
-        gam = self._g_rows[self.k + 1]
+        gam = self._occ_win[self._w1]
         err = np.abs(y_pred - w[0])
         cost = cs.delta_y * (err * gam).sum(axis=1)
         if cs.delta_y_unocc:
@@ -348,8 +348,9 @@ class ZoneLogic:
     def _rhs(self) -> LimitRhs:
         """The limits' right-hand sides with the neighbours' trajectories last filled in."""
         g = self.gpc
-        ff = self._tu_ff[self.k : self.k + self.limits.n_c] if self._tu_ff is not None else None
-        return self.limits.rhs(g.u_prev, self.t_supply_prev_c, self.t_room_c, g.base, self._nb_traj, ff)
+        return self.limits.rhs(
+            g.u_prev, self.t_supply_prev_c, self.t_room_c, g.base, self._nb_traj, self._tu_ff
+        )
 
     def limits_rhs(self, nb_plans: Mapping[str, NeighbourPlan | None] | None) -> tuple[LimitRhs, int]:
         """The step's limit right-hand sides with the given neighbour plans, and the stale count."""

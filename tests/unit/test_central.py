@@ -23,7 +23,7 @@ def test_prediction_matches_the_plant_and_a_rollout() -> None:
     for k in range(80):
         t = plant.t_room_c.copy()
         for zl in zones:
-            zl.begin(k, t[zl.i], t, forecast_window(series, scn, k, 20))
+            zl.begin(k, k * scn.dt_s, t[zl.i], t, forecast_window(series, scn, k, 20))
         plans = [zl.plan() for zl in zones]
         tu = np.array([zl.command().t_supply_c for zl in zones])
         pred1 = np.array([p.t_pred_c[0] for p in plans])

@@ -97,10 +97,9 @@ def test_fig7_supply_air_never_leaves_its_limits(constrained: tuple[Scenario, Re
 def test_fig7_v_limits_move_with_neighbour_predictions() -> None:
     scn = load_scenario("paper-constrained")
     se = compile_series(scn, horizon_extra(scn))
-    zi = scn.zone_index("central")
-    zl = ZoneLogic.from_scenario("central", scn, se.setpoint_c[:, zi], se.occupancy[:, zi])
+    zl = ZoneLogic.from_scenario("central", scn)
     t_nb = np.full(len(zl.neighbours), 21.0)
-    zl.begin(0, 21.0, t_nb, se.t_out_c[:20])
+    zl.begin(0, 0.0, 21.0, t_nb, se.t_out_c[:20])
     flat = {z: NeighbourPlan(0, 21.0, np.full(20, 21.0)) for z in zl.neighbours}
     r0, _ = zl.limits_rhs(flat)
     lo0, hi0 = zl.limits.v_limits(r0, zl.t_supply_prev_c)
@@ -122,16 +121,15 @@ def test_fig7_v_limits_move_with_neighbour_predictions() -> None:
 
 def _zone_at_random_state(seed: int, **override: object) -> tuple[ZoneLogic, dict[str, NeighbourPlan]]:
     scn = load_scenario("paper-constrained")
-    se = compile_series(scn, horizon_extra(scn))
     zi = scn.zone_index("west")
     cs = dc.replace(scn.zones[zi].controller, **override)
-    zl = ZoneLogic.from_scenario("west", scn, se.setpoint_c[:, zi], se.occupancy[:, zi], cs)
+    zl = ZoneLogic.from_scenario("west", scn, cs)
     rng = np.random.default_rng(seed)
     n_nb = len(zl.neighbours)
     y = rng.uniform(17, 25)
     t_nb = rng.uniform(17, 25, n_nb)
     fc = 5 + np.cumsum(rng.choice([0.0, 0.0, 0.0, rng.uniform(-4, 4)], 20))
-    zl.begin(0, y, t_nb, fc)
+    zl.begin(0, 0.0, y, t_nb, fc)
     zl.gpc.u_prev = rng.uniform(10, 30)
     zl.t_supply_prev_c = rng.uniform(15, 24)
     zl.gpc.prepare(y, fc)  # redo the free response from the randomised past

@@ -10,10 +10,9 @@ import inspect
 
 import msgspec
 import numpy as np
-import pytest
 
 from building.scenario import load_scenario
-from building.scenario.series import compile_series, forecast_window, horizon_extra
+from building.scenario.series import ZoneSchedule, compile_series, forecast_window, horizon_extra
 from building.scenario.thermal import local_model, network_from_scenario
 from orchestrator.central import CentralZone, make_central_zones
 from plant_sim.thermal import CoupledPlant
@@ -35,9 +34,9 @@ def _controllers() -> list[ZoneController]:
     se = compile_series(scn, horizon_extra(scn))
     zi = scn.zone_index("west")
     pid = dc.replace(scn.zones[zi].controller, kind="pid")
-    gpc = ZoneLogic.from_scenario("west", scn, se.setpoint_c[:, zi], se.occupancy[:, zi])
-    assert type(make_zone_controller("west", scn, se.setpoint_c[:, zi], se.occupancy[:, zi])) is ZoneLogic
-    ctrl = make_zone_controller("west", scn, se.setpoint_c[:, zi], se.occupancy[:, zi], pid)
+    gpc = ZoneLogic.from_scenario("west", scn)
+    assert type(make_zone_controller("west", scn)) is ZoneLogic
+    ctrl = make_zone_controller("west", scn, pid)
     assert isinstance(ctrl, PidZone)
     return _as_protocol(gpc, ctrl, make_central_zones(scn, se.setpoint_c, se.occupancy)[zi])
 
@@ -61,26 +60,22 @@ def test_from_scenario_only_extracts_the_inputs() -> None:
     zi = scn.zone_index("central")
     zspec = scn.zones[zi]
     local = local_model(network_from_scenario(scn), "central")
-    sp, occ = se.setpoint_c[:, zi], se.occupancy[:, zi]
+    sched = ZoneSchedule(zspec.setpoint_c, zspec.occupancy, scn.dt_s)
     built = [
-        ZoneLogic.from_scenario("central", scn, sp, occ),
-        ZoneLogic(local, scn.dt_s, zspec.controller, sp, occ, zspec.occupant_gain_w),
+        ZoneLogic.from_scenario("central", scn),
+        ZoneLogic(local, scn.dt_s, zspec.controller, sched, zspec.occupant_gain_w),
     ]
     t_nb = np.full(len(local.neighbours), 20.0)
     for k in range(30):
         fc = forecast_window(se, scn, k, 20)
         cmds = []
         for zl in built:
-            zl.begin(k, 20.0 + 0.05 * k, t_nb, fc)
+            zl.begin(k, k * scn.dt_s, 20.0 + 0.05 * k, t_nb, fc)
             zl.plan()
             cmds.append(zl.command())
         assert msgspec.structs.replace(cmds[0], compute_s=0.0) == msgspec.structs.replace(
             cmds[1], compute_s=0.0
         )
-    with pytest.raises(ValueError, match="schedules must cover"):
-        ZoneLogic.from_scenario("central", scn, sp[: scn.n_steps], occ[: scn.n_steps])
-    with pytest.raises(ValueError, match="schedules must cover"):
-        PidZone.from_scenario("central", scn, sp[:10], occ[:10])
 
 
 def test_central_replay_rebuilds_the_mpc_state() -> None:
@@ -93,7 +88,7 @@ def test_central_replay_rebuilds_the_mpc_state() -> None:
 
     def step(zones: list[CentralZone], k: int, t: np.ndarray, fc: np.ndarray) -> np.ndarray:
         for zl in zones:
-            zl.begin(k, t[zl.i], t[nb_idx[zl.i]], fc)
+            zl.begin(k, k * scn.dt_s, t[zl.i], t[nb_idx[zl.i]], fc)
         for zl in zones:
             zl.plan()
         return np.array([zl.command().t_supply_c for zl in zones])
@@ -112,7 +107,7 @@ def test_central_replay_rebuilds_the_mpc_state() -> None:
     fresh = make_central_zones(scn, series.setpoint_c, series.occupancy)
     for k, t, fc, tu in rows[:k_stop]:
         for zl in reversed(fresh):  # any order within a step
-            zl.replay(k, t[zl.i], t[nb_idx[zl.i]], fc, tu[zl.i], tu[zl.i])
+            zl.replay(k, k * scn.dt_s, t[zl.i], t[nb_idx[zl.i]], fc, tu[zl.i], tu[zl.i])
     assert fresh[0].central.k_solved == k_stop - 1
     cold = make_central_zones(scn, series.setpoint_c, series.occupancy)
     worst_cold = 0.0

@@ -1,12 +1,14 @@
 """The real plant and zone state machines (``PlantNode``, ``ZoneNode``: what the processes run) driven
 over the in-memory bus, in this process, with a manual clock: a normal run, a second run, late and
 duplicated messages, a lost plan, a zone restarted mid-run, the plant gone, a zone gone, malformed
-payloads. Every run that should match ``orchestrator.simulate.simulate`` is compared with it to 1e-9
-on every recorded column but the compute time.
+payloads, States past the scenario's end (a gateway that never stops). Every run that should match
+``orchestrator.simulate.simulate`` is compared with it to 1e-9 on every recorded column but the
+compute time.
 """
 
 from __future__ import annotations
 
+import dataclasses as dc
 import functools
 import logging
 import re
@@ -18,7 +20,7 @@ import pytest
 
 from building.scenario import Scenario, builtin_text, parse_scenario
 from building.scenario.series import compile_series, forecast_window, horizon_extra
-from building.transport.memory import ManualClock, MemoryNetwork
+from building.transport.memory import ManualClock, MemoryBus, MemoryNetwork
 from building.wire import keys
 from building.wire.messages import SCHEMA_VERSION, Command, History, HistoryRow, Plan, State
 from orchestrator.simulate import simulate
@@ -91,11 +93,13 @@ class Building:
         n.announce()
         return n
 
-    def new_plant(self, *, start: bool = True) -> PlantNode:
+    def new_plant(self, *, start: bool = True, scn: Scenario | None = None) -> PlantNode:
+        """A plant of ``scn`` (default the zones' scenario: a longer one, or its zones in another
+        order, is what a gateway may run)."""
         self.n_plants += 1
         p = PlantNode(
             self.net.session(f"plant{self.n_plants}"),
-            self.scn,
+            scn or self.scn,
             PlantOptions(B, deadline_s=PLANT_DEADLINE_S),
             clock=self.clock,
         )
@@ -430,3 +434,60 @@ def test_messages_without_a_run_id_are_dropped() -> None:
     assert zone.drops.counts() == {"other run": 2}
     assert zone.steps == 0
     assert zone.stats()["run"] is None
+
+
+# ---- a gateway that never stops (issue 13) ----------------------------------
+
+
+def test_zones_run_for_as_long_as_states_arrive() -> None:
+    """A plant that goes on for 3x the scenario's duration: every State is commanded, never a
+    failsafe; over the scenario's span the run equals simulate, and beyond it equals simulate of a
+    scenario that long (the zones read their schedules at each State's t_s, at any k)."""
+    bld = Building()
+    longer = dc.replace(bld.scn, duration_s=3 * bld.scn.duration_s)
+    p = bld.new_plant(scn=longer)
+    bld.settle()
+    assert p.finished
+    assert p.rec.n_done == 3 * STEPS
+    assert not p.rec.num["failsafe"].any()
+    assert bld.clock() == 0.0  # nobody waited for a deadline
+    assert_equals_simulate(p.rec, _reference(), upto=STEPS)
+    assert_equals_simulate(p.rec, simulate(longer).recorder)
+    assert not any(bld.drops().values())
+    assert all(z.steps == 3 * STEPS and z.last_k == 3 * STEPS - 1 for z in bld.zones.values())
+
+
+def _gateway(zones: list[str] | None = None) -> tuple[MemoryNetwork, dict[str, ZoneNode], MemoryBus]:
+    scn = _scenario()
+    net = MemoryNetwork(ManualClock())
+    nodes = {}
+    for z in zones or scn.zone_names:
+        n = ZoneNode(net.session(z), scn, z, B, deadline_s=ZONE_DEADLINE_S, clock=net.clock)
+        n.declare()
+        n.announce()
+        nodes[z] = n
+    return net, nodes, net.session("gateway")
+
+
+def test_a_state_far_beyond_the_scenario_is_commanded() -> None:
+    """k = 10^6 (t_s = k·dt_s, 15.9 years in): every zone starts cold (no history) and commands it,
+    and the next step too."""
+    scn = _scenario()
+    net, zones, gw = _gateway()
+    cmds: list[Command] = []
+    gw.subscribe(keys.all_commands(B), lambda key, p: cmds.append(Command.from_bytes(p)))
+    pub = gw.publisher(STATE)
+    k0 = 10**6
+    t_room = tuple(21.0 + 0.1 * i for i in range(6))
+    pub.put(State(42, k0, k0 * scn.dt_s, scn.zone_names, t_room, (5.0,) * 20).to_bytes())
+    net.settle(list(zones.values()), until=lambda: len(cmds) == 6)
+    pub.put(State(42, k0 + 1, (k0 + 1) * scn.dt_s, scn.zone_names, t_room, (5.0,) * 20).to_bytes())
+    net.settle(list(zones.values()), until=lambda: len(cmds) == 12)
+    assert sorted((c.zone, c.k) for c in cmds) == sorted((z, k) for z in scn.zone_names for k in (k0, k0 + 1))
+    for c in cmds:
+        assert c.mode.startswith("gpc"), c
+        cs = scn.zones[scn.zone_index(c.zone)].controller
+        assert cs.t_supply_min_c <= c.t_supply_c <= cs.t_supply_max_c
+    for z, node in zones.items():
+        assert (node.steps, node.last_k, node.resynced_at) == (2, k0 + 1, []), z  # started cold
+        assert not node.drops.counts(), z

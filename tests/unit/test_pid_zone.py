@@ -28,11 +28,11 @@ def test_pid_zone_tracks_and_its_plan_is_unbiased() -> None:
     assert tu.max() <= 35.0
     # rebuild the PID zone at the final state and check its published prediction
     se = compile_series(scn, horizon_extra(scn))
-    pz = PidZone.from_scenario("west", scn, se.setpoint_c[:, wi], se.occupancy[:, wi], settings["west"])
+    pz = PidZone.from_scenario("west", scn, settings["west"])
     k = scn.n_steps - 1
     t_all = rec.num["t_room_c"][k]
     nb = [scn.zone_index(z) for z in pz.neighbours]
-    pz.begin(k, t_all[wi], t_all[nb], se.t_out_c[k : k + 20])
+    pz.begin(k, k * scn.dt_s, t_all[wi], t_all[nb], se.t_out_c[k : k + 20])
     plan = pz.plan()
     # steady state: the plan stays where the room is (it used to drift by ~4 K over the horizon)
     assert np.max(np.abs(plan.t_pred_c - t_all[wi])) < 0.02

@@ -26,7 +26,7 @@ def test_replay_rebuilds_the_controller_state(decoupling: bool) -> None:
     scn = load_scenario("paper-compare")  # shift, delays, gains feed-forward, an outdoor step
     settings = {z.name: dc.replace(z.controller, decoupling=decoupling) for z in scn.zones}
     series = compile_series(scn, horizon_extra(scn))
-    zones = make_zones(scn, series, settings)
+    zones = make_zones(scn, settings)
     names = scn.zone_names
     nb_idx = [np.array([names.index(n) for n in zl.neighbours], dtype=int) for zl in zones]
     plant = CoupledPlant(network_from_scenario(scn), scn.dt_s, np.array([z.t_init_c for z in scn.zones]))
@@ -37,7 +37,7 @@ def test_replay_rebuilds_the_controller_state(decoupling: bool) -> None:
         t = plant.t_room_c.copy()
         fc = forecast_window(series, scn, k, 20)
         for zi, zl in enumerate(zones):
-            zl.begin(k, t[zi], t[nb_idx[zi]], fc)
+            zl.begin(k, k * scn.dt_s, t[zi], t[nb_idx[zi]], fc)
         plans = {zl.zone: zl.plan(plans_prev) for zl in zones}
         cmds = [zl.command(plans) for zl in zones]
         rows.append((k, t, fc.copy(), [c.v for c in cmds], [c.t_supply_c for c in cmds]))
@@ -47,11 +47,9 @@ def test_replay_rebuilds_the_controller_state(decoupling: bool) -> None:
     for zi, z in enumerate(names):
         live = zones[zi]
         assert isinstance(live, ZoneLogic)
-        fresh = ZoneLogic.from_scenario(
-            z, scn, series.setpoint_c[:, zi], series.occupancy[:, zi], settings[z]
-        )
+        fresh = ZoneLogic.from_scenario(z, scn, settings[z])
         for k, t, fc, v, tu in rows:
-            fresh.replay(k, t[zi], t[nb_idx[zi]], fc, v[zi], tu[zi])
+            fresh.replay(k, k * scn.dt_s, t[zi], t[nb_idx[zi]], fc, v[zi], tu[zi])
         g0, g1 = live.gpc, fresh.gpc
         assert g1.u_prev == pytest.approx(g0.u_prev, abs=1e-12)
         assert g1.v_prev == g0.v_prev

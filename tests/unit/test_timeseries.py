@@ -83,13 +83,11 @@ def test_columns_and_rows_are_derived_from_the_command() -> None:
         assert (f in INT_FIELDS) == (type(getattr(cmd, f)) is int), f
     # the controllers return that same Command (the zone node only stamps the run on it)
     res_scn = load_scenario("paper-constrained")
-    from building.scenario.series import compile_series, horizon_extra
     from zone_controller.factory import make_zone_controller
 
-    s = compile_series(res_scn, horizon_extra(res_scn))
-    zl = make_zone_controller("central", res_scn, s.setpoint_c[:, 0], s.occupancy[:, 0])
+    zl = make_zone_controller("central", res_scn)
     n_nb = len(zl.neighbours)
-    zl.begin(0, 21.0, np.full(n_nb, 21.0), np.full(zl.n_pred, 5.0))
+    zl.begin(0, 0.0, 21.0, np.full(n_nb, 21.0), np.full(zl.n_pred, 5.0))
     zl.plan(None)
     assert type(zl.command(None)) is Command
 
