@@ -12,10 +12,12 @@ Start-up (``run_zone``): open a session; get the scenario (a local file, or the 
 subscribers (state, the neighbours' plans, the zones' liveliness) and publishers, then
 ``announce()`` the liveliness token ``keys.alive(b, "zone", z)`` — the readiness signal.
 
-Per ``State(k)`` (docs/protocol.md, "One step"): ``begin`` with the own and the neighbours'
-temperatures, ``plan`` with the neighbours' previous plans, publish ``Plan(k)``; wait for each alive
-neighbour's ``Plan(k)`` up to a deadline (else its previous plan, shifted by the controller: stale);
-``command``; publish ``Command(k)`` (REAL_TIME, BLOCK, express).
+Per ``State(k)`` (docs/protocol.md, "One step"): ``begin`` with the State's time ``t_s`` (the
+schedules' time: any k works) and the own and the neighbours' temperatures (found by name in the
+State's ``zones``, in any order; other zones are ignored), ``plan`` with the neighbours' previous
+plans, publish ``Plan(k)``; wait for each alive neighbour's ``Plan(k)`` up to a deadline (else its
+previous plan, shifted by the controller: stale); ``command``; publish ``Command(k)`` (REAL_TIME,
+BLOCK, express).
 
 Runs (docs/protocol.md, "The run id"). Every lockstep message carries the plant's run id:
 
@@ -82,6 +84,7 @@ TELEMETRY_EVERY: Final = 100  # steps between two telemetry messages (best effor
 USAGE_EVERY: Final = 32  # steps between two samples of the CPU used (a system call)
 HISTORY_TIMEOUT_S: Final = 2.0  # timeout of one history query [s]
 HISTORY_RETRY_S: Final = 0.05  # pause before asking again when no history came [s]
+LAYOUTS: Final = 8  # zone orders of States and Histories remembered (matched by name)
 LEFT_RUNS: Final = 8  # runs left behind that are remembered (their messages: "other run")
 AHEAD_RUNS: Final = 2  # runs not begun yet whose plans are kept
 AHEAD_PLANS: Final = 4  # plans kept per neighbour of such a run
@@ -203,6 +206,8 @@ class ZoneNode:
         self.neighbours: tuple[str, ...] = tuple(self.logic.neighbours)
         self.nb_idx = np.array([scn.zone_index(n) for n in self.neighbours], dtype=int)
         self.nb_list = [int(j) for j in self.nb_idx]
+        # State and History zones are matched by name: zones tuple -> (own index, neighbours' indices)
+        self._layouts: dict[tuple[str, ...], tuple[int, list[int]] | None] = {}
         self.nb_npred = {n: scn.zones[scn.zone_index(n)].controller.n_pred for n in self.neighbours}
         self.n_fc = max(z.controller.n_pred for z in scn.zones)
         self.run = _NO_RUN_YET  # the run under way (of the last State taken on)
@@ -231,6 +236,22 @@ class ZoneNode:
     def _new_logic(self) -> ZoneController:
         return make_zone_controller(self.zone, self.scn)
 
+    def _layout(self, zones: tuple[str, ...]) -> tuple[int, list[int]] | None:
+        """Where this zone and its neighbours are in a message's ``zones`` (any order, other zones
+        ignored): ``(own index, neighbours' indices)``, or None if one of them is missing."""
+        if zones == self.names:
+            return self.i, self.nb_list
+        if zones in self._layouts:
+            return self._layouts[zones]
+        where = {z: j for j, z in enumerate(zones)}
+        i = where.get(self.zone)
+        nb = [where.get(n) for n in self.neighbours]
+        out = None if i is None or None in nb else (i, [int(j) for j in nb if j is not None])
+        if len(self._layouts) >= LAYOUTS:  # a stranger's zone lists: keep the cache small
+            self._layouts.clear()
+        self._layouts[zones] = out
+        return out
+
     # ---------------------------------------------------------------------------------- setup
     def declare(self) -> None:
         """Declare the publishers and subscribers (the token comes last: ``announce``)."""
@@ -252,12 +273,12 @@ class ZoneNode:
         """A State: begin its step; a new run resets (and may resync) first."""
         self.msgs_in += 1
         try:
-            st = decode(State, payload, n_zones=self.n_zones, n_pred=self.logic.n_pred)
+            st = decode(State, payload, n_pred=self.logic.n_pred)
         except MessageError as exc:
             self.drops.drop("bad state", str(exc))
             return
-        if st.zones != self.names:
-            self.drops.drop("foreign", f"state with zones {st.zones}")
+        if self._layout(st.zones) is None:
+            self.drops.drop("foreign", f"state without zone {self.zone} or a neighbour: zones {st.zones}")
             return
         if st.run != self.run:
             self._new_run(st)
@@ -396,12 +417,14 @@ class ZoneNode:
         rs = self._resync
         if rs is None or rs.gen != gen:
             return  # of a resync given up or superseded
-        hist = try_decode(History, payload, self.drops, n_zones=self.n_zones)
+        hist = try_decode(History, payload, self.drops)
         if hist is None:
             return
-        if hist.zones != self.names:
-            self.drops.drop("foreign", f"history of zones {hist.zones}")
+        at = self._layout(hist.zones)
+        if at is None:
+            self.drops.drop("foreign", f"history without zone {self.zone} or a neighbour: zones {hist.zones}")
             return
+        i, nb = at
         if hist.run != self.run:
             rs.wrong_run = hist.run
             return
@@ -413,13 +436,12 @@ class ZoneNode:
                 continue
             if row.k >= target_k:
                 break
-            t = np.array(row.t_room_c)
+            t = row.t_room_c
             fc = np.array(row.t_out_forecast_c) if row.t_out_forecast_c else np.full(self.n_fc, row.t_out_c)
             t_s = target_t - (target_k - row.k) * self.dt_s  # a row's time: steps are dt_s apart
             # the command's v is the model input in every mode (v, or Tu minus any gains feed-forward)
-            self.logic.replay(
-                row.k, t_s, t[self.i], t[self.nb_idx], fc, row.v[self.i], row.t_supply_c[self.i]
-            )
+            t_nb = np.array([t[j] for j in nb], dtype=float)
+            self.logic.replay(row.k, t_s, t[i], t_nb, fc, row.v[i], row.t_supply_c[i])
             self._used = True
             rs.next_k = row.k + 1
             rs.replayed += 1
@@ -482,9 +504,12 @@ class ZoneNode:
             self._use0 = (self.steps, *usage())
         logic = self.logic
         self._used = True
-        tr = st.t_room_c  # a tuple of floats
-        t_nb = np.array([tr[j] for j in self.nb_list], dtype=float)
-        logic.begin(k, st.t_s, tr[self.i], t_nb, np.array(st.t_out_forecast_c))
+        at = self._layout(st.zones)
+        assert at is not None  # checked in on_state
+        i, nb = at
+        tr = st.t_room_c  # a tuple of floats, in the order of st.zones
+        t_nb = np.array([tr[j] for j in nb], dtype=float)
+        logic.begin(k, st.t_s, tr[i], t_nb, np.array(st.t_out_forecast_c))
         mine = logic.plan({n: self._newest_before(n, k) for n in self.neighbours})
         plan = Plan(self.run, self.zone, k, mine.t_room_c, tuple(np.asarray(mine.t_pred_c).tolist()))
         self.plan_pub.put(plan.to_bytes())

@@ -1,9 +1,9 @@
 """The real plant and zone state machines (``PlantNode``, ``ZoneNode``: what the processes run) driven
 over the in-memory bus, in this process, with a manual clock: a normal run, a second run, late and
 duplicated messages, a lost plan, a zone restarted mid-run, the plant gone, a zone gone, malformed
-payloads, States past the scenario's end (a gateway that never stops). Every run that should match
-``orchestrator.simulate.simulate`` is compared with it to 1e-9 on every recorded column but the
-compute time.
+payloads, States past the scenario's end (a gateway that never stops), zones in another order. Every
+run that should match ``orchestrator.simulate.simulate`` is compared with it to 1e-9 on every recorded
+column but the compute time.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ import re
 from collections.abc import Callable
 
 import msgpack
+import msgspec
 import numpy as np
 import pytest
 
@@ -436,7 +437,7 @@ def test_messages_without_a_run_id_are_dropped() -> None:
     assert zone.stats()["run"] is None
 
 
-# ---- a gateway that never stops (issue 13) ----------------------------------
+# ---- a gateway that never stops; zones matched by name (issue 13) ----------------------------------
 
 
 def test_zones_run_for_as_long_as_states_arrive() -> None:
@@ -491,3 +492,104 @@ def test_a_state_far_beyond_the_scenario_is_commanded() -> None:
     for z, node in zones.items():
         assert (node.steps, node.last_k, node.resynced_at) == (2, k0 + 1, []), z  # started cold
         assert not node.drops.counts(), z
+
+
+def _history_and_state(order: list[str], k: int, run: int = 5) -> tuple[bytes, bytes]:
+    """History of steps 0 … k−1 and State(k) of the reference run, per-zone lists in ``order``
+    (a zone not in the scenario: 19 °C, its other values copied from the first zone)."""
+    scn = _scenario()
+    ref = _reference()
+    series = compile_series(scn, horizon_extra(scn))
+    n_fc = max(z.controller.n_pred for z in scn.zones)
+    ix = [scn.zone_names.index(z) if z in scn.zone_names else -1 for z in order]
+
+    def pick(row: np.ndarray, extra: float | None = None) -> tuple[float, ...]:
+        return tuple(float(row[j]) if j >= 0 or extra is None else extra for j in ix)
+
+    rows = tuple(
+        HistoryRow(
+            kk,
+            pick(ref.num["t_room_c"][kk], 19.0),
+            float(ref.t_out_c[kk]),
+            pick(ref.num["t_supply_c"][kk], 19.0),
+            pick(ref.num["v"][kk], 19.0),
+            tuple(ref.text["mode"][kk][j] if j >= 0 else "gpc" for j in ix),
+            tuple(forecast_window(series, scn, kk, n_fc).tolist()),
+        )
+        for kk in range(k)
+    )
+    fc = tuple(forecast_window(series, scn, k, n_fc).tolist())
+    state = State(run, k, k * scn.dt_s, tuple(order), pick(ref.num["t_room_c"][k], 19.0), fc)
+    return History(run, tuple(order), rows).to_bytes(), state.to_bytes()
+
+
+def _resync_west(order: list[str], k: int) -> tuple[ZoneNode, list[Plan], list[Command]]:
+    net, zones, gw = _gateway(["west"])
+    history, state = _history_and_state(order, k)
+    gw.serve(keys.plant_history(B), lambda q: q.reply(history))
+    plans: list[Plan] = []
+    cmds: list[Command] = []
+    gw.subscribe(keys.all_plans(B), lambda key, p: plans.append(Plan.from_bytes(p)))
+    gw.subscribe(keys.all_commands(B), lambda key, p: cmds.append(Command.from_bytes(p)))
+    gw.publisher(STATE).put(state)
+    west = zones["west"]
+    net.settle([west], until=lambda: bool(cmds))
+    return west, plans, cmds
+
+
+def test_state_and_history_zones_are_matched_by_name_in_any_order() -> None:
+    """The same State and History with the zones reversed, or with a zone the scenario does not
+    have: west resyncs (matching the History's rows by name), plans and commands bit for bit as
+    with the scenario's order."""
+    names = list(_scenario().zone_names)
+    k = 30
+    runs = [_resync_west(order, k) for order in (names, names[::-1], ["lobby", *names[::-1]])]
+    wi = names.index("west")
+    ref = _reference()
+    for west, plans, cmds in runs:
+        assert west.resynced_at == [k]
+        assert not west.drops.counts()
+        assert [(p.k, p.zone) for p in plans] == [(k, "west")]
+        assert [c.k for c in cmds] == [k]
+        # alone on the network, west commands with its neighbours' plans missing (stale): close to,
+        # not equal to, the reference's command
+        assert cmds[0].stale == len(west.neighbours)
+        assert cmds[0].t_supply_c == pytest.approx(ref.num["t_supply_c"][k, wi], abs=1e-6)
+    for _, plans, cmds in runs[1:]:
+        assert plans == runs[0][1]
+        assert msgspec.structs.replace(cmds[0], compute_s=0.0) == msgspec.structs.replace(
+            runs[0][2][0], compute_s=0.0
+        )
+
+
+def test_a_state_without_the_zone_or_a_neighbour_is_foreign() -> None:
+    scn = _scenario()
+    net, zones, gw = _gateway(["west"])
+    west = zones["west"]
+    pub = gw.publisher(STATE)
+    for missing in ("west", *west.neighbours):
+        order = [z for z in scn.zone_names if z != missing]
+        pub.put(State(5, 0, 0.0, tuple(order), (21.0,) * len(order), (5.0,) * 20).to_bytes())
+    net.pump()
+    assert west.drops.counts() == {"foreign": 1 + len(west.neighbours)}
+    assert west.steps == 0
+
+
+def test_a_plant_with_its_zones_in_another_order_is_controlled_as_in_the_scenarios_order() -> None:
+    """A whole run with a plant whose zones (and so every State and History) are reversed:
+    the same run as simulate, zone by zone (matched by name)."""
+    bld = Building()
+    rev = dc.replace(bld.scn, zones=tuple(reversed(bld.scn.zones)))
+    p = bld.new_plant(scn=rev)
+    bld.settle()
+    assert p.finished
+    assert not p.rec.num["failsafe"].any()
+    assert not any(bld.drops().values())
+    ref = _reference()
+    perm = [rev.zone_names.index(z) for z in bld.scn.zone_names]  # the plant's column of each zone
+    np.testing.assert_allclose(p.rec.t_out_c, ref.t_out_c, rtol=0, atol=1e-9)
+    for f in NUM_FIELDS:
+        if f != "compute_s":
+            np.testing.assert_allclose(p.rec.num[f][:, perm], ref.num[f], rtol=0, atol=1e-9, err_msg=f)
+    for f, rows in p.rec.text.items():
+        assert [[r[j] for j in perm] for r in rows] == [list(r) for r in ref.text[f]], f
