@@ -1,6 +1,9 @@
 """Time profiles: setpoints, occupancy, gains and weather as scalar functions of time.
 
-Time convention: ``t_s`` is seconds since the scenario start, and ``t_s = 0`` is Monday 00:00.
+Time convention: ``t_s`` is seconds since the scenario start, and ``t_s = 0`` is Monday 00:00, in the
+building's local time (docs/protocol.md, "Time": what a State's ``t_s`` is). Profiles are defined for
+every ``t_s``: zones read them at the time of each step, however long a run goes on
+(:class:`building.scenario.series.ZoneSchedule`).
 Weather files (kind ``"epw"``) are read by :mod:`building.scenario.weather`; the profile holds their
 hourly values.
 Shapes: a profile maps ``(n,)`` times to ``(n,)`` values. A scenario's profiles sampled on its step
