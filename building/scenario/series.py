@@ -124,9 +124,10 @@ def compile_series(scn: Scenario, n_extra: int = 0) -> Series:
 def horizon_extra(scn: Scenario, settings: Iterable[Any] = ()) -> int:
     """Steps of schedule needed beyond the run: the longest horizon plus shift candidates (+2).
 
-    ``compile_series(scn, horizon_extra(scn))`` is what the in-process simulation, the plant node
-    and the zone node all compile, so every process sees the same schedules. ``settings``: extra
-    controller settings (overrides, as in ``compare``) whose horizons count too.
+    ``compile_series(scn, horizon_extra(scn))`` is what the in-process simulation and the plant node
+    compile (the perfect forecast reads it ahead). The zones read their schedules from a
+    :class:`ZoneSchedule` instead, at any step. ``settings``: extra controller settings (overrides,
+    as in ``compare``) whose horizons count too.
     """
     every = [z.controller for z in scn.zones] + list(settings)
     return int(max(c.n_pred + c.shift_candidates for c in every)) + 2
