@@ -1,7 +1,8 @@
 """Every zone controller is a ``ZoneController``: GPC, PID and the centralised MPC's per-zone face offer
 the same attributes and methods with the same signatures; each is built from its own inputs, and
 ``from_scenario`` only extracts them. The centralised MPC, replayed from a run's history, resumes with
-the state of the uninterrupted run (as the zones do: tests/unit/test_replay.py)."""
+the state of the uninterrupted run (as the zones do: tests/unit/test_replay.py). Any step k works:
+the schedules are read at the step's time t_s."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import inspect
 
 import msgspec
 import numpy as np
+import pytest
 
 from building.scenario import load_scenario
 from building.scenario.series import ZoneSchedule, compile_series, forecast_window, horizon_extra
@@ -115,3 +117,38 @@ def test_central_replay_rebuilds_the_mpc_state() -> None:
         np.testing.assert_allclose(step(fresh, k, t, fc), tu, rtol=0, atol=1e-9)
         worst_cold = max(worst_cold, float(np.abs(step(cold, k, t, fc) - tu).max()))
     assert worst_cold > 1e-6  # without the replay the MPC would not have resumed where it was
+
+
+@pytest.mark.parametrize("kind", ["gpc", "pid"])
+def test_any_step_the_schedule_follows_t_s(kind: str) -> None:
+    """A controller at k = 10^6 and weeks later (on the step grid or off it) commands as one at the
+    start of the run with the same time of week: the schedules (weekly occupancy and setpoint, the
+    occupancy shift with delays, the gains feed-forward) are read at t_s, k is only a label."""
+    scn = load_scenario("paper-compare")
+    cs = dc.replace(scn.zones[scn.zone_index("west")].controller, kind=kind)
+    week = 7 * 86400.0
+    t1 = 50 * scn.dt_s  # 06:56 on Monday: the occupancy starts at 08:00, within 40 steps
+    fc = np.full(20, 5.0)
+    near = make_zone_controller("west", scn, cs)
+    fars = {off: make_zone_controller("west", scn, cs) for off in (10 * week, 52 * week, 2000 * week)}
+    t_nb = np.full(len(near.neighbours), 20.0)
+    shifts: set[int] = set()
+    night = make_zone_controller("west", scn, cs)  # 12 h later: another schedule, other commands
+    differ = 0
+    for j in range(40):
+        y = 20.0 + 0.05 * j
+        near.begin(j, t1 + j * scn.dt_s, y, t_nb, fc)
+        near.plan()
+        want = msgspec.structs.replace(near.command(), compute_s=0.0)
+        for off, far in fars.items():
+            far.begin(10**6 + j, t1 + j * scn.dt_s + off, y, t_nb, fc)
+            far.plan()
+            got = msgspec.structs.replace(far.command(), compute_s=0.0, k=j)
+            assert got == want, (off / week, j)
+        shifts.add(want.shift)
+        night.begin(10**6 + j, t1 + j * scn.dt_s + 10 * week + 43200.0, y, t_nb, fc)
+        night.plan()
+        differ += msgspec.structs.replace(night.command(), compute_s=0.0, k=j) != want
+    assert differ > 0
+    if kind == "gpc":
+        assert len(shifts) > 1  # the occupancy start was in the horizon: the shift search moved
