@@ -1,12 +1,14 @@
 """The real plant and zone state machines (``PlantNode``, ``ZoneNode``: what the processes run) driven
 over the in-memory bus, in this process, with a manual clock: a normal run, a second run, late and
 duplicated messages, a lost plan, a zone restarted mid-run, the plant gone, a zone gone, malformed
-payloads. Every run that should match ``orchestrator.simulate.simulate`` is compared with it to 1e-9
-on every recorded column but the compute time.
+payloads, States past the scenario's end (a gateway that never stops), zones in another order. Every
+run that should match ``orchestrator.simulate.simulate`` is compared with it to 1e-9 on every recorded
+column but the compute time.
 """
 
 from __future__ import annotations
 
+import dataclasses as dc
 import functools
 import logging
 import re
@@ -14,12 +16,13 @@ from collections.abc import Callable
 from typing import Any
 
 import msgpack
+import msgspec
 import numpy as np
 import pytest
 
 from building.scenario import Scenario, builtin_text, parse_scenario
 from building.scenario.series import compile_series, forecast_window, horizon_extra
-from building.transport.memory import ManualClock, MemoryNetwork
+from building.transport.memory import ManualClock, MemoryBus, MemoryNetwork
 from building.wire import keys
 from building.wire.messages import SCHEMA_VERSION, Command, History, HistoryRow, Plan, State
 from orchestrator.simulate import simulate
@@ -92,11 +95,13 @@ class Building:
         n.announce()
         return n
 
-    def new_plant(self, *, start: bool = True, **opts: Any) -> PlantNode:
+    def new_plant(self, *, start: bool = True, scn: Scenario | None = None, **opts: Any) -> PlantNode:
+        """A plant of ``scn`` (default the zones' scenario: a longer one, or its zones in another
+        order, is what a gateway may run); ``opts`` go to its ``PlantOptions``."""
         self.n_plants += 1
         p = PlantNode(
             self.net.session(f"plant{self.n_plants}"),
-            self.scn,
+            scn or self.scn,
             PlantOptions(B, deadline_s=PLANT_DEADLINE_S, **opts),
             clock=self.clock,
         )
@@ -584,3 +589,161 @@ def test_history_replies_carry_the_kept_rows_from_since_at_most_so_many() -> Non
     assert row.t_room_c == tuple(ref.num["t_room_c"][17].tolist())
     assert row.t_out_forecast_c == tuple(p.lockstep.forecasts[17].tolist())
     assert row.mode == ("failsafe",) * 6
+
+
+# ---- a gateway that never stops; zones matched by name (issue 13) ----------------------------------
+
+
+def test_zones_run_for_as_long_as_states_arrive() -> None:
+    """A plant that goes on for 3x the scenario's duration: every State is commanded, never a
+    failsafe; over the scenario's span the run equals simulate, and beyond it equals simulate of a
+    scenario that long (the zones read their schedules at each State's t_s, at any k)."""
+    bld = Building()
+    longer = dc.replace(bld.scn, duration_s=3 * bld.scn.duration_s)
+    p = bld.new_plant(scn=longer)
+    bld.settle()
+    assert p.finished
+    assert p.rec.n_done == 3 * STEPS
+    assert not p.rec.num["failsafe"].any()
+    assert bld.clock() == 0.0  # nobody waited for a deadline
+    assert_equals_simulate(p.rec, _reference(), upto=STEPS)
+    assert_equals_simulate(p.rec, simulate(longer).recorder)
+    assert not any(bld.drops().values())
+    assert all(z.steps == 3 * STEPS and z.last_k == 3 * STEPS - 1 for z in bld.zones.values())
+
+
+def _gateway(zones: list[str] | None = None) -> tuple[MemoryNetwork, dict[str, ZoneNode], MemoryBus]:
+    scn = _scenario()
+    net = MemoryNetwork(ManualClock())
+    nodes = {}
+    for z in zones or scn.zone_names:
+        n = ZoneNode(net.session(z), scn, z, B, deadline_s=ZONE_DEADLINE_S, clock=net.clock)
+        n.declare()
+        n.announce()
+        nodes[z] = n
+    return net, nodes, net.session("gateway")
+
+
+def test_a_state_far_beyond_the_scenario_is_commanded() -> None:
+    """k = 10^6 (t_s = k·dt_s, 15.9 years in): every zone starts cold (no history) and commands it,
+    and the next step too."""
+    scn = _scenario()
+    net, zones, gw = _gateway()
+    cmds: list[Command] = []
+    gw.subscribe(keys.all_commands(B), lambda key, p: cmds.append(Command.from_bytes(p)))
+    pub = gw.publisher(STATE)
+    k0 = 10**6
+    t_room = tuple(21.0 + 0.1 * i for i in range(6))
+    pub.put(State(42, k0, k0 * scn.dt_s, scn.zone_names, t_room, (5.0,) * 20).to_bytes())
+    net.settle(list(zones.values()), until=lambda: len(cmds) == 6)
+    pub.put(State(42, k0 + 1, (k0 + 1) * scn.dt_s, scn.zone_names, t_room, (5.0,) * 20).to_bytes())
+    net.settle(list(zones.values()), until=lambda: len(cmds) == 12)
+    assert sorted((c.zone, c.k) for c in cmds) == sorted((z, k) for z in scn.zone_names for k in (k0, k0 + 1))
+    for c in cmds:
+        assert c.mode.startswith("gpc"), c
+        cs = scn.zones[scn.zone_index(c.zone)].controller
+        assert cs.t_supply_min_c <= c.t_supply_c <= cs.t_supply_max_c
+    for z, node in zones.items():
+        assert (node.steps, node.last_k, node.resynced_at) == (2, k0 + 1, []), z  # started cold
+        assert not node.drops.counts(), z
+
+
+def _history_and_state(order: list[str], k: int, run: int = 5) -> tuple[bytes, bytes]:
+    """History of steps 0 … k−1 and State(k) of the reference run, per-zone lists in ``order``
+    (a zone not in the scenario: 19 °C, its other values copied from the first zone)."""
+    scn = _scenario()
+    ref = _reference()
+    series = compile_series(scn, horizon_extra(scn))
+    n_fc = max(z.controller.n_pred for z in scn.zones)
+    ix = [scn.zone_names.index(z) if z in scn.zone_names else -1 for z in order]
+
+    def pick(row: np.ndarray, extra: float | None = None) -> tuple[float, ...]:
+        return tuple(float(row[j]) if j >= 0 or extra is None else extra for j in ix)
+
+    rows = tuple(
+        HistoryRow(
+            kk,
+            pick(ref.num["t_room_c"][kk], 19.0),
+            float(ref.t_out_c[kk]),
+            pick(ref.num["t_supply_c"][kk], 19.0),
+            pick(ref.num["v"][kk], 19.0),
+            tuple(ref.text["mode"][kk][j] if j >= 0 else "gpc" for j in ix),
+            tuple(forecast_window(series, scn, kk, n_fc).tolist()),
+        )
+        for kk in range(k)
+    )
+    fc = tuple(forecast_window(series, scn, k, n_fc).tolist())
+    state = State(run, k, k * scn.dt_s, tuple(order), pick(ref.num["t_room_c"][k], 19.0), fc)
+    return History(run, tuple(order), rows).to_bytes(), state.to_bytes()
+
+
+def _resync_west(order: list[str], k: int) -> tuple[ZoneNode, list[Plan], list[Command]]:
+    net, zones, gw = _gateway(["west"])
+    history, state = _history_and_state(order, k)
+    gw.serve(keys.plant_history(B), lambda q: q.reply(history))
+    plans: list[Plan] = []
+    cmds: list[Command] = []
+    gw.subscribe(keys.all_plans(B), lambda key, p: plans.append(Plan.from_bytes(p)))
+    gw.subscribe(keys.all_commands(B), lambda key, p: cmds.append(Command.from_bytes(p)))
+    gw.publisher(STATE).put(state)
+    west = zones["west"]
+    net.settle([west], until=lambda: bool(cmds))
+    return west, plans, cmds
+
+
+def test_state_and_history_zones_are_matched_by_name_in_any_order() -> None:
+    """The same State and History with the zones reversed, or with a zone the scenario does not
+    have: west resyncs (matching the History's rows by name), plans and commands bit for bit as
+    with the scenario's order."""
+    names = list(_scenario().zone_names)
+    k = 30
+    runs = [_resync_west(order, k) for order in (names, names[::-1], ["lobby", *names[::-1]])]
+    wi = names.index("west")
+    ref = _reference()
+    for west, plans, cmds in runs:
+        assert west.resynced_at == [k]
+        assert not west.drops.counts()
+        assert [(p.k, p.zone) for p in plans] == [(k, "west")]
+        assert [c.k for c in cmds] == [k]
+        # alone on the network, west commands with its neighbours' plans missing (stale): close to,
+        # not equal to, the reference's command
+        assert cmds[0].stale == len(west.neighbours)
+        assert cmds[0].t_supply_c == pytest.approx(ref.num["t_supply_c"][k, wi], abs=1e-6)
+    for _, plans, cmds in runs[1:]:
+        assert plans == runs[0][1]
+        assert msgspec.structs.replace(cmds[0], compute_s=0.0) == msgspec.structs.replace(
+            runs[0][2][0], compute_s=0.0
+        )
+
+
+def test_a_state_without_the_zone_or_a_neighbour_is_foreign() -> None:
+    scn = _scenario()
+    net, zones, gw = _gateway(["west"])
+    west = zones["west"]
+    pub = gw.publisher(STATE)
+    for missing in ("west", *west.neighbours):
+        order = [z for z in scn.zone_names if z != missing]
+        pub.put(State(5, 0, 0.0, tuple(order), (21.0,) * len(order), (5.0,) * 20).to_bytes())
+    net.pump()
+    assert west.drops.counts() == {"foreign": 1 + len(west.neighbours)}
+    assert west.steps == 0
+
+
+def test_a_plant_with_its_zones_in_another_order_is_controlled_as_in_the_scenarios_order() -> None:
+    """A whole run with a plant whose zones (and so every State and History) are reversed:
+    the same run as simulate, zone by zone (matched by name)."""
+    bld = Building()
+    rev = dc.replace(bld.scn, zones=tuple(reversed(bld.scn.zones)))
+    p = bld.new_plant(scn=rev)
+    bld.settle()
+    assert p.finished
+    assert not p.rec.num["failsafe"].any()
+    assert not any(bld.drops().values())
+    ref = _reference()
+    perm = [rev.zone_names.index(z) for z in bld.scn.zone_names]  # the plant's column of each zone
+    np.testing.assert_allclose(p.rec.t_out_c, ref.t_out_c, rtol=0, atol=1e-9)
+    for f in NUM_FIELDS:
+        if f != "compute_s":
+            np.testing.assert_allclose(p.rec.num[f][:, perm], ref.num[f], rtol=0, atol=1e-9, err_msg=f)
+    for f, rows in p.rec.text.items():
+        assert [[r[j] for j in perm] for r in rows] == [list(r) for r in ref.text[f]], f
