@@ -15,7 +15,7 @@ import typer
 
 from building.errors import ScenarioError
 from building.scenario import DEFAULT_SCENARIO, Scenario, load_scenario
-from orchestrator.cli_common import Progress, default_out, fail
+from orchestrator.cli_common import Progress, claim_out, fail
 from orchestrator.cli_compare import register as register_compare_commands
 from orchestrator.cli_compare import report_or_warn
 from orchestrator.cli_run import register as register_run_commands
@@ -52,7 +52,7 @@ def simulate(scenario: ScenarioArg = DEFAULT_SCENARIO, out: OutOpt = None, repor
     from orchestrator.simulate import simulate as run_sim
 
     scn = load_or_exit(scenario)
-    out = out or default_out(scn, "simulate")
+    out = claim_out(out, scn, "simulate")
     t0 = time.perf_counter()
     res = run_sim(scn, progress=Progress(scn.n_steps, f"simulate {scn.name}"))
     wall = time.perf_counter() - t0

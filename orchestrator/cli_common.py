@@ -9,8 +9,12 @@ from pathlib import Path
 import typer
 
 from building.scenario import Scenario
+from plant_sim.rundir import RunDirError, claim_dir, new_dir
 
-__all__ = ["Progress", "default_out", "fail"]
+__all__ = ["RUNS", "Progress", "claim_out", "fail"]
+
+RUNS = Path("runs")
+"""Where the default run directories go (relative to the working directory)."""
 
 
 def fail(msg: str, code: int = 1) -> typer.Exit:
@@ -19,8 +23,16 @@ def fail(msg: str, code: int = 1) -> typer.Exit:
     return typer.Exit(code=code)
 
 
-def default_out(scn: Scenario, command: str) -> Path:
-    return Path("runs") / f"{scn.name}-{command}-{time.strftime('%Y%m%d-%H%M%S')}"
+def claim_out(out: Path | None, scn: Scenario, command: str) -> Path:
+    """This run's directory, created now: ``out`` if given (refused when it exists with files in it,
+    or cannot be created or written), else a new ``runs/<scenario>-<command>-<time>[-n]``
+    (plant_sim.rundir). Raises the one-line error exit."""
+    try:
+        if out is not None:
+            return claim_dir(out)
+        return new_dir(RUNS, f"{scn.name}-{command}-{time.strftime('%Y%m%d-%H%M%S')}")
+    except RunDirError as exc:
+        raise fail(str(exc)) from None
 
 
 class Progress:

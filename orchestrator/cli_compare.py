@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
 from building.errors import ScenarioError
 from building.scenario import DEFAULT_SCENARIO, load_scenario
-from orchestrator.cli_common import Progress, default_out, fail
+from orchestrator.cli_common import Progress, claim_out, fail
 
 __all__ = ["register", "report_or_warn"]
 
@@ -47,7 +47,7 @@ def compare(
         scn = load_scenario(scenario)
     except (ScenarioError, ValueError) as exc:
         raise fail(str(exc)) from None
-    out = out or default_out(scn, "compare")
+    out = claim_out(out, scn, "compare")
     bars = {n: Progress(scn.n_steps, f"{n:16s}") for n in names}
     t0 = time.perf_counter()
     try:
@@ -89,8 +89,11 @@ def report(
 
 
 def _complete_plant_dir(run_dir: Path) -> None:
-    """A directory a plant wrote on its own (timeseries.csv, scenario.toml): add kpis.json, run.json."""
+    """A directory with a time series but no KPIs: a plant's own (timeseries.csv, scenario.toml), or a
+    run that never finished (its orchestrator or plant killed: the rows on disk, the run.json of its
+    start). Add kpis.json and run.json (keeping what the old run.json says)."""
     from building.scenario import parse_scenario
+    from orchestrator.report.load import ReportError, read_json
     from orchestrator.results import finish_run
 
     csv_path, toml_path = run_dir / "timeseries.csv", run_dir / "scenario.toml"
@@ -100,8 +103,18 @@ def _complete_plant_dir(run_dir: Path) -> None:
         scn = parse_scenario(toml_path.read_text(), str(toml_path))
     except ScenarioError as exc:
         raise fail(str(exc)) from None
-    finish_run(run_dir, scn, {"command": "report", "controller": "unknown (a plant's own run)"})
-    typer.echo(f"computed {run_dir / 'kpis.json'} from the plant's time series")
+    meta: dict[str, Any] = {"command": "report", "controller": "unknown (a plant's own run)"}
+    if (run_dir / "run.json").is_file():
+        try:
+            meta = {k: v for k, v in read_json(run_dir / "run.json").items() if k != "steps_done"}
+        except ReportError as exc:
+            raise fail(str(exc)) from None
+        meta["kpis_by"] = "zonempc report"
+    try:
+        finish_run(run_dir, scn, meta)
+    except (OSError, ValueError, KeyError, IndexError) as exc:
+        raise fail(f"{csv_path}: cannot compute the KPIs: {exc}") from None
+    typer.echo(f"computed {run_dir / 'kpis.json'} from the time series")
 
 
 def register(app: typer.Typer) -> None:

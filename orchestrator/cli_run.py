@@ -23,7 +23,7 @@ from building.errors import ScenarioError
 from building.scenario import DEFAULT_SCENARIO, load_scenario
 from building.transport import bus
 from building.wire import keys
-from orchestrator.cli_common import Progress, default_out, fail
+from orchestrator.cli_common import Progress, claim_out, fail
 from orchestrator.launch import RunError, run_distributed
 from orchestrator.router import router_cmd
 
@@ -79,7 +79,7 @@ def run(
         raise fail(str(exc)) from None
     if speed <= 0 or deadline_s <= 0:
         raise fail("--speed and --deadline-s must be > 0")
-    out = out or default_out(scn, "run")
+    out = claim_out(out, scn, "run")
     signal.signal(signal.SIGTERM, _raise_interrupt)
     signal.signal(signal.SIGINT, signal.default_int_handler)
     conn = list(connect or ()) or list(bus.endpoints_from_env(bus.ENV_CONNECT))
@@ -99,16 +99,21 @@ def run(
         )
     except KeyboardInterrupt:
         msg = f"\ninterrupted: every node stopped; logs in {out / 'logs'}"
-        if (out / "timeseries.csv").exists():  # the plant wrote the steps done: give them their KPIs
+        if _steps_on_disk(out):  # the plant wrote the steps done: give them their KPIs
             try:
-                finish_run(out, scn, {"command": "run", **controller_meta(scn), "interrupted": True})
+                meta = {"command": "run", **controller_meta(scn), "interrupted": True, "finished": False}
+                finish_run(out, scn, meta)
                 msg += f"; the steps done (with kpis.json) are in {out}"
             except (OSError, ValueError) as exc:
                 msg += f"; the partial time series is in {out} ({exc})"
         typer.echo(msg, err=True)
         raise typer.Exit(code=130) from None
     except (RunError, bus.BusError) as exc:
-        raise fail(f"{exc}\nevery other node was stopped; logs in {out / 'logs'}") from None
+        msg = f"{exc}\nevery other node was stopped; logs in {out / 'logs'}"
+        n = _steps_on_disk(out)
+        if n:
+            msg += f"\nthe {n} steps done are in {out / 'timeseries.csv'} (`zonempc report {out}`: KPIs)"
+        raise fail(msg) from None
     kpis = finish_run(out, scn, meta)
     typer.echo(kpi_table(kpis))
     p = meta["plant"]
@@ -128,6 +133,15 @@ def run(
         html = report_or_warn(out)
         if html is not None:
             typer.echo(f"report: {html}")
+
+
+def _steps_on_disk(out: Path) -> int:
+    """Whole rows of the run's timeseries.csv (the plant appends them as it goes; 0 if none)."""
+    try:
+        with (out / "timeseries.csv").open("rb") as fh:
+            return max(0, sum(chunk.count(b"\n") for chunk in iter(lambda: fh.read(1 << 20), b"")) - 1)
+    except OSError:
+        return 0
 
 
 def register(app: typer.Typer) -> None:

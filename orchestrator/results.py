@@ -7,6 +7,11 @@ Layout of ``--out DIR``::
     scenario.toml    the scenario text the run used
     run.json         command, controller, scenario name, steps, wall time
 
+``zonempc run`` writes ``run.json`` twice: when the run starts (:func:`start_run`, ``"finished": false``,
+no steps) and when it ends (with the KPIs). A run whose orchestrator or plant was killed keeps the first
+one, its partial ``timeseries.csv`` and no ``kpis.json``; ``zonempc report`` computes the KPIs of the
+steps on disk and keeps what the first ``run.json`` says (cli_compare).
+
 ``run.json``'s ``controller`` says what ran in the zones. ``zonempc simulate`` and ``zonempc run`` take it
 from the scenario's controller settings (:func:`controller_meta`): ``"gpc"`` or ``"pid"`` when every
 zone runs that controller; a building that mixes them gets ``"mixed: gpc 4, pid 2"`` (zones per kind)
@@ -35,6 +40,7 @@ __all__ = [
     "finish_run",
     "kpis_of",
     "recorder_from_csv",
+    "start_run",
     "trace_of",
     "write_run",
 ]
@@ -89,18 +95,27 @@ def _write_meta(
     (out / "kpis.json").write_text(json.dumps(kpis, indent=2) + "\n")
     if scn.text and not (keep_scenario and (out / "scenario.toml").exists()):
         (out / "scenario.toml").write_text(scn.text)
-    info = {
+    (out / "run.json").write_text(json.dumps(_run_info(scn, rec.n_done, meta), indent=2) + "\n")
+    return kpis
+
+
+def _run_info(scn: Scenario, steps_done: int | None, meta: dict[str, Any]) -> dict[str, Any]:
+    return {
         "scenario": scn.name,
         "source": scn.source,
         "dt_s": scn.dt_s,
         "n_steps": scn.n_steps,
-        "steps_done": rec.n_done,
+        "steps_done": steps_done,
         "zones": list(scn.zone_names),
         "python": platform.python_version(),
         **meta,
     }
+
+
+def start_run(out: Path, scn: Scenario, meta: dict[str, Any]) -> None:
+    """``run.json`` of a run under way: ``meta`` with ``"finished": false`` and no steps yet."""
+    info = _run_info(scn, None, {**meta, "finished": False})
     (out / "run.json").write_text(json.dumps(info, indent=2) + "\n")
-    return kpis
 
 
 def write_run(
@@ -132,7 +147,10 @@ def finish_run(out: Path, scn: Scenario, meta: dict[str, Any]) -> dict[str, Any]
     """Complete a run directory whose ``timeseries.csv`` another process wrote (the plant node).
 
     Reads the CSV back, computes the KPIs and writes ``kpis.json`` and ``run.json`` (and
-    ``scenario.toml`` if missing). Returns the KPIs.
+    ``scenario.toml`` if missing). Returns the KPIs. The CSV may be partial (a killed plant's: the
+    whole rows are read); ValueError when it holds no step.
     """
     rec = recorder_from_csv(out / "timeseries.csv", scn.dt_s)
+    if rec.n_done == 0:
+        raise ValueError("no step recorded")
     return _write_meta(out, scn, rec, meta, keep_scenario=True)
