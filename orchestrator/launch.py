@@ -4,11 +4,25 @@ session is open, zenoh-notes §7.2).
 Every child runs ``python -m <module> ...`` in its own session and process group
 (``start_new_session=True``), with stdout and stderr going to a log file (never a PIPE: a full pipe
 blocks the child). ``stop_group`` sends a signal to the whole group, waits, then SIGKILLs it.
+
+A child's own session keeps a Ctrl-C in the terminal from reaching it behind the orchestrator's back,
+but it also means nothing stops it when the orchestrator dies without cleaning up (SIGKILL, the OOM
+killer). So on Linux every child is given a parent-death signal: ``prctl(PR_SET_PDEATHSIG, SIGTERM)``
+in the child between fork and exec (``preexec_fn``), and it exits at once if the orchestrator is
+already gone by then. The nodes take SIGTERM as a clean stop (the plant writes its results), so an
+orchestrator killed mid-run leaves no process behind and the steps done on disk. The signal is tied
+to the *thread* that spawned the child: spawn from the thread that lives as long as the run (the
+main thread, as ``run_distributed`` does). Why ``preexec_fn`` is safe here although Zenoh's threads
+are running: the function is prepared before the fork (``ctypes`` loaded, ``prctl`` looked up), and
+the child runs only two system calls (``prctl``, ``getppid``) — no import, no lock, no allocation
+outside the interpreter's own. A node started by hand (``zonempc zone …``) has no parent-death signal
+and runs until stopped. Elsewhere than Linux the children are not tied to the orchestrator.
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import json
 import os
 import queue
@@ -19,7 +33,7 @@ import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 import typer
 import zenoh
@@ -28,12 +42,13 @@ from building.scenario import Scenario
 from building.transport import bus
 from building.wire import keys
 from building.wire.messages import MessageError, State
-from orchestrator.results import controller_meta
+from orchestrator.results import controller_meta, start_run
 
 __all__ = [
     "LEAF_NICE",
     "Child",
     "RunError",
+    "die_with_parent",
     "run_distributed",
     "spawn",
     "stop_all",
@@ -62,10 +77,56 @@ class Child:
         return f"{self.name} (pid {self.pid}, {state}, log {self.log_path})"
 
 
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def _load_prctl() -> Callable[..., int] | None:
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+    prctl.argtypes = [ctypes.c_int, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong]
+    prctl.restype = ctypes.c_int
+    return prctl
+
+
+_PRCTL: Final = _load_prctl()
+
+
+def die_with_parent(sig: int = signal.SIGTERM) -> Callable[[], None] | None:
+    """A ``preexec_fn`` giving the child ``sig`` when this thread (the parent) ends (Linux), or None.
+
+    Made in the parent; in the child it only calls ``prctl`` and ``getppid``: if the parent died
+    before the ``prctl``, the child exits (code 1) rather than run unwatched.
+    """
+    prctl = _PRCTL
+    if prctl is None:
+        return None
+    parent, signum = os.getpid(), int(sig)
+
+    def preexec() -> None:
+        prctl(_PR_SET_PDEATHSIG, signum, 0, 0, 0)
+        if os.getppid() != parent:
+            os._exit(1)
+
+    return preexec
+
+
 def spawn(
-    name: str, module: str, args: Iterable[str], log_path: Path, env: Mapping[str, str] | None = None
+    name: str,
+    module: str,
+    args: Iterable[str],
+    log_path: Path,
+    env: Mapping[str, str] | None = None,
+    *,
+    tie_to_parent: bool = True,
 ) -> Child:
-    """Start ``python -m module args...`` in a new process group, output to ``log_path``."""
+    """Start ``python -m module args...`` in a new process group, output to ``log_path``.
+
+    ``tie_to_parent``: the child gets SIGTERM when the calling thread ends (``die_with_parent``; Linux).
+    """
     argv = [sys.executable, "-m", module, *args]
     log_path.parent.mkdir(parents=True, exist_ok=True)
     with log_path.open("wb") as log:  # the child keeps its own copy of the descriptor
@@ -76,6 +137,7 @@ def spawn(
             stdin=subprocess.DEVNULL,
             start_new_session=True,
             env=dict(env) if env is not None else None,
+            preexec_fn=die_with_parent() if tie_to_parent else None,
         )
     return Child(name, proc, log_path, argv)
 
@@ -223,6 +285,17 @@ def run_distributed(
         scn_arg = str(copy)
     cfg, endpoint, embedded = _session_config(connect, zenoh_config)
     peer_args = _PEER_ARGS if embedded else []
+    run_meta = {
+        "command": "run",
+        **controller_meta(scn),
+        "distributed": True,
+        "endpoint": endpoint,
+        "building": building,
+        "mode": "realtime" if realtime else "lockstep",
+        "speed": speed if realtime else None,
+        "deadline_s": deadline_s,
+    }
+    start_run(out, scn, run_meta)  # what ran, should the run never finish (results.start_run)
     r = _Run(scn, out, building)
     events: queue.Queue[bus.QueueItem] = queue.Queue()
     t0 = time.perf_counter()
@@ -242,6 +315,7 @@ def run_distributed(
         token = bus.declare_alive(session, building, "orchestrator", "run")
         try:
             plant_args = [scn_arg, "--building", building, "--connect", endpoint, "--out", str(out)]
+            plant_args += ["--out-exists-ok"]  # out holds scenario.toml, run.json and logs/ already
             plant_args += [
                 "--deadline-s",
                 str(deadline_s),
@@ -319,14 +393,8 @@ def run_distributed(
     drops_path.write_text(json.dumps(drops, indent=2) + "\n")
     plant_stats = json.loads((out / "plant.json").read_text()) if (out / "plant.json").is_file() else {}
     return {
-        "command": "run",
-        **controller_meta(scn),
-        "distributed": True,
-        "endpoint": endpoint,
-        "building": building,
-        "mode": "realtime" if realtime else "lockstep",
-        "speed": speed if realtime else None,
-        "deadline_s": deadline_s,
+        **run_meta,
+        "finished": True,
         "startup_s": t_up,
         "wall_s": time.perf_counter() - t0,
         "plant": plant_stats,

@@ -19,9 +19,12 @@ period ``dt_s / speed`` (the period is then the deadline). Deadlines are applied
 which the main loop (or a test) calls at ``next_deadline()`` on an injectable clock. A callback that
 raised stops the run and is re-raised on the main thread (``NodeCrash``).
 
-At the end the node writes into ``out``: ``timeseries.csv`` (plant_sim.timeseries), ``scenario.toml``,
-``drops.json`` (dropped messages by reason) and ``plant.json`` (run statistics). KPIs are the
-orchestrator's business (plant_sim imports only ``building``).
+Into ``out`` the node writes ``timeseries.csv`` (plant_sim.timeseries) as the run goes: the header
+and ``scenario.toml`` before the first step, then the steps appended as they are recorded (flushed at
+least every ``FLUSH_EVERY_S``, a time check per step), so a killed plant leaves the steps of all but
+its last half second. At the end: the last rows, ``drops.json`` (dropped messages by reason) and
+``plant.json`` (run statistics). KPIs are the orchestrator's business (plant_sim imports only
+``building``).
 """
 
 from __future__ import annotations
@@ -58,6 +61,7 @@ from building.wire.messages import (
     new_run_id,
 )
 from plant_sim.lockstep import Lockstep
+from plant_sim.rundir import claim_dir
 from plant_sim.timeseries import Recorder
 
 __all__ = ["NodeCrash", "PlantError", "PlantNode", "PlantOptions", "PlantResult", "plant_cmd", "run_plant"]
@@ -307,10 +311,32 @@ class PlantNode:
             self._next_step()
 
     # ---------------------------------------------------------------------------------- results
+    def open_out(self, out: Path) -> None:
+        """Start the run's files in ``out`` (created if missing): ``scenario.toml`` (unless there) and
+        ``timeseries.csv``, which must not exist; the steps are then appended as they are recorded.
+
+        Raises PlantError when the directory or the file cannot be created.
+        """
+        ts = out / "timeseries.csv"
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            if self.scn.text and not (out / "scenario.toml").exists():
+                (out / "scenario.toml").write_text(self.scn.text)
+            self.rec.stream_csv(ts)
+        except FileExistsError:
+            raise PlantError(f"{ts} exists: a run never writes over another run's time series") from None
+        except OSError as exc:
+            raise PlantError(f"--out {out}: cannot write the run's files: {exc}") from None
+
     def write(self, out: Path, interrupted: bool) -> dict[str, Any]:
+        """The last rows of the time series (all of it unless ``open_out`` streamed it), drops.json and
+        plant.json; returns the statistics."""
         out.mkdir(parents=True, exist_ok=True)
-        self.rec.write_csv(out / "timeseries.csv")
-        if self.scn.text:
+        if self.rec.streaming is not None:
+            self.rec.close_csv()
+        else:
+            self.rec.write_csv(out / "timeseries.csv")
+        if self.scn.text and not (out / "scenario.toml").exists():
             (out / "scenario.toml").write_text(self.scn.text)
         drops = self.drops.counts()
         (out / "drops.json").write_text(json.dumps({"plant": drops}, indent=2) + "\n")
@@ -352,12 +378,14 @@ def _nothing() -> None:
 def run_plant(scn: Scenario, cfg: zenoh.Config, opts: PlantOptions) -> PlantResult:
     """Open a session, serve ``scn`` and run it to the end (or to ``KeyboardInterrupt``).
 
-    Writes the run files into ``opts.out`` when given, also after an interrupt (then re-raised).
+    Writes the run files into ``opts.out`` when given (``PlantNode.open_out``: the steps as they are
+    recorded), also after an interrupt (then re-raised).
 
     Raises
     ------
     PlantError
-        If the zones do not all come up within ``opts.wait_zones_s``.
+        If the zones do not all come up within ``opts.wait_zones_s``, or ``opts.out`` cannot be
+        written (or already holds a ``timeseries.csv``).
     building.transport.bus.BusError
         If the session cannot be opened.
     NodeCrash
@@ -367,6 +395,8 @@ def run_plant(scn: Scenario, cfg: zenoh.Config, opts: PlantOptions) -> PlantResu
     with bus.open_session(cfg) as session:
         zb = ZenohBus(session, "plant")
         p = PlantNode(zb, scn, opts, wake=zb.wake)
+        if opts.out is not None:
+            p.open_out(opts.out)
         p.declare()
         p.announce()
         log.info(
@@ -431,7 +461,18 @@ def plant_cmd(
         list[str] | None,
         typer.Option("--listen", help="Listen endpoint(s): embeds a router (env ZONEMPC_LISTEN)."),
     ] = None,
-    out: Annotated[Path | None, typer.Option("--out", help="Write timeseries.csv etc. here.")] = None,
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", help="Write timeseries.csv etc. here (a new or empty directory)."),
+    ] = None,
+    out_exists_ok: Annotated[
+        bool,
+        typer.Option(
+            "--out-exists-ok",
+            hidden=True,
+            help="--out may hold other files (zonempc run prepares it); timeseries.csv must not exist.",
+        ),
+    ] = False,
     deadline_s: Annotated[float, typer.Option("--deadline-s", help="Lockstep command deadline (s).")] = 2.0,
     realtime: Annotated[bool, typer.Option("--realtime", help="Step on a wall clock.")] = False,
     speed: Annotated[float, typer.Option("--speed", help="Realtime: period = dt_s / speed.")] = 1.0,
@@ -459,6 +500,8 @@ def plant_cmd(
         b = keys.check_name(building or scn.name, "building")
         if speed <= 0 or deadline_s <= 0:
             raise PlantError("--speed and --deadline-s must be > 0")
+        if out is not None and not out_exists_ok:
+            claim_dir(out)  # before the session: a used or unwritable --out is a one-line error
         if not (connect or listen or zenoh_config or os.environ.get(bus.ENV_ZENOH_CONFIG)) and not (
             bus.endpoints_from_env(bus.ENV_CONNECT) or bus.endpoints_from_env(bus.ENV_LISTEN)
         ):
