@@ -20,11 +20,11 @@ which the main loop (or a test) calls at ``next_deadline()`` on an injectable cl
 raised stops the run and is re-raised on the main thread (``NodeCrash``).
 
 Into ``out`` the node writes ``timeseries.csv`` (plant_sim.timeseries) as the run goes: the header
-and ``scenario.toml`` before the first step, then the steps appended as they are recorded (flushed at
-least every ``FLUSH_EVERY_S``, a time check per step), so a killed plant leaves the steps of all but
-its last half second. At the end: the last rows, ``drops.json`` (dropped messages by reason) and
-``plant.json`` (run statistics). KPIs are the orchestrator's business (plant_sim imports only
-``building``).
+and ``scenario.toml`` before the first step, then the steps appended as they are recorded (flushed
+every ``FLUSH_EVERY_S``: a time check per step, and the main loop's check every 0.25 s when the
+steps pause), so a killed plant loses at most the steps of its last 0.75 s. At the end: the last
+rows, ``drops.json`` (dropped messages by reason) and ``plant.json`` (run statistics). KPIs are the
+orchestrator's business (plant_sim imports only ``building``).
 """
 
 from __future__ import annotations
@@ -422,7 +422,14 @@ def run_plant(scn: Scenario, cfg: zenoh.Config, opts: PlantOptions) -> PlantResu
             log.info("all zones alive; stepping (%s)", "realtime" if opts.realtime else "lockstep")
             with zb.locked():
                 p.start()
-            zb.serve_until(p, lambda: p.finished)
+
+            def finished() -> bool:  # the main loop's check, at least every 0.25 s
+                if p.rec.streaming is not None:
+                    with zb.locked():  # rows recorded before a wait on a deadline go out too
+                        p.rec.flush_csv_if_due()
+                return p.finished
+
+            zb.serve_until(p, finished)
         except KeyboardInterrupt:
             interrupted = True
             log.warning("interrupted at step %d", p.rec.n_done)

@@ -186,6 +186,12 @@ class Recorder:
         sink.due = sink.clock() + sink.every_s
         return hi - lo
 
+    def flush_csv_if_due(self) -> int:
+        """``flush_csv`` if ``every_s`` has passed since the last flush (for a caller's idle loop: rows
+        recorded just before a pause in the steps do not wait for the next step); return the rows."""
+        sink = self._sink
+        return self.flush_csv() if sink is not None and sink.clock() >= sink.due else 0
+
     def close_csv(self) -> None:
         """Flush the last rows and close the streamed file (no-op when not streaming)."""
         sink = self._sink

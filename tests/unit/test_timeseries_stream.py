@@ -116,3 +116,22 @@ def test_read_csv_of_a_partial_file(tmp_path: Path) -> None:
     part.write_bytes(lines[0][:20])
     with pytest.raises(ValueError, match="empty"):
         read_csv(part)
+
+
+def test_rows_before_a_pause_go_out_from_the_idle_loop(tmp_path: Path) -> None:
+    """Steps recorded just after a flush, then no step for a while (a deadline): the plant's main loop
+    calls flush_csv_if_due, so those rows do not wait for the next step."""
+    rng = np.random.default_rng(5)
+    clock = FakeClock()
+    rec = Recorder(ZONES, 10, 500.0)
+    path = tmp_path / "t.csv"
+    rec.stream_csv(path, every_s=0.5, clock=clock)
+    for k in range(3):
+        clock.t += 0.1
+        _record(rec, k, rng)
+    assert rec.flush_csv_if_due() == 0  # not due yet
+    assert read_csv(path)[1].shape == (0,)
+    clock.t = 0.6  # no step since
+    assert rec.flush_csv_if_due() == 3
+    assert read_csv(path)[1].shape == (3,)
+    assert rec.flush_csv_if_due() == 0
