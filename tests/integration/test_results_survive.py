@@ -120,17 +120,19 @@ def _kill_groups(pids: list[int]) -> None:
 
 
 def _check_prefix(out: Path, ref: Recorder, killed: tuple[str, ...] = ()) -> tuple[int, int]:
-    """The rows on disk equal simulate's up to the first failsafe step (only the ``killed`` zones may
-    be failsafe); returns (rows, first failsafe row or rows)."""
+    """The rows on disk equal simulate's up to the first failsafe step, where only the ``killed``
+    zones may be failsafe (after it, any: the orchestrator stops the zones and the plant at once);
+    returns (rows, first failsafe row or rows)."""
     zones, t_s, _, num, _ = read_csv(out / "timeseries.csv")
     n = t_s.shape[0]
     assert zones == ref.zones
     np.testing.assert_array_equal(t_s, ref.t_s[:n])
     fs = num["failsafe"]
-    others = [i for i, z in enumerate(zones) if z not in killed]
-    assert not fs[:, others].any(), "failsafe in a zone that was not killed"
     bad = np.flatnonzero(fs.any(axis=1))
     k_fs = int(bad[0]) if bad.size else n
+    if bad.size:
+        first = {z for z, f in zip(zones, fs[k_fs], strict=True) if f}
+        assert first <= set(killed), f"step {k_fs}: failsafe in {first}, not killed"
     for f in ("t_room_c", "t_supply_c"):
         np.testing.assert_allclose(num[f][:k_fs], ref.num[f][:k_fs], rtol=0, atol=1e-9, err_msg=f)
     return n, k_fs
@@ -212,7 +214,7 @@ def test_sigkill_of_a_zone_keeps_every_step(
         assert n == plant["steps_done"]  # every step recorded is on disk
         assert k_fs < n  # west was failsafe after the kill ...
         assert k_fs >= states.k_at(t_kill) - 1  # ... not before
-        assert plant["failsafe_steps"]["west"] == n - k_fs
+        assert plant["failsafe_steps"]["west"] == n - k_fs  # and from then on
         _report(out, n)
     except BaseException:
         print_logs([log, *sorted((out / "logs").glob("*.log"))])
