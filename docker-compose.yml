@@ -27,8 +27,9 @@ services:
 
   plant:
     <<: *node
-    # --wait-zones: zones may come up in any order; the plant starts stepping when all six are alive
-    command: ["zonempc", "plant", "paper-six-offices", "--out", "/runs/compose", "--wait-zones", "120"]
+    # --wait-zones: zones may come up in any order; the plant starts stepping when all six are alive.
+    # A plant never writes into a used run directory: each `up` gets its own (UTC time; $$ is compose's $)
+    command: ["sh", "-c", "exec zonempc plant paper-six-offices --out /runs/compose-$$(date -u +%Y%m%d-%H%M%S) --wait-zones 120"]
     volumes: ["./runs:/runs"]
 
   # zones get the scenario from the plant's queryable: they need only the endpoint and the building
