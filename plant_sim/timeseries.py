@@ -20,6 +20,7 @@ import functools
 import io
 import operator
 import os
+import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -110,8 +111,11 @@ class Recorder:
             for t, sp, occ, c, fs in zip(t_room_c, setpoint_c, occupancy, applied, failsafe, strict=True)
         ]
         texts = [_text_of(_astuple(c)) for c in applied]
+        # interned: a decoded Command brings fresh str objects ("gpc", "skipped", ...) every step, and
+        # keeping those for every zone and step grew the plant by ~40 MB over a year of 10-min steps
+        # (benchmarks/soak.py); one shared object per distinct value instead
         for j, f in enumerate(STR_FIELDS):
-            self.text[f][k] = [tx[j] for tx in texts]
+            self.text[f][k] = [sys.intern(tx[j]) for tx in texts]
         self.n_done = max(self.n_done, k + 1)
         sink = self._sink
         if sink is not None and sink.clock() >= sink.due:  # the only cost per step of streaming

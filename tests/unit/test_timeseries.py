@@ -108,3 +108,14 @@ def test_interrupted_simulation_keeps_the_steps_done(tmp_path: Path) -> None:
     zones, t_s, *_ = read_csv(tmp_path / "timeseries.csv")
     assert t_s.shape == (1000,)
     assert zones == scn.zone_names
+
+
+def test_text_of_decoded_commands_is_shared_across_steps() -> None:
+    # a decoded Command brings fresh str objects every step; keeping one per zone and step grew the
+    # plant by ~40 MB over a year of 10-min steps (benchmarks/soak.py)
+    rec = Recorder(("a",), 3, 500.0)
+    wire = Command(NO_RUN, "a", 0, 30.0, 1.5, "gpc", 0, "skipped", -1.0, 4.0, 0, 0, 1e-4).to_bytes()
+    for k in range(3):
+        rec.record_step(k, 4.0, [21.0], [22.0], [0.0], [Command.from_bytes(wire)], [False])
+    for f in STR_FIELDS:
+        assert rec.text[f][0][0] is rec.text[f][2][0], f
