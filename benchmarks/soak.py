@@ -5,10 +5,11 @@ Runs the default scenario with ``dt_s = 600`` for ``--days`` days (default 365: 
 process, the plant and one process per zone over loopback TCP), and samples the resident set size
 (VmRSS from /proc/<pid>/status) of the plant, of every zone and of this process (orchestrator and
 router) from the States the orchestrator receives: after the first simulated day, every
-``--every-days`` days, and the last sample taken while each process was still alive (within about
-0.2 s of the end of the run). Prints a table per process: RSS after day 1, at the end, the
-difference and whether it is within 10 MB (issue 13), the RSS at the points between, and the steps/s,
-failsafe steps and stale plans of the run.
+``--every-days`` days, and the last sample before the last State (the orchestrator samples every
+0.2 s: the end is about 0.2 s, some 100 steps, before the last step; a sample after the last State
+can catch the plant shutting down, which frees memory). Prints a table per process: RSS after day 1,
+at the end, the difference and whether it is within 10 MB (issue 13), the RSS at the points between,
+and the steps/s, failsafe steps and stale plans of the run.
 
 The plant's recorder is preallocated for the whole run when the plant starts (about 140 B per zone
 and step), so it is in the day-1 figure already.
@@ -80,8 +81,8 @@ def main() -> None:
 
     # sampling points [steps]: day 1, then every --every-days days
     every = max(1, round(args.every_days * day))
-    points = [day, *range(every, scn.n_steps, every)]
-    points = sorted({p for p in points if p < scn.n_steps})
+    points = [p for p in [day, *range(every, scn.n_steps, every)] if day <= p < scn.n_steps]
+    points = sorted(set(points))
     samples: dict[str, list[tuple[int, float]]] = {}  # process -> [(k, MB)] at the points
     last: dict[str, tuple[int, float]] = {}  # process -> its newest (k, MB) while alive
     pids: dict[str, int] = {}
@@ -99,7 +100,8 @@ def main() -> None:
                 mb = rss_mb(pid)
                 if mb is None:
                     continue
-                last[name] = (k, mb)
+                if k < scn.n_steps:  # after State(n_steps - 1) the plant may be past its loop already
+                    last[name] = (k, mb)
                 if due:
                     samples.setdefault(name, []).append((k, mb))
 
@@ -139,7 +141,7 @@ def main() -> None:
         f"failsafe steps {sum(p['failsafe_steps'].values())}, "
         f"stale plans {sum(z['stale_plans'] for z in zs.values())}"
     )
-    print(f"RSS (VmRSS) [MB]: day 1 = first sample at k >= {day}; end = last sample while alive")
+    print(f"RSS (VmRSS) [MB]: day 1 = first sample at k >= {day}; end = last sample before the last State")
     between = [k for k, _ in samples.get("plant", [])[1:]]
     within = f"<={LIMIT_MB:g} MB"
     head = f"{'process':14s} {'day 1':>8s} {'end':>8s} {'diff':>7s} {within:>8s} |"
