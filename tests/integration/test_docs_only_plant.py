@@ -1,0 +1,64 @@
+"""Conformance: the real zone processes, controlled by a plant written from the docs alone.
+
+``docs_only_plant`` imports nothing from the project; this test does (the reference ``simulate``, the
+fixtures). The zones get their scenario from the plant's ``scenario`` queryable (no local copy), are
+run for 3 × the scenario's steps (past ``duration_s``: zones run for as long as States arrive), and
+over the scenario's span the room temperatures and supply air equal ``zonempc simulate``'s.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+from docs_only_plant import DocsOnlyPlant
+
+from building.scenario import parse_scenario
+from building.transport.bus import wait_for_liveliness
+from orchestrator.simulate import simulate
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
+
+SCENARIO_FILE = Path(__file__).parents[2] / "building" / "scenario" / "builtin" / "paper-six-offices.toml"
+
+
+def test_zones_controlled_by_a_docs_only_plant_for_three_scenario_durations(
+    spawn_node, router: zenoh.Session, endpoint: str
+) -> None:
+    b = "docsonly"
+    text = SCENARIO_FILE.read_text()  # 1 day at dt 500 s: 173 steps
+    plant = DocsOnlyPlant(text, b, endpoint, deadline_s=5.0)
+    try:
+        names = plant.model.zones
+        n = plant.model.n_steps
+        assert n == 173
+        for z in names:  # no scenario argument: each zone queries the plant's
+            spawn_node(f"zone {z}", "zone_controller", z, "--connect", endpoint, "--building", b)
+        wait_for_liveliness(router, f"zonempc/{b}/alive/zone/*", len(names), timeout_s=30)
+        t0 = time.monotonic()
+        plant.run(3 * n)
+        elapsed = time.monotonic() - t0
+    finally:
+        plant.close()
+
+    assert len(plant.rows) == 3 * n
+    assert plant.failsafe == dict.fromkeys(names, 0), plant.failsafe
+    assert all(m != "failsafe" for r in plant.rows for m in r.mode)
+    assert plant.dropped == {}, plant.dropped
+    assert elapsed < 30, f"{3 * n} steps took {elapsed:.1f} s"
+
+    ref = simulate(parse_scenario(text, str(SCENARIO_FILE))).recorder
+    assert ref.zones == tuple(names)
+    t_room = np.array([r.t_room_c for r in plant.rows[:n]])
+    t_supply = np.array([r.t_supply_c for r in plant.rows[:n]])
+    d_room = float(np.max(np.abs(t_room - ref.num["t_room_c"])))
+    d_supply = float(np.max(np.abs(t_supply - ref.num["t_supply_c"])))
+    print(f"docs-only plant: {3 * n} steps in {elapsed:.2f} s; max |ΔT| {d_room:.3g}, |ΔTu| {d_supply:.3g} K")
+    assert d_room <= 1e-9
+    assert d_supply <= 1e-9
+    # past the span the building is still controlled: the setpoints (24, 24, 21, …) are tracked
+    last = np.array(plant.rows[-1].t_room_c)
+    assert np.all(np.abs(last - [24.0, 24.0, 21.0, 21.0, 21.0, 21.0]) < 0.05), last
