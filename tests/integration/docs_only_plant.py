@@ -232,8 +232,19 @@ class Row:
     mode: list[str]
     forecast: list[float]
 
-    def wire(self) -> list[Any]:
-        return [self.k, self.t_room_c, self.t_out_c, self.t_supply_c, self.v, self.mode, self.forecast]
+    def wire(self, order: list[int]) -> list[Any]:
+        def o(x: list[Any]) -> list[Any]:
+            return [x[i] for i in order]
+
+        return [
+            self.k,
+            o(self.t_room_c),
+            self.t_out_c,
+            o(self.t_supply_c),
+            o(self.v),
+            o(self.mode),
+            self.forecast,
+        ]
 
 
 class DocsOnlyPlant:
@@ -247,6 +258,7 @@ class DocsOnlyPlant:
         *,
         deadline_s: float = 5.0,
         history_steps: int = 256,
+        order: list[int] | None = None,
     ) -> None:
         self.toml_text = toml_text
         self.model = load_model(toml_text)
@@ -254,6 +266,13 @@ class DocsOnlyPlant:
         self.deadline_s = deadline_s
         self.history_steps = history_steps
         self.run_id = random.randrange(1, 2**53)
+        n = len(self.model.zones)
+        self.order = list(range(n)) if order is None else list(order)  # the zones' order on the wire
+        if sorted(self.order) != list(range(n)):
+            raise ValueError(f"order must be a permutation of 0 … {n - 1}, got {order}")
+        self.wire_zones = [self.model.zones[i] for i in self.order]
+        self.t_room = self.model.t_init_c.copy()  # T(k) of the next step to run
+        self.k_next = 0
         self.rows: list[Row] = []  # every step (the test's record)
         self.failsafe: dict[str, int] = dict.fromkeys(self.model.zones, 0)
         self.dropped: dict[str, int] = {}
@@ -336,22 +355,25 @@ class DocsOnlyPlant:
                 since = int(value)
         with self._lock:
             keep = self.rows[-self.history_steps :]
-            rows = [r.wire() for r in keep if r.k >= since][:HISTORY_ROWS_PER_REPLY]
+            rows = [r.wire(self.order) for r in keep if r.k >= since][:HISTORY_ROWS_PER_REPLY]
         query.reply(
             f"zonempc/{self.b}/plant/history",
-            msgpack.packb([TAG_HISTORY, self.run_id, self.model.zones, rows]),
+            msgpack.packb([TAG_HISTORY, self.run_id, self.wire_zones, rows]),
         )
 
     # the lockstep (caller's thread)
     def run(self, n_steps: int) -> None:
+        """Run the steps ``k_next … k_next + n_steps − 1`` (a successor plant may take over ``rows``,
+        ``t_room`` and ``k_next`` of another: a restart with a new run id)."""
         m = self.model
-        t_room = m.t_init_c.copy()
-        for k in range(n_steps):
+        t_room = self.t_room
+        for k in range(self.k_next, self.k_next + n_steps):
             fc = m.forecast_at(k)
             with self._cond:
                 self._open_k = k
                 self._got = {}
-            state = [TAG_STATE, self.run_id, k, k * m.dt_s, m.zones, t_room.tolist(), fc]
+            wire_t = [float(t_room[i]) for i in self.order]
+            state = [TAG_STATE, self.run_id, k, k * m.dt_s, self.wire_zones, wire_t, fc]
             self._pub_state.put(msgpack.packb(state))
             t_end = time.monotonic() + self.deadline_s
             with self._cond:
@@ -381,3 +403,4 @@ class DocsOnlyPlant:
             with self._lock:
                 self.rows.append(row)
             t_room = m.step(k, t_room, np.array(t_supply))
+            self.t_room, self.k_next = t_room, k + 1

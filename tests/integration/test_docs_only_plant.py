@@ -62,3 +62,48 @@ def test_zones_controlled_by_a_docs_only_plant_for_three_scenario_durations(
     # past the span the building is still controlled: the setpoints (24, 24, 21, …) are tracked
     last = np.array(plant.rows[-1].t_room_c)
     assert np.all(np.abs(last - [24.0, 24.0, 21.0, 21.0, 21.0, 21.0]) < 0.05), last
+
+
+def test_docs_only_plant_restarted_with_a_new_run_and_zones_in_reverse_order(
+    spawn_node, router: zenoh.Session, endpoint: str
+) -> None:
+    """A second docs-only plant takes over at k = 60 with a new run id, its own (reversed) zone order
+    and the first one's log as history: the zones resync from it and the run equals simulate."""
+    b = "docsonly2"
+    text = SCENARIO_FILE.read_text()
+    first = DocsOnlyPlant(text, b, endpoint, deadline_s=5.0)
+    names = first.model.zones
+    n = first.model.n_steps
+    logs = []
+    try:
+        for z in names:
+            c = spawn_node(f"zone {z}", "zone_controller", z, "--connect", endpoint, "--building", b)
+            logs.append(c.log_path)
+        wait_for_liveliness(router, f"zonempc/{b}/alive/zone/*", len(names), timeout_s=30)
+        first.run(60)
+    finally:
+        first.close()
+    second = DocsOnlyPlant(text, b, endpoint, deadline_s=5.0, order=list(range(len(names)))[::-1])
+    try:
+        assert second.run_id != first.run_id
+        second.rows = list(first.rows)
+        second.t_room, second.k_next = first.t_room, first.k_next
+        second.run(2 * n - 60)
+    finally:
+        second.close()
+
+    assert first.failsafe == dict.fromkeys(names, 0), first.failsafe
+    assert second.failsafe == dict.fromkeys(names, 0), second.failsafe
+    assert first.dropped == {}, first.dropped
+    assert second.dropped == {}, second.dropped
+    for log in logs:
+        assert "resynced from the plant's history" in log.read_text(), log
+    ref = simulate(parse_scenario(text, str(SCENARIO_FILE))).recorder
+    t_room = np.array([r.t_room_c for r in second.rows[:n]])
+    t_supply = np.array([r.t_supply_c for r in second.rows[:n]])
+    d = max(
+        float(np.max(np.abs(t_room - ref.num["t_room_c"]))),
+        float(np.max(np.abs(t_supply - ref.num["t_supply_c"]))),
+    )
+    print(f"restarted docs-only plant: max difference {d:.3g}")
+    assert d <= 1e-9
