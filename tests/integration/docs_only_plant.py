@@ -361,6 +361,11 @@ class DocsOnlyPlant:
             msgpack.packb([TAG_HISTORY, self.run_id, self.wire_zones, rows]),
         )
 
+    def state_message(self, k: int, t_room: np.ndarray, fc: list[float]) -> list[Any]:
+        """``State(k)`` as a msgpack array (the simulator's time: ``t_s = k · dt_s``)."""
+        wire_t = [float(t_room[i]) for i in self.order]
+        return [TAG_STATE, self.run_id, k, k * self.model.dt_s, self.wire_zones, wire_t, fc]
+
     # the lockstep (caller's thread)
     def run(self, n_steps: int) -> None:
         """Run the steps ``k_next … k_next + n_steps − 1`` (a successor plant may take over ``rows``,
@@ -372,9 +377,7 @@ class DocsOnlyPlant:
             with self._cond:
                 self._open_k = k
                 self._got = {}
-            wire_t = [float(t_room[i]) for i in self.order]
-            state = [TAG_STATE, self.run_id, k, k * m.dt_s, self.wire_zones, wire_t, fc]
-            self._pub_state.put(msgpack.packb(state))
+            self._pub_state.put(msgpack.packb(self.state_message(k, t_room, fc)))
             t_end = time.monotonic() + self.deadline_s
             with self._cond:
                 while len(self._got) < len(m.zones):

@@ -22,19 +22,29 @@ from orchestrator.simulate import simulate
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 
-SCENARIO_FILE = Path(__file__).parents[2] / "building" / "scenario" / "builtin" / "paper-six-offices.toml"
+ROOT = Path(__file__).parents[2]
+SCENARIO_FILE = ROOT / "building" / "scenario" / "builtin" / "paper-six-offices.toml"
 
 
+def docs_example() -> str:
+    """The example scenario of docs/scenario-format.md (two offices, GPC and PID, daily weather, an
+    outdoor step, an open window, occupant gains): what a vendor would start from."""
+    page = (ROOT / "docs" / "scenario-format.md").read_text()
+    start = page.index("```toml", page.index("## Example")) + len("```toml")
+    return page[start : page.index("```", start)]
+
+
+@pytest.mark.parametrize("which", ["paper-six-offices", "docs-example"])
 def test_zones_controlled_by_a_docs_only_plant_for_three_scenario_durations(
-    spawn_node, router: zenoh.Session, endpoint: str
+    spawn_node, router: zenoh.Session, endpoint: str, which: str
 ) -> None:
     b = "docsonly"
-    text = SCENARIO_FILE.read_text()  # 1 day at dt 500 s: 173 steps
+    text = SCENARIO_FILE.read_text() if which == "paper-six-offices" else docs_example()
     plant = DocsOnlyPlant(text, b, endpoint, deadline_s=5.0)
     try:
         names = plant.model.zones
         n = plant.model.n_steps
-        assert n == 173
+        assert n == 173  # 1 day at dt 500 s
         for z in names:  # no scenario argument: each zone queries the plant's
             spawn_node(f"zone {z}", "zone_controller", z, "--connect", endpoint, "--building", b)
         wait_for_liveliness(router, f"zonempc/{b}/alive/zone/*", len(names), timeout_s=30)
@@ -50,7 +60,7 @@ def test_zones_controlled_by_a_docs_only_plant_for_three_scenario_durations(
     assert plant.dropped == {}, plant.dropped
     assert elapsed < 30, f"{3 * n} steps took {elapsed:.1f} s"
 
-    ref = simulate(parse_scenario(text, str(SCENARIO_FILE))).recorder
+    ref = simulate(parse_scenario(text, str(SCENARIO_FILE))).recorder  # (the example needs no file)
     assert ref.zones == tuple(names)
     t_room = np.array([r.t_room_c for r in plant.rows[:n]])
     t_supply = np.array([r.t_supply_c for r in plant.rows[:n]])
@@ -59,9 +69,10 @@ def test_zones_controlled_by_a_docs_only_plant_for_three_scenario_durations(
     print(f"docs-only plant: {3 * n} steps in {elapsed:.2f} s; max |ΔT| {d_room:.3g}, |ΔTu| {d_supply:.3g} K")
     assert d_room <= 1e-9
     assert d_supply <= 1e-9
-    # past the span the building is still controlled: the setpoints (24, 24, 21, …) are tracked
+    # past the span the building is still controlled: the setpoints are tracked
+    expected = {"paper-six-offices": [24.0, 24.0, 21.0, 21.0, 21.0, 21.0], "docs-example": [19.0, 21.0]}
     last = np.array(plant.rows[-1].t_room_c)
-    assert np.all(np.abs(last - [24.0, 24.0, 21.0, 21.0, 21.0, 21.0]) < 0.05), last
+    assert np.all(np.abs(last - expected[which]) < 0.05), last
 
 
 def test_docs_only_plant_restarted_with_a_new_run_and_zones_in_reverse_order(
