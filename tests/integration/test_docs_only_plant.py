@@ -118,3 +118,24 @@ def test_docs_only_plant_restarted_with_a_new_run_and_zones_in_reverse_order(
     )
     print(f"restarted docs-only plant: max difference {d:.3g}")
     assert d <= 1e-9
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="node bug: with dt_supply_max_c a GPC zone's Command carries numpy.float64 v_min/v_max "
+    "(zone_controller/limits.py v_limits_at), msgspec cannot encode it: the zone crashes at step 0",
+)
+def test_docs_only_plant_with_a_supply_rate_limit(spawn_node, router: zenoh.Session, endpoint: str) -> None:
+    """The docs' example with ``dt_supply_max_c = 1.0``: its GPC zone must answer State(0)."""
+    b = "docsonly3"
+    text = docs_example().replace("lambda_u = 40.0\n", "lambda_u = 40.0\ndt_supply_max_c = 1.0\n", 1)
+    assert "dt_supply_max_c" in text
+    plant = DocsOnlyPlant(text, b, endpoint, deadline_s=2.0)
+    try:
+        for z in plant.model.zones:
+            spawn_node(f"zone {z}", "zone_controller", z, "--connect", endpoint, "--building", b)
+        wait_for_liveliness(router, f"zonempc/{b}/alive/zone/*", len(plant.model.zones), timeout_s=30)
+        plant.run(3)
+    finally:
+        plant.close()
+    assert plant.failsafe == dict.fromkeys(plant.model.zones, 0), plant.failsafe
