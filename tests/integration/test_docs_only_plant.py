@@ -120,11 +120,6 @@ def test_docs_only_plant_restarted_with_a_new_run_and_zones_in_reverse_order(
     assert d <= 1e-9
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="node bug: with dt_supply_max_c a GPC zone's Command carries numpy.float64 v_min/v_max "
-    "(zone_controller/limits.py v_limits_at), msgspec cannot encode it: the zone crashes at step 0",
-)
 def test_docs_only_plant_with_a_supply_rate_limit(spawn_node, router: zenoh.Session, endpoint: str) -> None:
     """The docs' example with ``dt_supply_max_c = 1.0``: its GPC zone must answer State(0)."""
     b = "docsonly3"

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses as dc
 import inspect
+from typing import Any
 
 import msgspec
 import numpy as np
@@ -16,7 +17,10 @@ import pytest
 from building.scenario import load_scenario
 from building.scenario.series import ZoneSchedule, compile_series, forecast_window, horizon_extra
 from building.scenario.thermal import local_model, network_from_scenario
+from building.wire.messages import Command
 from orchestrator.central import CentralZone, make_central_zones
+from orchestrator.simulate import simulate
+from plant_sim.lockstep import Lockstep
 from plant_sim.thermal import CoupledPlant
 from zone_controller.controller import ZoneController
 from zone_controller.factory import make_zone_controller
@@ -152,3 +156,31 @@ def test_any_step_the_schedule_follows_t_s(kind: str) -> None:
     assert differ > 0
     if kind == "gpc":
         assert len(shifts) > 1  # the occupancy start was in the horizon: the shift search moved
+
+
+@pytest.mark.parametrize("kind", ["gpc", "pid", "central"])
+@pytest.mark.parametrize("rate_limit", [False, True])
+def test_commands_carry_plain_python_values(
+    monkeypatch: pytest.MonkeyPatch, kind: str, rate_limit: bool
+) -> None:
+    """What a controller returns goes on the wire as it is: every field a plain int, float or str (a
+    numpy scalar cannot be encoded; with a supply-air rate limit GPC's v-limits once were numpy's)."""
+    scn = load_scenario("paper-constrained")
+    extra = {"dt_supply_max_c": 1.0} if rate_limit else {}
+    own = "gpc" if kind == "central" else kind
+    zones = tuple(dc.replace(z, controller=dc.replace(z.controller, kind=own, **extra)) for z in scn.zones)
+    scn = dc.replace(scn, duration_s=30 * scn.dt_s, zones=zones)
+    seen: list[Command] = []
+    close = Lockstep.close
+
+    def spy(self: Lockstep, commands: Any, required: Any = frozenset()) -> None:
+        seen.extend(commands.values())
+        close(self, commands, required)
+
+    monkeypatch.setattr(Lockstep, "close", spy)
+    simulate(scn, central=kind == "central")
+    assert len(seen) == 30 * len(scn.zones)
+    for c in seen:
+        for f in c.__struct_fields__:
+            assert type(getattr(c, f)) in (int, float, str), (kind, f, type(getattr(c, f)))
+        assert Command.from_bytes(c.to_bytes()) == c
