@@ -106,11 +106,12 @@ class Recorder:
         """Store step k: per zone (in ``zones`` order) the room temperature at t_k, the schedule, the
         command applied over [t_k, t_k+1) and whether it was held (failsafe) instead of computed."""
         self.t_out_c[k] = t_out_c
+        values = [_astuple(c) for c in applied]  # each command's fields, once
         self._block[k] = [
-            (t, sp, occ, 1.0 if fs else 0.0, *_num_of(_astuple(c)))
-            for t, sp, occ, c, fs in zip(t_room_c, setpoint_c, occupancy, applied, failsafe, strict=True)
+            (t, sp, occ, 1.0 if fs else 0.0, *_num_of(vals))
+            for t, sp, occ, vals, fs in zip(t_room_c, setpoint_c, occupancy, values, failsafe, strict=True)
         ]
-        texts = [_text_of(_astuple(c)) for c in applied]
+        texts = [_text_of(vals) for vals in values]
         # interned: a decoded Command brings fresh str objects ("gpc", "skipped", ...) every step, and
         # keeping those for every zone and step grew the plant by ~40 MB over a year of 10-min steps
         # (benchmarks/soak.py); one shared object per distinct value instead
