@@ -18,6 +18,7 @@ import numpy as np
 
 from building.scenario import ControllerSettings, Scenario
 from building.scenario.series import Series, compile_series, forecast_window, horizon_extra
+from building.scenario.thermal import network_from_scenario
 from plant_sim.lockstep import Lockstep
 from plant_sim.timeseries import Recorder
 from zone_controller.controller import NeighbourPlan
@@ -52,7 +53,8 @@ def plan_steps(scn: Scenario, series: Series) -> list[int]:
 def make_zones(scn: Scenario, settings: dict[str, ControllerSettings] | None = None) -> list[ZoneController]:
     """One controller per zone (GPC or PID by its settings), with optional per-zone overrides."""
     settings = settings or {}
-    return [make_zone_controller(z, scn, settings.get(z)) for z in scn.zone_names]
+    net = network_from_scenario(scn)  # once for the building, not once per zone
+    return [make_zone_controller(z, scn, settings.get(z), net=net) for z in scn.zone_names]
 
 
 def simulate(

@@ -7,6 +7,7 @@ Used by the in-process simulation and by the zone node alike; both drive it as a
 from __future__ import annotations
 
 from building.scenario import ControllerSettings, Scenario
+from building.scenario.thermal import ThermalNetwork
 from zone_controller.controller import ZoneController
 from zone_controller.pid_zone import PidZone
 from zone_controller.zone import ZoneLogic
@@ -15,13 +16,14 @@ __all__ = ["ZoneController", "make_zone_controller"]
 
 
 def make_zone_controller(
-    zone: str, scn: Scenario, settings: ControllerSettings | None = None
+    zone: str, scn: Scenario, settings: ControllerSettings | None = None, *, net: ThermalNetwork | None = None
 ) -> ZoneController:
     """The zone's controller, reading the zone's schedules at each step's time (any step);
-    ``settings`` overrides the scenario's (``compare`` uses this)."""
+    ``settings`` overrides the scenario's (``compare`` uses this); ``net``: the scenario's thermal
+    network when the caller has it (one building, many zones: built once, not per zone)."""
     cs = settings or scn.zones[scn.zone_index(zone)].controller
     if cs.kind == "pid":
-        return PidZone.from_scenario(zone, scn, cs)
+        return PidZone.from_scenario(zone, scn, cs, net=net)
     if cs.kind == "gpc":
-        return ZoneLogic.from_scenario(zone, scn, cs)
+        return ZoneLogic.from_scenario(zone, scn, cs, net=net)
     raise ValueError(f"zone {zone!r}: unknown controller kind {cs.kind!r} (gpc, pid)")

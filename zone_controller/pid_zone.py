@@ -20,7 +20,7 @@ import numpy as np
 
 from building.scenario import ControllerSettings, Scenario
 from building.scenario.series import ZoneSchedule
-from building.scenario.thermal import LocalModel, local_model, network_from_scenario
+from building.scenario.thermal import LocalModel, ThermalNetwork, local_model, network_from_scenario
 from building.wire.messages import NO_RUN, Command
 from zone_controller.controller import NeighbourPlan
 from zone_controller.decoupling import coupled_model, known_input_per_step
@@ -88,12 +88,16 @@ class PidZone:
         scn: Scenario,
         settings: ControllerSettings | None = None,
         schedule: ZoneSchedule | None = None,
+        *,
+        net: ThermalNetwork | None = None,
     ) -> PidZone:
         """The PID of ``zone`` in ``scn``; ``settings`` overrides the zone's own (``compare``),
         ``schedule`` the zone's profiles (default: the scenario's)."""
         cs = settings or scn.zones[scn.zone_index(zone)].controller
         sched = schedule if schedule is not None else ZoneSchedule.of_zone(scn, zone)
-        return cls(local_model(network_from_scenario(scn), zone), scn.dt_s, cs, sched)
+        return cls(
+            local_model(net if net is not None else network_from_scenario(scn), zone), scn.dt_s, cs, sched
+        )
 
     def begin(
         self, k: int, t_s: float, t_room_c: float, t_nb_c: np.ndarray, t_out_forecast_c: np.ndarray

@@ -23,7 +23,7 @@ import numpy as np
 
 from building.scenario import ControllerSettings, Scenario
 from building.scenario.series import ZoneSchedule
-from building.scenario.thermal import LocalModel, local_model, network_from_scenario
+from building.scenario.thermal import LocalModel, ThermalNetwork, local_model, network_from_scenario
 from building.wire.messages import NO_RUN, Command
 from zone_controller.controller import NeighbourPlan
 from zone_controller.decoupling import Decoupler, coupled_model, known_input_per_step, make_decoupler
@@ -164,12 +164,14 @@ class ZoneLogic:
         scn: Scenario,
         settings: ControllerSettings | None = None,
         schedule: ZoneSchedule | None = None,
+        *,
+        net: ThermalNetwork | None = None,
     ) -> ZoneLogic:
         """The controller of ``zone`` in ``scn``; ``settings`` overrides the zone's own (``compare``),
         ``schedule`` the zone's profiles (default: the scenario's)."""
         zspec = scn.zones[scn.zone_index(zone)]
         cs = settings or zspec.controller
-        local = local_model(network_from_scenario(scn), zone)
+        local = local_model(net if net is not None else network_from_scenario(scn), zone)
         sched = schedule if schedule is not None else ZoneSchedule.of_zone(scn, zone)
         return cls(local, scn.dt_s, cs, sched, zspec.occupant_gain_w)
 
