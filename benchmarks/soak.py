@@ -102,7 +102,7 @@ def main() -> None:
                     continue
                 if k < scn.n_steps:  # after State(n_steps - 1) the plant may be past its loop already
                     last[name] = (k, mb)
-                if due:
+                if due and k < scn.n_steps:  # a sample at the end can catch a node shutting down
                     samples.setdefault(name, []).append((k, mb))
 
         return progress

@@ -25,7 +25,7 @@ CASES = [
     ("controller_step.py", ["--days", "0.3"], r"15-candidate shift .* median\s+([\d.]+) us"),
     ("node_callbacks.py", ["--steps", "20", "--thrash-mb", "0"], r"MB .*?(\d+) us$"),
     ("distributed_step.py", ["--days", "0.2"], r"distributed lockstep:\s+(\d+) steps/s"),
-    ("soak.py", ["--days", "1.5", "--every-days", "0.5"], r"^plant\s+([\d.]+)\s+[\d.]+"),
+    ("soak.py", ["--days", "8", "--every-days", "2"], r"^plant\s+([\d.]+)\s+[\d.]+"),
     (
         "zenoh_lockstep_floor.py",
         ["--steps", "60", "--warmup", "10", "--topo", "router", "--variant", "c"],
