@@ -12,6 +12,7 @@ grid are a :class:`building.scenario.series.Series`.
 
 from __future__ import annotations
 
+import datetime as _dt
 import itertools
 import math
 from collections.abc import Mapping
@@ -22,12 +23,108 @@ import numpy as np
 
 from building.errors import ScenarioError
 
-__all__ = ["PROFILE_KINDS", "Profile", "profile_problem"]
+__all__ = ["PROFILE_KINDS", "Calendar", "Profile", "calendar_problem", "profile_problem"]
 
 PROFILE_KINDS: tuple[str, ...] = ("constant", "steps", "daily", "weekly", "epw")
 
 _DAY_S = 86_400.0
 _HOUR_S = 3_600.0
+
+
+@dataclass(frozen=True, slots=True)
+class Calendar:
+    """The dates of a scenario's days: which date ``t_s = 0`` is, and which dates are holidays.
+
+    A holiday is a day outside every ``weekly`` window (the building runs its weekend schedule:
+    occupancy and setpoints take ``value_out`` all day); ``daily``, ``steps`` and weather profiles do
+    not look at the calendar.
+
+    Parameters
+    ----------
+    start_date : str
+        ISO date ``"YYYY-MM-DD"`` of ``t_s = 0``; a Monday (``t_s = 0`` is Monday 00:00).
+    holidays : tuple of str
+        ``"MM-DD"``: that day every year; ``"YYYY-MM-DD"``: that date once.
+
+    Raises
+    ------
+    ScenarioError
+        if a date is malformed, ``start_date`` is not a Monday, or a holiday is listed twice
+        (see :func:`calendar_problem`).
+    """
+
+    start_date: str
+    holidays: tuple[str, ...] = ()
+    _start_day: int = field(init=False, repr=False, compare=False)  # days since 1970-01-01
+    _yearly: np.ndarray = field(init=False, repr=False, compare=False)  # (m,) month*32 + day
+    _once: np.ndarray = field(init=False, repr=False, compare=False)  # (o,) days since 1970-01-01
+
+    def __post_init__(self) -> None:
+        problem = calendar_problem(self.start_date, self.holidays)
+        if problem is not None:
+            raise ScenarioError(f"calendar.{problem[0]}: {problem[1]}")
+        yearly = [int(h[:2]) * 32 + int(h[3:]) for h in self.holidays if len(h) == 5]
+        once = [_day_number(h) for h in self.holidays if len(h) == 10]
+        object.__setattr__(self, "_start_day", _day_number(self.start_date))
+        object.__setattr__(self, "_yearly", np.array(sorted(yearly), dtype=np.int64))
+        object.__setattr__(self, "_once", np.array(sorted(once), dtype=np.int64))
+
+    def is_holiday(self, t_s: np.ndarray) -> np.ndarray:
+        """Whether each time falls on a holiday: (n,) times [s] since ``t_s = 0`` -> (n,) bool."""
+        t = np.asarray(t_s, dtype=float)
+        if not self.holidays:
+            return np.zeros(t.shape, dtype=bool)
+        day = (self._start_day + np.floor_divide(t, _DAY_S)).astype(np.int64)
+        hit = np.isin(day, self._once)
+        if self._yearly.size:
+            dates = day.astype("datetime64[D]")
+            month = dates.astype("datetime64[M]")
+            month_no = month.astype(np.int64) % 12 + 1
+            day_of_month = (dates - month.astype("datetime64[D]")).astype(np.int64) + 1
+            hit |= np.isin(month_no * 32 + day_of_month, self._yearly)
+        return hit
+
+
+def _day_number(iso: str) -> int:
+    """Days since 1970-01-01 of an ISO date ``YYYY-MM-DD`` (checked by :func:`calendar_problem`)."""
+    return int(np.datetime64(iso, "D").astype(np.int64))
+
+
+def _date_problem(text: object, *, yearly: bool) -> str | None:
+    """Why ``text`` is not an ISO date ``YYYY-MM-DD`` (or, with ``yearly``, ``MM-DD``); None if it is."""
+    if not isinstance(text, str):
+        return f"expected a date string, got {type(text).__name__}"
+    form = '"YYYY-MM-DD" or "MM-DD" (every year)' if yearly else '"YYYY-MM-DD"'
+    full = len(text) == 10 and text[4] == "-" and text[7] == "-"
+    short = yearly and len(text) == 5 and text[2] == "-"
+    if not (full or short) or not text.replace("-", "").isdigit():
+        return f"expected a date {form}, got {text!r}"
+    try:
+        # the year 2000 is a leap year: "02-29" is a valid yearly holiday (on leap years only)
+        _dt.date.fromisoformat(text if full else f"2000-{text}")
+    except ValueError as exc:
+        return f"not a date: {text!r} ({exc})"
+    return None
+
+
+def calendar_problem(start_date: object, holidays: tuple[object, ...]) -> tuple[str, str] | None:
+    """Check a calendar; return ``(field, problem)`` for the first problem, or None."""
+    problem = _date_problem(start_date, yearly=False)
+    if problem is not None:
+        return "start_date", problem
+    assert isinstance(start_date, str)
+    weekday = _dt.date.fromisoformat(start_date).weekday()
+    if weekday != 0:
+        name = _dt.date.fromisoformat(start_date).strftime("%A")
+        return "start_date", f"t_s = 0 is a Monday 00:00: {start_date} is a {name}"
+    for i, h in enumerate(holidays):
+        problem = _date_problem(h, yearly=True)
+        if problem is not None:
+            return f"holidays[{i}]", problem
+    if len(set(holidays)) != len(holidays):
+        dup = next(h for h in holidays if holidays.count(h) > 1)
+        return "holidays", f"{dup!r} is listed twice"
+    return None
 
 
 @dataclass(frozen=True, slots=True)
@@ -62,6 +159,8 @@ class Profile:
         epw: the scenario time of ``hourly[0]`` [s] (may be negative).
     file : str
         epw: where the values came from (a label; not used for sampling).
+    calendar : Calendar or None
+        weekly: the scenario's calendar; on its holidays the value is ``value_out`` all day.
 
     Raises
     ------
@@ -83,6 +182,7 @@ class Profile:
     hourly: tuple[float, ...] = field(default=(), repr=False)
     hourly_t0_s: float = 0.0
     file: str = ""
+    calendar: Calendar | None = None
 
     def __post_init__(self) -> None:
         problem = profile_problem({f.name: getattr(self, f.name) for f in fields(self)})
@@ -123,6 +223,8 @@ class Profile:
             day = np.mod(np.floor_divide(t, _DAY_S), 7).astype(int)
             hour = np.mod(t, _DAY_S) / _HOUR_S
             inside = np.isin(day, self.days) & (hour >= self.start_h) & (hour < self.end_h)
+            if self.calendar is not None:
+                inside &= ~self.calendar.is_holiday(t)
             return np.where(inside, self.value_in, self.value_out)
         if self.kind == "epw":
             t_hours = self.hourly_t0_s + 3600.0 * np.arange(len(self.hourly))

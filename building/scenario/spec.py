@@ -13,6 +13,8 @@ A weather profile ``{ kind = "epw", file = ... }`` is read while parsing
 
 from __future__ import annotations
 
+import dataclasses
+import datetime as _dt
 import difflib
 import math
 import re
@@ -24,7 +26,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from building.errors import ScenarioError
-from building.scenario.profiles import Profile, profile_problem
+from building.scenario.profiles import Calendar, Profile, calendar_problem, profile_problem
 from building.scenario.weather import (
     EpwData,
     builtin_epw_names,
@@ -279,6 +281,7 @@ class Scenario:
     outdoor_steps: tuple[OutdoorStep, ...]
     windows: tuple[Window, ...]
     forecast: str = "perfect"  # "perfect" | "persistent"
+    calendar: Calendar | None = None  # [calendar]: the date of t_s = 0 and the holidays
     text: str = field(default="", repr=False)  # the TOML text it was parsed from
 
     @property
@@ -476,6 +479,7 @@ def _check_number(t: _Table, key: str | int, v: object, check: str) -> float:
 # keys of each table
 _TOP_KEYS = (
     "scenario",
+    "calendar",
     "physics",
     "controller",
     "weather",
@@ -486,6 +490,7 @@ _TOP_KEYS = (
     "events",
 )
 _SCENARIO_KEYS = ("name", "description", "dt_s", "duration_s", "forecast")
+_CALENDAR_KEYS = ("start_date", "holidays")
 _PHYSICS_KEYS = ("rho_kg_per_m3", "cp_j_per_kgk")
 _ZONE_KEYS = (
     "name",
@@ -603,6 +608,44 @@ def _profile(
     return Profile(**kw)
 
 
+def _iso(v: object) -> object:
+    """A TOML date literal (``2024-01-01``, unquoted) as the ISO string it stands for; else ``v``."""
+    return v.isoformat() if type(v) is _dt.date else v
+
+
+def _calendar(t: _Table | None) -> Calendar | None:
+    """Read ``[calendar]``: ``start_date`` (required) and ``holidays`` (default none)."""
+    if t is None:
+        return None
+    start = _iso(t.get("start_date"))
+    raw = t.get("holidays", [])
+    if not isinstance(raw, list):
+        t.fail("holidays", f"expected an array of dates, got {_type_name(raw)}")
+    t.short("holidays", raw)
+    holidays = tuple(_iso(h) for h in raw)
+    problem = calendar_problem(start, holidays)
+    if problem is not None:
+        t.fail(problem[0], problem[1])
+    return Calendar(str(start), tuple(str(h) for h in holidays))
+
+
+def _check_weather_date(weather: _Table, calendar: Calendar) -> None:
+    """A weather file's ``start_month``/``start_day`` must be the calendar's ``start_date``."""
+    epw = weather.data["t_out_c"]
+    start = _dt.date.fromisoformat(calendar.start_date)
+    if (epw["start_month"], epw["start_day"]) != (start.month, start.day):
+        _Table(weather.source, {}, weather.at("t_out_c"), ()).fail(
+            "start_month",
+            f"the weather starts on month {epw['start_month']} day {epw['start_day']},"
+            f" the calendar's start_date is {calendar.start_date}: t_s = 0 is one date for both",
+        )
+
+
+def _with_calendar(p: Profile, calendar: Calendar | None) -> Profile:
+    """``p`` reading ``calendar``'s holidays if it is weekly (the other kinds do not)."""
+    return dataclasses.replace(p, calendar=calendar) if calendar is not None and p.kind == "weekly" else p
+
+
 def _air(t: _Table, key: str, x: float) -> float:
     """An air temperature [°C] within [T_AIR_MIN_C, T_AIR_MAX_C]."""
     return t.within(key, x, T_AIR_MIN_C, T_AIR_MAX_C, " °C", " (air)")
@@ -643,7 +686,9 @@ def _check_zone_ref(t: _Table, key: str | int, v: object, zone_names: tuple[str,
     return v
 
 
-def _zone(t: _Table, ctrl_values: dict[str, Any], ctrl_paths: dict[str, str]) -> Zone:
+def _zone(
+    t: _Table, ctrl_values: dict[str, Any], ctrl_paths: dict[str, str], calendar: Calendar | None
+) -> Zone:
     name = t.name("name")
     dims = [k for k in ("length_m", "width_m", "height_m") if k in t.data]
     if "volume_m3" in t.data:
@@ -669,7 +714,7 @@ def _zone(t: _Table, ctrl_values: dict[str, Any], ctrl_paths: dict[str, str]) ->
     airflow = t.below(
         "airflow_m3_per_h", t.number("airflow_m3_per_h", check=">0"), AIRFLOW_MAX_M3_PER_H, " m³/h"
     )
-    occupancy = _profile(t, "occupancy", _DEFAULT_OCCUPANCY)
+    occupancy = _with_calendar(_profile(t, "occupancy", _DEFAULT_OCCUPANCY), calendar)
     lo, hi = occupancy.value_range()
     if lo < 0.0 or hi > 1.0:
         t.fail("occupancy", f"occupancy must stay within [0, 1], got values in [{lo}, {hi}]")
@@ -696,7 +741,13 @@ def _zone(t: _Table, ctrl_values: dict[str, Any], ctrl_paths: dict[str, str]) ->
         airflow_m3_per_h=airflow,
         t_init_c=_air(t, "t_init_c", t.number("t_init_c", 21.0)),
         gains_w=_profile_within(
-            t, "gains_w", _profile(t, "gains_w", _DEFAULT_GAINS), -POWER_MAX_W, POWER_MAX_W, " W", ""
+            t,
+            "gains_w",
+            _with_calendar(_profile(t, "gains_w", _DEFAULT_GAINS), calendar),
+            -POWER_MAX_W,
+            POWER_MAX_W,
+            " W",
+            "",
         ),
         occupant_gain_w=t.below(
             "occupant_gain_w", t.number("occupant_gain_w", 0.0, check=">=0"), POWER_MAX_W, " W"
@@ -704,7 +755,7 @@ def _zone(t: _Table, ctrl_values: dict[str, Any], ctrl_paths: dict[str, str]) ->
         setpoint_c=_profile_within(
             t,
             "setpoint_c",
-            _profile(t, "setpoint_c", _DEFAULT_SETPOINT),
+            _with_calendar(_profile(t, "setpoint_c", _DEFAULT_SETPOINT), calendar),
             T_AIR_MIN_C,
             T_AIR_MAX_C,
             " °C",
@@ -762,6 +813,7 @@ def parse_scenario(text: str, source: str) -> Scenario:
             "duration_s", f"at most {STEPS_MAX} steps of dt_s, got {n_steps} ({duration_s:g} s / {dt_s:g} s)"
         )
     forecast = head.string("forecast", "perfect", choices=FORECASTS)
+    calendar = _calendar(top.table("calendar", _CALENDAR_KEYS))
 
     phys = top.table("physics", _PHYSICS_KEYS)
     physics = (
@@ -787,6 +839,8 @@ def parse_scenario(text: str, source: str) -> Scenario:
 
     weather = top.required_table("weather", ("t_out_c",))
     t_out_c = _profile(weather, "t_out_c", None, duration_s=duration_s)
+    if calendar is not None and t_out_c.kind == "epw":
+        _check_weather_date(weather, calendar)
 
     zone_tables = top.tables("zones", _ZONE_KEYS, required=True)
     if not zone_tables:
@@ -802,7 +856,7 @@ def parse_scenario(text: str, source: str) -> Scenario:
     zones: list[Zone] = []
     first_seen: dict[str, int] = {}
     for i, zt in enumerate(zone_tables):
-        zone = _zone(zt, ctrl_values, ctrl_paths)
+        zone = _zone(zt, ctrl_values, ctrl_paths, calendar)
         if zone.name in first_seen:
             zt.fail("name", f"duplicate zone name {zone.name!r} (also zones[{first_seen[zone.name]}])")
         first_seen[zone.name] = i
@@ -895,6 +949,7 @@ def parse_scenario(text: str, source: str) -> Scenario:
         outdoor_steps=tuple(outdoor_steps),
         windows=tuple(windows),
         forecast=forecast,
+        calendar=calendar,
         text=text,
     )
 
