@@ -100,7 +100,7 @@ def _complete_plant_dir(run_dir: Path) -> None:
     if not (csv_path.exists() and toml_path.exists()):
         return  # make_report names what is missing
     try:
-        scn = parse_scenario(toml_path.read_text(), str(toml_path))
+        scn = parse_scenario(toml_path.read_text(), str(toml_path), weather=False)  # KPIs need no weather
     except ScenarioError as exc:
         raise fail(str(exc)) from None
     meta: dict[str, Any] = {"command": "report", "controller": "unknown (a plant's own run)"}

@@ -181,8 +181,7 @@ class PlantNode:
         self.wall_s: float | None = None
         self.cpu_run_s: float | None = None
         self.ctx_run: int | None = None
-        src = scn.source if scn.source.startswith("builtin:") else str(Path(scn.source).resolve())
-        self.scenario_reply = ScenarioReply(scn.name, scn.text, src).to_bytes()
+        self.scenario_reply = ScenarioReply(scn.name, scn.text).to_bytes()
 
     # ---------------------------------------------------------------------------------- setup
     def declare(self) -> None:

@@ -125,9 +125,8 @@ def fetch_scenario(session: zenoh.Session, building: str, timeout_s: float) -> S
         for data in replies:
             try:
                 rep = ScenarioReply.from_bytes(data)
-                # the plant's file path, when it exists here, resolves a relative weather file in it
-                here = rep.source and not rep.source.startswith("builtin:") and Path(rep.source).is_file()
-                return parse_scenario(rep.toml, rep.source if here else f"zenoh:{keys.scenario(building)}")
+                # no weather file here: the State's forecast is the zone's outdoor temperature
+                return parse_scenario(rep.toml, f"zenoh:{keys.scenario(building)}", weather=False)
             except (MessageError, ScenarioError) as exc:
                 last = f"bad scenario reply: {exc}"
         if not replies:
@@ -650,7 +649,7 @@ def run_zone(
     """
     log = logging.getLogger(f"zone.{zone}")
     keys.check_name(zone, "zone")
-    scn = load_scenario(scenario) if scenario else None
+    scn = load_scenario(scenario, weather=False) if scenario else None
     if scn is not None and zone not in scn.zone_names:  # before any connection attempt
         raise ZoneError(f"zone {zone!r} is not in scenario {scn.name} (zones: {', '.join(scn.zone_names)})")
     b = keys.check_name(building or (scn.name if scn else ""), "building") if (building or scn) else None

@@ -25,7 +25,8 @@ from building.errors import ScenarioError
 
 __all__ = ["PROFILE_KINDS", "Calendar", "Profile", "calendar_problem", "profile_problem"]
 
-PROFILE_KINDS: tuple[str, ...] = ("constant", "steps", "daily", "weekly", "epw")
+PROFILE_KINDS: tuple[str, ...] = ("constant", "steps", "daily", "weekly", "epw", "unread")
+"""Profile kinds; ``"unread"`` (code only, not in a scenario file) is a weather file left unread."""
 
 _DAY_S = 86_400.0
 _HOUR_S = 3_600.0
@@ -134,7 +135,9 @@ class Profile:
     Parameters
     ----------
     kind : str
-        ``"constant"``, ``"steps"``, ``"daily"``, ``"weekly"``, ``"epw"``.
+        ``"constant"``, ``"steps"``, ``"daily"``, ``"weekly"``, ``"epw"``, or ``"unread"``: an ``epw``
+        profile whose file was not read (a zone's scenario: zones take the outdoor temperature from
+        the State's forecast, docs/protocol.md); it has no values, and sampling it raises.
     value : float
         constant: the value.
     initial : float
@@ -158,7 +161,7 @@ class Profile:
     hourly_t0_s : float
         epw: the scenario time of ``hourly[0]`` [s] (may be negative).
     file : str
-        epw: where the values came from (a label; not used for sampling).
+        epw, unread: the weather file (a label; not used for sampling).
     calendar : Calendar or None
         weekly: the scenario's calendar; on its holidays the value is ``value_out`` all day.
 
@@ -230,10 +233,20 @@ class Profile:
             t_hours = self.hourly_t0_s + 3600.0 * np.arange(len(self.hourly))
             hourly: np.ndarray = np.interp(t, t_hours, np.array(self.hourly))
             return hourly
-        raise ScenarioError(f"profile kind {self.kind!r} cannot be sampled")
+        raise self._no_values()
+
+    def _no_values(self) -> ScenarioError:
+        if self.kind == "unread":
+            return ScenarioError(
+                f"weather file {self.file!r} was not read (the scenario was parsed with weather=False,"
+                " as zones do: their outdoor temperature is the State's forecast)"
+            )
+        return ScenarioError(f"profile kind {self.kind!r} cannot be sampled")
 
     def value_range(self) -> tuple[float, float]:
         """Return ``(min, max)`` over all times (exact: every kind is piecewise constant or linear)."""
+        if self.kind == "unread":
+            raise self._no_values()
         if self.kind == "constant":
             return self.value, self.value
         if self.kind == "steps":
@@ -296,6 +309,8 @@ def profile_problem(p: Mapping[str, Any]) -> tuple[str, str] | None:
             return "days", f"duplicate weekday in {list(p['days'])}"
         if not 0.0 <= p["start_h"] < p["end_h"] <= 24.0:
             return "end_h", f"need 0 <= start_h < end_h <= 24, got start_h={p['start_h']}, end_h={p['end_h']}"
+    elif kind == "unread" and not p["file"]:
+        return "file", "profile kind 'unread' names the weather file it stands for"
     elif kind == "epw" and not p["hourly"]:
         return (
             "hourly",

@@ -544,9 +544,11 @@ def _epw_data(t: _Table, file: str) -> EpwData:
     )
 
 
-def _epw_profile(t: _Table, duration_s: float) -> Profile:
+def _epw_profile(t: _Table, duration_s: float, *, read: bool = True) -> Profile:
     file = t.string("file")
     start = (t.integer("start_month"), t.integer("start_day"), t.integer("start_hour", 0))
+    if not read:
+        return Profile("unread", file=file)
     epw = _epw_data(t, file)
     problem = start_problem(epw, start, duration_s)
     if problem is not None:
@@ -555,12 +557,18 @@ def _epw_profile(t: _Table, duration_s: float) -> Profile:
 
 
 def _profile(
-    parent: _Table, key: str, default: Profile | None, *, duration_s: float | None = None
+    parent: _Table,
+    key: str,
+    default: Profile | None,
+    *,
+    duration_s: float | None = None,
+    weather: bool = True,
 ) -> Profile:
     """Read a profile: a bare number (constant) or a table with ``kind``; ``default=None``: required.
 
     ``duration_s`` (the scenario's) is given only for the weather, the one place kind ``"epw"`` is allowed;
-    the file must cover ``[0, duration_s]``.
+    the file must cover ``[0, duration_s]``. ``weather=False``: an ``"epw"`` file is not read (kind
+    ``"unread"``).
     """
     if key not in parent.data:
         if default is None:
@@ -587,7 +595,7 @@ def _profile(
     if kind == "epw":
         if duration_s is None:
             t.fail("kind", "profile kind 'epw' (a weather file) is only allowed for [weather] t_out_c")
-        return _epw_profile(t, duration_s)
+        return _epw_profile(t, duration_s, read=weather)
     kw: dict[str, Any] = {"kind": kind}
     if kind == "constant":
         kw["value"] = t.number("value")
@@ -774,7 +782,7 @@ def _u_value(t: _Table) -> float:
     return t.below("u_w_per_m2k", t.number("u_w_per_m2k", check=">0"), U_MAX_W_PER_M2K, " W/(m² K)")
 
 
-def parse_scenario(text: str, source: str) -> Scenario:
+def parse_scenario(text: str, source: str, *, weather: bool = True) -> Scenario:
     """Parse and validate a scenario from TOML text.
 
     Parameters
@@ -783,6 +791,10 @@ def parse_scenario(text: str, source: str) -> Scenario:
         the TOML document.
     source : str
         where it came from (a file path or ``"builtin:NAME"``); named in every error message.
+    weather : bool
+        read a weather file (``[weather] t_out_c`` of kind ``"epw"``). ``False`` (zones, reports):
+        the file is neither looked for nor read, ``t_out_c`` is a profile of kind ``"unread"``
+        (sampling it raises) and the outdoor range is not checked; everything else is validated.
 
     Returns
     -------
@@ -837,10 +849,10 @@ def parse_scenario(text: str, source: str) -> Scenario:
 
     ctrl_values, ctrl_paths = _controller_values(top.table("controller", _CONTROLLER_DEFAULTS))
 
-    weather = top.required_table("weather", ("t_out_c",))
-    t_out_c = _profile(weather, "t_out_c", None, duration_s=duration_s)
-    if calendar is not None and t_out_c.kind == "epw":
-        _check_weather_date(weather, calendar)
+    weather_t = top.required_table("weather", ("t_out_c",))
+    t_out_c = _profile(weather_t, "t_out_c", None, duration_s=duration_s, weather=weather)
+    if calendar is not None and t_out_c.kind in ("epw", "unread"):
+        _check_weather_date(weather_t, calendar)
 
     zone_tables = top.tables("zones", _ZONE_KEYS, required=True)
     if not zone_tables:
@@ -923,12 +935,12 @@ def parse_scenario(text: str, source: str) -> Scenario:
             )
 
     # the outdoor temperature, steps included, stays a plausible air temperature
-    lo, hi = t_out_c.value_range()
+    lo, hi = t_out_c.value_range() if t_out_c.kind != "unread" else (0.0, 0.0)
     lo += sum(min(0.0, e.delta_c) for e in outdoor_steps)
     hi += sum(max(0.0, e.delta_c) for e in outdoor_steps)
     if lo < T_AIR_MIN_C or hi > T_AIR_MAX_C:
         what = " with the outdoor_step events" if outdoor_steps else ""
-        weather.fail(
+        weather_t.fail(
             "t_out_c",
             f"must stay within [{T_AIR_MIN_C:g}, {T_AIR_MAX_C:g}] °C (air){what},"
             f" got values in [{lo:g}, {hi:g}]",
@@ -973,11 +985,12 @@ def builtin_text(name: str) -> str:
     return resources.files("building.scenario.builtin").joinpath(f"{name}.toml").read_text(encoding="utf-8")
 
 
-def load_scenario(path_or_name: str | Path) -> Scenario:
+def load_scenario(path_or_name: str | Path, *, weather: bool = True) -> Scenario:
     """Load a scenario from a ``.toml`` file or by built-in name.
 
     A ``str`` without a path separator and without a ``.toml`` suffix that names a built-in loads the
-    built-in (``source = "builtin:NAME"``); anything else is read as a file path.
+    built-in (``source = "builtin:NAME"``); anything else is read as a file path. ``weather``: as for
+    :func:`parse_scenario`.
 
     Raises
     ------
@@ -990,7 +1003,7 @@ def load_scenario(path_or_name: str | Path) -> Scenario:
         and not path_or_name.endswith(".toml")
         and path_or_name in builtin_names()
     ):
-        return parse_scenario(builtin_text(path_or_name), f"builtin:{path_or_name}")
+        return parse_scenario(builtin_text(path_or_name), f"builtin:{path_or_name}", weather=weather)
     path = Path(path_or_name)
     if not path.is_file():
         what = "is not a file" if path.exists() else "no such file"
@@ -1001,4 +1014,4 @@ def load_scenario(path_or_name: str | Path) -> Scenario:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise ScenarioError(f"{path}: cannot read: {exc}") from exc
-    return parse_scenario(text, str(path))
+    return parse_scenario(text, str(path), weather=weather)

@@ -4,7 +4,7 @@ Every message is a frozen ``msgspec.Struct`` with ``array_like=True``: it travel
 whose first item is its *tag* (the type name and the schema version), then its fields in declaration
 order::
 
-    ["<type>/<SCHEMA_VERSION>", <field 1>, <field 2>, ...]       e.g. ["plan/3", 7, "west", 17, 21.3, [...]]
+    ["<type>/<SCHEMA_VERSION>", <field 1>, <field 2>, ...]       e.g. ["plan/4", 7, "west", 17, 21.3, [...]]
 
 (a ``History``'s rows are arrays of the ``HistoryRow`` fields the same way, without a tag). The layout
 is documented in docs/protocol.md; a test checks that page against these classes.
@@ -71,7 +71,7 @@ __all__ = [
     "try_decode",
 ]
 
-SCHEMA_VERSION: Final = 3
+SCHEMA_VERSION: Final = 4
 """Version of the wire schema, the part after ``/`` of every message's tag; receivers reject any other."""
 
 NO_RUN: Final = 0
@@ -431,10 +431,8 @@ class ScenarioReply(_Wire, tag=tag_of("scenario"), frozen=True):
     name : str
         Scenario name, non-empty.
     toml : str
-        The full scenario as TOML text (parsed and validated by the receiver).
-    source : str, optional
-        Where the plant read it (an absolute file path, or ``builtin:NAME``); a receiver on the same
-        host resolves relative paths inside the scenario (a weather file) against it. ``""`` if unknown.
+        The full scenario as TOML text (parsed and validated by the receiver; a zone does not read a
+        weather file it names: ``parse_scenario(..., weather=False)``).
 
     Decoding: ``n_zones`` and ``n_pred`` are ignored.
     """
@@ -442,7 +440,6 @@ class ScenarioReply(_Wire, tag=tag_of("scenario"), frozen=True):
     TYPE: ClassVar[str] = "scenario"
     name: Annotated[str, msgspec.Meta(min_length=1)]
     toml: str
-    source: str = ""
 
 
 Message = State | Plan | Command | History | ScenarioReply

@@ -159,7 +159,8 @@ def load_run(run_dir: Path) -> RunData:
     scn_path = run_dir / "scenario.toml"
     if scn_path.is_file():
         try:
-            run.scenario = parse_scenario(scn_path.read_text(encoding="utf-8"), str(scn_path))
+            toml = scn_path.read_text(encoding="utf-8")
+            run.scenario = parse_scenario(toml, str(scn_path), weather=False)  # the CSV has t_out_c
         except (OSError, UnicodeDecodeError, ScenarioError) as exc:
             run.notes.append(f"scenario.toml not used (supply limits not drawn): {exc}")
     else:

@@ -13,7 +13,7 @@ What it does (docs/protocol.md, "A real building instead of the simulator"):
   augmented system);
 - serves ``zonempc/<b>/scenario`` and ``zonempc/<b>/plant/history?since=<k>``, then declares its token
   ``zonempc/<b>/alive/plant/<id>``;
-- publishes ``State`` (tag ``state/3``) every step and collects each zone's ``Command``; a zone whose
+- publishes ``State`` (tag ``state/4``) every step and collects each zone's ``Command``; a zone whose
   command misses the deadline gets its last command held (before any: Tu = T, neutral), recorded
   ``failsafe``;
 - runs for as many steps as it is told, also past the scenario's ``duration_s``: every profile is a
@@ -38,10 +38,10 @@ import numpy as np
 import zenoh
 from scipy.linalg import expm
 
-TAG_STATE = "state/3"
-TAG_COMMAND = "command/3"
-TAG_HISTORY = "history/3"
-TAG_SCENARIO = "scenario/3"
+TAG_STATE = "state/4"
+TAG_COMMAND = "command/4"
+TAG_HISTORY = "history/4"
+TAG_SCENARIO = "scenario/4"
 HISTORY_ROWS_PER_REPLY = 256
 
 

@@ -99,7 +99,7 @@ def _junk(b: str, k: int, run: int) -> list[tuple[str, bytes]]:
         (keys.zone_plan(b, "central"), rng.bytes(17)),
         (keys.zone_plan(b, "central"), pk(plan19)),
         (keys.zone_plan(b, "east"), plan.to_bytes()),  # west's plan on east's key: foreign
-        (keys.zone_plan(b, "central"), pk(["command/3", *pdoc[1:]])),
+        (keys.zone_plan(b, "central"), pk([f"command/{SCHEMA_VERSION}", *pdoc[1:]])),
         (keys.zone_command(b, "east"), cmd.to_bytes()),  # west's command on east's key: foreign
         (keys.zone_command(b, "central"), pk(nan_cmd)),
         (keys.zone_command(b, "central"), pk(v99)),

@@ -148,3 +148,21 @@ def test_weather_file_must_start_on_the_calendar_date() -> None:
     scn = parse_scenario(ok, "h.toml")  # 2023-01-09 is a Monday, as the file's 9 January
     assert scn.calendar is not None
     assert scn.t_out_c.kind == "epw"
+
+
+def test_a_zone_parses_a_scenario_without_its_weather_file() -> None:
+    text = _text().replace(
+        "t_out_c = 5.0",
+        't_out_c = { kind = "epw", file = "only-on-the-plant.epw", start_month = 12, start_day = 23 }',
+    )
+    with pytest.raises(ScenarioError, match=r"no such weather file 'only-on-the-plant.epw'"):
+        parse_scenario(text, "zenoh:x")
+    scn = parse_scenario(text, "zenoh:x", weather=False)
+    assert scn.t_out_c == Profile("unread", file="only-on-the-plant.epw")
+    assert scn.calendar is not None  # everything else is read and checked as usual
+    with pytest.raises(ScenarioError, match=r"weather file 'only-on-the-plant.epw' was not read"):
+        scn.t_out_c.sample(np.zeros(1))
+    sched = ZoneSchedule.of_zone(scn, "office")  # what a zone needs
+    assert sched.at(12 * 3600.0) == (22.0, 1.0)
+    with pytest.raises(ScenarioError, match=r"calendar\.holidays\[0\]"):  # still validated
+        parse_scenario(text.replace('"12-25"', '"12-99"'), "zenoh:x", weather=False)
