@@ -24,7 +24,7 @@ from building.scenario import DEFAULT_SCENARIO, load_scenario
 from building.transport import bus
 from building.wire import keys
 from orchestrator.cli_common import Progress, claim_out, fail
-from orchestrator.launch import RunError, run_distributed
+from orchestrator.launch import RunError, available_mb, memory_problem, run_distributed
 from orchestrator.router import router_cmd
 
 __all__ = ["register", "run"]
@@ -67,6 +67,13 @@ def run(
         ),
     ] = None,
     report: Annotated[bool, typer.Option(help="Write the PNG/HTML report into the run directory.")] = True,
+    ignore_memory: Annotated[
+        bool,
+        typer.Option(
+            "--ignore-memory",
+            help="Start even when one process per zone needs more memory than this machine has available.",
+        ),
+    ] = False,
 ) -> None:
     """Run the building distributed: a router, the plant and one process per zone over Zenoh."""
     from orchestrator.kpi import kpi_table
@@ -79,6 +86,9 @@ def run(
         raise fail(str(exc)) from None
     if speed <= 0 or deadline_s <= 0:
         raise fail("--speed and --deadline-s must be > 0")
+    problem = None if ignore_memory else memory_problem(len(scn.zones), available_mb())
+    if problem is not None:
+        raise fail(f"{scn.name}: {problem}")
     out = claim_out(out, scn, "run")
     signal.signal(signal.SIGTERM, _raise_interrupt)
     signal.signal(signal.SIGINT, signal.default_int_handler)

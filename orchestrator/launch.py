@@ -255,6 +255,36 @@ def zone_niceness(scn: Scenario) -> dict[str, int]:
     return {z: 0 if n == top else LEAF_NICE for z, n in n_nb.items()}
 
 
+NODE_RSS_MB = 110.0
+"""Resident memory of one node process (a zone or the plant) budgeted by ``zonempc run`` [MB]: measured
+76–108 MB per zone and ~110 MB for the plant of a 6-zone building (benchmarks/soak.py)."""
+
+
+def available_mb(meminfo: Path = Path("/proc/meminfo")) -> float | None:
+    """``MemAvailable`` of this machine [MB]; None where it cannot be read (not Linux)."""
+    try:
+        for line in meminfo.read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return float(line.split()[1]) / 1024.0
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def memory_problem(n_zones: int, avail_mb: float | None, per_node_mb: float = NODE_RSS_MB) -> str | None:
+    """Why one process per zone (and the plant) would not fit in ``avail_mb``; None if it fits or
+    the memory is unknown. One line, for ``zonempc run``."""
+    need_mb = (n_zones + 1) * per_node_mb
+    if avail_mb is None or need_mb <= avail_mb:
+        return None
+    fits = max(0, int(avail_mb // per_node_mb) - 1)
+    return (
+        f"{n_zones} zones need about {need_mb / 1024:.1f} GB here (one process per zone and the plant,"
+        f" ~{per_node_mb:g} MB each) but {avail_mb / 1024:.1f} GB is available: about {fits} zones fit;"
+        " run the zones on several hosts (docs/deployment.md) or pass --ignore-memory"
+    )
+
+
 def run_distributed(
     scn: Scenario,
     out: Path,

@@ -117,3 +117,29 @@ def test_out_of_bounds_scenarios_are_one_line_errors(tmp_path: Path, command: st
         assert path.name in lines[0], lines[0]
         assert field in lines[0], lines[0]
         assert not out.exists()
+
+
+def test_a_building_that_does_not_fit_in_memory_is_refused_before_any_process(tmp_path: Path) -> None:
+    """1,000 zones (the scenario bound) at one process each need ~110 GB: `zonempc run` says so in one
+    line, names the way out, starts nothing and creates no run directory."""
+    from orchestrator.launch import NODE_RSS_MB, available_mb
+
+    n = 1000
+    avail = available_mb()
+    assert avail is not None
+    if (n + 1) * NODE_RSS_MB <= avail:
+        pytest.skip(f"this machine has {avail / 1024:.0f} GB available: 1,000 zone processes fit")
+    zone = '[[zones]]\nname = "z{}"\nvolume_m3 = 50.0\nairflow_m3_per_h = 100.0\n'
+    zones = "".join(zone.format(i) for i in range(n))
+    scn = tmp_path / "campus.toml"
+    scn.write_text(
+        '[scenario]\nname = "campus"\ndt_s = 600.0\nduration_s = 6000.0\n[weather]\nt_out_c = 0.0\n' + zones
+    )
+    out = tmp_path / "out"
+    r = run_cli("orchestrator", "run", str(scn), "--out", str(out))
+    assert r.returncode == 1, r.stdout + r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr
+    assert re.search(r"campus: 1000 zones need about \d+\.\d GB here .* about \d+ zones fit", lines[0])
+    assert "--ignore-memory" in lines[0]
+    assert not out.exists()

@@ -89,3 +89,18 @@ def test_compare_gpc_on_an_all_pid_scenario_runs_gpc(tmp_path: Path) -> None:
     assert gpc_modes, "no mode column read"
     assert "pid" not in gpc_modes
     assert _modes(tmp_path / "pid") == {"pid"}
+
+
+def test_memory_problem_counts_a_process_per_zone_and_the_plant(tmp_path: Path) -> None:
+    from orchestrator.launch import available_mb, memory_problem
+
+    info = tmp_path / "meminfo"
+    info.write_text("MemTotal:       24000000 kB\nMemAvailable:    2048000 kB\n")
+    assert available_mb(info) == 2000.0
+    assert available_mb(tmp_path / "missing") is None
+    assert memory_problem(17, 2000.0, per_node_mb=110.0) is None  # 18 × 110 = 1980 MB fit
+    msg = memory_problem(18, 2000.0, per_node_mb=110.0)  # 19 × 110 = 2090 MB do not
+    assert msg is not None
+    assert "18 zones need about 2.0 GB" in msg
+    assert "about 17 zones fit" in msg
+    assert memory_problem(10_000, None) is None  # unknown memory: no claim
