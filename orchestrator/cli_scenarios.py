@@ -6,6 +6,7 @@ Mounted by ``orchestrator/cli.py`` with ``app.add_typer(scenarios_app, name="sce
 from __future__ import annotations
 
 import tomllib
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -53,3 +54,41 @@ def show(name: Annotated[str, typer.Argument(help="Name of a built-in scenario."
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(code=1) from exc
     typer.echo(text, nl=not text.endswith("\n"))
+
+
+@scenarios_app.command("generate")
+def generate(
+    floors: Annotated[int, typer.Option("--floors", help="Storeys (>= 1).")] = 1,
+    rows: Annotated[int, typer.Option("--rows", help="Rows of offices per floor (>= 1).")] = 2,
+    cols: Annotated[int, typer.Option("--cols", help="Columns of offices per row (>= 1).")] = 3,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the sizes' and U-values' variation.")] = 0,
+    name: Annotated[str | None, typer.Option("--name", help="Scenario name (default campus-N).")] = None,
+    days: Annotated[float, typer.Option("--days", help="Duration [days].")] = 1.0,
+    dt_s: Annotated[float, typer.Option("--dt-s", help="Step [s].")] = 600.0,
+    out: Annotated[
+        Path | None, typer.Option("--out", help="Write the TOML here (default: print it); never overwrites.")
+    ] = None,
+) -> None:
+    """Write a scenario of FLOORS x ROWS x COLS offices on a grid (walls to the four neighbours, floors
+    above and below, facades on the grid's edges and the roof, seeded variation, occupancy by floor)."""
+    from building.scenario import parse_scenario
+    from building.scenario.generate import generate_building
+
+    try:
+        text = generate_building(floors, rows, cols, seed=seed, name=name, dt_s=dt_s, days=days)
+        scn = parse_scenario(text, f"generated {floors}x{rows}x{cols}")  # valid for every command
+    except (ValueError, ScenarioError) as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(code=1) from None
+    if out is None:
+        typer.echo(text, nl=not text.endswith("\n"))
+        return
+    try:
+        with out.open("x", encoding="utf-8") as fh:
+            fh.write(text)
+    except OSError as exc:
+        typer.echo(f"error: {out}: cannot write: {exc.strerror or exc}", err=True)
+        raise typer.Exit(code=1) from None
+    typer.echo(
+        f"{out}: {len(scn.zones)} zones, {len(scn.walls)} walls, {scn.n_steps} steps of {scn.dt_s:g} s"
+    )
