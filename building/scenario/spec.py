@@ -969,10 +969,19 @@ def parse_scenario(text: str, source: str, *, weather: bool = True) -> Scenario:
 # ----------------------------------------------------------------------------------------- built-ins
 
 
+GENERATED_BUILTINS: dict[str, tuple[int, int, int]] = {
+    "campus-100": (4, 5, 5),
+    "campus-1000": (10, 10, 10),
+}
+"""Built-ins made by ``building.scenario.generate`` (floors, rows, cols; seed 0), not stored as files."""
+
+
 def builtin_names() -> list[str]:
-    """Names of the built-in scenarios (``building/scenario/builtin/*.toml``), sorted."""
+    """Names of the built-in scenarios (``building/scenario/builtin/*.toml`` and the generated
+    :data:`GENERATED_BUILTINS`), sorted."""
     root = resources.files("building.scenario.builtin")
-    return sorted(p.name.removesuffix(".toml") for p in root.iterdir() if p.name.endswith(".toml"))
+    files = [p.name.removesuffix(".toml") for p in root.iterdir() if p.name.endswith(".toml")]
+    return sorted([*files, *GENERATED_BUILTINS])
 
 
 def builtin_text(name: str) -> str:
@@ -982,6 +991,10 @@ def builtin_text(name: str) -> str:
         raise ScenarioError(
             f"unknown built-in scenario {name!r}{_suggest(name, names)} (built-ins: {', '.join(names)})"
         )
+    if name in GENERATED_BUILTINS:
+        from building.scenario.generate import generate_building
+
+        return generate_building(*GENERATED_BUILTINS[name], seed=0, name=name)
     return resources.files("building.scenario.builtin").joinpath(f"{name}.toml").read_text(encoding="utf-8")
 
 

@@ -22,6 +22,7 @@ from building.scenario import (
     parse_scenario,
 )
 from building.scenario.profiles import Profile
+from building.scenario.spec import GENERATED_BUILTINS
 from orchestrator.cli_scenarios import scenarios_app
 
 PAPER_D = 0.02384  # eq. 10 numerator
@@ -105,8 +106,11 @@ def test_default_is_builtin() -> None:
     assert {"paper-decoupling", "paper-disturbance", "paper-occupancy", "paper-constrained"} <= set(names)
 
 
+PAPER_BUILDINGS = [n for n in builtin_names() if n not in GENERATED_BUILTINS]  # the paper's six offices
+
+
 @pytest.mark.parametrize("name", builtin_names())
-def test_builtin_loads_and_round_trips(name: str) -> None:
+def test_every_builtin_loads_and_round_trips(name: str) -> None:
     s = load_scenario(name)
     assert s.name == name
     assert s.source == f"builtin:{name}"
@@ -114,6 +118,11 @@ def test_builtin_loads_and_round_trips(name: str) -> None:
     assert "\n" not in s.description
     assert builtin_text(name).startswith("#")
     assert parse_scenario(builtin_text(name), "copy.toml") == parse_scenario(s.text, "copy.toml")
+
+
+@pytest.mark.parametrize("name", PAPER_BUILDINGS)
+def test_paper_builtin_is_the_six_offices(name: str) -> None:
+    s = load_scenario(name)
     assert s.zone_names == ("central", *OUTER)
     assert s.neighbours("central") == OUTER
     assert s.zones[0].controller.tc_s == pytest.approx(1718.8)
@@ -133,7 +142,7 @@ def _outer_disturbance_gain(s: Scenario, zone: str) -> float:
     return gamma * ua_facade / c
 
 
-@pytest.mark.parametrize("name", builtin_names())
+@pytest.mark.parametrize("name", PAPER_BUILDINGS)
 @pytest.mark.parametrize("zone", OUTER)
 def test_facade_reproduces_paper_disturbance_gain(name: str, zone: str) -> None:
     s = load_scenario(name)
