@@ -1,24 +1,47 @@
-"""The constrained GPC step as a QP solved with clarabel (paper eq. 16–17). The only clarabel import.
+"""The constrained GPC step as a QP (paper eq. 16–17), solved by daqp (default) or clarabel.
 
-Standard form (clarabel): min ½ zᵀPz + qᵀz  s.t.  A z + s = b, s ≥ 0 (one nonnegative cone), i.e.
-A z ≤ b row by row. The decision is z = [Δu_f (n_ctrl,), σ] with σ ≥ 0 the slack of the soft output
-constraints (penalised by ρ₁σ + ρ₂σ²; absent when there are none).
+Standard form: min ½ zᵀPz + qᵀz  s.t.  A z ≤ b row by row. The decision is z = [Δu_f (n_ctrl,), σ]
+with σ ≥ 0 the slack of the soft output constraints (penalised by ρ₁σ + ρ₂σ²; absent when there are
+none).
 
 The constraint matrix depends only on the zone's own model, so one solver per Hessian (normal and
-eq. 11 disturbance mode) is built once with presolve off, and every step only ``update(q=…, b=…)``.
+eq. 11 disturbance mode) is built once, and every step only updates q and b:
+
+* ``"daqp"`` (default): a dual active-set solver for small dense QPs (``daqp.Model``, ``update(f, bupper)``);
+* ``"clarabel"``: an interior-point solver (presolve off for data updates; clarabel's cone form
+  A z + s = b, s ≥ 0).
+
+On the QPs a 100-office building really solves (benchmarks/qp_solvers.py, 3,000 QPs of 20 moves
+and 40 rows) daqp takes ~15 µs median against ~430 µs for clarabel, and agrees with quadprog (an
+exact active-set method) where clarabel differs by its interior-point tolerance (max |Δz| 2.6e-3 K,
+optimal costs equal to 7e-9 relative). The only module of the zones that imports a QP solver.
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import clarabel
+import daqp
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["QpResult", "QpSolver"]
+__all__ = ["BACKENDS", "QpResult", "QpSolver"]
 
+BACKENDS = ("daqp", "clarabel")
 _OK = {clarabel.SolverStatus.Solved, clarabel.SolverStatus.AlmostSolved}
+# daqp's exit flags (its documentation, "parameters"), named as clarabel's statuses where they agree
+_DAQP_STATUS = {
+    1: "Solved",
+    2: "Solved",  # optimal with soft constraints: daqp's own, unused here
+    -1: "PrimalInfeasible",
+    -2: "Cycling",
+    -3: "DualInfeasible",  # unbounded
+    -4: "MaxIterations",
+    -5: "NonConvex",
+    -6: "InitialPointInfeasible",
+}
 
 
 @dataclass(frozen=True, slots=True)
@@ -43,6 +66,7 @@ class QpSolver:
     a_hard : (m_h, n) ndarray
     a_soft : (m_s, n) ndarray, may have zero rows
     slack_weight : (ρ₁, ρ₂) linear and quadratic penalty of σ
+    backend : ``"daqp"`` or ``"clarabel"``
     """
 
     def __init__(
@@ -51,7 +75,11 @@ class QpSolver:
         a_hard: np.ndarray,
         a_soft: np.ndarray,
         slack_weight: tuple[float, float] = (1e5, 1e5),
+        backend: str = "daqp",
     ) -> None:
+        if backend not in BACKENDS:
+            raise ValueError(f"unknown QP backend {backend!r} (backends: {', '.join(BACKENDS)})")
+        self.backend = backend
         n = a_hard.shape[1]
         self.n = n
         self.m_hard = a_hard.shape[0]
@@ -76,15 +104,20 @@ class QpSolver:
         settings.presolve_enable = False  # data updates need presolve off
         settings.max_iter = 100
         self._solvers: dict[str, clarabel.DefaultSolver] = {}
+        self._models: dict[str, daqp.Model] = {}
+        self._p: dict[str, np.ndarray] = {}
+        if self.soft:
+            self._q[n] = self.rho1
         a_csc = sp.csc_matrix(a)
         for mode, h in hessians.items():
             p = np.zeros((nz, nz))
             p[:n, :n] = h
             if self.soft:
                 p[n, n] = 2.0 * self.rho2
+            self._p[mode] = p
+            if backend == "daqp":
+                continue  # set up at its first solve (daqp.Model.setup takes the data)
             p_csc = sp.triu(sp.csc_matrix(p)).tocsc()
-            if self.soft:
-                self._q[n] = self.rho1
             self._solvers[mode] = clarabel.DefaultSolver(
                 p_csc,
                 self._q.copy(),
@@ -107,6 +140,8 @@ class QpSolver:
                 raise ValueError("b_soft is required: this QP has soft output constraints")
             bb[self.m_hard : self.m_hard + self.m_soft] = b_soft
             bb[-1] = 0.0
+        if self.backend == "daqp":
+            return self._solve_daqp(mode, qq, bb)
         solver = self._solvers[mode]
         solver.update(q=qq, b=bb)
         sol = solver.solve()
@@ -120,4 +155,27 @@ class QpSolver:
             status=str(sol.status).rsplit(".", 1)[-1],
             ok=ok,
             solve_s=float(sol.solve_time),
+        )
+
+    def _solve_daqp(self, mode: str, q: np.ndarray, b: np.ndarray) -> QpResult:
+        t0 = time.perf_counter()
+        m = self._models.get(mode)
+        if m is None:
+            m = daqp.Model()
+            lower = np.full(b.shape, -1e30)  # one-sided rows (daqp's "no lower bound")
+            m.setup(self._p[mode], q, self.a, b, lower, np.zeros(b.shape, dtype=np.intc))
+            self._models[mode] = m
+        else:
+            m.update(f=q, bupper=b)
+        x_, _, flag, info = m.solve()
+        x = np.asarray(x_, dtype=float)
+        ok = flag in (1, 2) and bool(np.all(np.isfinite(x)))
+        slack = float(x[self.n]) if self.soft and ok else 0.0
+        return QpResult(
+            x=x[: self.n].copy(),
+            slack=slack,
+            z=np.asarray(info.get("lam", np.zeros(0)), dtype=float),
+            status=_DAQP_STATUS.get(int(flag), f"Failed{int(flag)}"),
+            ok=ok,
+            solve_s=time.perf_counter() - t0,
         )

@@ -201,3 +201,40 @@ def test_property_hard_limits_and_kkt(seed: int, dtu: float | None, dy: float | 
     assert 15.0 - 1e-9 <= c.t_supply_c <= 24.0 + 1e-9
     if dtu is not None:
         assert abs(c.t_supply_c - tu_prev) <= dtu + 1e-6
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    dtu=st.one_of(st.none(), st.floats(0.3, 3.0)),
+    dy=st.one_of(st.none(), st.floats(0.05, 1.0)),
+)
+def test_daqp_and_clarabel_reach_the_same_optimum(seed: int, dtu: float | None, dy: float | None) -> None:
+    """The zones' QP backend (daqp, active set) against clarabel (interior point) on the same QP: the
+    same optimal cost to 1e-6 relative, both feasible; the moves agree to clarabel's tolerance."""
+    from zone_controller.qp import QpSolver
+
+    zl, plans = _zone_at_random_state(seed, dt_supply_max_c=dtu, dt_room_max_c=dy, lambda_u=80.0)
+    r, _ = zl.limits_rhs(plans)
+    lim = zl.limits
+    g = zl.gpc.pred.g
+    hess = {"normal": 2.0 * (zl.settings.lambda_y * g.T @ g + zl.settings.lambda_u * np.eye(g.shape[1]))}
+    q = zl._gty @ (zl.gpc.base - zl._w_sel)
+    out = {}
+    for backend in ("daqp", "clarabel"):
+        qp = QpSolver(hess, lim.a_hard, lim.a_soft, backend=backend)
+        res = qp.solve("normal", q, lim.b_hard(r), lim.b_soft(r))
+        assert res.ok, (backend, res.status)
+        z = np.concatenate([res.x, [res.slack]]) if qp.soft else res.x
+        p = np.zeros((qp.nz, qp.nz))
+        p[: qp.n, : qp.n] = hess["normal"]
+        qf = np.concatenate([q, [qp.rho1]]) if qp.soft else q
+        if qp.soft:
+            p[qp.n, qp.n] = 2 * qp.rho2
+        b = np.concatenate([lim.b_hard(r), lim.b_soft(r), [0.0]]) if qp.soft else lim.b_hard(r)
+        assert np.max(qp.a @ z - b) <= 1e-6, backend
+        out[backend] = (0.5 * z @ p @ z + qf @ z, res.x)
+    (c_d, x_d), (c_c, x_c) = out["daqp"], out["clarabel"]
+    assert abs(c_d - c_c) <= 1e-6 * max(1.0, abs(c_c))
+    assert c_d <= c_c + 1e-9 * max(1.0, abs(c_c))  # the exact active-set optimum is never worse
+    assert np.max(np.abs(x_d - x_c)) <= 1e-2
