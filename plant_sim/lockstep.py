@@ -6,7 +6,9 @@ Per step k (docs/protocol.md, "One step"):
    over the longest horizon;
 2. the zones answer with their ``Command(k)``s (in memory, or over the bus);
 3. ``close(commands)`` applies them over [t_k, t_k+1): a zone without a command of step k keeps its
-   last one (failsafe; never commanded: neutral supply air, Tu = T), integrates the coupled model;
+   last one (failsafe; never commanded: neutral supply air, Tu = T), clips a supply-air temperature
+   outside the zone's limits (``t_supply_min_c`` … ``t_supply_max_c``, beyond ``CLIP_TOL_C``) to the
+   limit and marks it (``clipped``), integrates the coupled model;
 4. ``record()`` stores the closed step in the ``Recorder`` (the plant node calls it after the next
    ``State`` is out, keeping the bookkeeping off the lockstep's critical path; ``simulate`` right away).
 
@@ -17,6 +19,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Mapping
+from typing import Final
 
 import msgspec
 import numpy as np
@@ -28,9 +31,13 @@ from building.wire.messages import NO_RUN, Command
 from plant_sim.thermal import CoupledPlant
 from plant_sim.timeseries import Recorder
 
-__all__ = ["Lockstep"]
+__all__ = ["CLIP_TOL_C", "Lockstep"]
 
 _replace = msgspec.structs.replace
+
+CLIP_TOL_C: Final = 1e-6
+"""How far [K] a command's supply-air temperature may lie outside its zone's limits (a solver's
+round-off) before the plant clips it to the limit and records the step as clipped."""
 
 
 class Lockstep:
@@ -74,10 +81,14 @@ class Lockstep:
         self.k = 0  # the next step to open
         self.last_cmd: list[Command | None] = [None] * nz
         self.failsafe_steps = dict.fromkeys(self.names, 0)
+        self.clipped_steps = dict.fromkeys(self.names, 0)  # commands clipped to the supply limits
+        cs = [z.controller for z in scn.zones]
+        self.tu_min_c = [c.t_supply_min_c for c in cs]
+        self.tu_max_c = [c.t_supply_max_c for c in cs]
         self.in_failsafe = dict.fromkeys(self.names, False)
         self._t_supply = np.empty(nz)
         self._t_room = self.plant.t_room_c.copy()
-        self._closed: tuple[int, np.ndarray, list[Command], list[bool]] | None = None
+        self._closed: tuple[int, np.ndarray, list[Command], list[bool], list[bool], list[int]] | None = None
 
     @property
     def done(self) -> bool:
@@ -95,26 +106,47 @@ class Lockstep:
         return k, self._t_room, fc
 
     def close(
-        self, commands: Mapping[str, Command], required: frozenset[str] | set[str] = frozenset()
+        self,
+        commands: Mapping[str, Command],
+        required: frozenset[str] | set[str] = frozenset(),
+        rejected: Mapping[str, int] | None = None,
     ) -> None:
         """Apply the open step's commands (by zone; a missing one: the zone's last, failsafe), integrate.
 
         ``required``: the zones that were expected to answer (for the log: "missed the deadline"
-        rather than "is not alive").
+        rather than "is not alive"). ``rejected``: messages of each zone the plant refused during the
+        step (recorded in the ``rejected`` column). A supply-air temperature outside the zone's
+        limits is clipped to the limit (recorded: ``clipped``; counted in ``clipped_steps``; the first
+        one of a zone logged as a warning).
         """
         k = self.k
         series, t_room, t_supply = self.series, self._t_room, self._t_supply
         applied: list[Command] = []
         held: list[bool] = []
+        clipped: list[bool] = []
+        n_rejected = [0 if rejected is None else rejected.get(z, 0) for z in self.names]
         for zi, z in enumerate(self.names):
             c = commands.get(z)
+            clip = False
             if c is not None:
+                tu = c.t_supply_c
+                lo, hi = self.tu_min_c[zi], self.tu_max_c[zi]
+                if not lo - CLIP_TOL_C <= tu <= hi + CLIP_TOL_C:
+                    clip = True
+                    c = _replace(c, t_supply_c=min(max(tu, lo), hi))
+                    self.clipped_steps[z] += 1
+                    if self.clipped_steps[z] == 1:
+                        self.log.warning(
+                            "zone %s commanded Tu = %.6g °C at step %d, outside its limits %g … %g °C:"
+                            " clipped (further clipped steps are only counted)", z, tu, k, lo, hi,
+                        )  # fmt: skip
                 self.last_cmd[zi] = c
                 if self.in_failsafe[z]:
                     self.log.info("zone %s back at step %d (mode %s)", z, k, c.mode)
                     self.in_failsafe[z] = False
                 applied.append(c)
                 held.append(False)
+                clipped.append(clip)
                 t_supply[zi] = c.t_supply_c
                 continue
             self.failsafe_steps[z] += 1
@@ -130,19 +162,20 @@ class Lockstep:
                 c = _replace(last, k=k, mode="failsafe", qp_status="held", compute_s=0.0)
             applied.append(c)
             held.append(True)
+            clipped.append(False)
             t_supply[zi] = c.t_supply_c
         self.plant.step(t_supply, float(series.t_out_c[k]), series.gains_w[k], series.facade_ua_w_per_k[k])
-        self._closed = (k, t_room, applied, held)
+        self._closed = (k, t_room, applied, held, clipped, n_rejected)
         self.k = k + 1
 
     def record(self) -> None:
         """Record the step closed last (once)."""
         if self._closed is None:
             return
-        k, t_room, applied, held = self._closed
+        k, t_room, applied, held, clipped, rejected = self._closed
         self._closed = None
         s = self.series
         self.rec.record_step(
             k, float(s.t_out_c[k]), t_room.tolist(), s.setpoint_c[k].tolist(), s.occupancy[k].tolist(),
-            applied, held,
+            applied, held, clipped, rejected,
         )  # fmt: skip

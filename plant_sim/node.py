@@ -79,6 +79,12 @@ log = logging.getLogger("plant")
 HISTORY_MIN_STEPS: Final = 256
 HISTORY_REPLY_ROWS: Final = 256  # rows per history reply at most (a zone asks again from where it got)
 HISTORY_REPLY_BYTES: Final = 1 << 20  # ... and fewer for a large building: about 1 MiB per reply
+# Queries (scenario, history) are answered from a token bucket: QUERY_BURST at once, QUERY_RATE per
+# second after that; a query beyond it gets the error "busy" at once (counted: "query flood"), so a
+# flood of queries cannot starve the lockstep. A restarted zone's resync needs a query per
+# history_reply_rows steps of its gap, and retries every 50 ms when told "busy".
+QUERY_BURST: Final = 32
+QUERY_RATE: Final = 16.0  # [1/s]
 
 
 def default_history_steps(scn: Scenario) -> int:
@@ -176,6 +182,12 @@ class PlantNode:
         self.k_next = 0  # the next step to publish (for "late" vs "future")
         self.msgs_in = 0
         self.msgs_out = 0
+        self.rejected: dict[str, int] = {}  # messages of each zone rejected while the open step was open
+        self.rejected_total = dict.fromkeys(self.names, 0)
+        self.queries = 0
+        self._bucket = float(QUERY_BURST)  # tokens left (QUERY_BURST at most)
+        self._bucket_t: float | None = None  # clock time of the last refill
+        self._history_cache: tuple[int, int, int, bytes] | None = None  # (first k, n kept, start, reply)
         self.period_s = scn.dt_s / opts.speed if opts.realtime else 0.0
         self.t_start: float | None = None
         self.wall_s: float | None = None
@@ -199,32 +211,43 @@ class PlantNode:
         self.token = self.bus.declare_token(keys.alive(self.b, "plant", self.opts.plant_id))
 
     # ---------------------------------------------------------------------------------- callbacks
+    def _reject(self, key: str, reason: str, detail: str) -> None:
+        """Drop a message on a command key: counted by reason (``drops``) and, when the key names a
+        zone of the scenario, against that zone (``rejected`` column of the step, ``rejected_total``)."""
+        self.drops.drop(reason, detail)
+        z = keys.zone_of(key)
+        if z is not None and z in self.idx:
+            self.rejected[z] = self.rejected.get(z, 0) + 1
+            self.rejected_total[z] += 1
+
     def on_command(self, key: str, payload: bytes) -> None:
         """A zone's command: keep it for the open step; the last one awaited closes the step."""
         self.msgs_in += 1
         try:
             cmd = decode(Command, payload)
         except MessageError as exc:
-            self.drops.drop("bad command", str(exc))
+            self._reject(key, "bad command", str(exc))
             return
         if cmd.run != self.run_id:
-            self.drops.drop("other run", f"command of {cmd.zone} for run {cmd.run} (this run: {self.run_id})")
+            self._reject(
+                key, "other run", f"command of {cmd.zone} for run {cmd.run} (this run: {self.run_id})"
+            )
             return
         z = keys.zone_of(key)
         if z is None or cmd.zone != z or z not in self.idx:
-            self.drops.drop("foreign", f"command of zone {cmd.zone!r} on key {key}")
+            self._reject(key, "foreign", f"command of zone {cmd.zone!r} on key {key}")
             return
         if self.k_open is None or cmd.k < self.k_open:
             if cmd.k < self.k_next:
-                self.drops.drop("late", f"command of {z} for step {cmd.k}, already closed")
+                self._reject(key, "late", f"command of {z} for step {cmd.k}, already closed")
             else:
-                self.drops.drop("foreign", f"command of {z} for future step {cmd.k}")
+                self._reject(key, "foreign", f"command of {z} for future step {cmd.k}")
             return
         if cmd.k > self.k_open:
-            self.drops.drop("foreign", f"command of {z} for future step {cmd.k} (open: {self.k_open})")
+            self._reject(key, "foreign", f"command of {z} for future step {cmd.k} (open: {self.k_open})")
             return
         if z in self.got:
-            self.drops.drop("duplicate", f"second command of {z} for step {cmd.k}")
+            self._reject(key, "duplicate", f"second command of {z} for step {cmd.k}")
             return
         self.got[z] = cmd
         if not self.opts.realtime and self.required <= self.got.keys():
@@ -254,26 +277,52 @@ class PlantNode:
         if not self.opts.realtime and self.k_open is not None and self.required <= self.got.keys():
             self._next_step()
 
+    def _admit_query(self, query: Query) -> bool:
+        """Take a token from the query bucket (``QUERY_BURST``, ``QUERY_RATE``); none left: answer
+        "busy" at once, count it and return False."""
+        self.queries += 1
+        now = self.clock()
+        if self._bucket_t is not None:
+            self._bucket = min(float(QUERY_BURST), self._bucket + (now - self._bucket_t) * QUERY_RATE)
+        self._bucket_t = now
+        if self._bucket < 1.0:
+            self.drops.drop("query flood", f"query on {query.key} answered 'busy' (over {QUERY_RATE:g}/s)")
+            query.reply_err("busy: too many queries, ask again later")
+            return False
+        self._bucket -= 1.0
+        return True
+
     def on_scenario_query(self, query: Query) -> None:
-        query.reply(self.scenario_reply)
+        if self._admit_query(query):
+            query.reply(self.scenario_reply)
 
     def on_history_query(self, query: Query) -> None:
         """The kept steps ``k >= since`` of this run, oldest first, at most ``history_reply_rows`` of
-        them (a restarted zone's resync asks again from the row after the last it got)."""
+        them (a restarted zone's resync asks again from the row after the last it got). The encoded
+        answer is kept until the next step is recorded: asking the same again costs no encoding."""
+        if not self._admit_query(query):
+            return
         try:
             since = keys.parse_since(query.parameters)
         except ValueError as exc:
             query.reply_err(str(exc))
             return
         hist = self._history
-        start = 0 if not hist else min(max(0, since - hist[0][0]), len(hist))
+        first = hist[0][0] if hist else 0
+        start = 0 if not hist else min(max(0, since - first), len(hist))
+        cached = self._history_cache
+        if cached is not None and cached[:3] == (first, len(hist), start):
+            query.reply(cached[3])
+            return
         rows = tuple(
             HistoryRow(
                 k, tuple(t.tolist()), t_out, tuple(tu.tolist()), tuple(v.tolist()), mode, tuple(fc.tolist())
             )
             for k, t, t_out, tu, v, mode, fc in itertools.islice(hist, start, start + self.history_reply_rows)
         )
-        query.reply(History(self.run_id, self.names, rows).to_bytes())
+        reply = History(self.run_id, self.names, rows).to_bytes()
+        self._history_cache = (first, len(hist), start, reply)
+        query.reply(reply)
 
     def _keep_history(self, k: int, fc: np.ndarray | None) -> None:
         """Keep step k (just recorded; ``fc``: its State's forecast) in the history window; the oldest
@@ -332,7 +381,8 @@ class PlantNode:
         k = self.k_open
         assert k is not None
         self.k_open = None
-        self.lockstep.close(self.got, self.required)
+        self.lockstep.close(self.got, self.required, self.rejected)
+        self.rejected = {}
         fc = self._fc_open
         if k + 1 < self.n_steps:
             self._open_step(k + 1)
@@ -410,6 +460,11 @@ class PlantNode:
             "ctx_switches_run": self.ctx_run,
             "run": self.run_id,
             "failsafe_steps": self.lockstep.failsafe_steps,
+            # defence at the receiver: commands clipped to the supply limits, messages on a zone's
+            # command key rejected (by zone; every reason is in drops), queries answered "busy"
+            "clipped_steps": self.lockstep.clipped_steps,
+            "rejected_messages": self.rejected_total,
+            "queries": self.queries,
             "messages_in": self.msgs_in,
             "messages_out": self.msgs_out,
             "drops": self.drops.counts(),

@@ -34,6 +34,7 @@ from building.wire.messages import NUMERIC_BODY_FIELDS, TEXT_BODY_FIELDS, Comman
 
 __all__ = [
     "FLUSH_EVERY_S",
+    "GUARD_FIELDS",
     "INT_FIELDS",
     "NUM_FIELDS",
     "PLANT_FIELDS",
@@ -46,16 +47,23 @@ Clock = Callable[[], float]
 FLUSH_EVERY_S: Final = 0.5
 """How often a streamed time series (``Recorder.stream_csv``) is handed to the OS at the latest [s]."""
 
-PLANT_FIELDS: Final[tuple[str, ...]] = ("t_room_c", "setpoint_c", "occupancy", "failsafe")
-"""What the plant records per zone besides the command: the room temperature at t_k, the schedule, and
-whether the zone's command was held (1: failsafe) rather than computed for this step (0)."""
+PLANT_FIELDS: Final[tuple[str, ...]] = (
+    "t_room_c", "setpoint_c", "occupancy", "failsafe", "clipped", "rejected",
+)  # fmt: skip
+"""What the plant records per zone besides the command: the room temperature at t_k, the schedule,
+whether the zone's command was held (1: failsafe) rather than computed for this step (0), whether its
+supply-air temperature was clipped to the zone's limits (1), and how many messages on the zone's
+command key the plant rejected while the step was open (malformed, another run, another zone's name,
+a wrong step, a duplicate)."""
+GUARD_FIELDS: Final[tuple[str, ...]] = ("clipped", "rejected")
+"""Plant fields a time series written before they existed lacks (``read_csv`` reads them as 0)."""
 NUM_FIELDS: Final[tuple[str, ...]] = PLANT_FIELDS + NUMERIC_BODY_FIELDS
 """Numeric per-zone columns: the plant's, then the command's numeric body fields in their order."""
 STR_FIELDS: Final[tuple[str, ...]] = TEXT_BODY_FIELDS
 """Text per-zone columns: the command's text fields (``mode``, ``qp_status``)."""
 _CMD_TYPES: Final = {f.name: f.type for f in msgspec.structs.fields(Command)}
 INT_FIELDS: Final[frozenset[str]] = frozenset(
-    {"failsafe"}
+    {"failsafe", *GUARD_FIELDS}
     | {
         f
         for f in NUMERIC_BODY_FIELDS
@@ -102,14 +110,22 @@ class Recorder:
         occupancy: Sequence[float],
         applied: Sequence[Command],
         failsafe: Sequence[bool],
+        clipped: Sequence[bool] | None = None,
+        rejected: Sequence[int] | None = None,
     ) -> None:
         """Store step k: per zone (in ``zones`` order) the room temperature at t_k, the schedule, the
-        command applied over [t_k, t_k+1) and whether it was held (failsafe) instead of computed."""
+        command applied over [t_k, t_k+1), whether it was held (failsafe) instead of computed, whether
+        it was clipped to the supply limits and the messages of the zone rejected (default none)."""
         self.t_out_c[k] = t_out_c
         values = [_astuple(c) for c in applied]  # each command's fields, once
+        nz = len(applied)
+        clip = clipped if clipped is not None else (False,) * nz
+        rej = rejected if rejected is not None else (0,) * nz
         self._block[k] = [
-            (t, sp, occ, 1.0 if fs else 0.0, *_num_of(vals))
-            for t, sp, occ, vals, fs in zip(t_room_c, setpoint_c, occupancy, values, failsafe, strict=True)
+            (t, sp, occ, 1.0 if fs else 0.0, 1.0 if cl else 0.0, float(nr), *_num_of(vals))
+            for t, sp, occ, vals, fs, cl, nr in zip(
+                t_room_c, setpoint_c, occupancy, values, failsafe, clip, rej, strict=True
+            )
         ]
         texts = [_text_of(vals) for vals in values]
         # interned: a decoded Command brings fresh str objects ("gpc", "skipped", ...) every step, and
@@ -299,6 +315,11 @@ def read_csv(
     at_s = {c: j for j, c in enumerate(str_cols)}
     t_s = vals[:, at[1]].copy()
     t_out = vals[:, at[2]].copy()
-    num = {f: vals[:, [at[col[f"{z}.{f}"]] for z in zones]].reshape(n, nz) for f in NUM_FIELDS}
+    num = {
+        f: vals[:, [at[col[f"{z}.{f}"]] for z in zones]].reshape(n, nz)
+        if f not in GUARD_FIELDS or all(f"{z}.{f}" in col for z in zones)
+        else np.zeros((n, nz))
+        for f in NUM_FIELDS
+    }
     text = {f: strs[:, [at_s[col[f"{z}.{f}"]] for z in zones]].tolist() for f in STR_FIELDS}
     return tuple(zones), t_s, t_out, num, text

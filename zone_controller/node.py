@@ -59,6 +59,7 @@ import zenoh
 
 from building.errors import ScenarioError
 from building.scenario import Scenario, load_scenario, parse_scenario
+from building.scenario.spec import T_AIR_MAX_C, T_AIR_MIN_C
 from building.transport import bus
 from building.transport.base import ALIVE, Bus, Clock
 from building.transport.proc import peak_rss_mb, setup_logging, signals_to_interrupt, usage
@@ -93,6 +94,11 @@ AHEAD_PLANS: Final = 4  # plans kept per neighbour of such a run
 # a neighbour's plans are kept for steps k_cur − 1 … k_cur + PLAN_AHEAD only (others: "late", "future"):
 # in lockstep a neighbour is at most one step ahead (it got State(k+1) first), in real time a step or two
 PLAN_AHEAD: Final = 4
+# a State of the current run is taken on only for steps k_cur + 1 … k_cur + STATE_AHEAD (others:
+# "late", "future"), unless no State was taken on for STARVED_S (or twice the deadline, if longer): a
+# zone cut off from a plant that went on then follows it again (through a resync)
+STATE_AHEAD: Final = 8
+STARVED_S: Final = 5.0
 _NO_RUN_YET: Final = -1  # the zone's run before its first State: equal to no message's run id
 
 
@@ -234,6 +240,8 @@ class ZoneNode:
         self.msgs_out = 0
         self.stale_plans = 0
         self.resynced_at: list[int] = []
+        self._state_at = float("-inf")  # clock time the last State was taken on
+        self._starved_s = max(STARVED_S, 2.0 * deadline_s)
         # (steps done, CPU [s], context switches) at the first step and at the last one sampled
         self._use0: tuple[int, float, int] | None = None
         self._use1: tuple[int, float, int] | None = None
@@ -282,10 +290,19 @@ class ZoneNode:
         except MessageError as exc:
             self.drops.drop("bad state", str(exc))
             return
-        if self._layout(st.zones) is None:
+        at = self._layout(st.zones)
+        if at is None:
             self.drops.drop("foreign", f"state without zone {self.zone} or a neighbour: zones {st.zones}")
             return
+        i, nb = at
+        tr = st.t_room_c
+        if not (_plausible(tr[i]) and all(_plausible(tr[j]) for j in nb)) or not all(
+            _plausible(t) for t in st.t_out_forecast_c
+        ):
+            self.drops.drop("implausible", f"state of step {st.k} with a temperature outside the air range")
+            return
         if st.run != self.run:
+            self._state_at = self.clock()
             self._new_run(st)
             return
         k = st.k
@@ -295,6 +312,23 @@ class ZoneNode:
             else:
                 self.drops.drop("late", f"state of step {k} after {self.k_cur}")
             return
+        now = self.clock()
+        if k > self.k_cur + STATE_AHEAD:
+            if now - self._state_at < self._starved_s:
+                self.drops.drop("future", f"state of step {k} (now {self.k_cur})")
+                return
+            # nothing taken on for a while: the plant went on without this zone; follow it, with
+            # the controller state of the steps missed rebuilt from the plant's history
+            self.log.warning(
+                "no state for %.1f s; taking on step %d (was %d)", now - self._state_at, k, self.k_cur
+            )
+            self._state_at = now
+            if self._resync is None:
+                if self.waiting_k is not None:
+                    self._finish_step()
+                self._start_resync(st, from_k=self.k_cur + 1)
+                return
+        self._state_at = now
         if self._resync is not None:  # the run moved on while resyncing: aim at this step
             self._resync.target = st
             self.k_cur = k
@@ -316,6 +350,11 @@ class ZoneNode:
             return
         if p.zone != z:
             self.drops.drop("foreign", f"plan of zone {p.zone!r} on key {key}")
+            return
+        if not _plausible(p.t_room_c) or not all(_plausible(t) for t in p.t_pred_c):
+            self.drops.drop(
+                "implausible", f"plan of {z} for step {p.k} with a temperature outside the air range"
+            )
             return
         k = p.k
         if p.run != self.run:
@@ -403,10 +442,11 @@ class ZoneNode:
             self._start_resync(st)
 
     # ---------------------------------------------------------------------------------- resync
-    def _start_resync(self, st: State) -> None:
+    def _start_resync(self, st: State, from_k: int = 0) -> None:
         self.k_cur = st.k
         self._resync_gen += 1
         self._resync = _Resync(st, self._resync_gen, self.clock() + max(5.0, 2 * self.deadline_s))
+        self._resync.next_k = from_k
         self.log.info("run %d is at step %d: resyncing from the plant's history", st.run, st.k)
         self._ask_history()
 
@@ -629,6 +669,11 @@ class ZoneNode:
 
 def _nothing() -> None:
     pass
+
+
+def _plausible(t_c: float) -> bool:
+    """An air temperature a real room or outdoor sensor can report (``T_AIR_MIN_C`` … ``T_AIR_MAX_C``)."""
+    return T_AIR_MIN_C <= t_c <= T_AIR_MAX_C
 
 
 def run_zone(

@@ -65,12 +65,13 @@ def _state_k(k: int, run: int | None = None) -> Callable[[bytes], bool]:
 
 
 def assert_equals_simulate(rec: Recorder, ref: Recorder, upto: int | None = None) -> None:
-    """Every recorded column but compute_s equal to 1e-9 (steps < ``upto``, default all)."""
+    """Every recorded column but compute_s and rejected (what the plant refused: see the tests of it)
+    equal to 1e-9 (steps < ``upto``, default all)."""
     n = ref.n_done if upto is None else upto
     assert rec.n_done >= n
     np.testing.assert_allclose(rec.t_out_c[:n], ref.t_out_c[:n], rtol=0, atol=1e-9)
     for f in NUM_FIELDS:
-        if f != "compute_s":
+        if f not in ("compute_s", "rejected"):
             np.testing.assert_allclose(rec.num[f][:n], ref.num[f][:n], rtol=0, atol=1e-9, err_msg=f)
     for f, rows in rec.text.items():
         assert rows[:n] == ref.text[f][:n], f
@@ -190,6 +191,10 @@ def test_late_and_duplicated_messages_are_dropped_and_change_nothing() -> None:
             want["duplicate"] += 1  # central's plan twice: every other zone is its neighbour
         assert n.drops.counts() == want, z
     assert p.drops.counts() == {"duplicate": 1}
+    rej = p.rec.num["rejected"][:STEPS]
+    assert rej.sum() == 1
+    assert rej[9, p.idx["north"]] == 1
+    assert p.stats()["rejected_messages"] == {z: int(z == "north") for z in p.names}
 
 
 def test_a_lost_plan_is_replaced_at_the_deadline_and_counted_stale() -> None:
@@ -743,7 +748,7 @@ def test_a_plant_with_its_zones_in_another_order_is_controlled_as_in_the_scenari
     perm = [rev.zone_names.index(z) for z in bld.scn.zone_names]  # the plant's column of each zone
     np.testing.assert_allclose(p.rec.t_out_c, ref.t_out_c, rtol=0, atol=1e-9)
     for f in NUM_FIELDS:
-        if f != "compute_s":
+        if f not in ("compute_s", "rejected"):
             np.testing.assert_allclose(p.rec.num[f][:, perm], ref.num[f], rtol=0, atol=1e-9, err_msg=f)
     for f, rows in p.rec.text.items():
         assert [[r[j] for j in perm] for r in rows] == [list(r) for r in ref.text[f]], f
