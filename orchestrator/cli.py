@@ -18,6 +18,7 @@ from building.scenario import DEFAULT_SCENARIO, Scenario, load_scenario
 from orchestrator.cli_common import Progress, claim_out, fail
 from orchestrator.cli_compare import register as register_compare_commands
 from orchestrator.cli_compare import report_or_warn
+from orchestrator.cli_keys import keys_app
 from orchestrator.cli_run import register as register_run_commands
 from orchestrator.cli_scenarios import scenarios_app
 
@@ -27,6 +28,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 app.add_typer(scenarios_app, name="scenarios", help="List the built-in scenarios, or print one as TOML.")
+app.add_typer(keys_app, name="keys", help="Credentials: a building's CA and one certificate per node.")
 register_run_commands(app)  # run, plant, zone, router (orchestrator/cli_run.py)
 
 ScenarioArg = Annotated[

@@ -13,7 +13,9 @@ Mount with ``register(app)`` (cli.py does).
 
 from __future__ import annotations
 
+import shutil
 import signal
+import tempfile
 from pathlib import Path
 from typing import Annotated
 
@@ -22,6 +24,7 @@ import typer
 from building.errors import ScenarioError
 from building.scenario import DEFAULT_SCENARIO, load_scenario
 from building.transport import bus
+from building.transport.credentials import init_keys
 from building.wire import keys
 from orchestrator.cli_common import Progress, claim_out, fail
 from orchestrator.launch import RunError, run_distributed
@@ -67,22 +70,54 @@ def run(
         ),
     ] = None,
     report: Annotated[bool, typer.Option(help="Write the PNG/HTML report into the run directory.")] = True,
+    keys_dir: Annotated[
+        Path | None,
+        typer.Option(
+            "--keys",
+            help="The building's credentials (`zonempc keys init`; env ZONEMPC_KEYS). Default: made for "
+            "this run (secure either way).",
+            show_default=False,
+        ),
+    ] = None,
+    insecure: Annotated[
+        bool, typer.Option("--insecure", help="Plain TCP on loopback: no certificates, no access control.")
+    ] = False,
 ) -> None:
-    """Run the building distributed: a router, the plant and one process per zone over Zenoh."""
+    """Run the building distributed: a router, the plant and one process per zone over Zenoh.
+
+    Secure by default: mutual TLS with certificates made for the run (or the building's, ``--keys``)
+    and access control on every link."""
     from orchestrator.kpi import kpi_table
     from orchestrator.results import controller_meta, finish_run
 
     try:
         scn = load_scenario(scenario)
-        b = keys.check_name(building or scn.name, "building")
-    except (ScenarioError, ValueError) as exc:
+        creds = bus.load_credentials(keys_dir, insecure)
+        b = keys.check_name(building or (creds.building if creds else scn.name), "building")
+    except (ScenarioError, ValueError, bus.BusError) as exc:
         raise fail(str(exc)) from None
     if speed <= 0 or deadline_s <= 0:
         raise fail("--speed and --deadline-s must be > 0")
+    conn = list(connect or ()) or list(bus.endpoints_from_env(bus.ENV_CONNECT))
+    try:
+        if creds is not None and creds.building != b:
+            raise bus.BusError(
+                f"{creds.directory}: the credentials are for building {creds.building!r}, not {b!r}"
+                f" (give --building {creds.building})"
+            )
+    except bus.BusError as exc:
+        raise fail(str(exc)) from None
+    if creds is None and conn and not insecure:
+        raise fail(
+            "--connect to an existing router needs the building's credentials (--keys DIR) or --insecure"
+        )
     out = claim_out(out, scn, "run")
     signal.signal(signal.SIGTERM, _raise_interrupt)
     signal.signal(signal.SIGINT, signal.default_int_handler)
-    conn = list(connect or ()) or list(bus.endpoints_from_env(bus.ENV_CONNECT))
+    made = None
+    if creds is None and not insecure:  # credentials for this run only, removed at its end
+        made = Path(tempfile.mkdtemp(prefix="zonempc-keys-"))
+        creds = init_keys(made / "keys", b, scn.zone_names)
     try:
         meta = run_distributed(
             scn,
@@ -96,6 +131,7 @@ def run(
             keep_going=keep_going,
             zenoh_config=zenoh_config,
             make_progress=lambda: Progress(scn.n_steps, f"run {scn.name}"),
+            creds=creds,
         )
     except KeyboardInterrupt:
         msg = f"\ninterrupted: every node stopped; logs in {out / 'logs'}"
@@ -114,6 +150,9 @@ def run(
         if n:
             msg += f"\nthe {n} steps done are in {out / 'timeseries.csv'} (`zonempc report {out}`: KPIs)"
         raise fail(msg) from None
+    finally:
+        if made is not None:
+            shutil.rmtree(made, ignore_errors=True)
     kpis = finish_run(out, scn, meta)
     typer.echo(kpi_table(kpis))
     p = meta["plant"]

@@ -40,6 +40,7 @@ import zenoh
 
 from building.scenario import Scenario
 from building.transport import bus
+from building.transport.credentials import Credentials
 from building.wire import keys
 from building.wire.messages import MessageError, State
 from orchestrator.results import controller_meta, start_run
@@ -224,17 +225,31 @@ class _Run:
 # State, Plan or Command goes straight from its publisher to its subscribers (one hop instead of two
 # through the router, and no routing work in this process). The router stays the rendezvous point
 # (and what a restarted zone or a test client connects to).
-_PEER_ARGS = ["--listen", "tcp/127.0.0.1:0"]
+#
+# Secure (``creds``, the default of ``zonempc run``): every link is mutual TLS with the building's
+# certificates and every node applies the building's access control to every link
+# (building.transport.credentials), the direct peer links included; the embedded router runs as the
+# ``router`` node (it forwards the others' traffic), an orchestrator that joins an existing router as
+# the ``orchestrator`` node (it may publish nothing). The children get the endpoint and the
+# credentials directory in their environment (``ZONEMPC_CONNECT``, ``ZONEMPC_KEYS``), not on their
+# command lines; key files are readable by their owner only.
+def _peer_args(secure: bool) -> list[str]:
+    return ["--listen", f"{'tls' if secure else 'tcp'}/127.0.0.1:0"]
 
 
-def _session_config(connect: list[str], zenoh_config: Path | None) -> tuple[zenoh.Config, str, bool]:
+def _session_config(
+    connect: list[str], zenoh_config: Path | None, creds: Credentials | None
+) -> tuple[zenoh.Config, str, bool]:
     """This process's session config, the endpoint the nodes connect to, and whether it embeds it."""
     eps = [e for item in connect for e in bus.split_endpoints(item)]
     if eps:
         cfg = bus.make_config(mode="client", connect=eps, config_file=zenoh_config)
+        bus.apply_security(cfg, creds, "orchestrator", None, insecure=True)
         return cfg, ",".join(eps), False
-    ep = f"tcp/127.0.0.1:{bus.free_tcp_port()}"
-    return bus.make_config(mode="router", listen=[ep], config_file=zenoh_config), ep, True
+    ep = f"{'tls' if creds else 'tcp'}/127.0.0.1:{bus.free_tcp_port()}"
+    cfg = bus.make_config(mode="router", listen=[ep], config_file=zenoh_config)
+    bus.apply_security(cfg, creds, "router", None, insecure=False)
+    return cfg, ep, True
 
 
 LEAF_NICE = 5
@@ -269,8 +284,12 @@ def run_distributed(
     zenoh_config: Path | None,
     make_progress: Callable[[], Callable[[int], None]] | None = None,
     log_level: str = "INFO",
+    creds: Credentials | None = None,
 ) -> dict[str, Any]:
-    """Run ``scn`` as separate processes; return the run metadata (KPIs are written by the caller)."""
+    """Run ``scn`` as separate processes; return the run metadata (KPIs are written by the caller).
+
+    ``creds``: the building's credentials (secure: mutual TLS and access control on every link);
+    None: plain TCP on loopback (``--insecure``)."""
     out.mkdir(parents=True, exist_ok=True)
     copy = out / "scenario.toml"
     copy.write_text(scn.text)  # the record of the run
@@ -283,14 +302,15 @@ def run_distributed(
         scn_arg = str(Path(src).resolve())
     else:
         scn_arg = str(copy)
-    cfg, endpoint, embedded = _session_config(connect, zenoh_config)
-    peer_args = _PEER_ARGS if embedded else []
+    cfg, endpoint, embedded = _session_config(connect, zenoh_config, creds)
+    peer_args = _peer_args(creds is not None) if embedded else []
     run_meta = {
         "command": "run",
         **controller_meta(scn),
         "distributed": True,
         "endpoint": endpoint,
         "building": building,
+        "secure": creds is not None,
         "mode": "realtime" if realtime else "lockstep",
         "speed": speed if realtime else None,
         "deadline_s": deadline_s,
@@ -299,7 +319,10 @@ def run_distributed(
     r = _Run(scn, out, building)
     events: queue.Queue[bus.QueueItem] = queue.Queue()
     t0 = time.perf_counter()
-    env = {k: v for k, v in os.environ.items() if k not in (bus.ENV_CONNECT, bus.ENV_LISTEN)}
+    env = {k: v for k, v in os.environ.items() if k not in (bus.ENV_CONNECT, bus.ENV_LISTEN, bus.ENV_KEYS)}
+    env[bus.ENV_CONNECT] = endpoint
+    if creds is not None:
+        env[bus.ENV_KEYS] = str(creds.directory.resolve())
     period = scn.dt_s / speed
     # a zone waits for a late neighbour's plan at most half the plant's deadline, so that its command
     # (with the neighbour's older plan) still reaches the plant in time
@@ -314,7 +337,7 @@ def run_distributed(
         )
         token = bus.declare_alive(session, building, "orchestrator", "run")
         try:
-            plant_args = [scn_arg, "--building", building, "--connect", endpoint, "--out", str(out)]
+            plant_args = [scn_arg, "--building", building, "--out", str(out)]
             plant_args += ["--out-exists-ok"]  # out holds scenario.toml, run.json and logs/ already
             plant_args += [
                 "--deadline-s",
@@ -332,7 +355,7 @@ def run_distributed(
             r.children.append(r.plant)
             niceness = zone_niceness(scn)
             for z in scn.zone_names:
-                args = [z, "--building", building, "--connect", endpoint, "--deadline-s", str(zone_deadline)]
+                args = [z, "--building", building, "--deadline-s", str(zone_deadline)]
                 if niceness[z]:
                     args += ["--nice", str(niceness[z])]
                 args += [

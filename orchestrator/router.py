@@ -1,7 +1,8 @@
 """A Zenoh router in a Python process: ``zonempc router`` and the router ``zonempc run`` embeds.
 
 The nodes are clients of a router; ``zonempc run`` opens one inside the orchestrator (listening on a
-free loopback port), docker-compose runs ``zonempc router --listen tcp/0.0.0.0:7447`` as a service.
+free loopback port), docker-compose runs ``zonempc router --keys /keys --listen tls/0.0.0.0:7447`` as a
+service. Without credentials it listens on loopback only (``--insecure`` lifts that).
 """
 
 from __future__ import annotations
@@ -17,16 +18,26 @@ import typer
 import zenoh
 
 from building.transport import bus
+from building.transport.credentials import Credentials
 
 __all__ = ["router_cmd", "router_config", "serve_router"]
 
 log = logging.getLogger("router")
 
 
-def router_config(listen: list[str], zenoh_config: Path | None = None) -> zenoh.Config:
-    """Router-mode configuration listening on ``listen`` (items may be comma-separated)."""
+def router_config(
+    listen: list[str],
+    zenoh_config: Path | None = None,
+    *,
+    creds: Credentials | None = None,
+    insecure: bool = False,
+) -> zenoh.Config:
+    """Router-mode configuration listening on ``listen`` (items may be comma-separated); secure with
+    ``creds`` (the ``router`` node's certificate), else loopback only unless ``insecure``."""
     eps = [e for item in listen for e in bus.split_endpoints(item)]
-    return bus.make_config(mode="router", listen=eps, config_file=zenoh_config)
+    cfg = bus.make_config(mode="router", listen=eps, config_file=zenoh_config)
+    bus.apply_security(cfg, creds, "router", None, insecure=insecure)
+    return cfg
 
 
 def serve_router(cfg: zenoh.Config, stop: threading.Event | None = None) -> None:
@@ -50,8 +61,20 @@ def router_cmd(
     zenoh_config: Annotated[
         Path | None, typer.Option("--zenoh-config", help="Zenoh JSON5 config file (env ZENOH_CONFIG).")
     ] = None,
+    keys_dir: Annotated[
+        Path | None,
+        typer.Option(
+            "--keys",
+            help="The building's credentials (`zonempc keys init`; env ZONEMPC_KEYS): mutual TLS and "
+            "access control, tls/ endpoints.",
+            show_default=False,
+        ),
+    ] = None,
+    insecure: Annotated[
+        bool, typer.Option("--insecure", help="No credentials, and listening beyond loopback allowed.")
+    ] = False,
 ) -> None:
-    """Run a Zenoh router alone (default: listen on tcp/0.0.0.0:7447)."""
+    """Run a Zenoh router alone (default: listen on loopback port 7447: tls/ with --keys, else tcp/)."""
     logging.basicConfig(
         level=logging.INFO,
         format="%(asctime)s router[%(process)d] %(levelname)s %(message)s",
@@ -63,9 +86,11 @@ def router_cmd(
 
     signal.signal(signal.SIGTERM, on_term)
     signal.signal(signal.SIGINT, signal.default_int_handler)
-    eps = list(listen or ()) or list(bus.endpoints_from_env(bus.ENV_LISTEN)) or ["tcp/0.0.0.0:7447"]
     try:
-        serve_router(router_config(eps, zenoh_config))
+        creds = bus.load_credentials(keys_dir, insecure)
+        default = "tls/127.0.0.1:7447" if creds else "tcp/127.0.0.1:7447"
+        eps = list(listen or ()) or list(bus.endpoints_from_env(bus.ENV_LISTEN)) or [default]
+        serve_router(router_config(eps, zenoh_config, creds=creds, insecure=insecure))
     except bus.BusError as exc:
         log.error("%s", exc)
         raise typer.Exit(code=1) from None

@@ -607,13 +607,26 @@ def plant_cmd(
             help="Zenoh mode (client, peer, router); default: router with --listen, else client.",
         ),
     ] = None,
+    keys_dir: Annotated[
+        Path | None,
+        typer.Option(
+            "--keys",
+            help="The building's credentials (`zonempc keys init`; env ZONEMPC_KEYS): mutual TLS and "
+            "access control, tls/ endpoints.",
+            show_default=False,
+        ),
+    ] = None,
+    insecure: Annotated[
+        bool, typer.Option("--insecure", help="No credentials, and listening beyond loopback allowed.")
+    ] = False,
 ) -> None:
     """Run the simulated building (plant) node: publish states, collect commands, integrate."""
     setup_logging("plant", log_level)
     signals_to_interrupt()
     try:
         scn = load_scenario(scenario)
-        b = keys.check_name(building or scn.name, "building")
+        creds = bus.load_credentials(keys_dir, insecure)
+        b = keys.check_name(building or (creds.building if creds else scn.name), "building")
         if speed <= 0 or deadline_s <= 0:
             raise PlantError("--speed and --deadline-s must be > 0")
         if out is not None and not out_exists_ok:
@@ -621,10 +634,12 @@ def plant_cmd(
         if not (connect or listen or zenoh_config or os.environ.get(bus.ENV_ZENOH_CONFIG)) and not (
             bus.endpoints_from_env(bus.ENV_CONNECT) or bus.endpoints_from_env(bus.ENV_LISTEN)
         ):
-            listen = ["tcp/127.0.0.1:7447"]  # standalone: embed a router on the default port
+            # standalone: embed a router on the default port, loopback only
+            listen = ["tls/127.0.0.1:7447" if creds else "tcp/127.0.0.1:7447"]
         cfg = bus.node_config(
             connect, listen, zenoh_config, default_mode="router", listen_mode="router", mode=mode
         )
+        bus.apply_security(cfg, creds, "plant", b, insecure=insecure)
         if not bus.use_node_runtime(cfg):  # before the session: Zenoh reads it when it starts
             log.info("Zenoh thread pools: %s", os.environ.get(bus.ENV_RUNTIME) or "Zenoh's defaults (router)")
         opts = PlantOptions(b, out, deadline_s, realtime, speed, wait_zones_s, max_steps=max_steps)

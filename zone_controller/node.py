@@ -62,6 +62,7 @@ from building.scenario import Scenario, load_scenario, parse_scenario
 from building.scenario.spec import T_AIR_MAX_C, T_AIR_MIN_C
 from building.transport import bus
 from building.transport.base import ALIVE, Bus, Clock
+from building.transport.credentials import zone_node
 from building.transport.proc import peak_rss_mb, setup_logging, signals_to_interrupt, usage
 from building.transport.zenohbus import ZenohBus
 from building.wire import keys
@@ -778,6 +779,18 @@ def zone_cmd(
         Path | None, typer.Option("--zenoh-config", help="Zenoh JSON5 config file (env ZENOH_CONFIG).")
     ] = None,
     log_level: Annotated[str, typer.Option("--log-level")] = "INFO",
+    keys_dir: Annotated[
+        Path | None,
+        typer.Option(
+            "--keys",
+            help="The building's credentials (`zonempc keys init`; env ZONEMPC_KEYS): mutual TLS and "
+            "access control, tls/ endpoints; the building defaults to theirs.",
+            show_default=False,
+        ),
+    ] = None,
+    insecure: Annotated[
+        bool, typer.Option("--insecure", help="No credentials, and listening beyond loopback allowed.")
+    ] = False,
     nice: Annotated[
         int,
         typer.Option(
@@ -798,7 +811,11 @@ def zone_cmd(
     if nice:
         log.info("CPU priority lowered by %d (nice)", nice)
     try:
+        creds = bus.load_credentials(keys_dir, insecure)
+        if creds is not None and building is None:
+            building = creds.building
         cfg = bus.node_config(connect, listen, zenoh_config, require_endpoint=True)
+        bus.apply_security(cfg, creds, zone_node(keys.check_name(zone, "zone")), building, insecure=insecure)
         if not bus.use_node_runtime(cfg):  # before the session: Zenoh reads it when it starts
             log.info("Zenoh thread pools: %s", os.environ.get(bus.ENV_RUNTIME) or "Zenoh's defaults (router)")
         run_zone(

@@ -14,6 +14,10 @@ Environment variables (read by the CLIs and by the helpers named here):
     given (explicit arguments are applied on top of it).
 ``ZONEMPC_BUILDING``
     Building name, the second chunk of every key (``building_from_env``).
+``ZONEMPC_KEYS``
+    The building's credentials directory (``zonempc keys init``; ``building.transport.credentials``):
+    with it a node runs secure (mutual TLS, access control: ``secure_config``). Without it a node
+    listens on loopback only, unless ``--insecure``.
 ``RUST_LOG``
     Zenoh's own log filter; ``open_session`` defaults it to ``error``.
 ``ZENOH_RUNTIME``
@@ -53,6 +57,7 @@ from typing import Any, Final, Literal, ParamSpec, TypeAlias
 import zenoh
 
 from building.transport.base import ALIVE, GONE
+from building.transport.credentials import Credentials, CredentialsError, access_control
 from building.transport.threadstate import KEPT, get_ident, keep_thread_state
 from building.wire import keys
 from building.wire.drops import DropCounter
@@ -61,6 +66,7 @@ __all__ = [
     "ALIVE",
     "ENV_BUILDING",
     "ENV_CONNECT",
+    "ENV_KEYS",
     "ENV_LISTEN",
     "ENV_RUNTIME",
     "ENV_ZENOH_CONFIG",
@@ -70,14 +76,18 @@ __all__ = [
     "LockedPublisher",
     "NodeLock",
     "QueueItem",
+    "apply_security",
     "building_from_env",
+    "check_listen_secure",
     "declare_alive",
     "declare_pub",
     "endpoints_from_env",
     "free_tcp_port",
     "get_replies",
+    "load_credentials",
     "make_config",
     "open_session",
+    "secure_config",
     "split_endpoints",
     "subscribe_callback",
     "subscribe_liveliness",
@@ -92,6 +102,7 @@ ENV_LISTEN: Final = "ZONEMPC_LISTEN"
 ENV_ZENOH_CONFIG: Final = "ZENOH_CONFIG"
 ENV_BUILDING: Final = "ZONEMPC_BUILDING"
 ENV_RUNTIME: Final = "ZENOH_RUNTIME"
+ENV_KEYS: Final = "ZONEMPC_KEYS"
 
 NODE_RUNTIME: Final = (
     "(rx: (handover: app), acc: (handover: app), tx: (handover: app), net: (handover: app),"
@@ -250,6 +261,120 @@ def make_config(
             raise BusError(f"lease_ms must be a positive int, got {lease_ms!r}")
         _insert(cfg, "transport/link/tx/lease", lease_ms)
     return cfg
+
+
+def secure_config(cfg: zenoh.Config, creds: Credentials, node: str, *, building: str | None = None) -> None:
+    """Make ``cfg`` a secure session of ``node`` (``credentials.node_names``): TLS links only, mutual
+    TLS with the building's CA (``node``'s certificate and key on every link, listening or
+    connecting; the name dialled checked against the peer's certificate), and the building's access
+    control (``credentials.access_control``). Every endpoint of ``cfg`` must be ``tls/...``.
+
+    Raises
+    ------
+    BusError
+        When a credential is missing, too open, or of another building, or an endpoint is not TLS.
+    """
+    try:
+        creds.check(node, building)
+    except CredentialsError as exc:
+        raise BusError(str(exc)) from None
+    for what in ("connect", "listen"):
+        eps = _cfg_get(cfg, f"{what}/endpoints")
+        if isinstance(eps, dict):  # Zenoh's per-mode defaults (tcp on every interface): none here
+            _insert(cfg, f"{what}/endpoints", [])
+            continue
+        bad = (
+            [e for e in eps if isinstance(e, str) and not e.startswith("tls/")]
+            if isinstance(eps, list)
+            else []
+        )
+        if bad:
+            raise BusError(
+                f"secure mode needs tls/ endpoints, got {what} {', '.join(bad)} "
+                f"(e.g. tls/{bad[0].split('/', 1)[-1]}; or run with --insecure)"
+            )
+    tls = {
+        "root_ca_certificate": str(creds.ca.resolve()),
+        "listen_certificate": str(creds.cert(node).resolve()),
+        "listen_private_key": str(creds.key(node).resolve()),
+        "connect_certificate": str(creds.cert(node).resolve()),
+        "connect_private_key": str(creds.key(node).resolve()),
+        "enable_mtls": True,
+        "verify_name_on_connect": True,
+    }
+    _insert(cfg, "transport/link/protocols", ["tls"])
+    _insert(cfg, "transport/link/tls", tls)
+    _insert(cfg, "access_control", access_control(creds.building, creds.zones))
+
+
+_LOOPBACK_HOSTS: Final = ("localhost", "127.0.0.1", "[::1]", "::1")
+
+
+def _is_loopback(endpoint: str) -> bool:
+    addr = endpoint.split("/", 1)[-1].split("#")[0].split("?")[0]
+    host = addr.rpartition(":")[0] if ":" in addr else addr
+    if host in _LOOPBACK_HOSTS or host.startswith("127."):
+        return True
+    return endpoint.split("/", 1)[0] in ("unixsock-stream", "unixpipe")
+
+
+def check_listen_secure(cfg: zenoh.Config, secure: bool) -> None:
+    """Refuse a session that would listen beyond loopback without credentials.
+
+    Raises
+    ------
+    BusError
+        When ``secure`` is False and ``cfg`` listens on an address other than loopback (including
+        Zenoh's defaults, which listen on every interface: a node without endpoints listens on
+        ``tcp/[::]:0`` or ``:7447``).
+    """
+    if secure:
+        return
+    eps = _cfg_get(cfg, "listen/endpoints")
+    if isinstance(eps, dict):
+        mode = _cfg_get(cfg, "mode")
+        eps = eps.get(mode if isinstance(mode, str) else "peer") or []
+    wide = [e for e in eps if isinstance(e, str) and not _is_loopback(e)] if isinstance(eps, list) else []
+    if wide:
+        raise BusError(
+            f"refusing to listen on {', '.join(wide)} without credentials: give --keys DIR "
+            f"(`zonempc keys init`), listen on 127.0.0.1, or pass --insecure"
+        )
+
+
+def load_credentials(keys_dir: Path | None, insecure: bool) -> Credentials | None:
+    """The credentials a node runs with: ``keys_dir`` (else ``$ZONEMPC_KEYS``), or None with
+    ``insecure`` or when neither is given.
+
+    Raises
+    ------
+    BusError
+        When both ``keys_dir`` and ``insecure`` are given, or the directory is not usable.
+    """
+    if insecure and keys_dir is not None:
+        raise BusError("--keys and --insecure exclude each other")
+    if insecure:
+        return None
+    path = keys_dir
+    if path is None and os.environ.get(ENV_KEYS):
+        path = Path(os.environ[ENV_KEYS])
+    if path is None:
+        return None
+    try:
+        return Credentials.load(path)
+    except CredentialsError as exc:
+        raise BusError(str(exc)) from None
+
+
+def apply_security(
+    cfg: zenoh.Config, creds: Credentials | None, node: str, building: str | None, *, insecure: bool
+) -> None:
+    """``secure_config`` with ``creds``; without them (and not ``insecure``), refuse to listen beyond
+    loopback (``check_listen_secure``)."""
+    if creds is not None:
+        secure_config(cfg, creds, node, building=building)
+    else:
+        check_listen_secure(cfg, insecure)
 
 
 def _cfg_get(cfg: zenoh.Config, key: str) -> object:

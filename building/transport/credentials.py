@@ -1,0 +1,345 @@
+"""Node identities and what each may say: a per-building certificate authority, one certificate per node,
+and the Zenoh access-control rules that bind each node's certificate to its own keys.
+
+``init_keys(directory, building, zones)`` (``zonempc keys init``) writes::
+
+    keys.json            the building and its zones (what the access-control rules are made from)
+    ca.pem               the building's CA certificate (every node trusts it, and only it)
+    ca.key               the CA's private key (mode 0600; needed only to issue certificates:
+                         keep it off the nodes)
+    <node>.pem, .key     one certificate and key (mode 0600) per node: ``plant``, ``orchestrator``,
+                         ``router``, ``zone-<zone>`` for every zone; the certificate's common name
+                         is the node's name
+
+A node runs with its own ``<node>.pem``/``.key`` and ``ca.pem`` (mutual TLS: it proves who it is to
+every peer and accepts only peers with a certificate of the same CA) and with the access-control rules
+of ``access_control(building, zones)``, which every node applies to every link, in and out:
+
+* only ``plant`` publishes under ``plant/``, declares the ``scenario`` and ``history`` queryables and
+  replies on them, and declares the plant's liveliness token;
+* only ``zone-Z`` publishes under ``zone/Z/`` (plan, command, telemetry) and declares zone Z's token;
+* ``orchestrator`` publishes nothing; it declares only the orchestrator's token;
+* ``router`` forwards the others' traffic (what it forwards was checked where it entered, by the same
+  rules), so nothing is denied to it.
+
+The rules are "deny" rules over a default of "allow": every certificate the building's CA issued is one
+of the names above, so "allow" only ever applies to a known node; a certificate of another CA (or none)
+cannot open a link at all. (Default "deny" would also filter the declarations Zenoh forwards on behalf
+of others, a trap: zenoh-notes §10.)
+
+Pure Python (``cryptography`` for the X.509 work); no Zenoh here: ``building.transport.bus`` puts the
+files and rules into a session's configuration.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import ipaddress
+import json
+import os
+import stat
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Final
+
+from cryptography import x509
+from cryptography.hazmat.primitives import hashes, serialization
+from cryptography.hazmat.primitives.asymmetric import ec
+from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+
+from building.wire import keys
+
+__all__ = [
+    "MANIFEST",
+    "Credentials",
+    "CredentialsError",
+    "access_control",
+    "init_keys",
+    "node_names",
+    "zone_node",
+]
+
+MANIFEST: Final = "keys.json"
+_DEFAULT_HOSTS: Final = ("localhost", "127.0.0.1")
+ROLE_NODES: Final = ("plant", "orchestrator", "router")
+
+
+class CredentialsError(ValueError):
+    """Credentials missing, unreadable, too open or inconsistent (one-line message naming the file)."""
+
+
+def zone_node(zone: str) -> str:
+    """The node name (and certificate common name) of zone ``zone``'s controller: ``zone-<zone>``."""
+    return f"zone-{keys.check_name(zone, 'zone')}"
+
+
+def node_names(zones: Iterable[str]) -> list[str]:
+    """Every node of a building: the plant, the orchestrator, the router, then one per zone."""
+    return [*ROLE_NODES, *(zone_node(z) for z in zones)]
+
+
+# --- certificates ------------------------------------------------------------------------------
+
+
+def _name(cn: str, building: str) -> x509.Name:
+    return x509.Name(
+        [
+            x509.NameAttribute(NameOID.ORGANIZATION_NAME, f"zonempc building {building}"),
+            x509.NameAttribute(NameOID.COMMON_NAME, cn),
+        ]
+    )
+
+
+def _san(hosts: Sequence[str]) -> x509.SubjectAlternativeName:
+    names: list[x509.GeneralName] = []
+    for h in hosts:
+        try:
+            names.append(x509.IPAddress(ipaddress.ip_address(h)))
+        except ValueError:
+            names.append(x509.DNSName(h))
+    return x509.SubjectAlternativeName(names)
+
+
+def _usage(*, ca: bool) -> x509.KeyUsage:
+    """Key usage: signing (TLS handshakes), and for the CA signing certificates and CRLs."""
+    no = False
+    return x509.KeyUsage(
+        digital_signature=True,
+        content_commitment=no,
+        key_encipherment=no,
+        data_encipherment=no,
+        key_agreement=no,
+        key_cert_sign=ca,
+        crl_sign=ca,
+        encipher_only=no,
+        decipher_only=no,
+    )
+
+
+def _write_private(path: Path, data: bytes) -> None:
+    """Write ``data`` to a new file readable by its owner only (0600 from its creation)."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "wb") as fh:
+        fh.write(data)
+
+
+def _key_pem(key: ec.EllipticCurvePrivateKey) -> bytes:
+    return key.private_bytes(
+        serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()
+    )
+
+
+def init_keys(
+    directory: Path,
+    building: str,
+    zones: Sequence[str],
+    *,
+    hosts: Sequence[str] = (),
+    days: int = 825,
+) -> Credentials:
+    """Make a building's CA and one certificate per node (see the module docstring) in ``directory``.
+
+    Parameters
+    ----------
+    directory : Path
+        Created if missing (mode 0700); must not hold credentials already.
+    building : str
+        The building name (the second chunk of every key).
+    zones : sequence of str
+        The building's zones (one certificate each).
+    hosts : sequence of str
+        Host names or IP addresses the listening nodes (router, a plant that embeds the router) are
+        reached at from other hosts; every certificate names them (with ``localhost`` and
+        ``127.0.0.1``), since the connecting side checks the name it dialled.
+    days : int
+        Validity of the certificates.
+
+    Raises
+    ------
+    CredentialsError
+        When the directory holds credentials already or a name is invalid.
+    """
+    b = keys.check_name(building, "building")
+    zs = [keys.check_name(z, "zone") for z in zones]
+    if not zs or len(set(zs)) != len(zs):
+        raise CredentialsError(f"zones must be a non-empty list of unique names, got {zs}")
+    directory = Path(directory)
+    if (directory / MANIFEST).exists() or (directory / "ca.key").exists():
+        raise CredentialsError(f"{directory} holds credentials already: choose a new directory")
+    directory.mkdir(parents=True, exist_ok=True)
+    os.chmod(directory, 0o700)
+    all_hosts = list(dict.fromkeys([*_DEFAULT_HOSTS, *hosts]))
+    now = dt.datetime.now(dt.UTC)
+    start, end = now - dt.timedelta(minutes=5), now + dt.timedelta(days=days)
+    ca_key = ec.generate_private_key(ec.SECP256R1())
+    ca_name = _name(f"zonempc {b} CA", b)
+    ca_ski = x509.SubjectKeyIdentifier.from_public_key(ca_key.public_key())
+    ca = (
+        x509.CertificateBuilder()
+        .subject_name(ca_name)
+        .issuer_name(ca_name)
+        .public_key(ca_key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(start)
+        .not_valid_after(end)
+        .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+        .add_extension(_usage(ca=True), critical=True)
+        .add_extension(ca_ski, critical=False)
+        .sign(ca_key, hashes.SHA256())
+    )
+    (directory / "ca.pem").write_bytes(ca.public_bytes(serialization.Encoding.PEM))
+    _write_private(directory / "ca.key", _key_pem(ca_key))
+    aki = x509.AuthorityKeyIdentifier.from_issuer_subject_key_identifier(ca_ski)
+    for node in node_names(zs):
+        key = ec.generate_private_key(ec.SECP256R1())
+        cert = (
+            x509.CertificateBuilder()
+            .subject_name(_name(node, b))
+            .issuer_name(ca_name)
+            .public_key(key.public_key())
+            .serial_number(x509.random_serial_number())
+            .not_valid_before(start)
+            .not_valid_after(end)
+            .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+            .add_extension(_usage(ca=False), critical=True)
+            .add_extension(
+                x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]),
+                critical=False,
+            )
+            .add_extension(_san(all_hosts), critical=False)
+            .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False)
+            .add_extension(aki, critical=False)
+            .sign(ca_key, hashes.SHA256())
+        )
+        (directory / f"{node}.pem").write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+        _write_private(directory / f"{node}.key", _key_pem(key))
+    manifest = {"building": b, "zones": zs, "hosts": all_hosts, "nodes": node_names(zs)}
+    (directory / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
+    return Credentials.load(directory)
+
+
+# --- a node's view -----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Credentials:
+    """A building's credentials directory (see the module docstring): its building and zones, and the
+    files of each node."""
+
+    directory: Path
+    building: str
+    zones: tuple[str, ...]
+
+    @classmethod
+    def load(cls, directory: Path) -> Credentials:
+        """Read ``directory/keys.json``; ``CredentialsError`` with the file's name when it is unusable."""
+        directory = Path(directory)
+        path = directory / MANIFEST
+        try:
+            doc = json.loads(path.read_text())
+            b = keys.check_name(doc["building"], "building")
+            zones = tuple(keys.check_name(z, "zone") for z in doc["zones"])
+        except FileNotFoundError:
+            raise CredentialsError(
+                f"{path} not found: make the building's credentials with `zonempc keys init BUILDING`"
+            ) from None
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise CredentialsError(f"{path}: not a zonempc credentials manifest ({exc})") from None
+        return cls(directory, b, zones)
+
+    @property
+    def ca(self) -> Path:
+        return self.directory / "ca.pem"
+
+    def cert(self, node: str) -> Path:
+        return self.directory / f"{node}.pem"
+
+    def key(self, node: str) -> Path:
+        return self.directory / f"{node}.key"
+
+    def check(self, node: str, building: str | None = None) -> None:
+        """The files ``node`` needs exist, its key is its owner's only, and the building matches.
+
+        Raises
+        ------
+        CredentialsError
+        """
+        if building is not None and building != self.building:
+            raise CredentialsError(
+                f"{self.directory / MANIFEST}: the credentials are for building {self.building!r},"
+                f" not {building!r}"
+            )
+        if node not in node_names(self.zones):
+            raise CredentialsError(
+                f"{self.directory / MANIFEST}: no node {node!r} in building {self.building!r}"
+                f" (nodes: {', '.join(node_names(self.zones))})"
+            )
+        for path in (self.ca, self.cert(node), self.key(node)):
+            if not path.is_file():
+                raise CredentialsError(f"{path}: missing (the credentials of node {node!r})")
+        mode = stat.S_IMODE(self.key(node).stat().st_mode)
+        if mode & 0o077:
+            raise CredentialsError(
+                f"{self.key(node)}: readable by others (mode {mode:04o}); `chmod 600 {self.key(node)}`"
+            )
+
+
+# --- access control ----------------------------------------------------------------------------
+
+_PUT: Final = ["put", "delete"]
+
+
+def _rule(rid: str, messages: list[str], key_exprs: list[str]) -> dict[str, Any]:
+    return {"id": rid, "permission": "deny", "flows": ["ingress"], "messages": messages,
+            "key_exprs": key_exprs}  # fmt: skip
+
+
+def access_control(building: str, zones: Sequence[str]) -> dict[str, Any]:
+    """The ``access_control`` section of every node's Zenoh configuration (module docstring).
+
+    The rules are ingress rules: a node refuses, on every link, what the node at the other end may not
+    send (a router checks its clients, a peer its peers; what a router relays was checked where it
+    entered).
+    """
+    root = f"{keys.PREFIX}/{keys.check_name(building, 'building')}"
+    zs = [keys.check_name(z, "zone") for z in zones]
+    plant_keys = [f"{root}/plant/**", f"{root}/scenario"]
+    rules = [
+        _rule("not-plant", [*_PUT, "declare_queryable", "reply"], plant_keys),
+        _rule("not-plant-token", ["liveliness_token"], [f"{root}/alive/plant/**"]),
+        _rule("not-orchestrator-token", ["liveliness_token"], [f"{root}/alive/orchestrator/**"]),
+        _rule("no-zone-queryable", ["declare_queryable", "reply"], [f"{root}/zone/**", f"{root}/alive/**"]),
+        _rule("no-zone-put", _PUT, [f"{root}/zone/**"]),
+        _rule("no-zone-token", ["liveliness_token"], [f"{root}/alive/zone/**"]),
+        _rule("no-other-put", _PUT, [f"{root}/alive/**"]),
+    ]
+    # zone Z may not speak for any other zone Y
+    for z in zs:
+        others = [y for y in zs if y != z]
+        if others:
+            rules.append(_rule(f"not-{z}", _PUT, [f"{root}/zone/{y}/**" for y in others]))
+            tokens = [f"{root}/alive/zone/{y}" for y in others]
+            rules.append(_rule(f"not-{z}-token", ["liveliness_token"], tokens))
+        rules.append(_rule(f"not-{z}-queryable", ["declare_queryable", "reply"], [f"{root}/zone/**"]))
+    subjects = [{"id": n, "cert_common_names": [n]} for n in ("plant", "orchestrator", *map(zone_node, zs))]
+    policies: list[dict[str, Any]] = [
+        # the plant: nothing of the zones', nor the orchestrator's token
+        {"rules": ["no-zone-put", "no-zone-token", "no-zone-queryable", "not-orchestrator-token"],
+         "subjects": ["plant"]},
+        # the orchestrator: nothing at all but its own token
+        {"rules": ["not-plant", "not-plant-token", "no-zone-put", "no-zone-token", "no-zone-queryable",
+                   "no-other-put"], "subjects": ["orchestrator"]},
+    ]  # fmt: skip
+    for z in zs:
+        own = [f"not-{z}-queryable", "not-plant", "not-plant-token", "not-orchestrator-token", "no-other-put"]
+        if len(zs) > 1:
+            own += [f"not-{z}", f"not-{z}-token"]
+        policies.append({"rules": own, "subjects": [zone_node(z)]})
+    return {
+        "enabled": True,
+        "default_permission": "allow",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    }
