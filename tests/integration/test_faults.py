@@ -123,7 +123,7 @@ def test_malformed_and_foreign_messages_change_nothing(
     subscribe_queue(router, keys.plant_state(b), states, "state")
     pubs: dict[str, zenoh.Publisher] = {}
     argv = [sys.executable, "-m", "orchestrator", "run", str(scn_file), "--out", str(out)]
-    argv += ["--connect", endpoint, "--building", b]
+    argv += ["--connect", endpoint, "--building", b, "--insecure"]
     with log.open("wb") as fh:
         p = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
     sent = 0

@@ -87,6 +87,7 @@ class States:
 
 def _start_run(scn: Path, out: Path, endpoint: str, b: str, log: Path) -> subprocess.Popen[bytes]:
     argv = [sys.executable, "-m", "orchestrator", "run", str(scn), "--out", str(out), "--connect", endpoint]
+    argv += ["--insecure"]
     argv += ["--building", b, "--no-report"]
     with log.open("wb") as fh:
         return subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)

@@ -108,7 +108,17 @@ def test_sigint_stops_every_process(tmp_path: Path, router: zenoh.Session, endpo
     """Ctrl-C (SIGINT to the orchestrator) mid-run: exit 130 and no node process left behind."""
     out = tmp_path / "out"
     log = tmp_path / "orchestrator.log"
-    argv = [sys.executable, "-m", "orchestrator", "run", "--out", str(out), "--connect", endpoint]
+    argv = [
+        sys.executable,
+        "-m",
+        "orchestrator",
+        "run",
+        "--out",
+        str(out),
+        "--connect",
+        endpoint,
+        "--insecure",
+    ]
     argv += ["--building", "sigint", "--realtime", "--speed", "500"]  # 1 s per step
     with log.open("wb") as fh:
         p = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)

@@ -25,7 +25,17 @@ pytestmark = pytest.mark.integration
 def test_dead_zone_fails_the_run_clearly(tmp_path: Path, router: zenoh.Session, endpoint: str) -> None:
     out = tmp_path / "out"
     log = tmp_path / "orchestrator.log"
-    argv = [sys.executable, "-m", "orchestrator", "run", "--out", str(out), "--connect", endpoint]
+    argv = [
+        sys.executable,
+        "-m",
+        "orchestrator",
+        "run",
+        "--out",
+        str(out),
+        "--connect",
+        endpoint,
+        "--insecure",
+    ]
     argv += ["--building", "diezone", "--realtime", "--speed", "500", "--no-report"]  # 1 s per step
     with log.open("wb") as fh:
         p = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
@@ -48,7 +58,7 @@ def test_dead_zone_fails_the_run_clearly(tmp_path: Path, router: zenoh.Session, 
 
 def test_unreachable_router_is_a_one_line_error(tmp_path: Path) -> None:
     dead = f"tcp/127.0.0.1:{free_tcp_port()}"
-    r = run_cli("orchestrator", "run", "--connect", dead, "--out", str(tmp_path / "o"))
+    r = run_cli("orchestrator", "run", "--connect", dead, "--insecure", "--out", str(tmp_path / "o"))
     assert r.returncode == 1
     assert dead.split("/")[1] in r.stderr
     assert "Traceback" not in r.stderr + r.stdout

@@ -1,0 +1,111 @@
+"""Secure against insecure distributed runs of the default building (printed, not asserted).
+
+Runs ``--runs`` pairs of distributed lockstep runs (router in this process, the plant and six zone
+processes over loopback), alternating: a secure run (mutual TLS with credentials made for the run,
+as ``zonempc run`` does, and the building's access control on every link) then an insecure one
+(plain TCP, ``--insecure``). Prints:
+
+* how many secure runs started and finished (issue 14: 20 consecutive secure runs must), and the
+  start-up time (all nodes' tokens up) of each kind;
+* lockstep steps/s of each kind (counted by the plant from State(0) to the last step), and the
+  throughput ratio secure ÷ insecure, of the medians and the median of the paired ratios (target >= 0.8);
+* failsafe steps and stale plans (both 0 when nothing went wrong).
+
+The machine is noisy (other tenants): the pairs alternate, and the paired ratio is the figure to quote.
+Usage: ``python benchmarks/secure_runs.py [--runs 20] [--days 2]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import statistics
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from building.scenario import DEFAULT_SCENARIO, Scenario, builtin_text, parse_scenario
+from building.transport.credentials import init_keys
+from orchestrator.launch import RunError, run_distributed
+
+
+def _one(scn: Scenario, tmp: Path, name: str, secure: bool) -> dict[str, Any] | str:
+    out = tmp / name
+    creds = init_keys(tmp / f"{name}-keys", "bench", scn.zone_names) if secure else None
+    try:
+        meta = run_distributed(
+            scn, out, building="bench", connect=[], deadline_s=2.0, realtime=False, speed=1.0,
+            wait_s=60.0, keep_going=False, zenoh_config=None, creds=creds,
+        )  # fmt: skip
+    except RunError as exc:
+        return str(exc).splitlines()[0]
+    return meta
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=20, help="pairs of runs (default 20)")
+    ap.add_argument("--days", type=float, default=2.0, help="scenario length [days] (default 2)")
+    args = ap.parse_args()
+    text = re.sub(
+        r"(?m)^duration_s\s*=.*$", f"duration_s = {args.days * 86400.0:.1f}", builtin_text(DEFAULT_SCENARIO)
+    )
+    scn = parse_scenario(text, f"benchmark:{DEFAULT_SCENARIO}")
+    print(f"scenario {scn.name}: {len(scn.zones)} zones, {scn.n_steps} steps; {args.runs} pairs of runs")
+    rate: dict[bool, list[float]] = {True: [], False: []}
+    up: dict[bool, list[float]] = {True: [], False: []}
+    failed: dict[bool, list[str]] = {True: [], False: []}
+    bad = {True: 0, False: 0}
+    paired: list[float] = []
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="zonempc-secure-") as tmp:
+        for i in range(args.runs):
+            got: dict[bool, float] = {}
+            for secure in (True, False):
+                meta = _one(scn, Path(tmp), f"{'s' if secure else 'i'}{i}", secure)
+                if isinstance(meta, str):
+                    failed[secure].append(meta)
+                    print(f"  run {i} {'secure' if secure else 'insecure'}: FAILED {meta}")
+                    continue
+                p = meta["plant"]
+                ok = p["steps_done"] == scn.n_steps
+                if not ok:
+                    failed[secure].append(f"{p['steps_done']} of {scn.n_steps} steps")
+                    continue
+                got[secure] = p["steps_per_s"]
+                rate[secure].append(p["steps_per_s"])
+                up[secure].append(meta["startup_s"])
+                bad[secure] += sum(p["failsafe_steps"].values()) + sum(
+                    z["stale_plans"] for z in meta["zones"].values()
+                )
+            if len(got) == 2:
+                paired.append(got[True] / got[False])
+                print(
+                    f"  pair {i:2d}: secure {got[True]:6.0f} steps/s, insecure {got[False]:6.0f} steps/s,"
+                    f" ratio {paired[-1]:.2f}"
+                )
+    n_ok = len(rate[True])
+    print(f"secure runs started and finished: {n_ok} of {args.runs} ({len(failed[True])} failed)")
+    print(f"insecure runs started and finished: {len(rate[False])} of {args.runs}")
+    for secure in (True, False):
+        if rate[secure]:
+            med = statistics.median(rate[secure])
+            print(
+                f"{'secure' if secure else 'insecure':8s}: median {med:6.0f} steps/s"
+                f" (range {min(rate[secure]):.0f}-{max(rate[secure]):.0f}), start-up median"
+                f" {statistics.median(up[secure]):.2f} s (max {max(up[secure]):.2f} s);"
+                f" failsafe steps + stale plans {bad[secure]}"
+            )
+    if rate[True] and rate[False]:
+        ratio = statistics.median(rate[True]) / statistics.median(rate[False])
+        print(
+            f"throughput secure / insecure: {ratio:.2f}"
+            f" (medians), {statistics.median(paired):.2f} (median of {len(paired)} paired ratios;"
+            f" target >= 0.8)"
+        )
+    print(f"wall time {time.perf_counter() - t0:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
