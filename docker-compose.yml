@@ -1,53 +1,69 @@
-# Multi-host deployment of the default building (docs/deployment.md): a Zenoh router, the plant
-# and one service per zone. Every service runs the same image and the same CLI as a local run;
-# the endpoint and the building name come from the environment.
+# Secure multi-host deployment of the default building (docs/deployment.md, "Security" and
+# "Several machines"): a Zenoh router, the plant and one service per zone, every link mutual TLS
+# with the building's certificates and the building's access control on every node. Every service
+# runs the same image and the same CLI as a local run; the endpoint, the building name and the
+# credentials directory come from the environment.
 #
-#   docker compose up --build          # the plant writes its run into ./runs/compose
+# Credentials first (once): each service mounts only keys.json, ca.pem and its own certificate and
+# key (never ca.key, never another node's key):
+#   zonempc keys init office --host router --out keys/office/all
+#   for n in router plant zone-central zone-west zone-east zone-north zone-above zone-below; do
+#     mkdir -m 700 keys/office/$n; cp -p keys/office/all/{keys.json,ca.pem,$n.pem,$n.key} keys/office/$n/
+#   done
+#
+#   docker compose up --build          # the plant writes its run into ./runs/compose-<UTC time>
 #   docker compose logs -f plant
-#
-# To use the upstream router image instead of ours, replace the `router` service by:
-#   image: eclipse/zenoh:1.10.2
-#   command: ["-l", "tcp/0.0.0.0:7447", "--no-multicast-scouting"]
 
 x-node: &node
   image: zonempc:latest
   restart: "no"
   depends_on: [router]
   environment: &env
-    ZONEMPC_CONNECT: tcp/router:7447   # multicast scouting is off: connect explicitly
+    ZONEMPC_CONNECT: tls/router:7447   # multicast scouting is off: connect explicitly; "router" is in the certificate
     ZONEMPC_BUILDING: office
+    ZONEMPC_KEYS: /keys
     RUST_LOG: error
 
 services:
   router:
     build: .
     image: zonempc:latest
-    command: ["zonempc", "router", "--listen", "tcp/0.0.0.0:7447"]
+    environment: {ZONEMPC_KEYS: /keys, RUST_LOG: error}
+    # with credentials a router may listen beyond loopback
+    command: ["zonempc", "router", "--listen", "tls/0.0.0.0:7447"]
     ports: ["7447:7447/tcp"]
+    volumes: ["./keys/office/router:/keys:ro"]
 
   plant:
     <<: *node
     # --wait-zones: zones may come up in any order; the plant starts stepping when all six are alive.
     # A plant never writes into a used run directory: each `up` gets its own (UTC time; $$ is compose's $)
     command: ["sh", "-c", "exec zonempc plant paper-six-offices --out /runs/compose-$$(date -u +%Y%m%d-%H%M%S) --wait-zones 120"]
-    volumes: ["./runs:/runs"]
+    volumes: ["./runs:/runs", "./keys/office/plant:/keys:ro"]
 
-  # zones get the scenario from the plant's queryable: they need only the endpoint and the building
+  # zones get the scenario from the plant's queryable: they need only the endpoint, the building and
+  # their own credentials
   zone-central:
     <<: *node
     command: ["zonempc", "zone", "central"]
+    volumes: ["./keys/office/zone-central:/keys:ro"]
   zone-west:
     <<: *node
     command: ["zonempc", "zone", "west"]
+    volumes: ["./keys/office/zone-west:/keys:ro"]
   zone-east:
     <<: *node
     command: ["zonempc", "zone", "east"]
+    volumes: ["./keys/office/zone-east:/keys:ro"]
   zone-north:
     <<: *node
     command: ["zonempc", "zone", "north"]
+    volumes: ["./keys/office/zone-north:/keys:ro"]
   zone-above:
     <<: *node
     command: ["zonempc", "zone", "above"]
+    volumes: ["./keys/office/zone-above:/keys:ro"]
   zone-below:
     <<: *node
     command: ["zonempc", "zone", "below"]
+    volumes: ["./keys/office/zone-below:/keys:ro"]

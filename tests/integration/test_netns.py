@@ -1,7 +1,10 @@
-"""The same commands across network namespaces: a router in a hub namespace (a bridge), the plant and
-each zone in its own namespace joined to the hub by a veth pair, all over real IP addresses. The run
-completes and its lockstep trajectory equals `simulate` within 1e-9. Skipped, with the reason, only
-where namespaces cannot be made (not root, or `ip netns add` fails)."""
+"""The secure multi-host deployment of docs/deployment.md across network namespaces: `zonempc keys init`
+with the router's address, a router in a hub namespace (a bridge), the plant and each zone in its own
+namespace joined to the hub by a veth pair, each node with only its own certificate and key and the
+CA's certificate (a directory of its own, as on a host of its own), all over mutual TLS on real IP
+addresses. The run completes and its lockstep trajectory equals `simulate` within 1e-9; the same
+router without credentials refuses to listen on that address. Skipped, with the reason, only where
+namespaces cannot be made (not root, or `ip netns add` fails)."""
 
 from __future__ import annotations
 
@@ -18,7 +21,8 @@ import pytest
 from integration_helpers import print_logs
 
 from building.scenario import DEFAULT_SCENARIO, load_scenario
-from building.transport.bus import node_config, open_session, wait_for_liveliness
+from building.transport.bus import node_config, open_session, secure_config, wait_for_liveliness
+from building.transport.credentials import MANIFEST, init_keys, node_names
 from building.wire import keys
 from orchestrator.launch import stop_group
 from orchestrator.simulate import simulate
@@ -77,9 +81,20 @@ def netns() -> Iterator[dict[str, str]]:
             subprocess.run(["ip", "netns", "del", ns], capture_output=True)
 
 
+def _host_keys(keys_dir: Path, node: str, dest: Path) -> Path:
+    """What one host gets: the manifest, the CA's certificate and the node's own certificate and key
+    (never the CA's key nor another node's), key mode 0600 kept."""
+    dest.mkdir(mode=0o700)
+    for name in (MANIFEST, "ca.pem", f"{node}.pem", f"{node}.key"):
+        shutil.copy2(keys_dir / name, dest / name)
+    return dest
+
+
 def test_run_across_network_namespaces(netns: dict[str, str], tmp_path: Path) -> None:
-    ep = f"tcp/{netns['router_ip']}:7447"
+    ep = f"tls/{netns['router_ip']}:7447"
     b = "netns"
+    creds = init_keys(tmp_path / "keys", b, ZONES, hosts=[netns["router_ip"]])
+    hosts = {n: _host_keys(creds.directory, n, tmp_path / f"host-{n}") for n in node_names(ZONES)}
     procs: list[tuple[subprocess.Popen[bytes], Path]] = []
 
     def start(ns: str, name: str, *argv: str) -> subprocess.Popen[bytes]:
@@ -97,14 +112,35 @@ def test_run_across_network_namespaces(netns: dict[str, str], tmp_path: Path) ->
     out = tmp_path / "out"
     ok = False
     try:
-        start(netns["router"], "router", "orchestrator", "router", "--listen", ep)
-        with open_session(node_config([ep], None, None, connect_timeout_s=20)) as watcher:
+        bare = subprocess.run(
+            ["ip", "netns", "exec", netns["router"], sys.executable, "-m", "orchestrator", "router",
+             "--listen", f"tcp/{netns['router_ip']}:7447"],
+            capture_output=True, text=True, timeout=60, check=False,
+        )  # fmt: skip
+        assert bare.returncode == 1
+        assert "--insecure" in bare.stdout + bare.stderr
+        start(
+            netns["router"],
+            "router",
+            "orchestrator",
+            "router",
+            "--keys",
+            str(hosts["router"]),
+            "--listen",
+            ep,
+        )
+        watch = node_config([ep], None, None, connect_timeout_s=20)
+        secure_config(watch, creds, "orchestrator")  # the test watches as the orchestrator would
+        with open_session(watch) as watcher:
             plant = start(
-                netns["plant"], "plant", "plant_sim", DEFAULT_SCENARIO, "--connect", ep, "--building", b,
-                "--out", str(out),
+                netns["plant"], "plant", "plant_sim", DEFAULT_SCENARIO, "--connect", ep,
+                "--keys", str(hosts["plant"]), "--out", str(out),
             )  # fmt: skip
-            for z in ZONES:  # no scenario file: each zone asks the plant for it
-                start(netns[z], f"zone-{z}", "zone_controller", z, "--connect", ep, "--building", b)
+            for z in ZONES:  # no scenario file, no building name: from the plant and the credentials
+                start(
+                    netns[z], f"zone-{z}", "zone_controller", z, "--connect", ep,
+                    "--keys", str(hosts[f"zone-{z}"]),
+                )  # fmt: skip
             wait_for_liveliness(watcher, keys.all_alive(b), 7, timeout_s=40)
             assert plant.wait(timeout=60) == 0
         ref = simulate(load_scenario(DEFAULT_SCENARIO)).recorder
