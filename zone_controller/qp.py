@@ -30,6 +30,8 @@ import scipy.sparse as sp
 __all__ = ["BACKENDS", "QpResult", "QpSolver"]
 
 BACKENDS = ("daqp", "clarabel")
+_DAQP_BIG = 1e20  # a q or b entry this large is refused (daqp's infinity is 1e30)
+_FEAS_TOL = 1e-6  # relative primal feasibility of an accepted daqp solution
 _OK = {clarabel.SolverStatus.Solved, clarabel.SolverStatus.AlmostSolved}
 # daqp's exit flags (its documentation, "parameters"), named as clarabel's statuses where they agree
 _DAQP_STATUS = {
@@ -159,17 +161,27 @@ class QpSolver:
 
     def _solve_daqp(self, mode: str, q: np.ndarray, b: np.ndarray) -> QpResult:
         t0 = time.perf_counter()
+        # daqp reads |b| >= 1e30 as "no bound" and a non-finite entry poisons its workspace for the
+        # next solves: such data (absurd inputs) never reach it
+        if not (np.all(np.abs(q) < _DAQP_BIG) and np.all(np.abs(b) < _DAQP_BIG)):
+            return self._failed("BadData", t0)
         m = self._models.get(mode)
         if m is None:
             m = daqp.Model()
             lower = np.full(b.shape, -1e30)  # one-sided rows (daqp's "no lower bound")
-            m.setup(self._p[mode], q, self.a, b, lower, np.zeros(b.shape, dtype=np.intc))
+            flag, _ = m.setup(self._p[mode], q, self.a, b, lower, np.zeros(b.shape, dtype=np.intc))
+            if flag < 0:  # e.g. a bound below -1e30 (absurd inputs): no model kept, the next step retries
+                return self._failed(f"SetupFailed{int(flag)}", t0)
             self._models[mode] = m
         else:
             m.update(f=q, bupper=b)
         x_, _, flag, info = m.solve()
         x = np.asarray(x_, dtype=float)
         ok = flag in (1, 2) and bool(np.all(np.isfinite(x)))
+        if ok:  # the solution meets the rows it was given (daqp's primal tolerance is 1e-6)
+            ok = float(np.max(self.a @ x - b, initial=0.0)) <= _FEAS_TOL * (1.0 + float(np.max(np.abs(b))))
+        if not ok:
+            del self._models[mode]  # set up afresh next time: no state of a failed solve is kept
         slack = float(x[self.n]) if self.soft and ok else 0.0
         return QpResult(
             x=x[: self.n].copy(),
@@ -177,5 +189,15 @@ class QpSolver:
             z=np.asarray(info.get("lam", np.zeros(0)), dtype=float),
             status=_DAQP_STATUS.get(int(flag), f"Failed{int(flag)}"),
             ok=ok,
+            solve_s=time.perf_counter() - t0,
+        )
+
+    def _failed(self, status: str, t0: float) -> QpResult:
+        return QpResult(
+            x=np.full(self.n, np.nan),
+            slack=0.0,
+            z=np.zeros(0),
+            status=status,
+            ok=False,
             solve_s=time.perf_counter() - t0,
         )
