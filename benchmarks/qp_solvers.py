@@ -1,5 +1,5 @@
-"""The GPC's QP path (eq. 16–17) solved by clarabel (the shipped solver) and by two small dense QP
-solvers, on the same QPs: the ones the zones of a building really solve.
+"""The GPC's QP path (eq. 16–17) solved by daqp (the zones' solver), clarabel (their solver before) and
+quadprog, on the same QPs: the ones the zones of a building really solve.
 
 Records every QP of ``zonempc simulate SCENARIO`` (default ``campus-100``: 100 offices, occupancy by
 floor, the supply limits active when occupancy starts and ends), then replays them, paired and in

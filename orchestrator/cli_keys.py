@@ -48,7 +48,7 @@ def keys_init(
     """Make the CA (ca.pem, ca.key) and a certificate and key per node: plant, orchestrator, router and
     zone-<zone> for every zone. Key files are readable by their owner only."""
     try:
-        zones = list(zone) if zone else list(load_scenario(scenario).zone_names)
+        zones = list(zone) if zone else list(load_scenario(scenario, weather=False).zone_names)
         directory = out if out is not None else Path("keys") / building
         creds = init_keys(directory, building, zones, hosts=list(host or ()), days=days)
     except (ScenarioError, CredentialsError, ValueError, OSError) as exc:

@@ -56,8 +56,13 @@ def run(
     realtime: Annotated[bool, typer.Option("--realtime", help="Step on a wall clock.")] = False,
     speed: Annotated[float, typer.Option("--speed", help="Realtime: period = dt_s / speed.")] = 1.0,
     wait_s: Annotated[
-        float, typer.Option("--wait", help="How long the nodes may take to come up (s).")
-    ] = 60.0,
+        float | None,
+        typer.Option(
+            "--wait",
+            help="How long the nodes may take to come up (s); default 60, or 1.5 s per zone above 40 zones.",
+            show_default=False,
+        ),
+    ] = None,
     keep_going: Annotated[
         bool, typer.Option("--keep-going", help="A zone that dies is held in failsafe instead of aborting.")
     ] = False,
@@ -137,7 +142,7 @@ def run(
             deadline_s=deadline_s,
             realtime=realtime,
             speed=speed,
-            wait_s=wait_s,
+            wait_s=wait_s if wait_s is not None else max(60.0, 1.5 * len(scn.zones)),
             keep_going=keep_going,
             zenoh_config=zenoh_config,
             make_progress=lambda: Progress(scn.n_steps, f"run {scn.name}"),

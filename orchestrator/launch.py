@@ -270,19 +270,55 @@ def zone_niceness(scn: Scenario) -> dict[str, int]:
     return {z: 0 if n == top else LEAF_NICE for z, n in n_nb.items()}
 
 
-NODE_RSS_MB = 110.0
+NODE_RSS_MB = 120.0
 """Resident memory of one node process (a zone or the plant) budgeted by ``zonempc run`` [MB]: measured
-76–108 MB per zone and ~110 MB for the plant of a 6-zone building (benchmarks/soak.py)."""
+76–108 MB per zone and 110–118 MB for the plant of a 6-zone building (benchmarks/soak.py)."""
 
 
-def available_mb(meminfo: Path = Path("/proc/meminfo")) -> float | None:
-    """``MemAvailable`` of this machine [MB]; None where it cannot be read (not Linux)."""
+def available_mb(
+    meminfo: Path = Path("/proc/meminfo"),
+    cgroup: Path = Path("/proc/self/cgroup"),
+    root: Path = Path("/sys/fs/cgroup"),
+) -> float | None:
+    """Memory available to this process [MB]: ``MemAvailable``, or less where a cgroup (v2) limit
+    (``memory.max`` minus ``memory.current``) is lower; None where neither can be read (not Linux)."""
+    avail = None
     try:
         for line in meminfo.read_text().splitlines():
             if line.startswith("MemAvailable:"):
-                return float(line.split()[1]) / 1024.0
+                avail = float(line.split()[1]) / 1024.0
     except (OSError, ValueError, IndexError):
+        avail = None
+    limit = _cgroup_free_mb(cgroup, root)
+    if limit is not None:
+        avail = limit if avail is None else min(avail, limit)
+    return avail
+
+
+def _cgroup_free_mb(cgroup: Path, root: Path = Path("/sys/fs/cgroup")) -> float | None:
+    """This process's cgroup memory limit minus its use [MB] (v2 ``0::/path``: ``memory.max`` and
+    ``memory.current``; v1 ``N:memory:/path``: ``memory.limit_in_bytes`` and ``memory.usage_in_bytes``);
+    None if there is no limit or it cannot be read."""
+    try:
+        lines = cgroup.read_text().splitlines()
+    except OSError:
         return None
+    for line in lines:
+        _, controllers, rel = line.split(":", 2)
+        if controllers == "":  # v2
+            base, cap_f, use_f = root / rel.lstrip("/"), "memory.max", "memory.current"
+        elif "memory" in controllers.split(","):  # v1
+            base = root / "memory" / rel.lstrip("/")
+            cap_f, use_f = "memory.limit_in_bytes", "memory.usage_in_bytes"
+        else:
+            continue
+        try:
+            cap = (base / cap_f).read_text().strip()
+            if cap == "max" or float(cap) >= 2**60:  # unlimited
+                continue
+            return (float(cap) - float((base / use_f).read_text())) / 2**20
+        except (OSError, ValueError):
+            continue
     return None
 
 

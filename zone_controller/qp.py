@@ -42,13 +42,14 @@ _DAQP_STATUS = {
     -3: "DualInfeasible",  # unbounded
     -4: "MaxIterations",
     -5: "NonConvex",
-    -6: "InitialPointInfeasible",
+    -6: "OverdeterminedInitial",  # an overdetermined initial active set
 }
 
 
 @dataclass(frozen=True, slots=True)
 class QpResult:
-    """x (n,) the moves (without slack), z the clarabel duals (n_rows,), status name, solve time [s]."""
+    """x (n,) the moves (without slack), z the duals (n_rows,; >= 0, P x + q + Aᵀz = 0 at the optimum),
+    status name, solve time [s]."""
 
     x: np.ndarray
     slack: float

@@ -22,6 +22,8 @@ the same text). Zone names are ``f<floor>-r<row>-c<col>``, zero-padded.
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 
 __all__ = ["ACH", "GLAZING", "generate_building"]
@@ -70,6 +72,8 @@ def generate_building(
         raise ValueError(f"spread must be within [0, 0.5), got {spread}")
     if not (dt_s > 0 and days > 0):
         raise ValueError(f"dt_s and days must be > 0, got dt_s={dt_s}, days={days}")
+    if name is not None and not re.fullmatch(r"[A-Za-z0-9_-]+", name):
+        raise ValueError(f"name {name!r} is not a valid name (letters, digits, '_' and '-' only)")
     rng = np.random.default_rng(seed)
 
     def vary(nominal: float, size: int | tuple[int, ...]) -> np.ndarray:
@@ -94,8 +98,8 @@ def generate_building(
         f'name = "{name}"',
         f'description = "{n_zones} generated offices on {floors} floors'
         f' ({rows} x {cols} per floor), seed {seed}"',
-        f"dt_s = {_f(dt_s)}",
-        f"duration_s = {_f(days * 86400.0)}",
+        f"dt_s = {float(dt_s)!r}",  # exact: the step grid
+        f"duration_s = {float(days * 86400.0)!r}",
         "",
         "[controller]",
         "shift = true",

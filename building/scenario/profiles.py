@@ -30,6 +30,7 @@ PROFILE_KINDS: tuple[str, ...] = ("constant", "steps", "daily", "weekly", "epw",
 
 _DAY_S = 86_400.0
 _HOUR_S = 3_600.0
+_EPOCH = _dt.date(1970, 1, 1)
 
 
 @dataclass(frozen=True, slots=True)
@@ -59,6 +60,8 @@ class Calendar:
     _start_day: int = field(init=False, repr=False, compare=False)  # days since 1970-01-01
     _yearly: np.ndarray = field(init=False, repr=False, compare=False)  # (m,) month*32 + day
     _once: np.ndarray = field(init=False, repr=False, compare=False)  # (o,) days since 1970-01-01
+    _yearly_set: frozenset[int] = field(init=False, repr=False, compare=False)
+    _once_set: frozenset[int] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         problem = calendar_problem(self.start_date, self.holidays)
@@ -69,21 +72,42 @@ class Calendar:
         object.__setattr__(self, "_start_day", _day_number(self.start_date))
         object.__setattr__(self, "_yearly", np.array(sorted(yearly), dtype=np.int64))
         object.__setattr__(self, "_once", np.array(sorted(once), dtype=np.int64))
+        object.__setattr__(self, "_yearly_set", frozenset(yearly))
+        object.__setattr__(self, "_once_set", frozenset(once))
 
     def is_holiday(self, t_s: np.ndarray) -> np.ndarray:
         """Whether each time falls on a holiday: (n,) times [s] since ``t_s = 0`` -> (n,) bool."""
         t = np.asarray(t_s, dtype=float)
         if not self.holidays:
             return np.zeros(t.shape, dtype=bool)
-        day = (self._start_day + np.floor_divide(t, _DAY_S)).astype(np.int64)
-        hit = np.isin(day, self._once)
+        day = np.floor_divide(t, _DAY_S)
+        if day.size and np.isfinite(lo := float(day.min())) and float(day.max()) - lo < 8:
+            # a zone's window spans a day or two: look those days up one by one
+            flags = np.array([self._day_is_holiday(lo + i) for i in range(int(float(day.max()) - lo) + 1)])
+            picked: np.ndarray = flags[(day - lo).astype(np.intp)]
+            return picked
+        days = (self._start_day + day).astype(np.int64)
+        hit = np.isin(days, self._once)
         if self._yearly.size:
-            dates = day.astype("datetime64[D]")
+            dates = days.astype("datetime64[D]")
             month = dates.astype("datetime64[M]")
             month_no = month.astype(np.int64) % 12 + 1
             day_of_month = (dates - month.astype("datetime64[D]")).astype(np.int64) + 1
             hit |= np.isin(month_no * 32 + day_of_month, self._yearly)
         return hit
+
+    def _day_is_holiday(self, day: float) -> bool:
+        """Day ``day`` (days since ``t_s = 0``; NaN: never) is a holiday."""
+        if not math.isfinite(day):
+            return False
+        n = self._start_day + int(day)
+        if n in self._once_set:
+            return True
+        try:
+            date = _EPOCH + _dt.timedelta(days=n)
+        except OverflowError:  # beyond year 9999: no calendar date
+            return False
+        return date.month * 32 + date.day in self._yearly_set
 
 
 def _day_number(iso: str) -> int:
@@ -93,6 +117,8 @@ def _day_number(iso: str) -> int:
 
 def _date_problem(text: object, *, yearly: bool) -> str | None:
     """Why ``text`` is not an ISO date ``YYYY-MM-DD`` (or, with ``yearly``, ``MM-DD``); None if it is."""
+    if isinstance(text, _dt.datetime):
+        return f"expected a date, not a date-time: got {text.isoformat()}"
     if not isinstance(text, str):
         return f"expected a date string, got {type(text).__name__}"
     form = '"YYYY-MM-DD" or "MM-DD" (every year)' if yearly else '"YYYY-MM-DD"'

@@ -544,16 +544,57 @@ def _epw_data(t: _Table, file: str) -> EpwData:
     )
 
 
-def _epw_profile(t: _Table, duration_s: float, *, read: bool = True) -> Profile:
+def _epw_profile(
+    t: _Table, duration_s: float, *, read: bool = True, calendar: Calendar | None = None
+) -> Profile:
     file = t.string("file")
     start = (t.integer("start_month"), t.integer("start_day"), t.integer("start_hour", 0))
+    if calendar is not None:
+        _check_weather_date(t, start, calendar)
     if not read:
         return Profile("unread", file=file)
     epw = _epw_data(t, file)
     problem = start_problem(epw, start, duration_s)
     if problem is not None:
         t.fail(problem[0], problem[1])
+    if calendar is not None:
+        _check_weather_leap(t, epw.leap, calendar, duration_s)
     return dry_bulb_profile(epw, start, duration_s)
+
+
+def _check_weather_date(t: _Table, start: tuple[int, int, int], calendar: Calendar) -> None:
+    """With a calendar, a weather file starts at Monday 00:00 of its ``start_date``, as ``t_s = 0``."""
+    date = _dt.date.fromisoformat(calendar.start_date)
+    if (start[0], start[1]) != (date.month, date.day):
+        t.fail(
+            "start_month",
+            f"the weather starts on month {start[0]} day {start[1]},"
+            f" the calendar's start_date is {calendar.start_date}: t_s = 0 is one date for both",
+        )
+    if start[2] != 0:
+        t.fail(
+            "start_hour",
+            f"with a [calendar], t_s = 0 is {calendar.start_date} 00:00: the weather must start at hour 0,"
+            f" got {start[2]}",
+        )
+
+
+def _check_weather_leap(t: _Table, file_leap: bool, calendar: Calendar, duration_s: float) -> None:
+    """The calendar's end of February and the weather file's must have the same length: a file without
+    a Feb 29 in a leap year would run a day behind the calendar after it (and one with it, ahead)."""
+    first = _dt.datetime.fromisoformat(calendar.start_date)
+    last = first + _dt.timedelta(seconds=duration_s)
+    for year in range(first.year, last.year + 1):
+        end_of_28 = _dt.datetime(year, 2, 28) + _dt.timedelta(days=1)  # the span goes past Feb 28
+        if first < end_of_28 < last:
+            leap = year % 4 == 0 and (year % 100 != 0 or year % 400 == 0)
+            if leap != file_leap:
+                has = "has a Feb 29" if file_leap else "has no Feb 29"
+                t.fail(
+                    "file",
+                    f"the weather file {has} but the calendar's {year} {'is' if leap else 'is not'} a leap"
+                    " year: after February the weather would be a day off the calendar's dates",
+                )
 
 
 def _profile(
@@ -563,6 +604,7 @@ def _profile(
     *,
     duration_s: float | None = None,
     weather: bool = True,
+    calendar: Calendar | None = None,
 ) -> Profile:
     """Read a profile: a bare number (constant) or a table with ``kind``; ``default=None``: required.
 
@@ -595,7 +637,7 @@ def _profile(
     if kind == "epw":
         if duration_s is None:
             t.fail("kind", "profile kind 'epw' (a weather file) is only allowed for [weather] t_out_c")
-        return _epw_profile(t, duration_s, read=weather)
+        return _epw_profile(t, duration_s, read=weather, calendar=calendar)
     kw: dict[str, Any] = {"kind": kind}
     if kind == "constant":
         kw["value"] = t.number("value")
@@ -635,18 +677,6 @@ def _calendar(t: _Table | None) -> Calendar | None:
     if problem is not None:
         t.fail(problem[0], problem[1])
     return Calendar(str(start), tuple(str(h) for h in holidays))
-
-
-def _check_weather_date(weather: _Table, calendar: Calendar) -> None:
-    """A weather file's ``start_month``/``start_day`` must be the calendar's ``start_date``."""
-    epw = weather.data["t_out_c"]
-    start = _dt.date.fromisoformat(calendar.start_date)
-    if (epw["start_month"], epw["start_day"]) != (start.month, start.day):
-        _Table(weather.source, {}, weather.at("t_out_c"), ()).fail(
-            "start_month",
-            f"the weather starts on month {epw['start_month']} day {epw['start_day']},"
-            f" the calendar's start_date is {calendar.start_date}: t_s = 0 is one date for both",
-        )
 
 
 def _with_calendar(p: Profile, calendar: Calendar | None) -> Profile:
@@ -850,9 +880,7 @@ def parse_scenario(text: str, source: str, *, weather: bool = True) -> Scenario:
     ctrl_values, ctrl_paths = _controller_values(top.table("controller", _CONTROLLER_DEFAULTS))
 
     weather_t = top.required_table("weather", ("t_out_c",))
-    t_out_c = _profile(weather_t, "t_out_c", None, duration_s=duration_s, weather=weather)
-    if calendar is not None and t_out_c.kind in ("epw", "unread"):
-        _check_weather_date(weather_t, calendar)
+    t_out_c = _profile(weather_t, "t_out_c", None, duration_s=duration_s, weather=weather, calendar=calendar)
 
     zone_tables = top.tables("zones", _ZONE_KEYS, required=True)
     if not zone_tables:

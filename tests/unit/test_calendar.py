@@ -5,6 +5,7 @@ and in a zone's schedule at any time; broken calendars fail with one line naming
 from __future__ import annotations
 
 import datetime as dt
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -166,3 +167,77 @@ def test_a_zone_parses_a_scenario_without_its_weather_file() -> None:
     assert sched.at(12 * 3600.0) == (22.0, 1.0)
     with pytest.raises(ScenarioError, match=r"calendar\.holidays\[0\]"):  # still validated
         parse_scenario(text.replace('"12-25"', '"12-99"'), "zenoh:x", weather=False)
+
+
+def _weather_file(tmp_path: Path, year: int) -> Path:
+    """An EPW of Jan 1 .. Mar 31 of ``year`` (a Feb 29 row if it is a leap year) whose dry bulb is the
+    day of the month: a date marker."""
+    src = (Path(__file__).parents[2] / "building/scenario/builtin/sample-winter.epw").read_text().splitlines()
+    head, row = src[:8], src[8].split(",")
+    lines = list(head)
+    d = dt.date(year, 1, 1)
+    while d.month <= 3:
+        for h in range(1, 25):
+            r = list(row)
+            r[:4] = [str(year), str(d.month), str(d.day), str(h)]
+            r[6] = f"{d.day:.1f}"
+            lines.append(",".join(r))
+        d += dt.timedelta(days=1)
+    lines[7] = "DATA PERIODS,1,1,Data,Sunday, 1/ 1, 3/31"
+    out = tmp_path / f"marker-{year}.epw"
+    out.write_text("\n".join(lines) + "\n")
+    return out
+
+
+@pytest.mark.parametrize(
+    ("file_year", "start", "ok"),
+    [
+        (2017, "2024-02-26", False),
+        (2016, "2024-02-26", True),
+        (2016, "2023-02-27", False),
+        (2017, "2023-02-27", True),
+    ],
+)
+def test_weather_and_calendar_agree_on_february(tmp_path: Path, file_year: int, start: str, ok: bool) -> None:
+    """A week over the end of February: the file's and the calendar's Feb 29 must agree, or the
+    weather would be a day off the calendar's dates after it."""
+    epw = _weather_file(tmp_path, file_year)
+    date = dt.date.fromisoformat(start)
+    text = _text(start=f'"{start}"', holidays="[]").replace(
+        "t_out_c = 5.0",
+        f't_out_c = {{ kind = "epw", file = "{epw}", start_month = {date.month}, start_day = {date.day} }}',
+    )
+    text = text.replace("duration_s = 1209600.0", "duration_s = 604800.0")
+    if not ok:
+        with pytest.raises(
+            ScenarioError, match=r"weather\.t_out_c\.file: the weather file has (no )?a? ?Feb 29"
+        ):
+            parse_scenario(text, "w.toml")
+        return
+    scn = parse_scenario(text, "w.toml")
+    for d in range(7):  # the marker is the calendar's day of the month, every day of the week
+        t_noon = d * DAY + 12 * 3600.0
+        assert float(scn.t_out_c.sample(np.array([t_noon]))[0]) == (date + dt.timedelta(days=d)).day
+
+
+def test_weather_must_start_at_midnight_with_a_calendar() -> None:
+    text = _text(start='"2023-01-09"').replace(
+        "t_out_c = 5.0",
+        't_out_c = { kind = "epw", file = "sample-winter.epw", start_month = 1, start_day = 9,'
+        " start_hour = 6 }",
+    )
+    late = r"weather\.t_out_c\.start_hour: with a \[calendar\], t_s = 0 is"
+    with pytest.raises(ScenarioError, match=late):
+        parse_scenario(text.replace("duration_s = 1209600.0", "duration_s = 86400.0"), "h.toml")
+
+
+def test_short_and_long_lookups_agree() -> None:
+    """A zone's window (a few times: looked up day by day) and a compiled series (vectorised) give the
+    same answer at the same times, before t = 0 and decades on included."""
+    cal = Calendar("2024-01-01", ("12-25", "02-29", "2025-04-18", "01-01"))
+    rng = np.random.default_rng(3)
+    t_s = np.concatenate([rng.uniform(-400 * DAY, 60 * 365 * DAY, 5000), np.arange(-3, 3) * DAY])
+    whole = cal.is_holiday(t_s)
+    parts = np.concatenate([cal.is_holiday(t_s[i : i + 40]) for i in range(0, t_s.size, 40)])
+    np.testing.assert_array_equal(whole, parts)
+    assert whole.any()

@@ -208,26 +208,35 @@ def test_property_hard_limits_and_kkt(seed: int, dtu: float | None, dy: float | 
     seed=st.integers(0, 2**31 - 1),
     dtu=st.one_of(st.none(), st.floats(0.3, 3.0)),
     dy=st.one_of(st.none(), st.floats(0.05, 1.0)),
+    mode=st.sampled_from(["normal", "dist"]),
 )
-def test_daqp_and_clarabel_reach_the_same_optimum(seed: int, dtu: float | None, dy: float | None) -> None:
-    """The zones' QP backend (daqp, active set) against clarabel (interior point) on the same QP: the
-    same optimal cost to 1e-6 relative, both feasible; the moves agree to clarabel's tolerance."""
+def test_daqp_and_clarabel_reach_the_same_optimum(
+    seed: int, dtu: float | None, dy: float | None, mode: str
+) -> None:
+    """The zones' QP backend (daqp, active set) against clarabel (interior point) on the same QP, in
+    both modes (eq. 11's "dist": Λu = 0 and a 1e-9 ridge, the hardest for a Cholesky): the same optimal
+    cost to 1e-6 relative, both feasible; the moves agree to clarabel's tolerance."""
     from zone_controller.qp import QpSolver
 
     zl, plans = _zone_at_random_state(seed, dt_supply_max_c=dtu, dt_room_max_c=dy, lambda_u=80.0)
     r, _ = zl.limits_rhs(plans)
     lim = zl.limits
     g = zl.gpc.pred.g
-    hess = {"normal": 2.0 * (zl.settings.lambda_y * g.T @ g + zl.settings.lambda_u * np.eye(g.shape[1]))}
+    gtg = zl.settings.lambda_y * g.T @ g
+    n_c = g.shape[1]
+    hess = {
+        "normal": 2.0 * (gtg + zl.settings.lambda_u * np.eye(n_c)),
+        "dist": 2.0 * (gtg + 1e-9 * np.eye(n_c)),
+    }
     q = zl._gty @ (zl.gpc.base - zl._w_sel)
     out = {}
     for backend in ("daqp", "clarabel"):
         qp = QpSolver(hess, lim.a_hard, lim.a_soft, backend=backend)
-        res = qp.solve("normal", q, lim.b_hard(r), lim.b_soft(r))
+        res = qp.solve(mode, q, lim.b_hard(r), lim.b_soft(r))
         assert res.ok, (backend, res.status)
         z = np.concatenate([res.x, [res.slack]]) if qp.soft else res.x
         p = np.zeros((qp.nz, qp.nz))
-        p[: qp.n, : qp.n] = hess["normal"]
+        p[: qp.n, : qp.n] = hess[mode]
         qf = np.concatenate([q, [qp.rho1]]) if qp.soft else q
         if qp.soft:
             p[qp.n, qp.n] = 2 * qp.rho2
@@ -237,4 +246,5 @@ def test_daqp_and_clarabel_reach_the_same_optimum(seed: int, dtu: float | None, 
     (c_d, x_d), (c_c, x_c) = out["daqp"], out["clarabel"]
     assert abs(c_d - c_c) <= 1e-6 * max(1.0, abs(c_c))
     assert c_d <= c_c + 1e-9 * max(1.0, abs(c_c))  # the exact active-set optimum is never worse
-    assert np.max(np.abs(x_d - x_c)) <= 1e-2
+    if mode == "normal":  # with Λu = 0 the moves are not unique to clarabel's tolerance
+        assert np.max(np.abs(x_d - x_c)) <= 1e-2

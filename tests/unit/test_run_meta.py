@@ -104,3 +104,28 @@ def test_memory_problem_counts_a_process_per_zone_and_the_plant(tmp_path: Path) 
     assert "18 zones need about 2.0 GB" in msg
     assert "about 17 zones fit" in msg
     assert memory_problem(10_000, None) is None  # unknown memory: no claim
+
+
+def test_available_memory_takes_a_cgroup_limit(tmp_path: Path) -> None:
+    from orchestrator.launch import available_mb
+
+    info = tmp_path / "meminfo"
+    info.write_text("MemAvailable:   20480000 kB\n")
+    root = tmp_path / "cg"
+    (root / "memory" / "job").mkdir(parents=True)
+    (root / "memory" / "job" / "memory.limit_in_bytes").write_text(str(4 * 2**30))
+    (root / "memory" / "job" / "memory.usage_in_bytes").write_text(str(1 * 2**30))
+    (root / "box").mkdir()
+    (root / "box" / "memory.max").write_text(str(2 * 2**30) + "\n")
+    (root / "box" / "memory.current").write_text(str(2**29))
+    v1, v2, none = tmp_path / "v1", tmp_path / "v2", tmp_path / "none"
+    v1.write_text("4:memory:/job\n3:cpu:/\n")
+    v2.write_text("0::/box\n")
+    none.write_text("0::/\n")
+    import orchestrator.launch as launch
+
+    assert launch._cgroup_free_mb(v1, root) == 3 * 1024.0
+    assert launch._cgroup_free_mb(v2, root) == 1536.0
+    assert launch._cgroup_free_mb(none, root) is None  # no memory.max there: unknown, no claim
+    assert available_mb(info, none, root) == 20000.0
+    assert available_mb(info, v2, root) == 1536.0  # the lower of the two
