@@ -27,7 +27,7 @@ from building.transport import bus
 from building.transport.credentials import init_keys
 from building.wire import keys
 from orchestrator.cli_common import Progress, claim_out, fail
-from orchestrator.launch import RunError, available_mb, memory_problem, run_distributed
+from orchestrator.launch import RunError, available_mb, memory_problem, run_distributed, zone_hosts
 from orchestrator.router import router_cmd
 
 __all__ = ["register", "run"]
@@ -75,6 +75,14 @@ def run(
         ),
     ] = None,
     report: Annotated[bool, typer.Option(help="Write the PNG/HTML report into the run directory.")] = True,
+    zones_per_process: Annotated[
+        int,
+        typer.Option(
+            "--zones-per-process",
+            min=1,
+            help="Zones per zone-host process (1: one process per zone).",
+        ),
+    ] = 1,
     ignore_memory: Annotated[
         bool,
         typer.Option(
@@ -110,7 +118,10 @@ def run(
         raise fail(str(exc)) from None
     if speed <= 0 or deadline_s <= 0:
         raise fail("--speed and --deadline-s must be > 0")
-    problem = None if ignore_memory else memory_problem(len(scn.zones), available_mb())
+    avail = available_mb()
+    problem = (
+        None if ignore_memory else memory_problem(len(scn.zones), avail, zones_per_process=zones_per_process)
+    )
     if problem is not None:
         raise fail(f"{scn.name}: {problem}")
     conn = list(connect or ()) or list(bus.endpoints_from_env(bus.ENV_CONNECT))
@@ -132,7 +143,9 @@ def run(
     made = None
     if creds is None and not insecure:  # credentials for this run only, removed at its end
         made = Path(tempfile.mkdtemp(prefix="zonempc-keys-"))
-        creds = init_keys(made / "keys", b, scn.zone_names)
+        creds = init_keys(
+            made / "keys", b, scn.zone_names, zone_hosts=zone_hosts(scn.zone_names, zones_per_process)
+        )
     try:
         meta = run_distributed(
             scn,
@@ -147,6 +160,7 @@ def run(
             zenoh_config=zenoh_config,
             make_progress=lambda: Progress(scn.n_steps, f"run {scn.name}"),
             creds=creds,
+            zones_per_process=zones_per_process,
         )
     except KeyboardInterrupt:
         msg = f"\ninterrupted: every node stopped; logs in {out / 'logs'}"
@@ -202,8 +216,10 @@ def register(app: typer.Typer) -> None:
     """Mount ``run``, ``plant``, ``zone`` and ``router`` on the ``zonempc`` app."""
     from plant_sim.node import plant_cmd
     from zone_controller.node import zone_cmd
+    from zone_controller.zones import zones_cmd
 
     app.command("run")(run)
     app.command("plant")(plant_cmd)
     app.command("zone")(zone_cmd)
+    app.command("zones")(zones_cmd)
     app.command("router")(router_cmd)

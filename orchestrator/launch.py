@@ -30,7 +30,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
@@ -55,6 +55,7 @@ __all__ = [
     "stop_all",
     "stop_group",
     "tail",
+    "zone_hosts",
     "zone_niceness",
 ]
 
@@ -275,6 +276,17 @@ NODE_RSS_MB = 120.0
 76–108 MB per zone and 110–118 MB for the plant of a 6-zone building (benchmarks/soak.py)."""
 
 
+def zone_hosts(zones: Sequence[str], per_process: int) -> dict[str, list[str]]:
+    """The zone hosts of ``zonempc run --zones-per-process N``: ``h1``, ``h2``, … with N zones each
+    (the last may have fewer), in scenario order; none for N <= 1 (one process per zone)."""
+    if per_process <= 1:
+        return {}
+    return {
+        f"h{i // per_process + 1}": list(zones[i : i + per_process])
+        for i in range(0, len(zones), per_process)
+    }
+
+
 def available_mb(
     meminfo: Path = Path("/proc/meminfo"),
     cgroup: Path = Path("/proc/self/cgroup"),
@@ -322,17 +334,33 @@ def _cgroup_free_mb(cgroup: Path, root: Path = Path("/sys/fs/cgroup")) -> float 
     return None
 
 
-def memory_problem(n_zones: int, avail_mb: float | None, per_node_mb: float = NODE_RSS_MB) -> str | None:
-    """Why one process per zone (and the plant) would not fit in ``avail_mb``; None if it fits or
-    the memory is unknown. One line, for ``zonempc run``."""
-    need_mb = (n_zones + 1) * per_node_mb
+ZONE_IN_HOST_MB = 5.0
+"""Resident memory budgeted per zone of a zone host beyond the host's own process [MB]."""
+
+
+def memory_problem(
+    n_zones: int, avail_mb: float | None, per_node_mb: float = NODE_RSS_MB, zones_per_process: int = 1
+) -> str | None:
+    """Why the processes of ``zonempc run`` (the plant and one per zone, or one per zone host of
+    ``zones_per_process`` zones) would not fit in ``avail_mb``; None if they fit or the memory is
+    unknown. One line."""
+    per = max(1, zones_per_process)
+    n_procs = -(-n_zones // per)
+    need_mb = (n_procs + 1) * per_node_mb + (n_zones * ZONE_IN_HOST_MB if per > 1 else 0.0)
     if avail_mb is None or need_mb <= avail_mb:
         return None
+    if per > 1:
+        return (
+            f"{n_zones} zones in {n_procs} zone hosts need about {need_mb / 1024:.1f} GB here"
+            f" but {avail_mb / 1024:.1f} GB is available: put more zones in a host (--zones-per-process),"
+            " run them on several hosts (docs/deployment.md) or pass --ignore-memory"
+        )
     fits = max(0, int(avail_mb // per_node_mb) - 1)
     return (
         f"{n_zones} zones need about {need_mb / 1024:.1f} GB here (one process per zone and the plant,"
         f" ~{per_node_mb:g} MB each) but {avail_mb / 1024:.1f} GB is available: about {fits} zones fit;"
-        " run the zones on several hosts (docs/deployment.md) or pass --ignore-memory"
+        " run several zones per process (--zones-per-process), the zones on several hosts"
+        " (docs/deployment.md), or pass --ignore-memory"
     )
 
 
@@ -351,11 +379,13 @@ def run_distributed(
     make_progress: Callable[[], Callable[[int], None]] | None = None,
     log_level: str = "INFO",
     creds: Credentials | None = None,
+    zones_per_process: int = 1,
 ) -> dict[str, Any]:
     """Run ``scn`` as separate processes; return the run metadata (KPIs are written by the caller).
 
     ``creds``: the building's credentials (secure: mutual TLS and access control on every link);
-    None: plain TCP on loopback (``--insecure``)."""
+    None: plain TCP on loopback (``--insecure``). ``zones_per_process`` > 1: the zones run in zone
+    hosts of that many (``zone_hosts``; secure: ``creds`` must have those hosts)."""
     out.mkdir(parents=True, exist_ok=True)
     copy = out / "scenario.toml"
     copy.write_text(scn.text)  # the record of the run
@@ -380,6 +410,7 @@ def run_distributed(
         "mode": "realtime" if realtime else "lockstep",
         "speed": speed if realtime else None,
         "deadline_s": deadline_s,
+        "zones_per_process": zones_per_process,
     }
     start_run(out, scn, run_meta)  # what ran, should the run never finish (results.start_run)
     r = _Run(scn, out, building)
@@ -420,7 +451,13 @@ def run_distributed(
             r.plant = spawn("plant", "plant_sim", plant_args, out / "logs" / "plant.log", env)
             r.children.append(r.plant)
             niceness = zone_niceness(scn)
-            for z in scn.zone_names:
+            for h, group in zone_hosts(scn.zone_names, zones_per_process).items():
+                args = [*group, "--host", h, "--building", building, "--deadline-s", str(zone_deadline)]
+                args += ["--stats-dir", str(out / "logs"), "--log-level", log_level, *peer_args]
+                c = spawn(f"zones {h}", "zone_controller.zones", args, out / "logs" / f"zones-{h}.log", env)
+                r.zones.update(dict.fromkeys(group, c))
+                r.children.append(c)
+            for z in scn.zone_names if zones_per_process <= 1 else ():
                 args = [z, "--building", building, "--deadline-s", str(zone_deadline)]
                 if niceness[z]:
                     args += ["--nice", str(niceness[z])]

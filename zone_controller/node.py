@@ -235,6 +235,7 @@ class ZoneNode:
         self.deadline = float("inf")  # clock time when waiting_k is commanded regardless
         self._resync: _Resync | None = None
         self._resync_gen = 0
+        self.local_plan: Callable[[str, bytes], None] | None = None  # set by a zone host
         self.steps = 0
         self.msgs_in = 0
         self.msgs_out = 0
@@ -266,16 +267,22 @@ class ZoneNode:
         return out
 
     # ---------------------------------------------------------------------------------- setup
-    def declare(self) -> None:
-        """Declare the publishers and subscribers (the token comes last: ``announce``)."""
+    def declare(self, *, shared: bool = False) -> None:
+        """Declare the publishers and subscribers (the token comes last: ``announce``).
+
+        ``shared``: the State subscriber and the zones' liveliness watch are a zone host's, shared by
+        its zones (``zone_controller.host``); it hands them on (``on_state_msg``, ``on_zone``)."""
         bus, b = self.bus, self.b
-        self.plan_pub = bus.publisher(keys.zone_plan(b, self.zone))
+        self.plan_key = keys.zone_plan(b, self.zone)
+        self.plan_pub = bus.publisher(self.plan_key, remote_only=shared)
         self.cmd_pub = bus.publisher(keys.zone_command(b, self.zone), priority="real_time")
         self.tel_pub = bus.publisher(keys.zone_telemetry(b, self.zone), priority="data_low", block=False)
-        bus.watch(keys.all_alive(b, "zone"), self.on_zone)
+        if not shared:
+            bus.watch(keys.all_alive(b, "zone"), self.on_zone)
         for n in self.neighbours:
             bus.subscribe(keys.zone_plan(b, n), self.on_plan)
-        bus.subscribe(keys.plant_state(b), self.on_state)
+        if not shared:
+            bus.subscribe(keys.plant_state(b), self.on_state)
 
     def announce(self) -> None:
         """Declare the liveliness token: "ready" (after ``declare``)."""
@@ -290,6 +297,22 @@ class ZoneNode:
         except MessageError as exc:
             self.drops.drop("bad state", str(exc))
             return
+        self._take_state(st)
+
+    def on_state_msg(self, st: State | MessageError) -> None:
+        """A State decoded once for a zone host's zones (without this zone's forecast length check),
+        or why it could not be: as ``on_state``."""
+        self.msgs_in += 1
+        try:
+            if isinstance(st, MessageError):
+                raise st
+            st.check(None, self.logic.n_pred)
+        except MessageError as exc:
+            self.drops.drop("bad state", str(exc))
+            return
+        self._take_state(st)
+
+    def _take_state(self, st: State) -> None:
         at = self._layout(st.zones)
         if at is None:
             self.drops.drop("foreign", f"state without zone {self.zone} or a neighbour: zones {st.zones}")
@@ -565,8 +588,11 @@ class ZoneNode:
         logic.begin(k, st.t_s, tr[i], t_nb, np.array(st.t_out_forecast_c))
         mine = logic.plan({n: self._newest_before(n, k) for n in self.neighbours})
         plan = Plan(self.run, self.zone, k, mine.t_room_c, tuple(np.asarray(mine.t_pred_c).tolist()))
-        self.plan_pub.put(plan.to_bytes())
+        data = plan.to_bytes()
+        self.plan_pub.put(data)
         self.msgs_out += 1
+        if self.local_plan is not None:  # a zone host's neighbours of this zone: handed over directly
+            self.local_plan(self.plan_key, data)
         self.waiting_k = k
         self.deadline = self.clock() + self.deadline_s
         self._try_finish()

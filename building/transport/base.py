@@ -90,9 +90,13 @@ class Query(Protocol):
 class Bus(Protocol):
     """What a node's state machine may do on the bus (see the module docstring for the callbacks)."""
 
-    def publisher(self, key: str, *, priority: Priority = "data", block: bool = True) -> Publisher:
+    def publisher(
+        self, key: str, *, priority: Priority = "data", block: bool = True, remote_only: bool = False
+    ) -> Publisher:
         """Declare a publisher on ``key``: express, congestion control BLOCK (``block=False``: DROP,
-        for best-effort streams only), at ``priority`` (docs/protocol.md, "Why this QoS")."""
+        for best-effort streams only), at ``priority`` (docs/protocol.md, "Why this QoS").
+        ``remote_only``: not delivered to this bus's own subscribers (a zone host hands its zones'
+        plans to each other itself)."""
         ...
 
     def subscribe(self, key: str, fn: Callable[[str, bytes], None]) -> Declared:

@@ -304,7 +304,7 @@ def secure_config(cfg: zenoh.Config, creds: Credentials, node: str, *, building:
     }
     _insert(cfg, "transport/link/protocols", ["tls"])
     _insert(cfg, "transport/link/tls", tls)
-    _insert(cfg, "access_control", access_control(creds.building, creds.zones))
+    _insert(cfg, "access_control", access_control(creds.building, creds.zones, creds.zone_hosts))
 
 
 _LOOPBACK_HOSTS: Final = ("localhost", "127.0.0.1", "[::1]", "::1")
@@ -442,6 +442,7 @@ def declare_pub(
     *,
     priority: Literal["data", "real_time", "data_low"] = "data",
     block: bool = True,
+    remote_only: bool = False,
 ) -> zenoh.Publisher:
     """Declare a publisher with congestion control BLOCK and ``express=True``.
 
@@ -459,6 +460,10 @@ def declare_pub(
     block : bool
         ``False`` selects congestion control DROP: for best-effort streams only (telemetry),
         which must never stall the lockstep messages.
+    remote_only : bool
+        Not delivered to the session's own subscribers (``Locality.REMOTE``): a zone host, whose
+        zones share one session, hands their plans to each other itself (a local delivery would run
+        the subscriber's callback inside the publisher's, under the node lock it holds).
     """
     if priority not in _PRIORITIES:
         raise ValueError(f"priority must be one of {', '.join(_PRIORITIES)}, got {priority!r}")
@@ -467,6 +472,7 @@ def declare_pub(
         congestion_control=zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP,
         priority=_PRIORITIES[priority],
         express=True,
+        allowed_destination=zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY,
     )
 
 

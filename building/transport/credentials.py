@@ -38,8 +38,8 @@ import ipaddress
 import json
 import os
 import stat
-from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Final
 
@@ -55,6 +55,7 @@ __all__ = [
     "Credentials",
     "CredentialsError",
     "access_control",
+    "host_node",
     "init_keys",
     "node_names",
     "zone_node",
@@ -74,9 +75,15 @@ def zone_node(zone: str) -> str:
     return f"zone-{keys.check_name(zone, 'zone')}"
 
 
-def node_names(zones: Iterable[str]) -> list[str]:
-    """Every node of a building: the plant, the orchestrator, the router, then one per zone."""
-    return [*ROLE_NODES, *(zone_node(z) for z in zones)]
+def host_node(host: str) -> str:
+    """The node name (and certificate common name) of zone host ``host``: ``zones-<host>``."""
+    return f"zones-{keys.check_name(host, 'zone host')}"
+
+
+def node_names(zones: Iterable[str], zone_hosts: Iterable[str] = ()) -> list[str]:
+    """Every node of a building: the plant, the orchestrator, the router, one per zone, then one per
+    zone host (a process that runs several zones, speaking for exactly those)."""
+    return [*ROLE_NODES, *(zone_node(z) for z in zones), *(host_node(h) for h in zone_hosts)]
 
 
 # --- certificates ------------------------------------------------------------------------------
@@ -137,6 +144,7 @@ def init_keys(
     *,
     hosts: Sequence[str] = (),
     days: int = 825,
+    zone_hosts: Mapping[str, Sequence[str]] | None = None,
 ) -> Credentials:
     """Make a building's CA and one certificate per node (see the module docstring) in ``directory``.
 
@@ -154,6 +162,9 @@ def init_keys(
         ``127.0.0.1``), since the connecting side checks the name it dialled.
     days : int
         Validity of the certificates.
+    zone_hosts : mapping of str to sequence of str, optional
+        Zone hosts (``zonempc zones``): host name -> the zones it runs; each gets a certificate
+        (``zones-<host>``) whose access-control rules let it speak for exactly those zones.
 
     Raises
     ------
@@ -164,6 +175,13 @@ def init_keys(
     zs = [keys.check_name(z, "zone") for z in zones]
     if not zs or len(set(zs)) != len(zs):
         raise CredentialsError(f"zones must be a non-empty list of unique names, got {zs}")
+    zh = {
+        keys.check_name(h, "zone host"): [keys.check_name(z, "zone") for z in g]
+        for h, g in (zone_hosts or {}).items()
+    }
+    for h, g in zh.items():
+        if not g or not set(g) <= set(zs):
+            raise CredentialsError(f"zone host {h!r}: its zones must be some of the building's, got {g}")
     directory = Path(directory)
     if (directory / MANIFEST).exists() or (directory / "ca.key").exists():
         raise CredentialsError(f"{directory} holds credentials already: choose a new directory")
@@ -191,7 +209,7 @@ def init_keys(
     (directory / "ca.pem").write_bytes(ca.public_bytes(serialization.Encoding.PEM))
     _write_private(directory / "ca.key", _key_pem(ca_key))
     aki = x509.AuthorityKeyIdentifier.from_issuer_subject_key_identifier(ca_ski)
-    for node in node_names(zs):
+    for node in node_names(zs, zh):
         key = ec.generate_private_key(ec.SECP256R1())
         cert = (
             x509.CertificateBuilder()
@@ -214,7 +232,7 @@ def init_keys(
         )
         (directory / f"{node}.pem").write_bytes(cert.public_bytes(serialization.Encoding.PEM))
         _write_private(directory / f"{node}.key", _key_pem(key))
-    manifest = {"building": b, "zones": zs, "hosts": all_hosts, "nodes": node_names(zs)}
+    manifest = {"building": b, "zones": zs, "hosts": all_hosts, "nodes": node_names(zs, zh), "zone_hosts": zh}
     (directory / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
     return Credentials.load(directory)
 
@@ -230,6 +248,7 @@ class Credentials:
     directory: Path
     building: str
     zones: tuple[str, ...]
+    zone_hosts: dict[str, tuple[str, ...]] = field(default_factory=dict)  # host -> its zones
 
     @classmethod
     def load(cls, directory: Path) -> Credentials:
@@ -240,13 +259,17 @@ class Credentials:
             doc = json.loads(path.read_text())
             b = keys.check_name(doc["building"], "building")
             zones = tuple(keys.check_name(z, "zone") for z in doc["zones"])
+            zone_hosts = {
+                keys.check_name(h, "zone host"): tuple(keys.check_name(z, "zone") for z in g)
+                for h, g in doc.get("zone_hosts", {}).items()
+            }
         except FileNotFoundError:
             raise CredentialsError(
                 f"{path} not found: make the building's credentials with `zonempc keys init BUILDING`"
             ) from None
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise CredentialsError(f"{path}: not a zonempc credentials manifest ({exc})") from None
-        return cls(directory, b, zones)
+        return cls(directory, b, zones, zone_hosts)
 
     @property
     def ca(self) -> Path:
@@ -270,10 +293,10 @@ class Credentials:
                 f"{self.directory / MANIFEST}: the credentials are for building {self.building!r},"
                 f" not {building!r}"
             )
-        if node not in node_names(self.zones):
+        if node not in node_names(self.zones, self.zone_hosts):
             raise CredentialsError(
                 f"{self.directory / MANIFEST}: no node {node!r} in building {self.building!r}"
-                f" (nodes: {', '.join(node_names(self.zones))})"
+                f" (nodes: {', '.join(node_names(self.zones, self.zone_hosts))})"
             )
         for path in (self.ca, self.cert(node), self.key(node)):
             if not path.is_file():
@@ -295,7 +318,9 @@ def _rule(rid: str, messages: list[str], key_exprs: list[str]) -> dict[str, Any]
             "key_exprs": key_exprs}  # fmt: skip
 
 
-def access_control(building: str, zones: Sequence[str]) -> dict[str, Any]:
+def access_control(
+    building: str, zones: Sequence[str], zone_hosts: Mapping[str, Sequence[str]] | None = None
+) -> dict[str, Any]:
     """The ``access_control`` section of every node's Zenoh configuration (module docstring).
 
     The rules are ingress rules: a node refuses, on every link, what the node at the other end may not
@@ -322,7 +347,16 @@ def access_control(building: str, zones: Sequence[str]) -> dict[str, Any]:
             tokens = [f"{root}/alive/zone/{y}" for y in others]
             rules.append(_rule(f"not-{z}-token", ["liveliness_token"], tokens))
         rules.append(_rule(f"not-{z}-queryable", ["declare_queryable", "reply"], [f"{root}/zone/**"]))
-    subjects = [{"id": n, "cert_common_names": [n]} for n in ("plant", "orchestrator", *map(zone_node, zs))]
+    # zone host H may speak for its zones only
+    zh = dict(zone_hosts or {})
+    for h, group in zh.items():
+        others = [y for y in zs if y not in group]
+        if others:
+            rules.append(_rule(f"not-{host_node(h)}", _PUT, [f"{root}/zone/{y}/**" for y in others]))
+            tokens = [f"{root}/alive/zone/{y}" for y in others]
+            rules.append(_rule(f"not-{host_node(h)}-token", ["liveliness_token"], tokens))
+    names = ("plant", "orchestrator", *map(zone_node, zs), *map(host_node, zh))
+    subjects = [{"id": n, "cert_common_names": [n]} for n in names]
     policies: list[dict[str, Any]] = [
         # the plant: nothing of the zones', nor the orchestrator's token
         {"rules": ["no-zone-put", "no-zone-token", "no-zone-queryable", "not-orchestrator-token"],
@@ -336,6 +370,11 @@ def access_control(building: str, zones: Sequence[str]) -> dict[str, Any]:
         if len(zs) > 1:
             own += [f"not-{z}", f"not-{z}-token"]
         policies.append({"rules": own, "subjects": [zone_node(z)]})
+    for h, group in zh.items():
+        own = ["no-zone-queryable", "not-plant", "not-plant-token", "not-orchestrator-token", "no-other-put"]
+        if set(group) != set(zs):
+            own += [f"not-{host_node(h)}", f"not-{host_node(h)}-token"]
+        policies.append({"rules": own, "subjects": [host_node(h)]})
     return {
         "enabled": True,
         "default_permission": "allow",

@@ -357,13 +357,13 @@ class _MemoryQuery:
 
 
 class _MemoryPublisher:
-    __slots__ = ("_bus", "_key")
+    __slots__ = ("_bus", "_key", "_remote_only")
 
-    def __init__(self, bus: MemoryBus, key: str) -> None:
-        self._bus, self._key = bus, key
+    def __init__(self, bus: MemoryBus, key: str, remote_only: bool = False) -> None:
+        self._bus, self._key, self._remote_only = bus, key, remote_only
 
     def put(self, data: bytes, /) -> None:
-        self._bus._put(self._key, data)
+        self._bus._put(self._key, data, remote_only=self._remote_only)
 
 
 class MemoryBus:
@@ -380,11 +380,13 @@ class MemoryBus:
         return f"MemoryBus({self.name!r}{'' if self.open else ', closed'})"
 
     # -- Bus --------------------------------------------------------------------------------
-    def publisher(self, key: str, *, priority: Priority = "data", block: bool = True) -> _MemoryPublisher:
+    def publisher(
+        self, key: str, *, priority: Priority = "data", block: bool = True, remote_only: bool = False
+    ) -> _MemoryPublisher:
         check_key_expr(key)
         if priority not in ("data", "real_time", "data_low"):
             raise ValueError(f"unknown priority {priority!r}")
-        return _MemoryPublisher(self, key)
+        return _MemoryPublisher(self, key, remote_only)
 
     def subscribe(self, key: str, fn: Callable[[str, bytes], None]) -> _Decl:
         d = self._declare("sub", key, fn)
@@ -470,11 +472,12 @@ class MemoryBus:
         self._decls.append(d)
         return d
 
-    def _put(self, key: str, data: bytes) -> None:
+    def _put(self, key: str, data: bytes, *, remote_only: bool = False) -> None:
         self._check_open()
         self.published += 1
         net = self.net
-        net._enqueue(key, data, [(s, s.fn, (key, data)) for s in net._subscribers(key) if s.fn is not None])
+        to = [(s, s.fn, (key, data)) for s in net._subscribers(key) if not (remote_only and s.bus is self)]
+        net._enqueue(key, data, [(s, fn, args) for s, fn, args in to if fn is not None])
 
     def _undeclare(self, d: _Decl) -> None:
         if not d.live:

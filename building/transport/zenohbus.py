@@ -106,8 +106,10 @@ class ZenohBus:
         self._decls: list[Any] = []  # kept alive until the session closes
 
     # -- Bus --------------------------------------------------------------------------------
-    def publisher(self, key: str, *, priority: Priority = "data", block: bool = True) -> zbus.LockedPublisher:
-        pub = zbus.declare_pub(self.session, key, priority=priority, block=block)
+    def publisher(
+        self, key: str, *, priority: Priority = "data", block: bool = True, remote_only: bool = False
+    ) -> zbus.LockedPublisher:
+        pub = zbus.declare_pub(self.session, key, priority=priority, block=block, remote_only=remote_only)
         self._decls.append(pub)
         return self.node.publisher(pub)
 

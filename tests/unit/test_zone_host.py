@@ -1,0 +1,141 @@
+"""Zone hosts on the in-memory bus: one session running several zones (``ZoneHost``) is, for the plant
+and for every other zone, the same as one node per zone: a host of all six zones, and a host of three
+beside three single nodes, equal ``simulate`` to 1e-9; the host decodes each State once; a host that
+dies leaves each of its zones to its own failsafe while the rest of the building runs on; ``--part``
+splits the zones into contiguous, near-equal slices."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_node_machines import (
+    PLANT_DEADLINE_S,
+    STATE,
+    STEPS,
+    ZONE_DEADLINE_S,
+    B,
+    _reference,
+    _scenario,
+    _state_k,
+    assert_equals_simulate,
+)
+
+from building.transport.memory import ManualClock, MemoryNetwork
+from building.wire.messages import State
+from plant_sim.node import PlantNode, PlantOptions
+from zone_controller.host import ZoneHost, part_of
+from zone_controller.node import ZoneError, ZoneNode
+
+
+class Campus:
+    """A plant, zone hosts and single zone nodes on one in-memory network."""
+
+    def __init__(self, groups: list[list[str]]) -> None:
+        self.scn = _scenario()
+        self.clock = ManualClock()
+        self.net = MemoryNetwork(self.clock)
+        self.hosts: list[ZoneHost] = []
+        self.singles: dict[str, ZoneNode] = {}
+        for i, g in enumerate(groups):
+            if len(g) == 1:
+                bus = self.net.session(g[0])
+                n = ZoneNode(bus, self.scn, g[0], B, deadline_s=ZONE_DEADLINE_S, clock=self.clock)
+                n.declare()
+                n.announce()
+                self.singles[g[0]] = n
+            else:
+                bus = self.net.session(f"host{i}")
+                h = ZoneHost(bus, self.scn, g, B, deadline_s=ZONE_DEADLINE_S, clock=self.clock)
+                h.declare()
+                h.announce()
+                self.hosts.append(h)
+        opts = PlantOptions(B, deadline_s=PLANT_DEADLINE_S)
+        self.plant = PlantNode(self.net.session("plant"), self.scn, opts, clock=self.clock)
+        self.plant.declare()
+        self.plant.announce()
+        self.net.pump()
+        assert self.plant.zones_up
+
+    def settle(self) -> None:
+        tickers = [
+            t
+            for t in (self.plant, *self.hosts, *self.singles.values())
+            if t.bus.open  # type: ignore[attr-defined]
+        ]
+        self.net.settle(tickers, until=lambda: self.plant.finished)
+
+
+@pytest.mark.parametrize(
+    "groups",
+    [
+        [["central", "west", "east", "north", "above", "below"]],
+        [["central", "west", "east"], ["north"], ["above"], ["below"]],
+        [["west", "north"], ["central", "above"], ["east", "below"]],
+    ],
+    ids=["one-host", "host-and-singles", "three-hosts"],
+)
+def test_zone_hosts_equal_one_node_per_zone_and_simulate(groups: list[list[str]]) -> None:
+    c = Campus(groups)
+    c.plant.start()
+    c.settle()
+    assert c.plant.finished
+    assert c.clock() == 0.0  # no deadline was ever needed: every plan and command in time
+    assert_equals_simulate(c.plant.rec, _reference())
+    for h in c.hosts:
+        assert h.states_in == STEPS  # one State a step for the whole host
+        for z, s in h.stats().items():
+            assert s["steps"] == STEPS, z
+            assert s["stale_plans"] == 0, z
+            assert not s["drops"], (z, s["drops"])
+
+
+def test_a_host_that_dies_leaves_its_zones_to_their_failsafe() -> None:
+    c = Campus([["central", "west", "east"], ["north", "above", "below"]])
+    k_gone = 30
+    c.net.hold(STATE, where=_state_k(k_gone))
+    c.plant.start()
+    c.net.pump()
+    dead = c.hosts.pop(1)
+    dead.bus.close()  # type: ignore[attr-defined]  # the process is gone: its three tokens go
+    c.net.release()
+    c.settle()
+    p = c.plant
+    assert p.finished
+    fs = p.rec.num["failsafe"]
+    for z in ("north", "above", "below"):
+        assert np.all(fs[k_gone:, c.scn.zone_index(z)] == 1), z
+        assert p.lockstep.failsafe_steps[z] == STEPS - k_gone
+    for z in ("central", "west", "east"):
+        assert fs[:, c.scn.zone_index(z)].sum() == 0, z
+    assert_equals_simulate(p.rec, _reference(), upto=k_gone)
+    central = c.hosts[0].nodes["central"]
+    assert central.stale_plans == 3 * (STEPS - k_gone)  # north's, above's and below's plans missing
+
+
+def test_a_bad_state_is_dropped_by_each_zone_of_the_host() -> None:
+    c = Campus([["central", "west", "east", "north", "above", "below"]])
+    short = State(1, 0, 0.0, c.scn.zone_names, (21.0,) * 6, (5.0,) * 3)  # a forecast shorter than n_pred
+    c.net.inject(STATE, short.to_bytes())
+    c.net.inject(STATE, b"\x93garbage")
+    c.net.pump()
+    for z, s in c.hosts[0].stats().items():
+        assert s["drops"] == {"bad state": 2}, (z, s["drops"])
+
+
+def test_part_of_splits_in_order() -> None:
+    names = [f"z{i}" for i in range(10)]
+    parts = [part_of(names, f"{i}/3") for i in (1, 2, 3)]
+    assert parts == [names[0:4], names[4:7], names[7:10]]
+    assert part_of(names, "1/1") == names
+    assert [len(part_of(names, f"{i}/20")) for i in range(1, 21)] == [1] * 10 + [0] * 10
+    for bad in ("0/3", "4/3", "a/b", "3"):
+        with pytest.raises(ValueError, match="--part"):
+            part_of(names, bad)
+
+
+def test_a_host_refuses_unknown_and_repeated_zones() -> None:
+    net = MemoryNetwork(ManualClock())
+    with pytest.raises(ZoneError, match=r"zone 'nope' is not in scenario"):
+        ZoneHost(net.session("h"), _scenario(), ["central", "nope"], B)
+    with pytest.raises(ZoneError, match="listed twice"):
+        ZoneHost(net.session("h"), _scenario(), ["central", "central"], B)

@@ -1,0 +1,241 @@
+"""A zone host: many zone controllers in one process, on one bus session.
+
+Each zone stays its own participant on the wire: its own ``ZoneNode`` with its own plan, command and
+telemetry publishers, its own liveliness token (so the plant gives it its own failsafe when the host
+dies), its own resync and drop counters. What the zones share:
+
+* one subscriber to the plant's ``State``: decoded once per host, handed to every zone
+  (``ZoneNode.on_state_msg``; each zone still checks its own forecast length);
+* one watch of the zones' liveliness tokens, handed to the zones that have the token's zone as a
+  neighbour;
+* the session: a plan published by a zone is handed to its neighbours on the same host directly (its
+  publisher is ``remote_only``: Zenoh's local delivery would run their callback inside the
+  publisher's, under the node lock it holds) and still goes out to the others;
+* the main loop: ``next_deadline()`` is the earliest of the zones', ``tick()`` ticks each.
+
+``ZoneHost`` is written against ``building.transport.base.Bus`` like ``ZoneNode`` (the unit tests run
+it on the in-memory bus); ``run_zones`` runs it on Zenoh, ``zones_cmd`` is ``zonempc zones``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import signal
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from building.scenario import Scenario, load_scenario
+from building.transport import bus
+from building.transport.base import Bus, Clock
+from building.transport.zenohbus import ZenohBus
+from building.wire import keys
+from building.wire.messages import MessageError, State, decode
+from zone_controller.node import ZoneError, ZoneNode, fetch_scenario
+
+__all__ = ["ZoneHost", "part_of", "run_zones"]
+
+
+def part_of(names: Sequence[str], part: str) -> list[str]:
+    """The zones of ``--part i/n``: the i-th of n contiguous slices of ``names`` (1-based, sizes
+    differing by at most one, in scenario order, so a floor's neighbours tend to share a host).
+
+    Raises
+    ------
+    ValueError
+        for a malformed part or ``i`` outside ``1 … n``.
+    """
+    try:
+        i_s, n_s = part.split("/")
+        i, n = int(i_s), int(n_s)
+    except ValueError:
+        raise ValueError(f"--part must be i/n with integers (e.g. 2/4), got {part!r}") from None
+    if not (n >= 1 and 1 <= i <= n):
+        raise ValueError(f"--part {part}: need 1 <= i <= n and n >= 1")
+    q, r = divmod(len(names), n)
+    lo = (i - 1) * q + min(i - 1, r)
+    return list(names[lo : lo + q + (1 if i <= r else 0)])
+
+
+class ZoneHost:
+    """Zone controllers for ``zones`` of ``scn`` on one ``Bus`` (see the module docstring).
+
+    Parameters
+    ----------
+    bus : Bus
+    scn : Scenario
+    zones : sequence of str
+        Zones of ``scn``, at least one, no repeats.
+    building : str
+    deadline_s, clock, wake : as for ``ZoneNode``.
+    """
+
+    def __init__(
+        self,
+        bus: Bus,
+        scn: Scenario,
+        zones: Sequence[str],
+        building: str,
+        *,
+        deadline_s: float = 2.0,
+        clock: Clock = time.perf_counter,
+        wake: Any = None,
+    ) -> None:
+        if not zones:
+            raise ZoneError("a zone host needs at least one zone")
+        if len(set(zones)) != len(zones):
+            raise ZoneError(f"a zone is listed twice: {', '.join(zones)}")
+        unknown = [z for z in zones if z not in scn.zone_names]
+        if unknown:
+            raise ZoneError(
+                f"zone {unknown[0]!r} is not in scenario {scn.name} (zones: {', '.join(scn.zone_names)})"
+            )
+        self.bus = bus
+        self.b = building
+        self.nodes = {
+            z: ZoneNode(
+                bus,
+                scn,
+                z,
+                building,
+                deadline_s=deadline_s,
+                clock=clock,
+                wake=wake,
+                log=logging.getLogger(f"zone.{z}"),
+            )
+            for z in zones
+        }
+        self._nodes = list(self.nodes.values())
+        # a zone's token matters to the zones that have it as a neighbour
+        self._watchers: dict[str, list[ZoneNode]] = {}
+        for node in self._nodes:
+            for n in node.neighbours:
+                self._watchers.setdefault(n, []).append(node)
+        # a zone's plan reaches its neighbours on this host directly, the others over the bus
+        for z, node in self.nodes.items():
+            local = [n for n in self._watchers.get(z, ()) if n.zone in self.nodes]
+            if local:
+                node.local_plan = self._hand_over(local)
+        self.states_in = 0
+
+    @staticmethod
+    def _hand_over(local: list[ZoneNode]) -> Any:
+        def hand_over(key: str, payload: bytes) -> None:
+            for n in local:
+                n.on_plan(key, payload)
+
+        return hand_over
+
+    def declare(self) -> None:
+        """Each zone's publishers and plan subscribers; the host's State subscriber and watch."""
+        for node in self._nodes:
+            node.declare(shared=True)
+        self.bus.watch(keys.all_alive(self.b, "zone"), self.on_zone)
+        self.bus.subscribe(keys.plant_state(self.b), self.on_state)
+
+    def announce(self) -> None:
+        """Each zone's liveliness token (after ``declare``)."""
+        for node in self._nodes:
+            node.announce()
+
+    def on_state(self, key: str, payload: bytes) -> None:
+        """A State: decoded once, taken by every zone (or dropped by each, as it would alone)."""
+        self.states_in += 1
+        try:
+            st: State | MessageError = decode(State, payload)
+        except MessageError as exc:
+            st = exc
+        for node in self._nodes:
+            node.on_state_msg(st)
+
+    def on_zone(self, key: str, state: bytes) -> None:
+        for node in self._watchers.get(keys.zone_of(key) or "", ()):
+            node.on_zone(key, state)
+
+    def next_deadline(self) -> float:
+        return min(node.next_deadline() for node in self._nodes)
+
+    def tick(self) -> None:
+        for node in self._nodes:
+            node.tick()
+
+    def stats(self) -> dict[str, dict[str, Any]]:
+        """Each zone's statistics (``ZoneNode.stats``), by zone."""
+        return {z: node.stats() for z, node in self.nodes.items()}
+
+
+def _never() -> bool:
+    return False
+
+
+def run_zones(
+    zones: Sequence[str] | None,
+    cfg: zenoh.Config,
+    *,
+    building: str | None,
+    scenario: str | None,
+    part: str | None,
+    deadline_s: float,
+    scenario_timeout_s: float,
+    stats_dir: Path | None,
+    allowed: Sequence[str] | None = None,
+) -> dict[str, dict[str, Any]]:
+    """Run a zone host on Zenoh until SIGINT/SIGTERM: ``zones`` (None: every zone of the scenario, or
+    ``part`` of them); write each zone's statistics to ``stats_dir/zone-<z>.json`` at exit.
+    ``allowed``: the zones this host's credentials speak for (secure); others are refused.
+
+    Raises
+    ------
+    ZoneError, NodeCrash
+        As ``run_zone``.
+    """
+    log = logging.getLogger("zones")
+    scn = load_scenario(scenario, weather=False) if scenario else None
+    b = keys.check_name(building or (scn.name if scn else ""), "building") if (building or scn) else None
+    if b is None:
+        raise ZoneError("no building: give --building NAME (or ZONEMPC_BUILDING) or a scenario file")
+    for z in zones or ():
+        keys.check_name(z, "zone")
+    host: ZoneHost | None = None
+    with bus.open_session(cfg) as session:
+        zb = ZenohBus(session, "zone host")
+        try:
+            if scn is None:
+                log.info("getting the scenario of building %r from the plant", b)
+                scn = fetch_scenario(session, b, scenario_timeout_s)
+            names = list(zones) if zones else list(scn.zone_names)
+            if part is not None:
+                names = part_of(names, part)
+            if allowed is not None and not set(names) <= set(allowed):
+                extra = sorted(set(names) - set(allowed))
+                raise ZoneError(f"this host's credentials do not speak for zone(s) {', '.join(extra)}")
+            host = ZoneHost(zb, scn, names, b, deadline_s=deadline_s, wake=zb.wake)
+            host.declare()
+            host.announce()
+            log.info(
+                "zone host of %s ready: %d zones (%s); building %r", scn.name, len(names), " ".join(names), b
+            )
+            zb.serve_until(host, _never, idle_s=min(1.0, deadline_s / 4))
+        except KeyboardInterrupt:
+            pass
+        finally:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
+            zb.stop()
+            if host is not None:
+                stats = host.stats()
+                steps = [s["steps"] for s in stats.values()]
+                log.info("stopping: %d zones, %d .. %d steps", len(stats), min(steps), max(steps))
+                for node in host.nodes.values():
+                    with contextlib.suppress(Exception):  # best effort at exit
+                        node.telemetry()
+                if stats_dir is not None:
+                    stats_dir.mkdir(parents=True, exist_ok=True)
+                    for z, s in stats.items():
+                        (stats_dir / f"zone-{z}.json").write_text(json.dumps(s, indent=2) + "\n")
+    return host.stats() if host is not None else {}
