@@ -65,7 +65,10 @@ class Lockstep:
         self.series = series if series is not None else compile_series(scn, horizon_extra(scn))
         self.n_forecast = n_forecast or max(z.controller.n_pred for z in scn.zones)
         self.plant = CoupledPlant(
-            network_from_scenario(scn), scn.dt_s, np.array([z.t_init_c for z in scn.zones])
+            network_from_scenario(scn),
+            scn.dt_s,
+            np.array([z.t_init_c for z in scn.zones]),
+            np.array([z.mass.t_init_c for z in scn.zones if z.mass is not None]),
         )
         self.rec = Recorder(self.names, self.n_steps, scn.dt_s)
         self.forecasts = np.full((self.n_steps, self.n_forecast), np.nan)  # what each State(k) sent

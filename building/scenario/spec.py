@@ -39,6 +39,7 @@ __all__ = [
     "Boundary",
     "ControllerSettings",
     "Facade",
+    "Mass",
     "OutdoorStep",
     "Physics",
     "Profile",
@@ -80,6 +81,7 @@ WEIGHT_MAX = 1e9  # λy, λu, δy, δu, δy_unocc
 TC_MAX_S = 1e7  # decoupled time constant (116 days)
 KC_MAX = 1e3  # decoupled gain
 DT_TEMP_MAX_K = T_AIR_MAX_C - T_AIR_MIN_C  # any temperature difference (limits per step, thresholds, steps)
+C_MASS_MAX_J_PER_K = 1e10  # a zone's thermal mass node (a 1000 m³ concrete block is ~2e9 J/K)
 
 
 # --------------------------------------------------------------------------------------------- model
@@ -195,6 +197,19 @@ class ControllerSettings:
             raise ScenarioError(f"controller.{problem[0][0]}: {problem[1]}")
 
 
+@dataclass(frozen=True, slots=True)
+class Mass:
+    """A zone's envelope / furniture mass node (2R2C): air ↔ mass ↔ outdoor.
+
+    C_m dT_m/dt = g_air_mass (T − T_m) + g_mass_out (T0 − T_m); the air node gains g_air_mass (T_m − T).
+    """
+
+    c_j_per_k: float  # heat capacity of the mass node, > 0
+    ua_air_w_per_k: float  # conductance air ↔ mass, > 0
+    ua_out_w_per_k: float = 0.0  # conductance mass ↔ outdoor, >= 0
+    t_init_c: float = 21.0  # initial mass temperature (a file's default: the zone's t_init_c)
+
+
 _DEFAULT_GAINS = Profile("constant", value=0.0)
 _DEFAULT_SETPOINT = Profile("constant", value=21.0)
 _DEFAULT_OCCUPANCY = Profile("constant", value=0.0)
@@ -213,6 +228,7 @@ class Zone:
     setpoint_c: Profile = _DEFAULT_SETPOINT
     occupancy: Profile = _DEFAULT_OCCUPANCY  # samples into [0, 1]
     controller: ControllerSettings = ControllerSettings()
+    mass: Mass | None = None  # an envelope / furniture mass node (None: air only, the paper's eq. 2)
 
 
 @dataclass(frozen=True, slots=True)
@@ -500,7 +516,9 @@ _ZONE_KEYS = (
     "setpoint_c",
     "occupancy",
     "controller",
+    "mass",
 )
+_MASS_KEYS = ("c_j_per_k", "ua_air_w_per_k", "ua_out_w_per_k", "t_init_c")
 _PROFILE_KEYS = {
     "constant": ("kind", "value"),
     "steps": ("kind", "initial", "times_s", "values"),
@@ -690,11 +708,12 @@ def _zone(t: _Table, ctrl_values: dict[str, Any], ctrl_paths: dict[str, str]) ->
                 f" got {values[key]:g}"
             )
 
+    t_init_c = _air(t, "t_init_c", t.number("t_init_c", 21.0))
     return Zone(
         name=name,
         volume_m3=volume_m3,
         airflow_m3_per_h=airflow,
-        t_init_c=_air(t, "t_init_c", t.number("t_init_c", 21.0)),
+        t_init_c=t_init_c,
         gains_w=_profile_within(
             t, "gains_w", _profile(t, "gains_w", _DEFAULT_GAINS), -POWER_MAX_W, POWER_MAX_W, " W", ""
         ),
@@ -712,6 +731,24 @@ def _zone(t: _Table, ctrl_values: dict[str, Any], ctrl_paths: dict[str, str]) ->
         ),
         occupancy=occupancy,
         controller=ControllerSettings(**values),
+        mass=_mass(t, t_init_c),
+    )
+
+
+def _mass(zt: _Table, t_init_c: float) -> Mass | None:
+    """The zone's optional ``mass`` table (docs/scenario-format.md, "Thermal mass")."""
+    t = zt.table("mass", _MASS_KEYS)
+    if t is None:
+        return None
+    return Mass(
+        c_j_per_k=t.below("c_j_per_k", t.number("c_j_per_k", check=">0"), C_MASS_MAX_J_PER_K, " J/K"),
+        ua_air_w_per_k=t.below(
+            "ua_air_w_per_k", t.number("ua_air_w_per_k", check=">0"), UA_MAX_W_PER_K, " W/K"
+        ),
+        ua_out_w_per_k=t.below(
+            "ua_out_w_per_k", t.number("ua_out_w_per_k", 0.0, check=">=0"), UA_MAX_W_PER_K, " W/K"
+        ),
+        t_init_c=_air(t, "t_init_c", t.number("t_init_c", t_init_c)),
     )
 
 

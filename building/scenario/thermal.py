@@ -9,13 +9,21 @@ j runs over modelled neighbours (walls), b over surfaces to unmodelled spaces at
 T_b, T0 is the outdoor temperature behind the glass facade, K_i the internal gains and Tu_i the
 supply-air temperature (the control input).
 
+A zone with a ``mass`` node (2R2C) adds g_am,i (T_m,i − T_i) to the air and a second state
+
+    C_m,i dT_m,i/dt = g_am,i (T_i − T_m,i) + g_mo,i (T0 − T_m,i)
+
+(:meth:`ThermalNetwork.state_space`: the plant's full model). The controllers' air-only view
+(:meth:`ThermalNetwork.system_matrix`, :func:`local_model`) holds the mass at its temperature: g_am,i
+counts among the air's losses and the heat from the mass is an unmeasured disturbance.
+
 Shapes: per-zone vectors are ``(n_zones,)``; the wall conductance matrix is ``(n_zones, n_zones)``,
 symmetric with a zero diagonal. Units are in every name.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -37,6 +45,9 @@ class ThermalNetwork:
     g_boundary_w_per_k : (n_zones,)         Σ U·A to unmodelled spaces
     q_boundary_w : (n_zones,)               Σ U·A·T_b of those spaces (their contribution at T_i = 0)
     g_facade_w_per_k : (n_zones,)           nominal Σ U·A of glass facades (windows closed)
+    c_mass_j_per_k : (n_zones,)             heat capacity of the zone's mass node (0: none)
+    g_air_mass_w_per_k : (n_zones,)         U·A air ↔ mass (0 without a mass node)
+    g_mass_out_w_per_k : (n_zones,)         U·A mass ↔ outdoor (0 without a mass node)
     """
 
     zones: tuple[str, ...]
@@ -46,18 +57,68 @@ class ThermalNetwork:
     g_boundary_w_per_k: np.ndarray
     q_boundary_w: np.ndarray
     g_facade_w_per_k: np.ndarray
+    c_mass_j_per_k: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    g_air_mass_w_per_k: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    g_mass_out_w_per_k: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def __post_init__(self) -> None:
+        n = len(self.zones)
+        for name in ("c_mass_j_per_k", "g_air_mass_w_per_k", "g_mass_out_w_per_k"):
+            if getattr(self, name).size == 0:
+                object.__setattr__(self, name, np.zeros(n))
 
     @property
     def n_zones(self) -> int:
         return len(self.zones)
 
+    @property
+    def mass_zones(self) -> np.ndarray:
+        """Indices (n_mass,) of the zones with a mass node, in zone order (states n … n+n_mass−1)."""
+        return np.flatnonzero(self.c_mass_j_per_k > 0.0)
+
+    def state_space(self, g_facade_w_per_k: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The plant's full model dx/dt = A x + B_u Tu + e, x = [T (n); T_m of the mass zones (n_mass)].
+
+        Returns A (n_s, n_s) and B_u (n_s, n), n_s = n + n_mass; the exogenous rates e (n_s,) are
+        (K + g_fac T0 + q_bnd)/C for the air and g_mo T0 / C_m for the masses (:meth:`exogenous`).
+        """
+        n = self.n_zones
+        mz = self.mass_zones
+        m = mz.size
+        a = np.zeros((n + m, n + m))
+        a[:n, :n] = self.system_matrix(g_facade_w_per_k)
+        g_am = self.g_air_mass_w_per_k[mz]
+        c_m = self.c_mass_j_per_k[mz]
+        a[mz, n + np.arange(m)] = g_am / self.c_j_per_k[mz]
+        a[n + np.arange(m), mz] = g_am / c_m
+        a[n + np.arange(m), n + np.arange(m)] = -(g_am + self.g_mass_out_w_per_k[mz]) / c_m
+        b_u = np.zeros((n + m, n))
+        b_u[:n] = np.diag(self.g_flow_w_per_k / self.c_j_per_k)
+        return a, b_u
+
+    def exogenous(self, gains_w: np.ndarray, g_facade_w_per_k: np.ndarray, t_out_c: float) -> np.ndarray:
+        """e (n_s,) of :meth:`state_space` for held gains (n,), facade U·A (n,) and outdoor temperature."""
+        mz = self.mass_zones
+        e_air = (gains_w + g_facade_w_per_k * t_out_c + self.q_boundary_w) / self.c_j_per_k
+        if mz.size == 0:
+            return np.asarray(e_air)
+        e_mass = self.g_mass_out_w_per_k[mz] * t_out_c / self.c_mass_j_per_k[mz]
+        return np.concatenate([e_air, e_mass])
+
     def system_matrix(self, g_facade_w_per_k: np.ndarray | None = None) -> np.ndarray:
         """Return A (n_zones, n_zones) of dT/dt = A T + diag(g_flow/C) Tu + exogenous/C.
 
-        ``g_facade_w_per_k`` (n_zones,) overrides the nominal facade U·A (an open window).
+        ``g_facade_w_per_k`` (n_zones,) overrides the nominal facade U·A (an open window). The air only:
+        a mass node is held at its temperature (its U·A to the air is among the losses).
         """
         g_fac = self.g_facade_w_per_k if g_facade_w_per_k is None else g_facade_w_per_k
-        loss = self.g_flow_w_per_k + g_fac + self.g_boundary_w_per_k + self.g_wall_w_per_k.sum(axis=1)
+        loss = (
+            self.g_flow_w_per_k
+            + g_fac
+            + self.g_boundary_w_per_k
+            + self.g_wall_w_per_k.sum(axis=1)
+            + self.g_air_mass_w_per_k
+        )
         a = self.g_wall_w_per_k - np.diag(loss)
         out: np.ndarray = a / self.c_j_per_k[:, None]
         return out
@@ -73,6 +134,7 @@ class LocalModel:
     neighbours : tuple of str, (n_nb,)     zones sharing a wall, in scenario order
     c_j_per_k, g_flow_w_per_k, g_facade_w_per_k : float
     g_loss_w_per_k : float                 every conductance on T_i: flow + facade + boundaries + walls
+                                           (+ air ↔ mass, the mass held at its temperature)
     g_neighbour_w_per_k : (n_nb,) ndarray  wall U·A to each neighbour
     q_boundary_w : float                   Σ U·A·T_b of the surfaces to unmodelled spaces
     """
@@ -115,7 +177,11 @@ def network_from_scenario(scn: Scenario) -> ThermalNetwork:
     g_fac = np.zeros(n)
     for f in scn.facades:
         g_fac[idx[f.zone]] += f.area_m2 * f.u_w_per_m2k
-    return ThermalNetwork(names, c, g_flow, g_wall, g_bnd, q_bnd, g_fac)
+    c_m, g_am, g_mo = (
+        np.array([getattr(z.mass, a) if z.mass is not None else 0.0 for z in scn.zones])
+        for a in ("c_j_per_k", "ua_air_w_per_k", "ua_out_w_per_k")
+    )
+    return ThermalNetwork(names, c, g_flow, g_wall, g_bnd, q_bnd, g_fac, c_m, g_am, g_mo)
 
 
 def local_model(net: ThermalNetwork, zone: str) -> LocalModel:
@@ -123,7 +189,13 @@ def local_model(net: ThermalNetwork, zone: str) -> LocalModel:
     i = net.zones.index(zone)
     nb = tuple(z for j, z in enumerate(net.zones) if j != i and net.g_wall_w_per_k[i, j] > 0.0)
     g_nb = np.array([net.g_wall_w_per_k[i, net.zones.index(z)] for z in nb])
-    g_loss = float(net.g_flow_w_per_k[i] + net.g_facade_w_per_k[i] + net.g_boundary_w_per_k[i] + g_nb.sum())
+    g_loss = float(
+        net.g_flow_w_per_k[i]
+        + net.g_facade_w_per_k[i]
+        + net.g_boundary_w_per_k[i]
+        + g_nb.sum()
+        + net.g_air_mass_w_per_k[i]
+    )
     return LocalModel(
         zone=zone,
         neighbours=nb,
