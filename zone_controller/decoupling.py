@@ -23,6 +23,22 @@ on v, which move with the own and the neighbours' (predicted) temperatures.
 
 Without decoupling, the controller's model is the zone's own sampled dynamics with the neighbours'
 temperatures treated as unmeasured: a = φ, b = γ g_flow/C, d = γ g_fac/C.
+
+**Identified models** (``building.scenario.zone_model``, :class:`ArxDecoupler`): the zone's model is
+
+    A(q⁻¹) y(k) = B(q⁻¹) u(k−1) + D(q⁻¹) T0(k−1) + Σ_j C_j(q⁻¹) y_j(k) + offset,   C_j = c_j0 + c_j1 q⁻¹ + …
+
+and the decoupled zone is asked to follow its nominal local model A y = B v(k−1) + D T0(k−1) + offset
+(the coupling removed, own dynamics kept). With u = v + δ that holds at every sample iff
+
+    B(q⁻¹) δ(k) = −Σ_j C_j(q⁻¹) y_j(k+1),   i.e.
+    δ(k) = −(1/b0) [ Σ_{i≥1} b_i δ(k−i) + Σ_j Σ_i c_ji y_j(k+1−i) ]
+
+with y_j(k+1) the neighbour's published prediction T̂_j(k+1) (lag 0), y_j(k), y_j(k−1), … measured and
+δ(k−1), … the ones applied. So Tu = v + δ: e_v = 1, e_y = 0, and δ over the control horizon is affine
+in the neighbours' trajectories (the same recursion with T̂_j(k+1+j)): ``nb_map`` maps their
+flattened trajectories, ``past`` the measured past, both built once from impulses of the recursion.
+It needs b0 ≠ 0 and the zeros of B inside the unit circle (``zone_model.decoupling_problem``).
 """
 
 from __future__ import annotations
@@ -33,9 +49,18 @@ from dataclasses import dataclass
 import numpy as np
 
 from building.scenario.thermal import LocalModel
+from building.scenario.zone_model import ZoneModel
 from zone_controller.carima import Carima
 
-__all__ = ["Decoupler", "coupled_model", "known_input_per_step", "make_decoupler"]
+__all__ = [
+    "ArxDecoupler",
+    "Decoupler",
+    "arx_model",
+    "coupled_model",
+    "known_input_per_step",
+    "make_arx_decoupler",
+    "make_decoupler",
+]
 
 
 def _zoh_gains(alpha_per_s: float, dt_s: float) -> tuple[float, float, float]:
@@ -112,3 +137,92 @@ def known_input_per_step(local: LocalModel, dt_s: float, t_nb_c: np.ndarray, dec
     if not decoupled:
         q += float(np.asarray(local.g_neighbour_w_per_k) @ np.asarray(t_nb_c, dtype=float))
     return gam * q / local.c_j_per_k
+
+
+def arx_model(m: ZoneModel) -> Carima:
+    """The nominal local model of an identified zone: A y = B u(k−1−nk) + D_out T0(k−1) (coupling and
+    offset dropped: the offset is removed by the Δ of CARIMA, the coupling by the decoupling or left
+    to the integral action)."""
+    return Carima(a=np.array(m.a), b=np.array(m.b), d=m.d_of("t_out_c"), nk=m.nk)
+
+
+@dataclass(frozen=True, slots=True)
+class ArxDecoupler:
+    """Tu = v + δ for an identified model (module docstring). Shapes below.
+
+    Attributes
+    ----------
+    b : (nb,)                    B of the model
+    c : (n_nb, n_lag)            coupling coefficients on y_j(k+1−i), i = 0 … n_lag−1 (zeros: no term)
+    n_h : int                    horizon of δ(k … k+n_h−1)
+    nb_map : (n_nb (n_h+1), n_h)  δ's part in the neighbours' trajectories [T(k), T̂(k+1 … k+n_h)] (flat)
+    past_map : (n_past, n_h)      δ's part in the past: [δ(k−1) … δ(k−nb+1) | y_j(k−1) … y_j(k−n_lag+2)]
+    model : Carima               the nominal local model
+    """
+
+    b: np.ndarray
+    c: np.ndarray
+    n_h: int
+    nb_map: np.ndarray
+    past_map: np.ndarray
+    model: Carima
+    e_v: float = 1.0
+    e_y: float = 0.0
+
+    @property
+    def n_past_delta(self) -> int:
+        return self.b.size - 1
+
+    @property
+    def n_past_y(self) -> int:
+        return max(int(self.c.shape[1]) - 2, 0)
+
+    def delta(self, traj: np.ndarray, past_delta: np.ndarray, past_y: np.ndarray) -> np.ndarray:
+        """δ(k … k+n_h−1) (n_h,) by the recursion itself (``traj`` (n_nb, n_h+1), ``past_delta``
+        (nb−1,) newest first, ``past_y`` (n_nb, n_lag−2) newest first). The maps are built from it."""
+        b, c, n_h = self.b, self.c, self.n_h
+        out = np.zeros(n_h)
+        for j in range(n_h):
+            acc = 0.0
+            for i in range(1, b.size):
+                acc += b[i] * (out[j - i] if j - i >= 0 else past_delta[i - j - 1])
+            for ln in range(c.shape[0]):
+                for i in range(c.shape[1]):
+                    m = j + 1 - i
+                    acc += c[ln, i] * (traj[ln, m] if m >= 0 else past_y[ln, -m - 1])
+            out[j] = -acc / b[0]
+        return out
+
+    def past_vector(self, past_delta: np.ndarray, past_y: np.ndarray) -> np.ndarray:
+        """[past_delta | past_y.ravel()] (n_past,) for ``past_map``."""
+        return np.concatenate([past_delta, past_y.ravel()])
+
+
+def make_arx_decoupler(m: ZoneModel, neighbours: tuple[str, ...], n_h: int) -> ArxDecoupler:
+    """The generalised decoupling of identified model ``m`` over ``n_h`` steps; ``neighbours`` the
+    zone's neighbours in order (a neighbour the model has no term for gets zeros)."""
+    n_lag = max((len(c) for _, c in m.coupling), default=1)
+    c = np.zeros((len(neighbours), n_lag))
+    for i, z in enumerate(neighbours):
+        cz = m.coupling_of(z)
+        c[i, : cz.size] = cz
+    b = np.array(m.b, dtype=float)
+    n_nb = len(neighbours)
+    proto = ArxDecoupler(b, c, n_h, np.zeros((0, n_h)), np.zeros((0, n_h)), arx_model(m))
+    n_pd, n_py = proto.n_past_delta, proto.n_past_y
+    zero_t, zero_d, zero_y = np.zeros((n_nb, n_h + 1)), np.zeros(n_pd), np.zeros((n_nb, n_py))
+    nb_map = np.zeros((n_nb * (n_h + 1), n_h))
+    for r in range(n_nb * (n_h + 1)):
+        t = zero_t.copy()
+        t.flat[r] = 1.0
+        nb_map[r] = proto.delta(t, zero_d, zero_y)
+    past_map = np.zeros((n_pd + n_nb * n_py, n_h))
+    for r in range(n_pd):
+        d = zero_d.copy()
+        d[r] = 1.0
+        past_map[r] = proto.delta(zero_t, d, zero_y)
+    for r in range(n_nb * n_py):
+        y = zero_y.copy()
+        y.flat[r] = 1.0
+        past_map[n_pd + r] = proto.delta(zero_t, zero_d, y)
+    return ArxDecoupler(b, c, n_h, nb_map, past_map, proto.model)

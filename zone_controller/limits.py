@@ -70,6 +70,10 @@ class Limits:
     t_supply_min_c, t_supply_max_c : float
     dt_supply_max_c : float or None  |ΔTu| per step
     dt_room_max_c : float or None    |Δy| per step (soft)
+    nb_map : (n_nb (n_c+1), n_c) ndarray, optional
+        the neighbours' part of c as a map of their flattened trajectories, given directly (the
+        generalised decoupling of an identified model, ``decoupling.ArxDecoupler``); default: built
+        from e_nb and f_nb
     """
 
     def __init__(
@@ -83,6 +87,8 @@ class Limits:
         t_supply_max_c: float,
         dt_supply_max_c: float | None = None,
         dt_room_max_c: float | None = None,
+        *,
+        nb_map: np.ndarray | None = None,
     ) -> None:
         n_pred, n_c = g.shape
         self.n_c, self.n_pred = n_c, n_pred
@@ -112,11 +118,14 @@ class Limits:
         # the neighbours' part of c as one product with their flattened trajectories (n_nb (n_c+1),):
         # c_j += (e_n − f_n) T̂_n(k+j) + f_n T̂_n(k+j+1)
         n_nb = self.e_nb.size
-        nb_map = np.zeros((n_nb, n_c + 1, n_c))
-        for i in range(n_nb):
-            nb_map[i, np.arange(n_c), np.arange(n_c)] = self.e_nb[i] - self.f_nb[i]
-            nb_map[i, np.arange(1, n_c + 1), np.arange(n_c)] += self.f_nb[i]
-        self.nb_map = nb_map.reshape(n_nb * (n_c + 1), n_c)  # (n_nb (n_c+1), n_c)
+        if nb_map is not None:
+            self.nb_map = np.asarray(nb_map, dtype=float).reshape(n_nb * (n_c + 1), n_c)
+        else:
+            built = np.zeros((n_nb, n_c + 1, n_c))
+            for i in range(n_nb):
+                built[i, np.arange(n_c), np.arange(n_c)] = self.e_nb[i] - self.f_nb[i]
+                built[i, np.arange(1, n_c + 1), np.arange(n_c)] += self.f_nb[i]
+            self.nb_map = built.reshape(n_nb * (n_c + 1), n_c)  # (n_nb (n_c+1), n_c)
         # the part of c that does not depend on the moves nor the neighbours, as one map (n_c, n_pred + 2 +
         # n_c) over [y(k) | base (n_pred) | u(k−1) | Tu feed-forward (n_c)]: e_y ŷ(k … k+n_c−1) + e_v u(k−1)
         # + ff, with ŷ(k) = y(k) measured and ŷ(k+j) = base_{j−1} (the moves' part of ŷ is in M)
@@ -136,6 +145,7 @@ class Limits:
         base: np.ndarray,
         t_nb_traj_c: np.ndarray,
         tu_ff_c: np.ndarray | None = None,
+        nb_extra_c: np.ndarray | None = None,
     ) -> LimitRhs:
         """The step's data.
 
@@ -147,10 +157,13 @@ class Limits:
         base : (n_pred,) ndarray       free response + known disturbance effect
         t_nb_traj_c : (n_nb, n_c+1)    neighbours' T(k), T̂(k+1), …, T̂(k+n_c)
         tu_ff_c : (n_c,) ndarray       feed-forward added to Tu (scheduled gains), optional
+        nb_extra_c : (n_c,) ndarray    the neighbours' part from the measured past (identified models)
         """
         c = self.own_part(u_prev, y, base, tu_ff_c)
         if self.e_nb.size:  # Σ e_n T̂_n(k+j) + f_n (T̂_n(k+j+1) − T̂_n(k+j))
             c += t_nb_traj_c.ravel() @ self.nb_map
+        if nb_extra_c is not None:
+            c += nb_extra_c
         return LimitRhs(
             c=c, y=y, base=base, t_supply_prev_c=t_supply_prev_c, off0=float(c[0]) - self.e_v * u_prev
         )

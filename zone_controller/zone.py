@@ -24,9 +24,18 @@ import numpy as np
 from building.scenario import ControllerSettings, Scenario
 from building.scenario.series import ZoneSchedule
 from building.scenario.thermal import LocalModel, ThermalNetwork, local_model, network_from_scenario
+from building.scenario.zone_model import ZoneModel
 from building.wire.messages import NO_RUN, Command
 from zone_controller.controller import NeighbourPlan
-from zone_controller.decoupling import Decoupler, coupled_model, known_input_per_step, make_decoupler
+from zone_controller.decoupling import (
+    ArxDecoupler,
+    Decoupler,
+    arx_model,
+    coupled_model,
+    known_input_per_step,
+    make_arx_decoupler,
+    make_decoupler,
+)
 from zone_controller.gpc import Gpc, GpcTuning
 from zone_controller.limits import LimitRhs, Limits
 from zone_controller.qp import QpSolver
@@ -50,6 +59,10 @@ class ZoneLogic:
         the j it needs (1 − shift_delays … n_pred + shift_candidates − 1), at any t_s.
     occupant_gain_w : float
         The heat of full occupancy [W], cancelled in the supply air with ``settings.gains_feedforward``.
+    model : ZoneModel, optional
+        An identified model (``building.scenario.zone_model``) instead of the one ``local`` implies:
+        GPC runs on its nominal local model, the decoupling is the generalised one
+        (``decoupling.ArxDecoupler``); ``local`` then only gives the neighbours.
 
     Notes
     -----
@@ -74,6 +87,7 @@ class ZoneLogic:
         settings: ControllerSettings,
         schedule: ZoneSchedule,
         occupant_gain_w: float = 0.0,
+        model: ZoneModel | None = None,
     ) -> None:
         cs = settings
         self.zone = local.zone
@@ -81,14 +95,25 @@ class ZoneLogic:
         self.local = local
         self.neighbours = local.neighbours
         self.dt_s = float(dt_s)
+        self.ident = model
         self.decoupler: Decoupler | None = None
-        if cs.decoupling:
+        self.arx: ArxDecoupler | None = None
+        if model is not None:
+            if abs(model.dt_s - self.dt_s) > 1e-9 * self.dt_s:
+                raise ValueError(f"zone {self.zone}: the model's dt_s {model.dt_s} is not the step {dt_s}")
+            if cs.decoupling:
+                self.arx = make_arx_decoupler(model, local.neighbours, cs.n_ctrl)
+                model_c = self.arx.model
+            else:
+                model_c = arx_model(model)
+        elif cs.decoupling:
             self.decoupler = make_decoupler(local, self.dt_s, cs.tc_s, cs.kc)
-            model = self.decoupler.model
+            model_c = self.decoupler.model
         else:
-            model = coupled_model(local, self.dt_s)
+            model_c = coupled_model(local, self.dt_s)
+        self.decoupled = self.decoupler is not None or self.arx is not None
         self.gpc = Gpc(
-            model,
+            model_c,
             GpcTuning(
                 cs.n_pred, cs.n_ctrl, cs.lambda_y, cs.lambda_u, cs.disturbance_comp, cs.dist_threshold_c
             ),
@@ -120,21 +145,34 @@ class ZoneLogic:
         # constraints (eq. 16–17): rows built once from the own model; the solver is built on first need
         g = self.gpc.pred.g
         d = self.decoupler
+        n_nb_dec = len(self.neighbours) if self.arx is not None else 0  # Tu = v + δ(neighbours)
         self.limits = Limits(
             g,
             d.e_v if d is not None else 1.0,
             d.e_y if d is not None else 0.0,
-            d.e_nb if d is not None else np.zeros(0),
-            d.f_nb if d is not None else np.zeros(0),
+            d.e_nb if d is not None else np.zeros(n_nb_dec),
+            d.f_nb if d is not None else np.zeros(n_nb_dec),
             cs.t_supply_min_c,
             cs.t_supply_max_c,
             cs.dt_supply_max_c,
             cs.dt_room_max_c,
+            nb_map=self.arx.nb_map if self.arx is not None else None,
         )
+        # the generalised decoupling's memory: δ(k−1 …) applied, the neighbours' y(k−1 …) measured
+        a = self.arx
+        self._past_delta = np.zeros(a.n_past_delta if a is not None else 0)
+        self._past_y = np.zeros((len(self.neighbours), a.n_past_y if a is not None else 0))
+        self._nb_past: np.ndarray | None = np.zeros(cs.n_ctrl) if a is not None else None
         self._qp: QpSolver | None = None
         self.y_cand: np.ndarray | None = None  # (n_pred, n_cand + n_delay): the candidates' ŷ (Fig. 5)
-        # scheduled occupant gains cancelled in the supply air: Tu_ff(k … k+n_c−1) = −q/g_flow (n_c,)
-        self._ff_on = bool(cs.gains_feedforward and occupant_gain_w > 0)
+        # scheduled occupant gains cancelled in the supply air: Tu_ff(k … k+n_c−1) = −q/g_flow (n_c,);
+        # with an identified model −q D_g(1)/B(1) (the steady-state cancellation), if it has a D for gains
+        self._ff_per_w = 1.0 / local.g_flow_w_per_k
+        if model is not None:
+            d_g = model.d_of("gains_w")
+            self._ff_per_w = float(d_g.sum() / np.sum(model.b))
+        has_ff_path = model is None or bool(np.any(model.d_of("gains_w") != 0.0))
+        self._ff_on = bool(cs.gains_feedforward and occupant_gain_w > 0 and has_ff_path)
         self._ff_gain = -float(occupant_gain_w)
         self._tu_ff: np.ndarray | None = np.zeros(cs.n_ctrl) if self._ff_on else None
         self._ff_slice = slice(-self._lo, -self._lo + cs.n_ctrl)
@@ -173,7 +211,7 @@ class ZoneLogic:
         cs = settings or zspec.controller
         local = local_model(net if net is not None else network_from_scenario(scn), zone)
         sched = schedule if schedule is not None else ZoneSchedule.of_zone(scn, zone)
-        return cls(local, scn.dt_s, cs, sched, zspec.occupant_gain_w)
+        return cls(local, scn.dt_s, cs, sched, zspec.occupant_gain_w, scn.model_of(zone))
 
     def _build_step(self) -> None:
         """The product of the unconstrained step (see the class docstring): ``_z`` and ``_step``."""
@@ -221,7 +259,7 @@ class ZoneLogic:
         self.k = k
         self._sp_win, self._occ_win = self.schedule.window(t_s, self._lo, self._hi)
         if self._tu_ff is not None:  # −q/g_flow, as (−gain · γ) / g_flow
-            self._tu_ff = self._ff_gain * self._occ_win[self._ff_slice] / self.local.g_flow_w_per_k
+            self._tu_ff = self._ff_gain * self._occ_win[self._ff_slice] * self._ff_per_w
         self.t_room_c = float(t_room_c)
         self.t_nb_c = np.asarray(t_nb_c, dtype=float)
         if not self._started:
@@ -229,11 +267,20 @@ class ZoneLogic:
             v0 = float(t_out_forecast_c[0])
             # bumpless start: the input that holds the model at y in steady state, given the known
             # constant inputs (fixed-temperature surfaces; neighbours when not decoupled)
-            c0 = known_input_per_step(self.local, self.dt_s, self.t_nb_c, self.decoupler is not None)
+            c0 = self._known_input_per_step()
             u0 = (m.a.sum() * t_room_c - m.d.sum() * v0 - c0) / m.b.sum()
             self.gpc.reset(t_room_c, u0, v0)
+            if self.arx is not None:  # the past as if the neighbours had been where they are
+                self._past_y[:] = self.t_nb_c[:, None]
+                self._past_delta[:] = self._delta_steady()
             self.t_supply_prev_c = self._t_supply_of(u0)
             self._started = True
+        if self.arx is not None:  # δ's part in the measured past, then y_j(k) joins the past
+            assert self._nb_past is not None
+            self._nb_past = self.arx.past_vector(self._past_delta, self._past_y) @ self.arx.past_map
+            if self._past_y.shape[1]:
+                self._past_y[:, 1:] = self._past_y[:, :-1]
+                self._past_y[:, 0] = self.t_nb_c
         self.gpc.prepare(self.t_room_c, t_out_forecast_c)
         self._busy_s = time.perf_counter() - t0
 
@@ -256,15 +303,45 @@ class ZoneLogic:
         """
         self.begin(k, t_s, t_room_c, t_nb_c, t_out_forecast_c)
         self.gpc.commit(float(v_applied))
+        if self.arx is not None:  # δ(k) = Tu − v − feed-forward (Tu = v + δ + ff)
+            ff0 = float(self._tu_ff[0]) if self._tu_ff is not None else 0.0
+            if t_supply_c is not None:
+                self._push_delta(float(t_supply_c) - float(v_applied) - ff0)
+            else:
+                self._push_delta(self._delta_steady())
         if t_supply_c is not None:
             self.t_supply_prev_c = float(t_supply_c)
 
     # -- helpers -------------------------------------------------------------------------------
     def _t_supply_of(self, u: float) -> float:
         """Tu for input u at the start state, neighbours assumed steady (bumpless start only)."""
+        if self.arx is not None:
+            return u + self._delta_steady()
         if self.decoupler is None:
             return u
         return self.decoupler.t_supply(u, self.t_room_c, self.t_nb_c, self._nb_zero)
+
+    def _known_input_per_step(self) -> float:
+        """The constant heat input of the controller's model per step [K] (bumpless start)."""
+        m = self.ident
+        if m is None:
+            return known_input_per_step(self.local, self.dt_s, self.t_nb_c, self.decoupler is not None)
+        c0 = m.offset_c
+        if self.arx is None:  # not decoupled: the neighbours' held temperatures enter too
+            c0 += sum(
+                float(m.coupling_of(z).sum()) * t for z, t in zip(self.neighbours, self.t_nb_c, strict=True)
+            )
+        return c0
+
+    def _delta_steady(self) -> float:
+        """δ with every neighbour held at its measured temperature: −Σ_j C_j(1) T_j / B(1)."""
+        assert self.arx is not None
+        return -float(self.arx.c.sum(axis=1) @ self.t_nb_c) / float(self.arx.b.sum())
+
+    def _push_delta(self, delta: float) -> None:
+        if self._past_delta.size:
+            self._past_delta[1:] = self._past_delta[:-1]
+            self._past_delta[0] = delta
 
     def _solve(self) -> None:
         """The unconstrained step of every candidate reference in one product (see the class docstring),
@@ -344,6 +421,8 @@ class ZoneLogic:
         if not self._nb_on:
             return self._t_own, stale
         nb = self._nb_traj.ravel() @ self.limits.nb_map
+        if self._nb_past is not None:
+            nb += self._nb_past
         self._nb0 = float(nb[0])
         return self._t_own + nb, stale
 
@@ -351,7 +430,7 @@ class ZoneLogic:
         """The limits' right-hand sides with the neighbours' trajectories last filled in."""
         g = self.gpc
         return self.limits.rhs(
-            g.u_prev, self.t_supply_prev_c, self.t_room_c, g.base, self._nb_traj, self._tu_ff
+            g.u_prev, self.t_supply_prev_c, self.t_room_c, g.base, self._nb_traj, self._tu_ff, self._nb_past
         )
 
     def limits_rhs(self, nb_plans: Mapping[str, NeighbourPlan | None] | None) -> tuple[LimitRhs, int]:
@@ -432,9 +511,11 @@ class ZoneLogic:
             u = (t_supply - off0) / lim.e_v
         active = lim.active(t, self.t_supply_prev_c, dy, slack)
         g.commit(u)
+        if self.arx is not None:
+            self._push_delta(self._nb0 if self._nb_on else 0.0)  # δ(k): the neighbours' part of Tu(k)
         self.t_supply_prev_c = t_supply
         mode = "gpc-dist" if g.dist_mode else "gpc"
-        if self.decoupler is None:
+        if not self.decoupled:
             mode += "-nodec"
         return Command(
             run=NO_RUN,

@@ -33,6 +33,7 @@ from building.scenario.weather import (
     read_epw,
     start_problem,
 )
+from building.scenario.zone_model import ZoneModel, decoupling_problem, parse_models
 
 __all__ = [
     "DEFAULT_SCENARIO",
@@ -296,6 +297,11 @@ class Scenario:
     windows: tuple[Window, ...]
     forecast: str = "perfect"  # "perfect" | "persistent"
     text: str = field(default="", repr=False)  # the TOML text it was parsed from
+    models: tuple[ZoneModel, ...] = ()  # [models]: identified models for the controllers (zone order)
+
+    def model_of(self, zone: str) -> ZoneModel | None:
+        """The identified model of ``zone`` for its controller, or None (the physical one)."""
+        return next((m for m in self.models if m.zone == zone), None)
 
     @property
     def n_steps(self) -> int:
@@ -500,6 +506,7 @@ _TOP_KEYS = (
     "boundaries",
     "facades",
     "events",
+    "models",
 )
 _SCENARIO_KEYS = ("name", "description", "dt_s", "duration_s", "forecast")
 _PHYSICS_KEYS = ("rho_kg_per_m3", "cp_j_per_kgk")
@@ -917,6 +924,7 @@ def parse_scenario(text: str, source: str) -> Scenario:
             f" got values in [{lo:g}, {hi:g}]",
         )
 
+    models = _models(top, zones, walls, dt_s)
     return Scenario(
         name=name,
         description=description,
@@ -933,7 +941,26 @@ def parse_scenario(text: str, source: str) -> Scenario:
         windows=tuple(windows),
         forecast=forecast,
         text=text,
+        models=models,
     )
+
+
+def _models(top: _Table, zones: list[Zone], walls: list[Wall], dt_s: float) -> tuple[ZoneModel, ...]:
+    """The ``[models]`` table (identified zone models, ``building.scenario.zone_model``), in zone order."""
+    if "models" not in top.data:
+        return ()
+    names = tuple(z.name for z in zones)
+    nbs = {
+        z: tuple(n for n in names if frozenset((z, n)) in {frozenset(w.zones) for w in walls}) for z in names
+    }
+    models = parse_models(top.source, top.data["models"], names, dt_s, nbs)
+    for m in models:
+        zone = zones[names.index(m.zone)]
+        if zone.controller.decoupling and zone.controller.kind == "gpc":
+            problem = decoupling_problem(m)
+            if problem is not None:
+                raise ScenarioError(f"{top.source}: models.{m.zone}.{problem[0]}: {problem[1]}")
+    return tuple(sorted(models, key=lambda m: names.index(m.zone)))
 
 
 # ----------------------------------------------------------------------------------------- built-ins

@@ -33,6 +33,8 @@ __all__ = [
     "MODEL_KEYS",
     "ORDER_MAX",
     "ZoneModel",
+    "decoupling_problem",
+    "model_from_arrays",
     "model_problem",
     "models_toml",
     "parse_models",
@@ -109,6 +111,25 @@ def model_problem(m: ZoneModel) -> tuple[str, str] | None:
         return "a", f"the model is not stable: a pole of modulus {rad:.4g} >= 1"
     if sum(m.a) <= 0.0 or abs(sum(m.b)) < 1e-9 * sum(m.a):
         return "b", f"no steady-state gain from the supply air: B(1)/A(1) = {sum(m.b) / sum(m.a):.3g}"
+    return None
+
+
+def decoupling_problem(m: ZoneModel) -> tuple[str, str] | None:
+    """``(field, problem)`` if the generalised decoupling (docs/model.md) cannot use ``m``, else None:
+    it solves B(q⁻¹) δ = −Σ_j C_j y_j for δ one step at a time, so it needs b0 ≠ 0, nk = 0 and the zeros
+    of B inside the unit circle (else δ grows without bound)."""
+    if m.nk != 0:
+        return "nk", f"the decoupling needs nk = 0, got {m.nk} (set decoupling = false for this zone)"
+    b = np.array(m.b)
+    if abs(b[0]) <= 1e-9 * float(np.max(np.abs(b))):
+        return "b", "the decoupling needs b[0] != 0 (set decoupling = false for this zone)"
+    rad = float(np.max(np.abs(np.roots(b)), initial=0.0)) if b.size > 1 else 0.0
+    if rad >= 1.0:
+        return (
+            "b",
+            f"B has a zero of modulus {rad:.4g} >= 1: the decoupling would be unstable"
+            " (set decoupling = false for this zone)",
+        )
     return None
 
 
