@@ -18,6 +18,7 @@ from building.scenario import DEFAULT_SCENARIO, Scenario, load_scenario
 from orchestrator.cli_common import Progress, claim_out, fail
 from orchestrator.cli_compare import register as register_compare_commands
 from orchestrator.cli_compare import report_or_warn
+from orchestrator.cli_identify import register as register_identify_commands
 from orchestrator.cli_run import register as register_run_commands
 from orchestrator.cli_scenarios import scenarios_app
 
@@ -35,23 +36,40 @@ ScenarioArg = Annotated[
 ]
 ReportOpt = Annotated[bool, typer.Option(help="Write the PNG/HTML report into the run directory.")]
 OutOpt = Annotated[Path | None, typer.Option("--out", help="Run directory (default runs/<scenario>-<time>).")]
+ModelsOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--models", help="Identified zone models (a file `zonempc identify` wrote) for the controllers."
+    ),
+]
 
 
-def load_or_exit(scenario: str) -> Scenario:
+def load_or_exit(scenario: str, models: Path | None = None) -> Scenario:
+    """The scenario, with the controllers' models of ``models`` if given; one-line exit on an error."""
     try:
-        return load_scenario(scenario)
+        scn = load_scenario(scenario)
+        if models is not None:
+            from orchestrator.identify import apply_models
+
+            scn = apply_models(scn, models)
+        return scn
     except ScenarioError as exc:
         raise fail(str(exc)) from None
 
 
 @app.command()
-def simulate(scenario: ScenarioArg = DEFAULT_SCENARIO, out: OutOpt = None, report: ReportOpt = True) -> None:
+def simulate(
+    scenario: ScenarioArg = DEFAULT_SCENARIO,
+    out: OutOpt = None,
+    report: ReportOpt = True,
+    models: ModelsOpt = None,
+) -> None:
     """Run the whole building in one process and write timeseries.csv, kpis.json and the KPI table."""
     from orchestrator.kpi import kpi_table
     from orchestrator.results import controller_meta, write_run
     from orchestrator.simulate import simulate as run_sim
 
-    scn = load_or_exit(scenario)
+    scn = load_or_exit(scenario, models)
     out = claim_out(out, scn, "simulate")
     t0 = time.perf_counter()
     res = run_sim(scn, progress=Progress(scn.n_steps, f"simulate {scn.name}"))
@@ -73,6 +91,7 @@ def simulate(scenario: ScenarioArg = DEFAULT_SCENARIO, out: OutOpt = None, repor
 
 
 register_compare_commands(app)
+register_identify_commands(app)
 
 
 def main() -> None:

@@ -36,6 +36,12 @@ def compare(
     ] = "gpc,gpc-nodecoupling,pid,central",
     out: Annotated[Path | None, typer.Option("--out", help="Output directory.")] = None,
     report: Annotated[bool, typer.Option(help="Write the PNG/HTML report.")] = True,
+    models: Annotated[
+        Path | None,
+        typer.Option(
+            "--models", help="Identified zone models for the GPC controllers (PID and central ignore them)."
+        ),
+    ] = None,
 ) -> None:
     """Run several controllers on the same scenario; write a comparison table (terminal and CSV) and plots."""
     from orchestrator.compare import compare as run_compare
@@ -45,6 +51,10 @@ def compare(
     try:
         names = parse_controllers(controllers)
         scn = load_scenario(scenario)
+        if models is not None:
+            from orchestrator.identify import apply_models
+
+            scn = apply_models(scn, models)
     except (ScenarioError, ValueError) as exc:
         raise fail(str(exc)) from None
     out = claim_out(out, scn, "compare")

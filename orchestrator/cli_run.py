@@ -67,6 +67,12 @@ def run(
         ),
     ] = None,
     report: Annotated[bool, typer.Option(help="Write the PNG/HTML report into the run directory.")] = True,
+    models: Annotated[
+        Path | None,
+        typer.Option(
+            "--models", help="Identified zone models (a file `zonempc identify` wrote) for the controllers."
+        ),
+    ] = None,
 ) -> None:
     """Run the building distributed: a router, the plant and one process per zone over Zenoh."""
     from orchestrator.kpi import kpi_table
@@ -74,6 +80,10 @@ def run(
 
     try:
         scn = load_scenario(scenario)
+        if models is not None:
+            from orchestrator.identify import apply_models
+
+            scn = apply_models(scn, models)
         b = keys.check_name(building or scn.name, "building")
     except (ScenarioError, ValueError) as exc:
         raise fail(str(exc)) from None

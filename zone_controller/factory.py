@@ -20,7 +20,12 @@ def make_zone_controller(
 ) -> ZoneController:
     """The zone's controller, reading the zone's schedules at each step's time (any step);
     ``settings`` overrides the scenario's (``compare`` uses this); ``net``: the scenario's thermal
-    network when the caller has it (one building, many zones: built once, not per zone)."""
+    network when the caller has it (one building, many zones: built once, not per zone). A scenario
+    with an ``[excitation]`` table gives every zone the experiment's supply air instead."""
+    if scn.excitation is not None:  # an identification experiment (zonempc identify)
+        from zone_controller.excite_zone import ExcitationZone
+
+        return ExcitationZone(zone, scn, settings)
     cs = settings or scn.zones[scn.zone_index(zone)].controller
     if cs.kind == "pid":
         return PidZone.from_scenario(zone, scn, cs, net=net)

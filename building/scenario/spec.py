@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from building.errors import ScenarioError
+from building.scenario.experiment import Excitation, parse_excitation
 from building.scenario.profiles import Profile, profile_problem
 from building.scenario.weather import (
     EpwData,
@@ -298,6 +299,7 @@ class Scenario:
     forecast: str = "perfect"  # "perfect" | "persistent"
     text: str = field(default="", repr=False)  # the TOML text it was parsed from
     models: tuple[ZoneModel, ...] = ()  # [models]: identified models for the controllers (zone order)
+    excitation: Excitation | None = None  # [excitation]: an identification experiment drives the zones
 
     def model_of(self, zone: str) -> ZoneModel | None:
         """The identified model of ``zone`` for its controller, or None (the physical one)."""
@@ -507,6 +509,7 @@ _TOP_KEYS = (
     "facades",
     "events",
     "models",
+    "excitation",
 )
 _SCENARIO_KEYS = ("name", "description", "dt_s", "duration_s", "forecast")
 _PHYSICS_KEYS = ("rho_kg_per_m3", "cp_j_per_kgk")
@@ -942,6 +945,7 @@ def parse_scenario(text: str, source: str) -> Scenario:
         forecast=forecast,
         text=text,
         models=models,
+        excitation=parse_excitation(source, top.data["excitation"]) if "excitation" in top.data else None,
     )
 
 

@@ -19,8 +19,8 @@ import pytest
 from building.scenario import load_scenario, parse_scenario
 from building.scenario.thermal import network_from_scenario
 from orchestrator.arx import FitError, ZoneData, fit_arx, prediction_errors, select_order, usable_rows
-from orchestrator.excitation import excitation
 from plant_sim.thermal import CoupledPlant
+from zone_controller.excitation import excitation
 
 ONE_ZONE = """
 [scenario]

@@ -17,10 +17,10 @@ from building.scenario.series import ZoneSchedule
 from building.scenario.thermal import local_model, network_from_scenario
 from building.scenario.zone_model import ZoneModel, models_toml
 from orchestrator.arx import ZoneData, fit_arx
-from orchestrator.excitation import excitation
 from plant_sim.thermal import CoupledPlant
 from zone_controller.controller import NeighbourPlan
 from zone_controller.decoupling import make_arx_decoupler
+from zone_controller.excitation import excitation
 from zone_controller.zone import ZoneLogic
 
 MASS = "paper-six-offices-mass"
