@@ -85,11 +85,11 @@ class ZoneData:
         return ok
 
     def columns(self) -> list[tuple[str, np.ndarray]]:
-        """Every signal with its name, for messages: y, u, the disturbances, the neighbours."""
-        cols = [(f"{self.zone} room temperature", self.y), (f"{self.zone} supply air", self.u)]
-        cols += [(n, x) for n, x in self.w.items()] + [
-            (f"{z} room temperature", x) for z, x in self.nb.items()
-        ]
+        """Every signal with its name, for messages: y, u, the disturbances, the neighbours (named as
+        the columns of a trend CSV: <zone>.t_room_c, <zone>.t_supply_c, t_out_c, <zone>.gains_w)."""
+        cols = [(f"{self.zone}.t_room_c", self.y), (f"{self.zone}.t_supply_c", self.u)]
+        cols += [(n if n == "t_out_c" else f"{self.zone}.{n}", x) for n, x in self.w.items()]
+        cols += [(f"{z}.t_room_c", x) for z, x in self.nb.items()]
         return cols
 
 

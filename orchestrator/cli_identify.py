@@ -122,6 +122,9 @@ def identify_cmd(
     report_dir: Annotated[
         Path | None, typer.Option("--report-dir", help="Fit report directory (default <out>-fit/).")
     ] = None,
+    report: Annotated[
+        bool, typer.Option(help="Write report.html and the PNGs (fit.json is always written).")
+    ] = True,
 ) -> None:
     """Identify every zone's model (ARX, order 1-3 chosen by n_pred-step error) from an experiment or data."""
     from orchestrator.arx import FitError
@@ -171,8 +174,10 @@ def identify_cmd(
         t_fit = time.perf_counter()
         res = identify(scn, trend, validate_days=validate_days)
         fit_s = time.perf_counter() - t_fit
-    except (ScenarioError, DataError, FitError) as exc:
+    except (ScenarioError, DataError) as exc:
         raise fail(str(exc)) from None
+    except FitError as exc:  # name the data it came from
+        raise fail(f"{from_csv if from_csv is not None else 'the experiment'}: {exc}") from None
     except KeyboardInterrupt:
         typer.echo(f"\ninterrupted: nothing identified; the experiment's steps are in {rdir}", err=True)
         raise typer.Exit(code=130) from None
@@ -185,7 +190,7 @@ def identify_cmd(
         out.write_text(models_file_text(scn, res.models, comments))
     except OSError as exc:
         raise fail(f"--out {out}: cannot write: {exc}") from None
-    html = write_fit_report(res, rdir, {**meta, "fit_s": fit_s})
+    html = write_fit_report(res, rdir, {**meta, "fit_s": fit_s}, figures=report)
     for s in res.selections:
         errs = ", ".join(f"order {f.order}: {f.rmse_n:.4f} K" for f in s.fits)
         typer.echo(f"{s.zone:10s} order {s.chosen.order}  {s.n_pred}-step validation RMSE  {errs}")
@@ -194,7 +199,7 @@ def identify_cmd(
     typer.echo(
         f"fit of {len(res.selections)} zones in {fit_s:.3f} s; {time.perf_counter() - t0:.1f} s in all"
     )
-    typer.echo(f"models: {out}\nreport: {html}")
+    typer.echo(f"models: {out}\nreport: {html}" if report else f"models: {out}\nfit: {html}")
 
 
 def register(app: typer.Typer) -> None:

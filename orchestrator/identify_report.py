@@ -47,7 +47,7 @@ def fit_json(res: IdentResult, meta: dict[str, Any]) -> dict[str, Any]:
 
 def _save(fig: Figure, path: Path) -> None:
     FigureCanvasAgg(fig)
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=72)
 
 
 def _zone_figure(res: IdentResult, i: int, path: Path) -> None:
@@ -85,7 +85,7 @@ def _zone_figure(res: IdentResult, i: int, path: Path) -> None:
     ax3.set_xlabel("time after a +1 K supply-air step [h]")
     ax3.set_ylabel("room [K]")
     ax3.legend(loc="best", fontsize=8)
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.08, right=0.98, top=0.95, bottom=0.07, hspace=0.35)
     _save(fig, path)
 
 
@@ -103,15 +103,18 @@ def _orders_figure(res: IdentResult, path: Path) -> None:
     ax.set_yscale("log")
     ax.set_ylabel("n_pred-step validation RMSE [K]")
     ax.legend(fontsize=8)
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.12, right=0.98, top=0.95, bottom=0.12)
     _save(fig, path)
 
 
-def write_fit_report(res: IdentResult, out_dir: Path, meta: dict[str, Any]) -> Path:
-    """Write fit.json, the PNGs and report.html into ``out_dir`` (created); return the HTML path."""
+def write_fit_report(res: IdentResult, out_dir: Path, meta: dict[str, Any], *, figures: bool = True) -> Path:
+    """Write fit.json, the PNGs and report.html into ``out_dir`` (created); return the HTML path
+    (``figures=False``: fit.json only, and its path)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     info = fit_json(res, meta)
     (out_dir / "fit.json").write_text(json.dumps(info, indent=2) + "\n")
+    if not figures:
+        return out_dir / "fit.json"
     _orders_figure(res, out_dir / "fit_orders.png")
     rows = []
     figs = []

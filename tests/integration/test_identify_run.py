@@ -1,0 +1,57 @@
+"""`zonempc identify` through the distributed runtime (router, plant and zone processes over Zenoh on
+loopback): the experiment's time series equals the in-process experiment to 1e-9 and the identified
+models equal those of `--in-process` to 1e-6."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from integration_helpers import print_logs
+
+from building.scenario import load_scenario
+from orchestrator.launch import stop_group
+from plant_sim.timeseries import read_csv
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
+
+MASS = "paper-six-offices-mass"
+
+
+def _identify(base: Path, name: str, *extra: str) -> Path:
+    log = base / f"{name}.log"
+    out = base / f"{name}.toml"
+    args = [sys.executable, "-m", "orchestrator", "identify", MASS, "--days", "2", "--seed", "3"]
+    with log.open("wb") as fh:
+        p = subprocess.Popen(
+            [*args, "--out", str(out), "--no-report", *extra],
+            stdout=fh,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
+    try:
+        rc = p.wait(timeout=100)
+    finally:
+        stop_group(p, grace_s=2.0)
+    if rc != 0:
+        print_logs([log, *sorted((base / f"{name}-fit" / "experiment" / "logs").glob("*.log"))])
+    assert rc == 0, log.read_text()
+    return out
+
+
+def test_distributed_experiment_equals_in_process(tmp_path: Path) -> None:
+    dist = _identify(tmp_path, "dist")
+    local = _identify(tmp_path, "local", "--in-process")
+    _, _, t_out_d, num_d, text_d = read_csv(tmp_path / "dist-fit" / "experiment" / "timeseries.csv")
+    _, _, t_out_l, num_l, _ = read_csv(tmp_path / "local-fit" / "experiment" / "timeseries.csv")
+    assert {m for row in text_d["mode"] for m in row} == {"excite"}
+    assert t_out_d.size == t_out_l.size == round(2 * 86400 / 500)
+    for f in ("t_room_c", "t_supply_c"):
+        assert np.max(np.abs(num_d[f] - num_l[f])) < 1e-9, f
+    for a, b in zip(load_scenario(str(dist)).models, load_scenario(str(local)).models, strict=True):
+        assert a.zone == b.zone
+        assert np.max(np.abs(np.array(a.a) - np.array(b.a))) < 1e-6
+        assert np.max(np.abs(np.array(a.b) - np.array(b.b))) < 1e-6
