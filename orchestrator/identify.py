@@ -374,3 +374,107 @@ def model_summary(m: ZoneModel) -> dict[str, float | list[float]]:
 
 
 __all__ += ["FitError", "model_summary", "step_response"]
+
+
+# ------------------------------------------------------------------------- the true model, same form
+
+
+def _zoh_foh(a: np.ndarray, b: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Φ, Γ0 = ∫ e^{A(dt−s)} b ds and Γ1 = ∫ e^{A(dt−s)} b s/dt ds (b (ns, m)) from one matrix exponential."""
+    from scipy.linalg import expm
+
+    ns, m = b.shape
+    big = np.zeros((ns + 2 * m, ns + 2 * m))
+    big[:ns, :ns] = a
+    big[:ns, ns : ns + m] = b
+    big[ns : ns + m, ns + m :] = np.eye(m) / dt_s
+    e = expm(big * dt_s)
+    return e[:ns, :ns], e[:ns, ns : ns + m], e[:ns, ns + m :]
+
+
+def physical_zone_model(scn: Scenario, zone: str) -> ZoneModel:
+    """The zone's own physics (air, and its mass node if it has one) in the form of an identified model:
+    the reference "true model" of the same order (1 without mass, 2 with).
+
+    Method: exact ZOH of the zone's 1- or 2-state model with the supply air, the outdoor temperature,
+    the gains and the fixed-temperature spaces held over the step, and the neighbours' temperatures
+    taken linear inside the step (first-order hold, as the physical decoupler assumes); then the
+    transfer-function (ARX) form, A = det(I − Φ q⁻¹) and each input's numerator
+    c adj(qI − Φ) g = det(qI − Φ + g c) − det(qI − Φ). Exact for a single zone; for a building it
+    differs from the plant only by the neighbours' trajectory inside a step (FOH).
+    """
+    from building.scenario.thermal import network_from_scenario
+
+    net = network_from_scenario(scn)
+    i = scn.zone_index(zone)
+    nbs = scn.neighbours(zone)
+    c_a = float(net.c_j_per_k[i])
+    g_am = float(net.g_air_mass_w_per_k[i])
+    has_mass = net.c_mass_j_per_k[i] > 0
+    ns = 2 if has_mass else 1
+    g_nb = np.array([net.g_wall_w_per_k[i, scn.zone_index(n)] for n in nbs])
+    loss = net.g_flow_w_per_k[i] + net.g_facade_w_per_k[i] + net.g_boundary_w_per_k[i] + g_nb.sum() + g_am
+    a = np.zeros((ns, ns))
+    a[0, 0] = -loss / c_a
+    inputs = np.zeros((ns, 4 + len(nbs)))  # Tu, T0, gains [W], constant 1, neighbours …
+    inputs[0, 0] = net.g_flow_w_per_k[i] / c_a
+    inputs[0, 1] = net.g_facade_w_per_k[i] / c_a
+    inputs[0, 2] = 1.0 / c_a
+    inputs[0, 3] = net.q_boundary_w[i] / c_a
+    inputs[0, 4:] = g_nb / c_a
+    if has_mass:
+        c_m, g_mo = float(net.c_mass_j_per_k[i]), float(net.g_mass_out_w_per_k[i])
+        a[0, 1] = g_am / c_a
+        a[1, 0] = g_am / c_m
+        a[1, 1] = -(g_am + g_mo) / c_m
+        inputs[1, 1] = g_mo / c_m
+    phi, g0, g1 = _zoh_foh(a, inputs, scn.dt_s)
+    c = np.zeros((1, ns))
+    c[0, 0] = 1.0
+    a_poly = np.poly(phi)
+
+    def num(g: np.ndarray) -> np.ndarray:  # [n1 … n_ns] of the numerator in q⁻¹
+        out: np.ndarray = (np.poly(phi - g[:, None] @ c) - a_poly)[1:]
+        return out
+
+    coupling = {}
+    for j, n in enumerate(nbs):  # (Γ0 − Γ1) y_j(k) + Γ1 y_j(k+1) in x(k+1)
+        held, ramp = num(g0[:, 4 + j] - g1[:, 4 + j]), num(g1[:, 4 + j])
+        cj = np.zeros(ns + 1)
+        cj[:ns] += ramp
+        cj[1:] += held
+        coupling[n] = cj
+    d = {"t_out_c": num(g0[:, 1]), "gains_w": num(g0[:, 2])}
+    from building.scenario.zone_model import model_from_arrays
+
+    return model_from_arrays(
+        zone, scn.dt_s, a_poly, num(g0[:, 0]), d=d, coupling=coupling, offset_c=float(num(g0[:, 3]).sum())
+    )
+
+
+__all__ += ["physical_zone_model"]
+
+
+def identify_in_process(
+    scn: Scenario, days: float, excitation: Excitation, *, validate_days: float | None = None
+) -> IdentResult:
+    """The experiment in process (``simulate``'s lockstep) and the fit: ``identify --in-process``
+    without the files (benchmarks and tests)."""
+    from building.scenario.series import compile_series
+    from orchestrator.simulate import simulate
+
+    exp = experiment_scenario(scn, days, excitation)
+    rec = simulate(exp).recorder
+    gains = np.array(compile_series(exp).gains_w[: exp.n_steps])
+    trend = trend_from_recorder(
+        exp.zone_names, exp.dt_s, rec.t_out_c, rec.num["t_room_c"], rec.num["t_supply_c"], gains
+    )
+    return identify(scn, trend, validate_days=validate_days)
+
+
+def with_models(scn: Scenario, models: Sequence[ZoneModel]) -> Scenario:
+    """``scn`` with ``models`` as its ``[models]`` (text and all)."""
+    return parse_scenario(strip_tables(scn.text) + "\n" + models_toml(models), scn.source)
+
+
+__all__ += ["identify_in_process", "with_models"]

@@ -39,6 +39,11 @@ with y_j(k+1) the neighbour's published prediction T̂_j(k+1) (lag 0), y_j(k), y
 in the neighbours' trajectories (the same recursion with T̂_j(k+1+j)): ``nb_map`` maps their
 flattened trajectories, ``past`` the measured past, both built once from impulses of the recursion.
 It needs b0 ≠ 0 and the zeros of B inside the unit circle (``zone_model.decoupling_problem``).
+
+A first-order model (na = 1, one b) with ``tc_s`` set also gets the paper's pole assignment: the
+nominal model becomes y(k+1) = a_d y + b_d v + d0 T0 + offset, a_d = e^{−dt/Tc}, b_d = Kc (1 − a_d),
+by u = e_v v + e_y y + δ with e_v = b_d/b0, e_y = (a_d + a1)/b0 — the physical decoupler's law with the
+identified coefficients. Higher orders keep their own dynamics (e_v = 1, e_y = 0).
 """
 
 from __future__ import annotations
@@ -198,9 +203,12 @@ class ArxDecoupler:
         return np.concatenate([past_delta, past_y.ravel()])
 
 
-def make_arx_decoupler(m: ZoneModel, neighbours: tuple[str, ...], n_h: int) -> ArxDecoupler:
+def make_arx_decoupler(
+    m: ZoneModel, neighbours: tuple[str, ...], n_h: int, tc_s: float | None = None, kc: float = 1.0
+) -> ArxDecoupler:
     """The generalised decoupling of identified model ``m`` over ``n_h`` steps; ``neighbours`` the
-    zone's neighbours in order (a neighbour the model has no term for gets zeros)."""
+    zone's neighbours in order (a neighbour the model has no term for gets zeros); ``tc_s``, ``kc``:
+    the pole assignment of a first-order model (module docstring)."""
     n_lag = max((len(c) for _, c in m.coupling), default=1)
     c = np.zeros((len(neighbours), n_lag))
     for i, z in enumerate(neighbours):
@@ -225,4 +233,12 @@ def make_arx_decoupler(m: ZoneModel, neighbours: tuple[str, ...], n_h: int) -> A
         y = zero_y.copy()
         y.flat[r] = 1.0
         past_map[n_pd + r] = proto.delta(zero_t, zero_d, y)
+    if tc_s is not None and m.na == 1 and b.size == 1 and m.nk == 0:
+        if not (tc_s > 0 and kc > 0):
+            raise ValueError(f"need tc_s > 0 and kc > 0, got {tc_s=}, {kc=}")
+        a_d = math.exp(-m.dt_s / tc_s)
+        b_d = kc * (1.0 - a_d)
+        model = Carima(a=np.array([1.0, -a_d]), b=np.array([b_d]), d=m.d_of("t_out_c"))
+        e_v, e_y = b_d / b[0], (a_d + m.a[1]) / b[0]
+        return ArxDecoupler(b, c, n_h, nb_map, past_map, model, e_v, e_y)
     return ArxDecoupler(b, c, n_h, nb_map, past_map, proto.model)

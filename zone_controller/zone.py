@@ -102,7 +102,7 @@ class ZoneLogic:
             if abs(model.dt_s - self.dt_s) > 1e-9 * self.dt_s:
                 raise ValueError(f"zone {self.zone}: the model's dt_s {model.dt_s} is not the step {dt_s}")
             if cs.decoupling:
-                self.arx = make_arx_decoupler(model, local.neighbours, cs.n_ctrl)
+                self.arx = make_arx_decoupler(model, local.neighbours, cs.n_ctrl, cs.tc_s, cs.kc)
                 model_c = self.arx.model
             else:
                 model_c = arx_model(model)
@@ -144,14 +144,14 @@ class ZoneLogic:
         self._busy_s = 0.0  # compute time of this step so far (begin + plan + command, not the waits)
         # constraints (eq. 16–17): rows built once from the own model; the solver is built on first need
         g = self.gpc.pred.g
-        d = self.decoupler
-        n_nb_dec = len(self.neighbours) if self.arx is not None else 0  # Tu = v + δ(neighbours)
+        d: Decoupler | ArxDecoupler | None = self.decoupler or self.arx
+        n_nb_dec = len(self.neighbours) if self.arx is not None else 0  # Tu = e_v v + e_y y + δ(neighbours)
         self.limits = Limits(
             g,
             d.e_v if d is not None else 1.0,
             d.e_y if d is not None else 0.0,
-            d.e_nb if d is not None else np.zeros(n_nb_dec),
-            d.f_nb if d is not None else np.zeros(n_nb_dec),
+            self.decoupler.e_nb if self.decoupler is not None else np.zeros(n_nb_dec),
+            self.decoupler.f_nb if self.decoupler is not None else np.zeros(n_nb_dec),
             cs.t_supply_min_c,
             cs.t_supply_max_c,
             cs.dt_supply_max_c,
@@ -303,10 +303,11 @@ class ZoneLogic:
         """
         self.begin(k, t_s, t_room_c, t_nb_c, t_out_forecast_c)
         self.gpc.commit(float(v_applied))
-        if self.arx is not None:  # δ(k) = Tu − v − feed-forward (Tu = v + δ + ff)
+        if self.arx is not None:  # δ(k) = Tu − e_v v − e_y y − feed-forward (Tu = e_v v + e_y y + δ + ff)
             ff0 = float(self._tu_ff[0]) if self._tu_ff is not None else 0.0
             if t_supply_c is not None:
-                self._push_delta(float(t_supply_c) - float(v_applied) - ff0)
+                a = self.arx
+                self._push_delta(float(t_supply_c) - a.e_v * float(v_applied) - a.e_y * self.t_room_c - ff0)
             else:
                 self._push_delta(self._delta_steady())
         if t_supply_c is not None:
@@ -316,7 +317,7 @@ class ZoneLogic:
     def _t_supply_of(self, u: float) -> float:
         """Tu for input u at the start state, neighbours assumed steady (bumpless start only)."""
         if self.arx is not None:
-            return u + self._delta_steady()
+            return self.arx.e_v * u + self.arx.e_y * self.t_room_c + self._delta_steady()
         if self.decoupler is None:
             return u
         return self.decoupler.t_supply(u, self.t_room_c, self.t_nb_c, self._nb_zero)

@@ -161,7 +161,7 @@ def test_constant_input_is_refused_naming_it() -> None:
     with pytest.raises(FitError, match=r"column 't_out_c' is constant \(5\) .*rank"):
         fit_arx(d, 1)
     d = ZoneData("a", scn.dt_s, y[:, 0], np.full(y.shape[0], 21.0))
-    with pytest.raises(FitError, match="'a.t_supply_c' is constant"):
+    with pytest.raises(FitError, match=r"'a\.t_supply_c' is constant"):
         fit_arx(d, 1)
 
 

@@ -26,10 +26,9 @@ from zone_controller.zone import ZoneLogic
 MASS = "paper-six-offices-mass"
 
 
-@pytest.fixture(scope="module")
-def models() -> tuple[ZoneModel, ...]:
-    """Second-order models of every office of the mass building from a 6-day open-loop experiment."""
-    scn = load_scenario(MASS)
+def _fit(name: str, order: int) -> tuple[ZoneModel, ...]:
+    """Models of every office of ``name`` from a 6-day open-loop experiment."""
+    scn = load_scenario(name)
     net = network_from_scenario(scn)
     n, nz = 6 * 172, net.n_zones
     tu = excitation(n, [15.0] * nz, [35.0] * nz, clock_steps=6, seed=3)
@@ -42,8 +41,14 @@ def models() -> tuple[ZoneModel, ...]:
     out = []
     for i, z in enumerate(scn.zone_names):
         nb = {j: y[:, scn.zone_index(j)] for j in scn.neighbours(z)}
-        out.append(fit_arx(ZoneData(z, scn.dt_s, y[:, i], tu[:, i], {"t_out_c": t_out}, nb), 2))
+        out.append(fit_arx(ZoneData(z, scn.dt_s, y[:, i], tu[:, i], {"t_out_c": t_out}, nb), order))
     return tuple(out)
+
+
+@pytest.fixture(scope="module")
+def models() -> tuple[ZoneModel, ...]:
+    """Second-order models of the mass building (own dynamics kept by the decoupling)."""
+    return _fit(MASS, 2)
 
 
 class ArxPlant:
@@ -81,9 +86,10 @@ class ArxPlant:
         return y
 
 
-def _run(models: tuple[ZoneModel, ...], decoupling: bool) -> tuple[float, float]:
-    """80 steps of every zone on the ARX plant; the largest |y(k+1) − nominal| and the largest move."""
-    text = builtin_text(MASS) + "\n" + models_toml(models)
+def _run(models: tuple[ZoneModel, ...], decoupling: bool, name: str = MASS) -> tuple[float, float]:
+    """80 steps of every zone on the ARX plant; the largest |y(k+1) − nominal| and the largest move
+    (nominal: the controller's CARIMA model plus the offset)."""
+    text = builtin_text(name) + "\n" + models_toml(models)
     scn = parse_scenario(text, "ident.toml")
     assert scn.models == models  # the TOML round trip is exact
     names = scn.zone_names
@@ -128,12 +134,12 @@ def _run(models: tuple[ZoneModel, ...], decoupling: bool) -> tuple[float, float]
         u = np.array([c.t_supply_c for c in cmds])
         new = plant.step(u, t_out)
         for i, (zl, _) in enumerate(zones):
-            m = zl.ident
+            m, nom = zl.ident, zl.gpc.model
             assert m is not None
             v_hist[i].append(cmds[i].v)
-            nominal = m.offset_c - sum(m.a[j] * y_hist[i][-j] for j in range(1, m.na + 1))
-            nominal += sum(m.b[j] * v_hist[i][-1 - j] for j in range(len(m.b)))
-            nominal += sum(c * ([*w_hist, t_out])[-1 - j] for j, c in enumerate(m.d_of("t_out_c")))
+            nominal = m.offset_c - sum(nom.a[j] * y_hist[i][-j] for j in range(1, nom.na + 1))
+            nominal += sum(nom.b[j] * v_hist[i][-1 - j] for j in range(nom.b.size))
+            nominal += sum(c * ([*w_hist, t_out])[-1 - j] for j, c in enumerate(nom.d))
             worst = max(worst, abs(new[i] - nominal))
             y_hist[i].append(float(new[i]))
         w_hist.append(t_out)
@@ -150,6 +156,20 @@ def test_decoupled_zones_follow_their_nominal_models(models) -> None:  # type: i
     # without the decoupling the neighbours' terms are felt: the same run misses the nominal model
     worst_nodec, _ = _run(models, False)
     assert worst_nodec > 1e-3, worst_nodec
+
+
+def test_first_order_models_get_the_papers_pole() -> None:
+    """First-order models of the six offices with tc_s: the nominal model is a_d = e^{−dt/Tc}, b_d = 1 − a_d
+    (the physical decoupler's), and the zones follow it to 1e-9 on the ARX plant."""
+    models = _fit("paper-six-offices", 1)
+    scn = parse_scenario(builtin_text("paper-six-offices") + "\n" + models_toml(models), "m.toml")
+    zl = ZoneLogic.from_scenario("west", scn)
+    a_d = np.exp(-scn.dt_s / 1718.8)
+    assert zl.gpc.model.a.tolist() == pytest.approx([1.0, -a_d], abs=1e-12)
+    assert zl.gpc.model.b.tolist() == pytest.approx([1.0 - a_d], abs=1e-12)
+    worst, moved = _run(models, True, "paper-six-offices")
+    assert worst < 1e-9, worst
+    assert moved > 0.5
 
 
 def test_maps_equal_the_recursion(models) -> None:  # type: ignore[no-untyped-def]

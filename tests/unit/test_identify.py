@@ -66,7 +66,9 @@ def _trend_csv(ident: Path, path: Path, drop: slice | None = None) -> list[list[
     exp = load_scenario(str(ident / "m-fit" / "experiment" / "scenario.toml"))
     gains = compile_series(exp).gains_w[: t_s.size]
     header = ["t_s", "t_out_c"]
-    header += [f"{z}.{f}" for z in zones for f in ("t_room_c", "t_supply_c")] + [f"{z}.gains_w" for z in zones]
+    header += [f"{z}.{f}" for z in zones for f in ("t_room_c", "t_supply_c")] + [
+        f"{z}.gains_w" for z in zones
+    ]
     rows = [header]
     for k in range(t_s.size):
         if drop is not None and drop.start <= k < drop.stop:
@@ -138,8 +140,10 @@ def test_bad_csv_missing_column(ident: Path, tmp_path: Path) -> None:
 
 def test_bad_csv_nans(ident: Path, tmp_path: Path) -> None:
     line = _bad(ident, tmp_path, _set("north.t_room_c", "nan", slice(10, 13)))
-    assert line.endswith("column 'north.t_room_c': 3 empty or NaN cells (lines 12-14); leave such rows out"
-                         " (the gap is then handled) or fill them")
+    assert line.endswith(
+        "column 'north.t_room_c': 3 empty or NaN cells (lines 12-14); leave such rows out"
+        " (the gap is then handled) or fill them"
+    )
     line = _bad(ident, tmp_path, _set("t_out_c", "", slice(40, 41)))
     assert "column 't_out_c': 1 empty or NaN cells (line 42)" in line
 
@@ -165,7 +169,8 @@ def test_bad_csv_irregular_and_not_a_number(ident: Path, tmp_path: Path) -> None
 
 def test_simulate_with_models(ident: Path, tmp_path: Path) -> None:
     r = CliRunner().invoke(
-        app, ["simulate", MASS, "--models", str(ident / "m.toml"), "--out", str(tmp_path / "s"), "--no-report"]
+        app,
+        ["simulate", MASS, "--models", str(ident / "m.toml"), "--out", str(tmp_path / "s"), "--no-report"],
     )
     assert r.exit_code == 0, r.output
     saved = load_scenario(str(tmp_path / "s" / "scenario.toml"))
@@ -173,4 +178,7 @@ def test_simulate_with_models(ident: Path, tmp_path: Path) -> None:
     (tmp_path / "none.toml").write_text("[scenario]\nname = 'x'\n")
     r = CliRunner().invoke(app, ["simulate", MASS, "--models", str(tmp_path / "none.toml")])
     assert r.exit_code == 1
-    assert r.output.strip() == f"error: {tmp_path / 'none.toml'}: no [models] table (write one with `zonempc identify`)"
+    assert (
+        r.output.strip()
+        == f"error: {tmp_path / 'none.toml'}: no [models] table (write one with `zonempc identify`)"
+    )

@@ -1,0 +1,60 @@
+"""Closed loops with identified models (in process).
+
+- ``paper-six-offices`` (no mass, no noise): decoupled GPC with models identified from a 14-day
+  experiment follows decoupled GPC with the physical model within 0.01 K at every step and zone
+  (first-order models with the paper's Tc, so the two decoupled zones are the same model up to the fit).
+- ``paper-six-offices-mass`` (occupancy 8–18 h, the −10 K outdoor step of paper-compare): GPC with the
+  identified models against GPC with the true model of the same order (``physical_zone_model``: exact
+  ZOH of each office's 2R2C, neighbours first-order hold), GPC with the air-only physical model and
+  PID; discomfort and heating printed; identified no worse than 1.5 × true on discomfort.
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+
+import numpy as np
+import pytest
+
+from building.scenario import load_scenario
+from building.scenario.experiment import Excitation
+from orchestrator.identify import identify_in_process, physical_zone_model, with_models
+from orchestrator.results import kpis_of
+from orchestrator.simulate import simulate
+
+
+def test_six_offices_identified_follows_true_closed_loop() -> None:
+    scn = load_scenario("paper-six-offices")
+    res = identify_in_process(scn, 14, Excitation(seed=1))
+    assert [s.chosen.order for s in res.selections] == [1] * 6
+    assert "t_out_c is constant" in res.notes[0]  # 5 °C throughout: no outdoor term
+    true = simulate(scn).recorder
+    ident = simulate(with_models(scn, res.models)).recorder
+    dy = np.max(np.abs(ident.num["t_room_c"] - true.num["t_room_c"]))
+    du = np.max(np.abs(ident.num["t_supply_c"] - true.num["t_supply_c"]))
+    print(f"\nsix offices: identified vs true closed loop: max |ΔT| {dy:.2e} K, max |ΔTu| {du:.2e} K")
+    assert dy < 0.01
+    assert np.ptp(true.num["t_room_c"]) > 2.5  # the setpoint steps happened
+
+
+def test_mass_building_closed_loop_comparison(capsys: pytest.CaptureFixture[str]) -> None:
+    scn = load_scenario("paper-six-offices-mass")
+    res = identify_in_process(scn, 14, Excitation(seed=0))
+    true_models = [physical_zone_model(scn, z) for z in scn.zone_names]
+    pid = {z.name: dc.replace(z.controller, kind="pid") for z in scn.zones}
+    runs = {
+        "gpc, identified (order 2)": simulate(with_models(scn, res.models)),
+        "gpc, true model (order 2)": simulate(with_models(scn, true_models)),
+        "gpc, air-only physical": simulate(scn),
+        "pid": simulate(scn, settings=pid),
+    }
+    kp = {name: kpis_of(scn, r.recorder)["total"] for name, r in runs.items()}
+    with capsys.disabled():
+        print("\npaper-six-offices-mass, 2 days: discomfort [K h], heating [kWh], occupied IAE [K h]")
+        for name, k in kp.items():
+            print(
+                f"  {name:28s} {k['discomfort_kh']:8.3f} {k['heating_kwh']:8.2f} {k['iae_occupied_kh']:8.3f}"
+            )
+    ident, true = kp["gpc, identified (order 2)"], kp["gpc, true model (order 2)"]
+    assert ident["discomfort_kh"] <= 1.5 * true["discomfort_kh"]
+    assert ident["heating_kwh"] == pytest.approx(true["heating_kwh"], rel=0.05)
