@@ -10,7 +10,8 @@ y the room temperature, u the supply air, w_m the measured disturbances (outdoor
 y_j the neighbours' temperatures (lag 0 included: inside a step the neighbour moves from y_j(k−1) to
 y_j(k), and the exact sampled coupling weighs both). The parameters minimise the one-step error over
 the usable rows of the training samples (all lags inside a run of valid samples, so gaps cut the data
-into runs and no row straddles one). The columns are scaled to unit RMS before ``lstsq``.
+into runs and no row straddles one). The columns are scaled to unit RMS and the normal equations
+solved (Cholesky; a vanishing ridge for an order above what the data need).
 
 The n-step prediction from a start s uses y measured up to s and the model's own outputs after it,
 with u, w and the neighbours' y measured (a controller takes the neighbours' from their published
@@ -40,7 +41,8 @@ __all__ = [
     "select_order",
 ]
 
-RANK_TOL = 1e-9  # smallest singular value / largest of the scaled regressors below which a fit is refused
+RANK_TOL_PIVOT = 1e-7  # smallest Cholesky pivot / largest of the scaled Gram matrix: below, a fit is refused
+RIDGE = 1e-10  # relative ridge of an over-parameterised (non-strict) fit
 MIN_ROWS_PER_PARAM = 3  # usable rows per parameter, at least
 
 
@@ -165,16 +167,29 @@ def fit_arx(
         )
     phi, names = _regressors(data, order, nk, rows)
     target = data.y[rows]
-    scale = np.sqrt(np.mean(phi**2, axis=0))
+    # normal equations of the columns scaled to unit RMS: a (n_par, n_par) Gram matrix is one BLAS
+    # product, where an SVD or QR of the tall matrix costs ~100 times more on a loaded machine
+    gram_raw = phi.T @ phi
+    scale = np.sqrt(np.diag(gram_raw) / rows.size)
     scale[scale == 0.0] = 1.0
-    sc = phi / scale
-    theta_s, _, rank, sv = np.linalg.lstsq(sc, target, rcond=None)
-    if strict and (rank < sc.shape[1] or sv[-1] < RANK_TOL * sv[0]):
-        check_excitation(data, ok)
-        raise FitError(
-            f"zone {data.zone}: the regressors of order {order} are collinear (rank {rank} of {sc.shape[1]},"
-            f" condition {sv[0] / max(sv[-1], 1e-300):.3g}): the inputs do not excite the model"
-        )
+    gram = gram_raw / np.outer(scale, scale)
+    rhs = (phi.T @ target) / scale
+    if strict:
+        try:
+            piv = np.diag(np.linalg.cholesky(gram))
+        except np.linalg.LinAlgError:
+            piv = np.zeros(1)
+        if piv.min() <= RANK_TOL_PIVOT * piv.max():
+            check_excitation(data, ok)
+            raise FitError(
+                f"zone {data.zone}: the regressors of order {order} are collinear (a Cholesky pivot of"
+                f" {piv.min() / max(piv.max(), 1e-300):.2g} of the largest):"
+                " the inputs do not excite the model"
+            )
+        theta_s = np.linalg.solve(gram, rhs)
+    else:  # possibly over-parameterised: a vanishing ridge picks one of the equivalent solutions
+        ridge = RIDGE * float(np.trace(gram)) / gram.shape[0]
+        theta_s = np.linalg.solve(gram + ridge * np.eye(gram.shape[0]), rhs)
     theta = theta_s / scale
     p = dict(zip(names, theta.tolist(), strict=True))
     a = np.array([1.0] + [p[f"a{i}"] for i in range(1, order + 1)])

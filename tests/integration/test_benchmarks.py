@@ -32,6 +32,7 @@ CASES = [
         r"router\s+c\s+(\d+)",
     ),
     ("compare_default.py", [], r"with report\): ([\d.]+) s, target"),
+    ("identify.py", ["--repeat", "1"], r"order selection: median ([\d.]+) s"),
 ]
 
 
