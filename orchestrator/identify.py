@@ -87,9 +87,7 @@ def experiment_scenario(scn: Scenario, days: float, excitation: Excitation) -> S
         raise ScenarioError(f"{scn.source}: --days must be > 0, got {days}")
     text = _set_duration(strip_tables(scn.text), days * 86400.0, scn.source)
     text += "\n# the identification experiment (zonempc identify)\n" + excitation_toml(excitation)
-    # not "builtin:NAME": a run would load the built-in by name (orchestrator/launch.py), not this text
-    source = scn.source.replace("builtin:", "identify-experiment:", 1)
-    return parse_scenario(text, source)
+    return parse_scenario(text, _derived_source(scn.source, "identify-experiment"))
 
 
 def models_file_text(scn: Scenario, models: Sequence[ZoneModel], comments: Mapping[str, str]) -> str:
@@ -120,8 +118,14 @@ def apply_models(scn: Scenario, models_path: Path) -> Scenario:
     text = (
         strip_tables(scn.text) + f"\n# identified zone models from {models_path.name}\n" + models_toml(models)
     )
-    out = parse_scenario(text, scn.source)
-    return out
+    return parse_scenario(text, _derived_source(scn.source, "with-models"))
+
+
+def _derived_source(source: str, what: str) -> str:
+    """The source of a scenario derived from ``source``: never ``builtin:NAME``, which a run would load
+    by name (orchestrator/launch.py) instead of the derived text; a file path is kept (weather files
+    resolve relative to it, and a run, seeing a text other than the file's, uses the text)."""
+    return source.replace("builtin:", f"{what}:", 1) if source.startswith("builtin:") else source
 
 
 # ------------------------------------------------------------------------------------------------ data
@@ -474,7 +478,9 @@ def identify_in_process(
 
 def with_models(scn: Scenario, models: Sequence[ZoneModel]) -> Scenario:
     """``scn`` with ``models`` as its ``[models]`` (text and all)."""
-    return parse_scenario(strip_tables(scn.text) + "\n" + models_toml(models), scn.source)
+    return parse_scenario(
+        strip_tables(scn.text) + "\n" + models_toml(models), _derived_source(scn.source, "with-models")
+    )
 
 
 __all__ += ["identify_in_process", "with_models"]

@@ -73,14 +73,18 @@ def controller_meta(scn: Scenario) -> dict[str, Any]:
 
     ``{"controller": "gpc"}`` or ``{"controller": "pid"}`` when every zone runs that kind; a mix gives
     ``{"controller": "mixed: gpc 4, pid 2", "zone_controllers": {zone: kind, ...}}`` (kinds in
-    alphabetical order, zones in scenario order).
+    alphabetical order, zones in scenario order). An identification experiment (``[excitation]``) is
+    ``{"controller": "excitation (rbs)"}``; identified models add ``"models": {zone: "order 2", ...}``.
     """
+    if scn.excitation is not None:
+        return {"controller": f"excitation ({scn.excitation.kind})"}
+    extra: dict[str, Any] = {"models": {m.zone: f"order {m.na}" for m in scn.models}} if scn.models else {}
     kinds = {z.name: z.controller.kind for z in scn.zones}
     counts = Counter(kinds.values())
     if len(counts) == 1:
-        return {"controller": next(iter(counts))}
+        return {"controller": next(iter(counts)), **extra}
     mix = ", ".join(f"{kind} {n}" for kind, n in sorted(counts.items()))
-    return {"controller": f"mixed: {mix}", "zone_controllers": kinds}
+    return {"controller": f"mixed: {mix}", "zone_controllers": kinds, **extra}
 
 
 def kpis_of(scn: Scenario, rec: Recorder) -> dict[str, Any]:

@@ -55,3 +55,34 @@ def test_distributed_experiment_equals_in_process(tmp_path: Path) -> None:
         assert a.zone == b.zone
         assert np.max(np.abs(np.array(a.a) - np.array(b.a))) < 1e-6
         assert np.max(np.abs(np.array(a.b) - np.array(b.b))) < 1e-6
+
+
+def test_run_with_models_equals_simulate(tmp_path: Path) -> None:
+    """`zonempc run --models`: the zone processes use the identified models (the lockstep trajectory
+    equals the in-process simulate with the same models to 1e-9, and differs from the physical one)."""
+    from orchestrator.identify import apply_models
+    from orchestrator.simulate import simulate
+
+    models = _identify(tmp_path, "m", "--in-process")
+    log = tmp_path / "run.log"
+    out = tmp_path / "run"
+    with log.open("wb") as fh:
+        p = subprocess.Popen(
+            [sys.executable, "-m", "orchestrator", "run", MASS, "--models", str(models), "--out", str(out),
+             "--no-report"],
+            stdout=fh, stderr=subprocess.STDOUT, start_new_session=True,
+        )  # fmt: skip
+    try:
+        rc = p.wait(timeout=100)
+    finally:
+        stop_group(p, grace_s=2.0)
+    if rc != 0:
+        print_logs([log, *sorted((out / "logs").glob("*.log"))])
+    assert rc == 0, log.read_text()
+    _, _, _, num, _ = read_csv(out / "timeseries.csv")
+    scn = load_scenario(MASS)
+    want = simulate(apply_models(scn, models)).recorder
+    physical = simulate(scn).recorder
+    for f in ("t_room_c", "t_supply_c"):
+        assert np.max(np.abs(num[f] - want.num[f])) < 1e-9, f
+    assert np.max(np.abs(num["t_supply_c"] - physical.num["t_supply_c"])) > 0.1

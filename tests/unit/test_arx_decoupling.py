@@ -213,3 +213,45 @@ def test_bad_model_tables() -> None:
         with pytest.raises(ScenarioError) as exc:
             parse_scenario(base + text, "m.toml")
         assert str(exc.value).startswith(msg), (str(exc.value), msg)
+
+
+def test_replay_rebuilds_an_identified_zone(models) -> None:  # type: ignore[no-untyped-def]
+    """A restarted zone with an identified model, replayed from the plant's rows, has the state of the
+    one that ran (GPC past, the decoupling's δ and neighbour memory), and its next command is equal."""
+    from building.scenario.series import compile_series, forecast_window, horizon_extra
+    from orchestrator.simulate import make_zones
+
+    scn = parse_scenario(builtin_text(MASS) + "\n" + models_toml(models), "m.toml")
+    series = compile_series(scn, horizon_extra(scn))
+    zones = make_zones(scn)
+    names = scn.zone_names
+    nb_idx = [np.array([names.index(n) for n in zl.neighbours], dtype=int) for zl in zones]
+    net = network_from_scenario(scn)
+    plant = CoupledPlant(net, scn.dt_s, np.array([z.t_init_c for z in scn.zones]))
+    rows = []
+    plans_prev: dict[str, NeighbourPlan | None] = dict.fromkeys(names)
+    for k in range(90):  # past the occupancy start (k = 58) into the outdoor step (k = 79)
+        t = plant.t_room_c.copy()
+        fc = forecast_window(series, scn, k, 20)
+        for zi, zl in enumerate(zones):
+            zl.begin(k, k * scn.dt_s, t[zi], t[nb_idx[zi]], fc)
+        plans = {zl.zone: zl.plan(plans_prev) for zl in zones}
+        cmds = [zl.command(plans) for zl in zones]
+        rows.append((k, t, fc.copy(), [c.v for c in cmds], [c.t_supply_c for c in cmds]))
+        plant.step(np.array([c.t_supply_c for c in cmds]), float(series.t_out_c[k]), series.gains_w[k],
+                   series.facade_ua_w_per_k[k])  # fmt: skip
+        plans_prev = plans
+    for zi, z in enumerate(names):
+        live = zones[zi]
+        assert isinstance(live, ZoneLogic)
+        assert live.arx is not None
+        fresh = ZoneLogic.from_scenario(z, scn)
+        for k, t, fc, v, tu in rows:
+            fresh.replay(k, k * scn.dt_s, t[zi], t[nb_idx[zi]], fc, v[zi], tu[zi])
+        assert np.allclose(fresh.gpc.y_hist, live.gpc.y_hist, atol=1e-12)
+        assert np.allclose(fresh.gpc.du_hist, live.gpc.du_hist, atol=1e-12)
+        assert fresh.gpc.u_prev == pytest.approx(live.gpc.u_prev, abs=1e-12)
+        assert np.allclose(fresh._past_delta, live._past_delta, atol=1e-9)
+        assert np.allclose(fresh._past_y, live._past_y, atol=1e-12)
+        assert fresh.t_supply_prev_c == pytest.approx(live.t_supply_prev_c, abs=1e-12)
+    assert max(abs(float(d)) for zl in zones for d in zl._past_delta) > 0.05  # δ is not trivially 0
