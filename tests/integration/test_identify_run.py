@@ -21,9 +21,16 @@ pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 MASS = "paper-six-offices-mass"
 
 
+@pytest.fixture(scope="module")
+def base(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tmp_path_factory.mktemp("identify")
+
+
 def _identify(base: Path, name: str, *extra: str) -> Path:
     log = base / f"{name}.log"
     out = base / f"{name}.toml"
+    if (base / f"{name}.toml").exists():  # made by an earlier test of this module
+        return base / f"{name}.toml"
     args = [sys.executable, "-m", "orchestrator", "identify", MASS, "--days", "2", "--seed", "3"]
     with log.open("wb") as fh:
         p = subprocess.Popen(
@@ -42,7 +49,8 @@ def _identify(base: Path, name: str, *extra: str) -> Path:
     return out
 
 
-def test_distributed_experiment_equals_in_process(tmp_path: Path) -> None:
+def test_distributed_experiment_equals_in_process(base: Path) -> None:
+    tmp_path = base
     dist = _identify(tmp_path, "dist")
     local = _identify(tmp_path, "local", "--in-process")
     _, _, t_out_d, num_d, text_d = read_csv(tmp_path / "dist-fit" / "experiment" / "timeseries.csv")
@@ -57,13 +65,13 @@ def test_distributed_experiment_equals_in_process(tmp_path: Path) -> None:
         assert np.max(np.abs(np.array(a.b) - np.array(b.b))) < 1e-6
 
 
-def test_run_with_models_equals_simulate(tmp_path: Path) -> None:
+def test_run_with_models_equals_simulate(base: Path, tmp_path: Path) -> None:
     """`zonempc run --models`: the zone processes use the identified models (the lockstep trajectory
     equals the in-process simulate with the same models to 1e-9, and differs from the physical one)."""
     from orchestrator.identify import apply_models
     from orchestrator.simulate import simulate
 
-    models = _identify(tmp_path, "m", "--in-process")
+    models = _identify(base, "dist")
     log = tmp_path / "run.log"
     out = tmp_path / "run"
     with log.open("wb") as fh:

@@ -185,3 +185,23 @@ def test_gaps_cut_the_rows() -> None:
     a1, b0, _, _ = _exact_first_order(scn)
     assert abs(m.a[1] - a1) < 1e-6
     assert abs(m.b[0] - b0) < 1e-6
+
+
+def test_single_zone_with_mass_equals_the_true_second_order_model() -> None:
+    """One office with a mass node: the second-order fit equals ``physical_zone_model`` (exact ZOH of the
+    2R2C, its transfer-function form by determinants) to 1e-6 — two independent computations."""
+    from orchestrator.identify import physical_zone_model
+
+    text = ONE_ZONE.replace(
+        'airflow_m3_per_h = 100.0\n',
+        "airflow_m3_per_h = 100.0\nmass = { c_j_per_k = 4.0e5, ua_air_w_per_k = 40.0, ua_out_w_per_k = 7.0 }\n",
+    )
+    scn = parse_scenario(text, "one-mass.toml")
+    y, tu, t_out = _experiment(scn, 7)
+    got = fit_arx(_zone_data(scn, y, tu, t_out, "a"), 2)
+    want = physical_zone_model(scn, "a")
+    assert want.na == 2
+    for g, w in ((got.a, want.a), (got.b, want.b), (got.d_of("t_out_c"), want.d_of("t_out_c"))):
+        assert np.max(np.abs(np.array(g) - np.array(w))) < 1e-6, (g, w)
+    assert abs(got.offset_c - want.offset_c) < 1e-6
+    assert min(abs(p) for p in want.poles()) > 0.1  # both modes are there (fast 11 min, slow ~4 h)

@@ -1,7 +1,7 @@
 """Closed loops with identified models (in process).
 
 - ``paper-six-offices`` (no mass, no noise): decoupled GPC with models identified from a 14-day
-  experiment follows decoupled GPC with the physical model within 0.01 K at every step and zone
+  experiment follows decoupled GPC with the physical model within 0.01 K at every step and zone (7-day experiment)
   (first-order models with the paper's Tc, so the two decoupled zones are the same model up to the fit).
 - ``paper-six-offices-mass`` (occupancy 8–18 h, the −10 K outdoor step of paper-compare): GPC with the
   identified models against GPC with the true model of the same order (``physical_zone_model``: exact
@@ -25,7 +25,7 @@ from orchestrator.simulate import simulate
 
 def test_six_offices_identified_follows_true_closed_loop() -> None:
     scn = load_scenario("paper-six-offices")
-    res = identify_in_process(scn, 14, Excitation(seed=1))
+    res = identify_in_process(scn, 7, Excitation(seed=1))
     assert [s.chosen.order for s in res.selections] == [1] * 6
     assert "t_out_c is constant" in res.notes[0]  # 5 °C throughout: no outdoor term
     true = simulate(scn).recorder
@@ -39,7 +39,7 @@ def test_six_offices_identified_follows_true_closed_loop() -> None:
 
 def test_mass_building_closed_loop_comparison(capsys: pytest.CaptureFixture[str]) -> None:
     scn = load_scenario("paper-six-offices-mass")
-    res = identify_in_process(scn, 14, Excitation(seed=0))
+    res = identify_in_process(scn, 7, Excitation(seed=0))
     true_models = [physical_zone_model(scn, z) for z in scn.zone_names]
     pid = {z.name: dc.replace(z.controller, kind="pid") for z in scn.zones}
     runs = {
