@@ -192,10 +192,8 @@ def test_single_zone_with_mass_equals_the_true_second_order_model() -> None:
     2R2C, its transfer-function form by determinants) to 1e-6 — two independent computations."""
     from orchestrator.identify import physical_zone_model
 
-    text = ONE_ZONE.replace(
-        'airflow_m3_per_h = 100.0\n',
-        "airflow_m3_per_h = 100.0\nmass = { c_j_per_k = 4.0e5, ua_air_w_per_k = 40.0, ua_out_w_per_k = 7.0 }\n",
-    )
+    mass = "mass = { c_j_per_k = 4.0e5, ua_air_w_per_k = 40.0, ua_out_w_per_k = 7.0 }\n"
+    text = ONE_ZONE.replace("airflow_m3_per_h = 100.0\n", "airflow_m3_per_h = 100.0\n" + mass)
     scn = parse_scenario(text, "one-mass.toml")
     y, tu, t_out = _experiment(scn, 7)
     got = fit_arx(_zone_data(scn, y, tu, t_out, "a"), 2)

@@ -1,7 +1,7 @@
 """Closed loops with identified models (in process).
 
-- ``paper-six-offices`` (no mass, no noise): decoupled GPC with models identified from a 14-day
-  experiment follows decoupled GPC with the physical model within 0.01 K at every step and zone (7-day experiment)
+- ``paper-six-offices`` (no mass, no noise): decoupled GPC with models identified from a 7-day
+  experiment follows decoupled GPC with the physical model within 0.01 K at every step and zone
   (first-order models with the paper's Tc, so the two decoupled zones are the same model up to the fit).
 - ``paper-six-offices-mass`` (occupancy 8–18 h, the −10 K outdoor step of paper-compare): GPC with the
   identified models against GPC with the true model of the same order (``physical_zone_model``: exact
