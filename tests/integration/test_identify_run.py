@@ -72,10 +72,9 @@ def test_distributed_experiment_equals_in_process(base: Path) -> None:
 def test_run_with_models_equals_simulate(base: Path, tmp_path: Path) -> None:
     """`zonempc run --models`: the zone processes use the identified models (the lockstep trajectory
     equals the in-process simulate with the same models to 1e-9, and differs from the physical one)."""
+    from building.scenario import builtin_text
     from orchestrator.identify import apply_models
     from orchestrator.simulate import simulate
-
-    from building.scenario import builtin_text
 
     models = _identify(base, "dist")
     short = tmp_path / "short.toml"  # one day of the scenario (the occupancy start, not the outdoor step)
