@@ -83,8 +83,8 @@ def test_run_with_models_equals_simulate(base: Path, tmp_path: Path) -> None:
     out = tmp_path / "run"
     with log.open("wb") as fh:
         p = subprocess.Popen(
-            [sys.executable, "-m", "orchestrator", "run", str(short), "--models", str(models), "--out", str(out),
-             "--no-report"],
+            [sys.executable, "-m", "orchestrator", "run", str(short), "--models", str(models),
+             "--out", str(out), "--no-report"],
             stdout=fh, stderr=subprocess.STDOUT, start_new_session=True,
         )  # fmt: skip
     try:
