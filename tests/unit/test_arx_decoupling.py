@@ -255,3 +255,22 @@ def test_replay_rebuilds_an_identified_zone(models) -> None:  # type: ignore[no-
         assert np.allclose(fresh._past_y, live._past_y, atol=1e-12)
         assert fresh.t_supply_prev_c == pytest.approx(live.t_supply_prev_c, abs=1e-12)
     assert max(abs(float(d)) for zl in zones for d in zl._past_delta) > 0.05  # δ is not trivially 0
+
+
+def test_docs_models_example_parses_and_is_the_true_zone() -> None:
+    """docs/scenario-format.md's [models] example loads against its scenario and is close to the true
+    model of west (same gain to 0.1 %, slow time constant ~4 h)."""
+    import re
+    from pathlib import Path
+
+    from orchestrator.identify import physical_zone_model
+
+    doc = (Path(__file__).parents[2] / "docs" / "scenario-format.md").read_text()
+    ex = re.search(r"```toml\n(# west of paper-six-offices-mass.*?)```", doc, re.DOTALL)
+    assert ex is not None
+    scn = parse_scenario(builtin_text(MASS) + "\n" + ex.group(1), "doc.toml")
+    m = scn.model_of("west")
+    assert m is not None
+    assert m.dc_gain() == pytest.approx(physical_zone_model(scn, "west").dc_gain(), rel=1e-3)
+    tau_h = -scn.dt_s / np.log(np.max(np.abs(m.poles()))) / 3600
+    assert 3.5 < tau_h < 4.6
