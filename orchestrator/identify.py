@@ -33,15 +33,21 @@ from orchestrator.arx import FitError, Selection, ZoneData, select_order
 
 __all__ = [
     "DataError",
+    "FitError",
     "IdentResult",
     "Trend",
     "apply_models",
     "experiment_scenario",
     "identify",
+    "identify_in_process",
+    "model_summary",
     "models_file_text",
+    "physical_zone_model",
+    "step_response",
     "strip_tables",
     "trend_from_csv",
     "trend_from_recorder",
+    "with_models",
 ]
 
 GRID_TOL = 1e-3  # a sample time within this fraction of dt_s of the grid is on it
@@ -377,8 +383,6 @@ def model_summary(m: ZoneModel) -> dict[str, float | list[float]]:
     return {"dc_gain": m.dc_gain(), "time_constants_s": sorted(taus)}
 
 
-__all__ += ["FitError", "model_summary", "step_response"]
-
 
 # ------------------------------------------------------------------------- the true model, same form
 
@@ -456,8 +460,6 @@ def physical_zone_model(scn: Scenario, zone: str) -> ZoneModel:
     )
 
 
-__all__ += ["physical_zone_model"]
-
 
 def identify_in_process(
     scn: Scenario, days: float, excitation: Excitation, *, validate_days: float | None = None
@@ -482,5 +484,3 @@ def with_models(scn: Scenario, models: Sequence[ZoneModel]) -> Scenario:
         strip_tables(scn.text) + "\n" + models_toml(models), _derived_source(scn.source, "with-models")
     )
 
-
-__all__ += ["identify_in_process", "with_models"]
