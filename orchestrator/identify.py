@@ -383,7 +383,6 @@ def model_summary(m: ZoneModel) -> dict[str, float | list[float]]:
     return {"dc_gain": m.dc_gain(), "time_constants_s": sorted(taus)}
 
 
-
 # ------------------------------------------------------------------------- the true model, same form
 
 
@@ -460,7 +459,6 @@ def physical_zone_model(scn: Scenario, zone: str) -> ZoneModel:
     )
 
 
-
 def identify_in_process(
     scn: Scenario, days: float, excitation: Excitation, *, validate_days: float | None = None
 ) -> IdentResult:
@@ -483,4 +481,3 @@ def with_models(scn: Scenario, models: Sequence[ZoneModel]) -> Scenario:
     return parse_scenario(
         strip_tables(scn.text) + "\n" + models_toml(models), _derived_source(scn.source, "with-models")
     )
-
