@@ -89,7 +89,7 @@ def identify_cmd(
     out: Annotated[Path, typer.Option("--out", help="Where to write the scenario with its models.")] = Path(
         "models.toml"
     ),
-    days: Annotated[float, typer.Option("--days", help="Length of the experiment [days].")] = 14.0,
+    days: Annotated[float, typer.Option("--days", help="Length of the experiment (days).")] = 14.0,
     from_csv: Annotated[
         Path | None,
         typer.Option(
@@ -103,10 +103,10 @@ def identify_cmd(
     kind: Annotated[str, typer.Option("--kind", help=f"Excitation: {', '.join(EXCITATION_KINDS)}.")] = "rbs",
     amplitude_c: Annotated[
         float | None,
-        typer.Option("--amplitude", help="Supply-air amplitude [K] (default: half the limits' width)."),
+        typer.Option("--amplitude", help="Supply-air amplitude in K (default: half the limits' width)."),
     ] = None,
     clock_steps: Annotated[
-        int, typer.Option("--clock-steps", help="Clock period of the excitation [steps].")
+        int, typer.Option("--clock-steps", help="Clock period of the excitation (steps).")
     ] = 6,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the excitation (zone i: seed + i).")] = 0,
     validate_days: Annotated[
@@ -151,7 +151,10 @@ def identify_cmd(
             | ({} if amplitude_c is None else {"amplitude_c": amplitude_c}),
         )
     except ScenarioError as exc:
-        raise fail(str(exc)) from None
+        msg = str(exc)
+        for key, opt in _OPTIONS.items():
+            msg = msg.replace(f"identify: excitation.{key}:", f"{opt}:")
+        raise fail(msg) from None
     rdir = report_dir or out.with_name(out.name.removesuffix(".toml") + "-fit")
     try:
         claim_dir(rdir, "--report-dir")
@@ -174,8 +177,12 @@ def identify_cmd(
         t_fit = time.perf_counter()
         res = identify(scn, trend, validate_days=validate_days)
         fit_s = time.perf_counter() - t_fit
-    except (ScenarioError, DataError) as exc:
+    except ScenarioError as exc:
         raise fail(str(exc)) from None
+    except DataError as exc:  # name the data it came from (the CSV reader's messages name it already)
+        where = str(from_csv) if from_csv is not None else "the experiment"
+        msg = str(exc)
+        raise fail(msg if msg.startswith(where) else f"{where}: {msg}") from None
     except FitError as exc:  # name the data it came from
         raise fail(f"{from_csv if from_csv is not None else 'the experiment'}: {exc}") from None
     except KeyboardInterrupt:
@@ -200,6 +207,9 @@ def identify_cmd(
         f"fit of {len(res.selections)} zones in {fit_s:.3f} s; {time.perf_counter() - t0:.1f} s in all"
     )
     typer.echo(f"models: {out}\nreport: {html}" if report else f"models: {out}\nfit: {html}")
+
+
+_OPTIONS = {"kind": "--kind", "amplitude_c": "--amplitude", "clock_steps": "--clock-steps", "seed": "--seed"}
 
 
 def register(app: typer.Typer) -> None:

@@ -182,3 +182,21 @@ def test_simulate_with_models(ident: Path, tmp_path: Path) -> None:
         r.output.strip()
         == f"error: {tmp_path / 'none.toml'}: no [models] table (write one with `zonempc identify`)"
     )
+
+
+@pytest.mark.parametrize(
+    ("args", "msg"),
+    [
+        (["--kind", "sine"], "error: --kind: unknown value 'sine' (one of: rbs, multisine)"),
+        (["--clock-steps", "0"], "error: --clock-steps: must be an integer in 1 … 10000, got 0"),
+        (["--amplitude", "-1"], "error: --amplitude: must be a number in (0, 70] K, got -1.0"),
+        (["--days", "0.01", "--in-process"], "error: the experiment: too few samples: 2 steps"),
+    ],
+)
+def test_bad_options_are_one_line_errors(args: list[str], msg: str, tmp_path: Path) -> None:
+    r = CliRunner().invoke(app, ["identify", "paper-six-offices", "--out", str(tmp_path / "q.toml"), *args])
+    assert r.exit_code == 1
+    errors = [ln for ln in r.output.splitlines() if ln.startswith("error:")]
+    assert len(errors) == 1
+    assert errors[0].startswith(msg), errors[0]
+    assert "Traceback" not in r.output
