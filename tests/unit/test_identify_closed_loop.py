@@ -16,8 +16,9 @@ import dataclasses as dc
 import numpy as np
 import pytest
 
-from building.scenario import load_scenario
+from building.scenario import builtin_text, load_scenario, parse_scenario
 from building.scenario.experiment import Excitation
+from building.scenario.zone_model import ZoneModel
 from orchestrator.identify import identify_in_process, physical_zone_model, with_models
 from orchestrator.results import kpis_of
 from orchestrator.simulate import simulate
@@ -37,13 +38,19 @@ def test_six_offices_identified_follows_true_closed_loop() -> None:
     assert np.ptp(true.num["t_room_c"]) > 2.5  # the setpoint steps happened
 
 
-def test_mass_building_closed_loop_comparison(capsys: pytest.CaptureFixture[str]) -> None:
+@pytest.fixture(scope="module")
+def mass_models() -> tuple[ZoneModel, ...]:
+    return identify_in_process(load_scenario("paper-six-offices-mass"), 7, Excitation(seed=0)).models
+
+
+def test_mass_building_closed_loop_comparison(
+    mass_models: tuple[ZoneModel, ...], capsys: pytest.CaptureFixture[str]
+) -> None:
     scn = load_scenario("paper-six-offices-mass")
-    res = identify_in_process(scn, 7, Excitation(seed=0))
     true_models = [physical_zone_model(scn, z) for z in scn.zone_names]
     pid = {z.name: dc.replace(z.controller, kind="pid") for z in scn.zones}
     runs = {
-        "gpc, identified (order 2)": simulate(with_models(scn, res.models)),
+        "gpc, identified (order 2)": simulate(with_models(scn, mass_models)),
         "gpc, true model (order 2)": simulate(with_models(scn, true_models)),
         "gpc, air-only physical": simulate(scn),
         "pid": simulate(scn, settings=pid),
@@ -58,3 +65,22 @@ def test_mass_building_closed_loop_comparison(capsys: pytest.CaptureFixture[str]
     ident, true = kp["gpc, identified (order 2)"], kp["gpc, true model (order 2)"]
     assert ident["discomfort_kh"] <= 1.5 * true["discomfort_kh"]
     assert ident["heating_kwh"] == pytest.approx(true["heating_kwh"], rel=0.05)
+
+
+def test_identified_models_under_tight_limits(mass_models: tuple[ZoneModel, ...]) -> None:
+    """Day 1, supply air 15–26 °C, |ΔTu| ≤ 1.5 K per step, |Δy| ≤ 0.3 K soft: the limits, through the
+    generalised decoupling, hold exactly and the QP solves every step it is needed (no fallback)."""
+    text = builtin_text("paper-six-offices-mass").replace("duration_s = 172800.0", "duration_s = 86400.0")
+    text = text.replace(
+        "gains_feedforward = true",
+        "gains_feedforward = true\nt_supply_max_c = 26.0\ndt_supply_max_c = 1.5\ndt_room_max_c = 0.3",
+    )
+    rec = simulate(with_models(parse_scenario(text, "tight.toml"), mass_models)).recorder
+    tu = rec.num["t_supply_c"]
+    assert tu.min() >= 15.0 - 1e-9
+    assert tu.max() <= 26.0 + 1e-9
+    assert np.abs(np.diff(tu, axis=0)).max() <= 1.5 + 1e-9
+    status = [s for row in rec.text["qp_status"] for s in row]
+    assert status.count("Solved") > 100  # the limits bind often …
+    assert not [s for s in status if s.startswith("fallback")]  # … and the QP always solves
+    assert tu.max() == pytest.approx(26.0)  # the upper limit is reached
