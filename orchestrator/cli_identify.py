@@ -96,6 +96,14 @@ def identify_cmd(
             "--from-csv", help="Fit logged data instead: t_s, t_out_c, <zone>.t_room_c, <zone>.t_supply_c."
         ),
     ] = None,
+    scheduled_gains: Annotated[
+        bool,
+        typer.Option(
+            "--scheduled-gains",
+            help="--from-csv without <zone>.gains_w columns: take the gains from the scenario's schedules"
+            " at each row's t_s (t_s = 0: the scenario's Monday 00:00).",
+        ),
+    ] = False,
     scenario_opt: Annotated[
         str | None,
         typer.Option("--scenario", help="The scenario of --from-csv (or give it as the argument)."),
@@ -134,6 +142,7 @@ def identify_cmd(
         identify,
         models_file_text,
         trend_from_csv,
+        with_scheduled_gains,
     )
     from orchestrator.identify_report import write_fit_report
     from plant_sim.rundir import RunDirError, claim_dir
@@ -166,6 +175,9 @@ def identify_cmd(
         if from_csv is not None:
             trend = trend_from_csv(from_csv, scn)
             meta |= {"source": str(from_csv)}
+            if scheduled_gains and trend.gains_w is None:
+                trend = with_scheduled_gains(trend, scn)
+                meta |= {"source": f"{from_csv} (gains from the scenario's schedules)"}
         else:
             exp = experiment_scenario(scn, days, exc_spec)
             meta |= {

@@ -17,6 +17,7 @@ Shapes: per-zone signals are ``(n, n_zones)`` in scenario order, building-wide o
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 import re
 from collections.abc import Mapping, Sequence
@@ -48,6 +49,7 @@ __all__ = [
     "trend_from_csv",
     "trend_from_recorder",
     "with_models",
+    "with_scheduled_gains",
 ]
 
 GRID_TOL = 1e-3  # a sample time within this fraction of dt_s of the grid is on it
@@ -163,6 +165,17 @@ class Trend:
     @property
     def n(self) -> int:
         return int(self.t_s.size)
+
+
+def with_scheduled_gains(trend: Trend, scn: Scenario) -> Trend:
+    """``trend`` with ``gains_w`` from the scenario's schedules at its sample times (``gains_w`` profile
+    + ``occupant_gain_w`` × ``occupancy``, t_s = 0 being the scenario's Monday 00:00), unless it has them."""
+    if trend.gains_w is not None:
+        return trend
+    cols = [
+        z.gains_w.sample(trend.t_s) + z.occupant_gain_w * z.occupancy.sample(trend.t_s) for z in scn.zones
+    ]
+    return dataclasses.replace(trend, gains_w=np.stack(cols, axis=1))
 
 
 def trend_from_recorder(

@@ -102,6 +102,26 @@ def test_from_csv_gives_the_same_models(ident: Path, tmp_path: Path) -> None:
             assert np.max(np.abs(np.array(g.b) - np.array(w.b))) < tol, (g.zone, drop)
 
 
+def test_a_runs_own_timeseries_with_scheduled_gains(ident: Path, tmp_path: Path) -> None:
+    """A run's own timeseries.csv has no gains columns: with --scheduled-gains the gains come from the
+    scenario's schedules and the models equal the experiment's; without, they are unmodelled and the
+    n_pred-step error grows (the occupant gains are a disturbance the fit does not see)."""
+    data = ident / "m-fit" / "experiment" / "timeseries.csv"
+    want = load_scenario(str(ident / "m.toml")).models
+    base = ["identify", "--from-csv", str(data), "--scenario", MASS, "--no-report"]
+    r = CliRunner().invoke(app, [*base, "--out", str(tmp_path / "g.toml"), "--scheduled-gains"])
+    assert r.exit_code == 0, r.output
+    for g, w in zip(load_scenario(str(tmp_path / "g.toml")).models, want, strict=True):
+        assert np.max(np.abs(np.array(g.a) - np.array(w.a))) < 1e-6, g.zone
+    r = CliRunner().invoke(app, [*base, "--out", str(tmp_path / "n.toml")])
+    assert r.exit_code == 0, r.output
+    with_g = json.loads((tmp_path / "g-fit" / "fit.json").read_text())["zones"]
+    without = json.loads((tmp_path / "n-fit" / "fit.json").read_text())["zones"]
+    for z, f in without.items():
+        err = f["orders"][str(f["chosen_order"])]["rmse_n_pred_k"]
+        assert err > 10 * with_g[z]["orders"][str(with_g[z]["chosen_order"])]["rmse_n_pred_k"], z
+
+
 def _bad(ident: Path, tmp_path: Path, edit) -> str:  # type: ignore[no-untyped-def]
     data = tmp_path / "bad.csv"
     rows = _trend_csv(ident, data)
