@@ -102,6 +102,12 @@ def run(
     insecure: Annotated[
         bool, typer.Option("--insecure", help="Plain TCP on loopback: no certificates, no access control.")
     ] = False,
+    models: Annotated[
+        Path | None,
+        typer.Option(
+            "--models", help="Identified zone models (a file `zonempc identify` wrote) for the controllers."
+        ),
+    ] = None,
 ) -> None:
     """Run the building distributed: a router, the plant and one process per zone over Zenoh.
 
@@ -112,6 +118,10 @@ def run(
 
     try:
         scn = load_scenario(scenario)
+        if models is not None:
+            from orchestrator.identify import apply_models
+
+            scn = apply_models(scn, models)
         creds = bus.load_credentials(keys_dir, insecure)
         b = keys.check_name(building or (creds.building if creds else scn.name), "building")
     except (ScenarioError, ValueError, bus.BusError) as exc:

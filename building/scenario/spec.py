@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from building.errors import ScenarioError
+from building.scenario.experiment import Excitation, parse_excitation
 from building.scenario.profiles import Calendar, Profile, calendar_problem, profile_problem
 from building.scenario.weather import (
     EpwData,
@@ -35,12 +36,14 @@ from building.scenario.weather import (
     read_epw,
     start_problem,
 )
+from building.scenario.zone_model import ZoneModel, decoupling_problem, parse_models
 
 __all__ = [
     "DEFAULT_SCENARIO",
     "Boundary",
     "ControllerSettings",
     "Facade",
+    "Mass",
     "OutdoorStep",
     "Physics",
     "Profile",
@@ -82,6 +85,7 @@ WEIGHT_MAX = 1e9  # λy, λu, δy, δu, δy_unocc
 TC_MAX_S = 1e7  # decoupled time constant (116 days)
 KC_MAX = 1e3  # decoupled gain
 DT_TEMP_MAX_K = T_AIR_MAX_C - T_AIR_MIN_C  # any temperature difference (limits per step, thresholds, steps)
+C_MASS_MAX_J_PER_K = 1e10  # a zone's thermal mass node (a 1000 m³ concrete block is ~2e9 J/K)
 
 
 # --------------------------------------------------------------------------------------------- model
@@ -197,6 +201,19 @@ class ControllerSettings:
             raise ScenarioError(f"controller.{problem[0][0]}: {problem[1]}")
 
 
+@dataclass(frozen=True, slots=True)
+class Mass:
+    """A zone's envelope / furniture mass node (2R2C): air ↔ mass ↔ outdoor.
+
+    C_m dT_m/dt = g_air_mass (T − T_m) + g_mass_out (T0 − T_m); the air node gains g_air_mass (T_m − T).
+    """
+
+    c_j_per_k: float  # heat capacity of the mass node, > 0
+    ua_air_w_per_k: float  # conductance air ↔ mass, > 0
+    ua_out_w_per_k: float = 0.0  # conductance mass ↔ outdoor, >= 0
+    t_init_c: float = 21.0  # initial mass temperature (a file's default: the zone's t_init_c)
+
+
 _DEFAULT_GAINS = Profile("constant", value=0.0)
 _DEFAULT_SETPOINT = Profile("constant", value=21.0)
 _DEFAULT_OCCUPANCY = Profile("constant", value=0.0)
@@ -215,6 +232,7 @@ class Zone:
     setpoint_c: Profile = _DEFAULT_SETPOINT
     occupancy: Profile = _DEFAULT_OCCUPANCY  # samples into [0, 1]
     controller: ControllerSettings = ControllerSettings()
+    mass: Mass | None = None  # an envelope / furniture mass node (None: air only, the paper's eq. 2)
 
 
 @dataclass(frozen=True, slots=True)
@@ -283,6 +301,12 @@ class Scenario:
     forecast: str = "perfect"  # "perfect" | "persistent"
     calendar: Calendar | None = None  # [calendar]: the date of t_s = 0 and the holidays
     text: str = field(default="", repr=False)  # the TOML text it was parsed from
+    models: tuple[ZoneModel, ...] = ()  # [models]: identified models for the controllers (zone order)
+    excitation: Excitation | None = None  # [excitation]: an identification experiment drives the zones
+
+    def model_of(self, zone: str) -> ZoneModel | None:
+        """The identified model of ``zone`` for its controller, or None (the physical one)."""
+        return next((m for m in self.models if m.zone == zone), None)
 
     @property
     def n_steps(self) -> int:
@@ -488,6 +512,8 @@ _TOP_KEYS = (
     "boundaries",
     "facades",
     "events",
+    "models",
+    "excitation",
 )
 _SCENARIO_KEYS = ("name", "description", "dt_s", "duration_s", "forecast")
 _CALENDAR_KEYS = ("start_date", "holidays")
@@ -505,7 +531,9 @@ _ZONE_KEYS = (
     "setpoint_c",
     "occupancy",
     "controller",
+    "mass",
 )
+_MASS_KEYS = ("c_j_per_k", "ua_air_w_per_k", "ua_out_w_per_k", "t_init_c")
 _PROFILE_KEYS = {
     "constant": ("kind", "value"),
     "steps": ("kind", "initial", "times_s", "values"),
@@ -773,11 +801,12 @@ def _zone(
                 f" got {values[key]:g}"
             )
 
+    t_init_c = _air(t, "t_init_c", t.number("t_init_c", 21.0))
     return Zone(
         name=name,
         volume_m3=volume_m3,
         airflow_m3_per_h=airflow,
-        t_init_c=_air(t, "t_init_c", t.number("t_init_c", 21.0)),
+        t_init_c=t_init_c,
         gains_w=_profile_within(
             t,
             "gains_w",
@@ -801,6 +830,24 @@ def _zone(
         ),
         occupancy=occupancy,
         controller=ControllerSettings(**values),
+        mass=_mass(t, t_init_c),
+    )
+
+
+def _mass(zt: _Table, t_init_c: float) -> Mass | None:
+    """The zone's optional ``mass`` table (docs/scenario-format.md, "Thermal mass")."""
+    t = zt.table("mass", _MASS_KEYS)
+    if t is None:
+        return None
+    return Mass(
+        c_j_per_k=t.below("c_j_per_k", t.number("c_j_per_k", check=">0"), C_MASS_MAX_J_PER_K, " J/K"),
+        ua_air_w_per_k=t.below(
+            "ua_air_w_per_k", t.number("ua_air_w_per_k", check=">0"), UA_MAX_W_PER_K, " W/K"
+        ),
+        ua_out_w_per_k=t.below(
+            "ua_out_w_per_k", t.number("ua_out_w_per_k", 0.0, check=">=0"), UA_MAX_W_PER_K, " W/K"
+        ),
+        t_init_c=_air(t, "t_init_c", t.number("t_init_c", t_init_c)),
     )
 
 
@@ -974,6 +1021,7 @@ def parse_scenario(text: str, source: str, *, weather: bool = True) -> Scenario:
             f" got values in [{lo:g}, {hi:g}]",
         )
 
+    models = _models(top, zones, walls, dt_s)
     return Scenario(
         name=name,
         description=description,
@@ -991,7 +1039,27 @@ def parse_scenario(text: str, source: str, *, weather: bool = True) -> Scenario:
         forecast=forecast,
         calendar=calendar,
         text=text,
+        models=models,
+        excitation=parse_excitation(source, top.data["excitation"]) if "excitation" in top.data else None,
     )
+
+
+def _models(top: _Table, zones: list[Zone], walls: list[Wall], dt_s: float) -> tuple[ZoneModel, ...]:
+    """The ``[models]`` table (identified zone models, ``building.scenario.zone_model``), in zone order."""
+    if "models" not in top.data:
+        return ()
+    names = tuple(z.name for z in zones)
+    nbs = {
+        z: tuple(n for n in names if frozenset((z, n)) in {frozenset(w.zones) for w in walls}) for z in names
+    }
+    models = parse_models(top.source, top.data["models"], names, dt_s, nbs)
+    for m in models:
+        zone = zones[names.index(m.zone)]
+        if zone.controller.decoupling and zone.controller.kind == "gpc":
+            problem = decoupling_problem(m)
+            if problem is not None:
+                raise ScenarioError(f"{top.source}: models.{m.zone}.{problem[0]}: {problem[1]}")
+    return tuple(sorted(models, key=lambda m: names.index(m.zone)))
 
 
 # ----------------------------------------------------------------------------------------- built-ins
