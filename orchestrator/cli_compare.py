@@ -31,9 +31,10 @@ def compare(
     controllers: Annotated[
         str,
         typer.Option(
-            help="Comma-separated: gpc, gpc-nodecoupling, gpc-nodist, gpc-noshift, pid, pid-ff, central."
+            help="Comma-separated: gpc, gpc-nodecoupling, gpc-nodist, gpc-noshift, pid, pid-ff, pid-os, "
+            "central."
         ),
-    ] = "gpc,gpc-nodecoupling,pid,central",
+    ] = "gpc,gpc-nodecoupling,pid,pid-os,central",
     out: Annotated[Path | None, typer.Option("--out", help="Output directory.")] = None,
     report: Annotated[bool, typer.Option(help="Write the PNG/HTML report.")] = True,
 ) -> None:

@@ -8,6 +8,8 @@ Controllers (names for ``--controllers``):
 - ``gpc-noshift``       the same GPC without the occupancy shift: paper Fig. 6, classic GPC
 - ``pid``               the PID baseline on the supply air (zone_controller.pid_zone), no feed-forward
 - ``pid-ff``            the PID baseline with the static outdoor feed-forward
+- ``pid-os``            the PID baseline with optimum start (a learned lead time on scheduled setpoint
+                        rises, as building automation systems run PID); no feed-forward
 - ``central``           one centralised MPC on the full coupled model (orchestrator.central)
 
 Every controller is the same in all zones, whatever ``kind`` the scenario gives them (a ``gpc*`` entry
@@ -44,6 +46,7 @@ CONTROLLERS: dict[str, dict[str, Any]] = {
     "gpc-noshift": {"kind": "gpc", "shift": False},
     "pid": {"kind": "pid", "pid_feedforward": False},
     "pid-ff": {"kind": "pid", "pid_feedforward": True},
+    "pid-os": {"kind": "pid", "pid_feedforward": False, "pid_optimum_start": True},
     "central": {},
 }
 TOTAL_COLUMNS = (
@@ -107,15 +110,18 @@ def compare(
 
 
 def gap_lines(results: dict[str, dict[str, Any]]) -> list[str]:
-    """Human-readable gaps: GPC vs PID on discomfort, and GPC vs the centralised MPC."""
+    """Human-readable gaps: GPC vs PID and PID with optimum start on discomfort, and GPC vs the
+    centralised MPC."""
     lines = []
     tot = {n: k["total"] for n, k in results.items()}
-    if "gpc" in tot and "pid" in tot:
-        d_g, d_p = tot["gpc"]["discomfort_kh"], tot["pid"]["discomfort_kh"]
-        if d_p and d_p > 0:
-            lines.append(
-                f"discomfort: gpc {d_g:.3f} K·h vs pid {d_p:.3f} K·h ({100 * (1 - d_g / d_p):.0f} % less)"
-            )
+    for pid in ("pid", "pid-os"):
+        if "gpc" in tot and pid in tot:
+            d_g, d_p = tot["gpc"]["discomfort_kh"], tot[pid]["discomfort_kh"]
+            if d_p and d_p > 0:
+                lines.append(
+                    f"discomfort: gpc {d_g:.3f} K·h vs {pid} {d_p:.3f} K·h "
+                    f"({100 * (1 - d_g / d_p):.0f} % less)"
+                )
     if "gpc" in tot and "central" in tot:
         g, c = tot["gpc"], tot["central"]
         lines.append(

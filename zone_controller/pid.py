@@ -41,8 +41,10 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = [
+    "OptimumStart",
     "PidController",
     "PidTuning",
+    "closed_loop_recovery_rate",
     "fopdt_from_discrete",
     "pid_feedforward_gain",
     "simc_tuning",
@@ -382,3 +384,132 @@ class PidController:
         u = min(max(self._u_prev + du, self._u_min), self._u_max)
         self._u_prev, self._y_prev, self._w_prev, self._d_prev = u, y, w, d_now
         return u
+
+
+class OptimumStart:
+    """Optimum start of a building automation system: the setpoint rise of a schedule begins early, by a
+    lead time learned per zone from the recovery rate the zone actually showed.
+
+    Per step, with the room temperature ``T`` and the scheduled setpoints ahead, the first scheduled
+    rise ``w(k+j) > w(k)`` within ``max_lead_s`` is taken early when
+
+        j·dt_s <= lead = (w(k+j) − band_k − T) / rate
+
+    (``rate`` in K/s): from then on the controller follows ``w(k+j)`` (the recovery). When the room
+    first comes within ``band_k`` of the target, the recovery observed, ``(T − T_start) / (t − t_start)``,
+    updates the rate by exponential averaging, ``rate ← (1 − α)·rate + α·observed`` — the adaptive
+    optimum start of building automation (the lead scales with the temperature still to recover). The
+    raised setpoint is held until the schedule reaches it. A recovery that has not arrived when the
+    schedule reaches the target goes on being timed (the schedule's setpoint is the same) up to
+    ``2·max_lead_s``, then is scored as it stands, so a rate guessed too high is corrected too.
+
+    Pure: floats in, floats out; no clock.
+
+    Parameters
+    ----------
+    dt_s : float
+        Control step [s], > 0.
+    rate_k_per_s : float
+        Initial recovery rate [K/s], > 0 (see :func:`closed_loop_recovery_rate`).
+    max_lead_s : float
+        Longest lead time [s] (how far ahead the schedule is read), > 0.
+    band_k : float
+        Arrival band [K], >= 0: a recovery has arrived at ``T >= target − band_k``.
+    alpha : float
+        Learning weight α in (0, 1].
+    """
+
+    def __init__(
+        self, dt_s: float, rate_k_per_s: float, *, max_lead_s: float = 4 * 3600.0, band_k: float = 0.1,
+        alpha: float = 0.5,
+    ) -> None:  # fmt: skip
+        self.dt_s = _positive(dt_s, "dt_s")
+        self.rate_k_per_s = _positive(rate_k_per_s, "rate_k_per_s")
+        self.max_lead_s = _positive(max_lead_s, "max_lead_s")
+        self.band_k = _finite(band_k, "band_k")
+        if self.band_k < 0:
+            raise ValueError(f"band_k must be >= 0, got {band_k!r}")
+        self.alpha = _finite(alpha, "alpha")
+        if not 0.0 < self.alpha <= 1.0:
+            raise ValueError(f"alpha must lie in (0, 1], got {alpha!r}")
+        self.n_look = max(1, math.ceil(self.max_lead_s / self.dt_s))
+        self.target_c: float | None = None  # the setpoint of the recovery under way
+        self._due = 0  # steps until the schedule itself reaches the target
+        self._k0 = 0
+        self._t0_c = 0.0
+        self._k = 0
+        self._learning = False
+        self._goal_c = 0.0
+        self.learned: list[float] = []  # the rates observed, in order [K/s]
+
+    @property
+    def active(self) -> bool:
+        """The setpoint is raised early (until the schedule itself reaches the target)."""
+        return self.target_c is not None
+
+    def setpoint(self, t_room_c: float, w_ahead_c: np.ndarray) -> float:
+        """The setpoint to follow now.
+
+        Parameters
+        ----------
+        t_room_c : float
+            Room temperature now [°C].
+        w_ahead_c : (>= 1 + n_look,) ndarray
+            Scheduled setpoint w(k), w(k+1), …, w(k+n_look).
+
+        Returns
+        -------
+        float
+            ``w(k)``, or the target of the recovery under way.
+        """
+        y = _finite(t_room_c, "t_room_c")
+        w = np.asarray(w_ahead_c, dtype=float)
+        w_now = float(w[0])
+        self._k += 1
+        if self._learning:  # time the recovery begun early until it arrives (or gives up)
+            elapsed_s = (self._k - self._k0) * self.dt_s
+            if w_now < self._goal_c and (self.target_c is None):
+                self._learning = False  # the schedule fell back before arrival: not scored
+            elif y >= self._goal_c - self.band_k or elapsed_s >= 2.0 * self.max_lead_s:
+                if y > self._t0_c:
+                    obs = (y - self._t0_c) / elapsed_s
+                    self.learned.append(obs)
+                    self.rate_k_per_s = (1.0 - self.alpha) * self.rate_k_per_s + self.alpha * obs
+                self._learning = False
+        if self.target_c is not None:
+            self._due -= 1
+            if self._due > 0 and w_now < self.target_c:
+                return self.target_c  # held until the schedule itself reaches the target
+            self.target_c = None
+        n = min(self.n_look, w.size - 1)
+        rises = np.flatnonzero(w[1 : n + 1] > w_now + 1e-9)
+        if rises.size == 0:
+            return w_now
+        j = int(rises[0]) + 1
+        target = float(w[j])
+        lead_s = max(target - self.band_k - y, 0.0) / self.rate_k_per_s
+        if j * self.dt_s > lead_s:
+            return w_now
+        self.target_c, self._due, self._k0, self._t0_c = target, j, self._k, y
+        self._learning, self._goal_c = True, target
+        return target
+
+
+def closed_loop_recovery_rate(
+    tuning: PidTuning, a_pole: float, b_gain: float, dt_s: float, *, step_k: float = 3.0, band_k: float = 0.1
+) -> float:
+    """The recovery rate [K/s] the PID gives on its own first-order model ``y+ = a y + b u`` (deviation
+    form, no limits) for a setpoint step of ``step_k``: ``(step_k − band_k) / t_arrive``, ``t_arrive``
+    the first sample within ``band_k`` of the step. The optimum start's initial guess, before any
+    recovery has been observed."""
+    if not step_k > band_k >= 0:
+        raise ValueError(f"need step_k > band_k >= 0, got step_k={step_k!r}, band_k={band_k!r}")
+    pid = PidController(tuning, dt_s, u_min=-1e9, u_max=1e9, u_init=0.0)
+    pid.reset(0.0, 0.0, 0.0)
+    y = 0.0
+    for k in range(1, 10_000):
+        u = pid.step(y, step_k)
+        y = a_pole * y + b_gain * u
+        if y >= step_k - band_k:
+            return (step_k - band_k) / (k * dt_s)
+    raise ValueError("the closed loop does not reach the step (unstable or too slow a tuning)")

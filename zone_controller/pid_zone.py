@@ -7,6 +7,13 @@ model (neighbours unmeasured): τ = −dt/ln a, K = b/(1 − a), θ = dt/2 (the 
 τc = max(θ, τ/2). An optional static outdoor feed-forward cancels the facade loss at steady state
 (setting ``pid_feedforward``).
 
+With ``pid_optimum_start`` (the ``pid-os`` of ``zonempc compare``) the PID gets what building
+automation systems give it: an optimum start (:class:`~zone_controller.pid.OptimumStart`). A scheduled
+setpoint rise is taken early by a lead time ``(w_next − band − T) / rate``, the recovery rate learned per
+zone from the recoveries it observed (initial guess: the PID's own closed loop on the zone's
+first-order model, :func:`~zone_controller.pid.closed_loop_recovery_rate`). The PID itself, its
+anti-windup and limits are unchanged; it only follows the earlier setpoint.
+
 It still publishes a plan (its neighbours' decoupling may use it): the room temperature predicted by
 that first-order model with the supply air held, over the horizon.
 """
@@ -24,7 +31,13 @@ from building.scenario.thermal import LocalModel, ThermalNetwork, local_model, n
 from building.wire.messages import NO_RUN, Command
 from zone_controller.controller import NeighbourPlan
 from zone_controller.decoupling import coupled_model, known_input_per_step
-from zone_controller.pid import PidController, fopdt_from_discrete, simc_tuning
+from zone_controller.pid import (
+    OptimumStart,
+    PidController,
+    closed_loop_recovery_rate,
+    fopdt_from_discrete,
+    simc_tuning,
+)
 
 __all__ = ["PidZone"]
 
@@ -71,6 +84,10 @@ class PidZone:
             k_ff=k_ff,
         )
         self.schedule = schedule
+        self.optimum_start: OptimumStart | None = None
+        if cs.pid_optimum_start:
+            rate = closed_loop_recovery_rate(self.tuning, self.a, self.b, self.dt_s)
+            self.optimum_start = OptimumStart(self.dt_s, rate)
         self._w = float("nan")  # the setpoint of the step begun
         self.k = -1
         self.t_room_c = float("nan")
@@ -110,7 +127,12 @@ class PidZone:
         self._c0 = known_input_per_step(
             self.local, self.dt_s, np.asarray(t_nb_c, dtype=float), decoupled=False
         )
-        w = self._w = self.schedule.at(t_s)[0]
+        os_ = self.optimum_start
+        if os_ is None:
+            w = self._w = self.schedule.at(t_s)[0]
+        else:
+            w_ahead = self.schedule.window(t_s, 0, os_.n_look + 1)[0]
+            w = self._w = os_.setpoint(t_room_c, w_ahead)
         if not self._started:
             # bumpless: the supply air that holds the zone where it is (neighbours at their temperatures)
             g = self.local
@@ -156,7 +178,7 @@ class PidZone:
             k=self.k,
             t_supply_c=float(u),
             v=float(u),
-            mode="pid",
+            mode="pid" if self.optimum_start is None else ("pid-os" if self.optimum_start.active else "pid"),
             shift=0,
             qp_status="none",
             v_min=float(cs.t_supply_min_c),

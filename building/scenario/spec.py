@@ -188,6 +188,8 @@ class ControllerSettings:
     # in the supply air (Tu -= q / (rho cp Q)); the paper leaves all gains to the integral action
     gains_feedforward: bool = False
     pid_feedforward: bool = False  # PID baseline only: static outdoor feed-forward (cancels facade loss)
+    # PID baseline only: optimum start, scheduled setpoint rises taken early by a learned lead time
+    pid_optimum_start: bool = False
 
     def __post_init__(self) -> None:
         problem = controller_problem({f.name: getattr(self, f.name) for f in fields(self)})
@@ -511,7 +513,14 @@ _PROFILE_KEYS = {
 _PROFILE_DEFAULTS: dict[str, Any] = {f.name: f.default for f in fields(Profile)}
 _CONTROLLER_DEFAULTS: dict[str, Any] = {f.name: f.default for f in fields(ControllerSettings)}
 _CONTROLLER_INTS = ("n_pred", "n_ctrl", "shift_candidates", "shift_delays")
-_CONTROLLER_BOOLS = ("decoupling", "disturbance_comp", "shift", "gains_feedforward", "pid_feedforward")
+_CONTROLLER_BOOLS = (
+    "decoupling",
+    "disturbance_comp",
+    "shift",
+    "gains_feedforward",
+    "pid_feedforward",
+    "pid_optimum_start",
+)
 _EVENT_KEYS = {
     "outdoor_step": ("kind", "t_s", "delta_c"),
     "window": ("kind", "zone", "start_s", "duration_s", "ua_w_per_k"),

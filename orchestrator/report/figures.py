@@ -69,7 +69,9 @@ _MODE_COLOURS: dict[str, str] = {
     "gpc-nodec": "#8172b2",
     "gpc-dist-nodec": "#64b5cd",
     "pid": "#ccb974",
+    "pid-os": "#e5ae38",
     "central": "#937860",
+    "central-dist": "#a6761d",
     "failsafe": "#c44e52",
 }
 _OTHER_MODE_COLOURS = ("#da8bc3", "#8c8c8c", "#17becf", "#bcbd22", "#ff9896")

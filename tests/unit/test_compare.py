@@ -29,11 +29,15 @@ def _peak_after_step(kpis: dict, t_step_s: float, zones: list[str]) -> float:
 @pytest.mark.parametrize("name", ["paper-compare", "winter-week"])
 def test_decoupled_gpc_beats_pid(name: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     scn = load_scenario(name)
-    res = compare(scn, ["gpc", "pid", "central"], tmp_path)
+    res = compare(scn, ["gpc", "pid", "pid-os", "central"], tmp_path)
     d_gpc = res["gpc"]["total"]["discomfort_kh"]
     d_pid = res["pid"]["total"]["discomfort_kh"]
+    d_os = res["pid-os"]["total"]["discomfort_kh"]
     assert d_pid > 1.0  # the scenario is demanding enough for PID to show discomfort
     assert d_gpc <= 0.5 * d_pid
+    # optimum start removes the late recoveries of plain PID, and GPC still has less discomfort
+    assert d_os < 0.8 * d_pid
+    assert d_gpc < d_os
     facade = sorted({f.zone for f in scn.facades})
     steps = [e.t_s for e in scn.outdoor_steps]
     assert steps, "the scenario has an outdoor step"

@@ -332,3 +332,75 @@ def test_bad_feedforward_args_raise() -> None:
         pid_feedforward_gain(-1.0, 1.2, 1005.0, 100.0)
     with pytest.raises(ValueError, match="rho_kg_per_m3"):
         pid_feedforward_gain(3.0, 0.0, 1005.0, 100.0)
+
+
+# -- optimum start (pid-os) ------------------------------------------------------------------------
+
+
+def _ramp_plant_run(rate_true: float, rate_guess: float, days: int, dt_s: float = 500.0) -> list[int]:
+    """A room that rises at exactly ``rate_true`` K/s while below its setpoint (and holds otherwise);
+    scheduled setpoint 19 → 22 °C at step 60 of each day of 172 steps. Returns, per day, the step the
+    room first reaches 22 − band minus the scheduled step (0: on time)."""
+    from zone_controller.pid import OptimumStart
+
+    osr = OptimumStart(dt_s, rate_guess, band_k=0.1, alpha=1.0)
+    n_day, k_on = 172, 60
+    sched = np.array([22.0 if k % n_day >= k_on else 19.0 for k in range(days * n_day + osr.n_look + 2)])
+    y = 19.0
+    late = []
+    arrived_day = -1
+    for k in range(days * n_day):
+        w = osr.setpoint(y, sched[k : k + osr.n_look + 1])
+        if y >= 21.9 - 1e-12 and k // n_day != arrived_day and k % n_day >= k_on - 30:
+            arrived_day = k // n_day
+            late.append(k % n_day - k_on)
+        y = min(y + rate_true * dt_s, w) if w > y else (19.0 if k % n_day == n_day - 1 else y)
+    return late
+
+
+@pytest.mark.parametrize("guess_factor", [0.5, 2.0])
+def test_optimum_start_learns_the_recovery_rate(guess_factor: float) -> None:
+    """A wrong initial rate makes the first morning early (rate guessed low) or late (high); the rate
+    observed then (alpha = 1) is the true one, so from the second morning the room arrives on time to
+    within one step (the schedule's grid)."""
+    rate = 2.9 / (6 * 500.0)  # 2.9 K in exactly 6 steps
+    late = _ramp_plant_run(rate, guess_factor * rate, days=3)
+    assert len(late) == 3
+    assert (late[0] < -1) if guess_factor < 1 else (late[0] > 1)
+    assert all(abs(d) <= 1 for d in late[1:]), late
+
+
+def test_optimum_start_rate_is_learned_from_the_observed_recovery() -> None:
+    from zone_controller.pid import OptimumStart
+
+    osr = OptimumStart(100.0, 1e-3, max_lead_s=1000.0, band_k=0.0, alpha=0.5)
+    w = np.array([19.0] * 5 + [22.0] * 20)
+    assert osr.setpoint(19.0, w[:11]) == 22.0  # rise 5 steps ahead, lead (3 K / 1e-3) = 3000 s ≥ 500 s
+    assert osr.active
+    for y in (19.5, 20.0, 21.0, 21.5):
+        assert osr.setpoint(y, w[:11]) == 22.0
+    assert osr.setpoint(22.0, np.full(11, 22.0)) == 22.0  # arrived after 5 steps: 3 K / 500 s observed
+    assert not osr.active
+    assert osr.learned == [pytest.approx(3.0 / 500.0)]
+    assert osr.rate_k_per_s == pytest.approx(0.5 * 1e-3 + 0.5 * 3.0 / 500.0)
+
+
+def test_pid_os_arrives_at_occupancy_start_where_pid_does_not() -> None:
+    """paper-compare: with optimum start every office is within the comfort band (0.5 K) at the first
+    occupied sample of both days; the plain PID starts its recovery at that sample (> 1 K short)."""
+    import dataclasses as dc
+
+    from building.scenario import load_scenario
+    from orchestrator.simulate import simulate
+
+    scn = load_scenario("paper-compare")
+    out = {}
+    for name, os_on in (("pid", False), ("pid-os", True)):
+        st = {z.name: dc.replace(z.controller, kind="pid", pid_optimum_start=os_on) for z in scn.zones}
+        res = simulate(scn, settings=st)
+        occ = res.series.occupancy[: scn.n_steps, 0]
+        starts = np.flatnonzero(np.diff(occ) > 0) + 1
+        assert starts.size == 2
+        out[name] = res.recorder.num["t_room_c"][starts] - 22.0  # (2, n_zones)
+    assert np.all(out["pid-os"] > -0.5), out["pid-os"]
+    assert np.all(out["pid"] < -1.0), out["pid"]
