@@ -37,7 +37,7 @@ from building.scenario import Scenario
 from orchestrator.results import write_run
 from orchestrator.simulate import simulate
 
-__all__ = ["CONTROLLERS", "TOTAL_COLUMNS", "compare", "parse_controllers"]
+__all__ = ["CONTROLLERS", "TOTAL_COLUMNS", "closed_loop_j", "compare", "parse_controllers"]
 
 CONTROLLERS: dict[str, dict[str, Any]] = {
     "gpc": {"kind": "gpc"},
@@ -60,6 +60,25 @@ TOTAL_COLUMNS = (
     "compute_p99_s",
     "compute_ratio",
 )
+
+
+def closed_loop_j(scn: Scenario, rec: Any) -> float:
+    """The zones' J summed over the run, as it happened: Σ_k Σ_i λy,i (T_i(k+1) − w_i(k+1))² +
+    λu,i Δv_i(k)², v the command's ``v`` (the zone's model input: GPC's v, the central MPC's zones' v;
+    Tu for PID), λu,i = 0 at steps in an eq. 11 mode (``-dist``), each zone's own weights."""
+    import numpy as np
+
+    n = rec.n_done
+    t = rec.num["t_room_c"][:n]
+    w = rec.num["setpoint_c"][:n]
+    v = rec.num["v"][:n]
+    lam_y = np.array([z.controller.lambda_y for z in scn.zones])
+    lam_u = np.array([z.controller.lambda_u for z in scn.zones])
+    dist = np.array([["-dist" in m for m in row] for row in rec.text["mode"][:n]], dtype=bool)
+    track = float(np.sum(lam_y * (t[1:] - w[1:]) ** 2))
+    dv = np.diff(v, axis=0)
+    move = float(np.sum(np.where(dist[1:], 0.0, lam_u) * dv**2))
+    return track + move
 
 
 def parse_controllers(text: str) -> list[str]:
@@ -97,6 +116,7 @@ def compare(
         wall = time.perf_counter() - t0
         meta = {"command": "compare", "controller": name, "wall_s": wall, "interrupted": res.interrupted}
         results[name] = write_run(out / name, scn, res.recorder, meta, res.plans)
+        results[name]["closed_loop_j"] = closed_loop_j(scn, res.recorder)
         if res.interrupted:  # Ctrl-C: this controller's steps so far are written; stop here
             raise KeyboardInterrupt
     (out / "comparison.json").write_text(json.dumps(results, indent=2) + "\n")
@@ -129,4 +149,7 @@ def gap_lines(results: dict[str, dict[str, Any]]) -> list[str]:
             f"heating {g['heating_kwh'] - c['heating_kwh']:+.3f} kWh, "
             f"cooling {g['cooling_kwh'] - c['cooling_kwh']:+.3f} kWh"
         )
+        jg, jc = results["gpc"].get("closed_loop_j"), results["central"].get("closed_loop_j")
+        if jg is not None and jc is not None:
+            lines.append(f"closed-loop J (the zones' J summed over the run): gpc {jg:.4g}, central {jc:.4g}")
     return lines

@@ -156,6 +156,7 @@ class ZoneLogic:
         self._dy_pred: np.ndarray | None = None
         self._nb0 = 0.0  # the neighbours' part of Tu(k), of the last phase
         self._shift = 0
+        self.moves = np.zeros(cs.n_ctrl)  # the step's planned moves Δu_f (n_ctrl,), set by command
 
     @classmethod
     def from_scenario(
@@ -418,6 +419,7 @@ class ZoneLogic:
             x, status, slack = self.qp_for(r)
             t, dy = lim.trajectories(x, r)
             off0 = r.off0
+        self.moves = x  # Δu_f of the plan applied (the centralised MPC's bound test reads it)
         u = float(g.u_prev + x[0])
         v_min, v_max = lim.v_limits_at(off0, self.t_supply_prev_c)
         t_supply = lim.e_v * u + off0

@@ -115,7 +115,11 @@ def controller_problem(c: Mapping[str, Any]) -> tuple[tuple[str, ...], str] | No
         (("lambda_y", "lambda_u", "delta_y", "delta_u", "delta_y_unocc"), WEIGHT_MAX, ""),
         (("tc_s",), TC_MAX_S, " s"),
         (("kc",), KC_MAX, ""),
-        (("dt_supply_max_c", "dt_room_max_c", "dist_threshold_c"), DT_TEMP_MAX_K, " K"),
+        (
+            ("dt_supply_max_c", "dt_room_max_c", "dist_threshold_c", "dt_supply_room_max_c"),
+            DT_TEMP_MAX_K,
+            " K",
+        ),
     ):
         for name in names:
             if c[name] is not None and c[name] > hi:
@@ -130,9 +134,28 @@ def controller_problem(c: Mapping[str, Any]) -> tuple[tuple[str, ...], str] | No
     for name in ("lambda_u", "delta_y", "delta_u", "delta_y_unocc"):
         if c[name] < 0:
             return (name,), f"must be >= 0, got {c[name]}"
-    for name in ("kc", "tc_s", "dt_supply_max_c", "dt_room_max_c", "dist_threshold_c"):
+    for name in (
+        "kc",
+        "tc_s",
+        "dt_supply_max_c",
+        "dt_room_max_c",
+        "dist_threshold_c",
+        "dt_supply_room_max_c",
+    ):
         if c[name] is not None and c[name] <= 0:
             return (name,), f"must be > 0, got {c[name]}"
+    for name in ("t_room_min_c", "t_room_max_c"):
+        if c[name] is not None and not T_AIR_MIN_C <= c[name] <= T_AIR_MAX_C:
+            return (name,), f"must lie in [{T_AIR_MIN_C:g}, {T_AIR_MAX_C:g}] °C, got {c[name]:g}"
+    if (
+        c["t_room_min_c"] is not None
+        and c["t_room_max_c"] is not None
+        and c["t_room_min_c"] >= c["t_room_max_c"]
+    ):
+        return (
+            ("t_room_min_c", "t_room_max_c"),
+            f"need t_room_min_c < t_room_max_c, got {c['t_room_min_c']} >= {c['t_room_max_c']}",
+        )
     if c["shift_candidates"] < 1:
         return ("shift_candidates",), f"need shift_candidates >= 1, got {c['shift_candidates']}"
     if c["shift_delays"] < 0:
@@ -184,6 +207,11 @@ class ControllerSettings:
     t_supply_max_c: float = 35.0
     dt_supply_max_c: float | None = None  # hard limit on |ΔTu| per step [K], > 0
     dt_room_max_c: float | None = None  # soft limit on |Δy| per step [K], > 0
+    # eq. 16–17's other rows: hard limit on |Tu − T| [K] (the paper's "maximal difference between room
+    # temperature and temperature of incoming air"), and soft output level bounds T_min <= ŷ <= T_max
+    dt_supply_room_max_c: float | None = None
+    t_room_min_c: float | None = None
+    t_room_max_c: float | None = None
     # the controller knows the scheduled occupant gains (occupant_gain_w x occupancy) and cancels them
     # in the supply air (Tu -= q / (rho cp Q)); the paper leaves all gains to the integral action
     gains_feedforward: bool = False

@@ -4,6 +4,7 @@ its stacked predictor equals a step-by-step rollout, and it holds the limits."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from building.scenario import load_scenario
 from building.scenario.series import compile_series, forecast_window, horizon_extra
@@ -45,3 +46,115 @@ def test_central_holds_the_supply_limits() -> None:
     assert tu.max() <= 24.0
     assert np.isclose(tu.max(), 24.0)  # the limit was reached
     assert {m for row in rec.text["mode"] for m in row} <= {"central", "central-dist"}
+
+
+def _bound_run(name: str, n_steps: int) -> dict[str, float]:
+    """Run the scenario's decoupled GPC zones with a centralised MPC in the shadow (same states, same
+    forecast, closed with the zones' supply air and inputs): at every step the central QP's optimum
+    against the cost of the zones' combined plan (their moves) in the same problem, with the central
+    eq. 15 choice of references and with the zones' own shifts imposed."""
+    import dataclasses as dc
+
+    from building.scenario import builtin_text, parse_scenario
+    from orchestrator.central import CentralMpc
+    from orchestrator.simulate import make_zones
+    from plant_sim.lockstep import Lockstep
+    from zone_controller.zone import ZoneLogic
+
+    scn = parse_scenario(builtin_text(name), name)
+    series = compile_series(scn, horizon_extra(scn))
+    zones = make_zones(scn)
+    assert all(isinstance(z, ZoneLogic) for z in zones)
+    central = CentralMpc(scn, series.setpoint_c, series.occupancy)
+    names = scn.zone_names
+    nb_idx = [np.array([names.index(n) for n in zl.neighbours], dtype=int) for zl in zones]
+    lock = Lockstep(scn, series=series, n_forecast=max(zl.n_pred for zl in zones))
+    plans_prev: dict = dict.fromkeys(names)
+    out = {
+        "steps": 0,
+        "infeasible": 0,
+        "worst_rel": -np.inf,
+        "worst_violation_k": 0.0,
+        "qp": 0,
+        "dist": 0,
+        "shifted": 0,
+    }
+    for _ in range(min(n_steps, scn.n_steps)):
+        k, t_room, fc = lock.open()
+        for zi, zl in enumerate(zones):
+            zl.begin(k, k * scn.dt_s, t_room[zi], t_room[nb_idx[zi]], fc)
+        plans = {zl.zone: zl.plan(plans_prev) for zl in zones}
+        cmds = {zl.zone: zl.command(plans) for zl in zones}
+        central.k, central.t_room_c, central.t_out_fc = k, t_room.copy(), np.asarray(fc, dtype=float)
+        x_zones = np.column_stack([zl.moves for zl in zones]).ravel()  # time-major, zone fastest
+        own = central.shadow()
+        zone_shifts = np.array([cmds[z].shift for z in names])
+        problems = (
+            [own] if np.array_equal(zone_shifts, own.shifts) else [own, central.problem_of(zone_shifts)]
+        )
+        for p in problems:
+            x_c, j_c, status = central.optimum(p)
+            j_z, feasible = central.cost_of(p, x_zones)
+            assert np.all(central.a_hard @ x_c <= p.b_hard + 1e-6), (name, k)
+            j_c_check, _ = central.cost_of(p, x_c)  # the optimum's J recomputed independently
+            assert j_c == pytest.approx(j_c_check, rel=1e-6, abs=1e-9)
+            out["qp"] += status != "skipped"
+            if not feasible:  # the plan leaves the limits in the coupled prediction: relax them to it
+                out["infeasible"] += 1
+                viol = central.a_hard @ x_zones - p.b_hard
+                out["worst_violation_k"] = max(out["worst_violation_k"], float(viol.max()))
+                p = dc.replace(p, b_hard=np.maximum(p.b_hard, p.b_hard + viol))
+                x_c, j_c, status = central.optimum(p)
+                j_z, feasible = central.cost_of(p, x_zones)
+                assert feasible
+            rel = (j_c - j_z) / max(j_z, 1e-300)
+            assert j_c <= j_z * (1 + 1e-6) + 1e-12, (name, k, j_c, j_z)
+            if j_z > 1e-9:  # below, J is rounding (the 1e-12 absolute slack)
+                out["worst_rel"] = max(out["worst_rel"], rel)
+        out["dist"] += bool(central.dist.any())
+        out["shifted"] += bool(np.any(own.shifts != 0))
+        out["steps"] += 1
+        central.close_with(
+            np.array([cmds[z].t_supply_c for z in names]), np.array([zl.gpc.u_prev for zl in zones])
+        )
+        lock.close(cmds)
+        plans_prev = plans
+    return out
+
+
+@pytest.mark.parametrize(
+    "name",
+    ["paper-compare", "paper-constrained", "paper-decoupling", "paper-disturbance", "paper-occupancy",
+     "paper-six-offices", "winter-week"],
+)  # fmt: skip
+def test_central_optimum_bounds_the_decoupled_plan(name: str) -> None:
+    """The centralised QP is an upper bound of the decoupled scheme: at every step its optimal J is at
+    most the J the zones' combined plan has in the same problem (same J, limits and information), to
+    1e-6 relative. 80 steps each (CI time; 40 of `paper-constrained`, whose steps solve QPs):
+    `paper-compare` and `winter-week` from their start cover the first occupancy (the shift),
+    `paper-disturbance` its outdoor step (eq. 11), `paper-constrained` the supply air at its limit.
+
+    Where the zones' plan leaves a hard limit in the coupled prediction (their limits are computed
+    with the neighbours' published plans, not the coupled model), the comparison is made in the
+    problem with those rows relaxed to the plan — the plan is then a point of it — and the violation
+    is bounded (measured: 0.0044 K on `paper-constrained`, 0.044 K on `winter-week`)."""
+    from building.scenario import builtin_names
+
+    assert name in builtin_names()
+    n = 40 if name == "paper-constrained" else 80
+    out = _bound_run(name, n)
+    assert out["steps"] == n
+    assert out["worst_violation_k"] < 0.1
+    if name == "paper-disturbance":
+        assert out["dist"] > 0
+    if name in ("paper-compare", "winter-week"):
+        assert out["shifted"] > 0
+    if name == "paper-constrained":
+        assert out["qp"] > 0
+
+
+def test_every_builtin_is_in_the_bound_test() -> None:
+    from building.scenario import builtin_names
+
+    params = test_central_optimum_bounds_the_decoupled_plan.pytestmark[0].args[1]  # type: ignore[attr-defined]
+    assert sorted(params) == sorted(builtin_names())
