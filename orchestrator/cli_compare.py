@@ -31,8 +31,8 @@ def compare(
     controllers: Annotated[
         str,
         typer.Option(
-            help="Comma-separated: gpc, gpc-nodecoupling, gpc-nodist, gpc-noshift, pid, pid-ff, pid-os, "
-            "central."
+            help="Comma-separated: gpc, gpc-nodecoupling, gpc-nodist, gpc-noswitch, gpc-noshift, pid, "
+            "pid-ff, pid-os, central."
         ),
     ] = "gpc,gpc-nodecoupling,pid,pid-os,central",
     out: Annotated[Path | None, typer.Option("--out", help="Output directory.")] = None,

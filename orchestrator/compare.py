@@ -4,7 +4,9 @@ Controllers (names for ``--controllers``):
 
 - ``gpc``               the scenario's decoupled GPC (as configured: shift, constraints, eq. 11)
 - ``gpc-nodecoupling``  the same GPC on each zone's own coupled model, decoupling off
-- ``gpc-nodist``        the same GPC with Λu kept (no eq. 11 switch): paper Fig. 3 vs Fig. 4
+- ``gpc-nodist``        the same GPC without a disturbance model in its predictor (no D, no eq. 11
+                        switch): the MPC of paper Fig. 3
+- ``gpc-noswitch``      the same GPC with its disturbance model but Λu kept (no eq. 11 switch)
 - ``gpc-noshift``       the same GPC without the occupancy shift: paper Fig. 6, classic GPC
 - ``pid``               the PID baseline on the supply air (zone_controller.pid_zone), no feed-forward
 - ``pid-ff``            the PID baseline with the static outdoor feed-forward
@@ -42,7 +44,8 @@ __all__ = ["CONTROLLERS", "TOTAL_COLUMNS", "closed_loop_j", "compare", "parse_co
 CONTROLLERS: dict[str, dict[str, Any]] = {
     "gpc": {"kind": "gpc"},
     "gpc-nodecoupling": {"kind": "gpc", "decoupling": False},
-    "gpc-nodist": {"kind": "gpc", "disturbance_comp": False},
+    "gpc-nodist": {"kind": "gpc", "disturbance_model": False, "disturbance_comp": False},
+    "gpc-noswitch": {"kind": "gpc", "disturbance_comp": False},
     "gpc-noshift": {"kind": "gpc", "shift": False},
     "pid": {"kind": "pid", "pid_feedforward": False},
     "pid-ff": {"kind": "pid", "pid_feedforward": True},

@@ -25,6 +25,7 @@ from building.scenario import ControllerSettings, Scenario
 from building.scenario.series import ZoneSchedule
 from building.scenario.thermal import LocalModel, ThermalNetwork, local_model, network_from_scenario
 from building.wire.messages import NO_RUN, Command
+from zone_controller.carima import Carima
 from zone_controller.controller import NeighbourPlan
 from zone_controller.decoupling import Decoupler, coupled_model, known_input_per_step, make_decoupler
 from zone_controller.gpc import Gpc, GpcTuning
@@ -87,6 +88,9 @@ class ZoneLogic:
             model = self.decoupler.model
         else:
             model = coupled_model(local, self.dt_s)
+        self._d_start = float(model.d.sum())  # the facade's steady-state effect, for the bumpless start
+        if not cs.disturbance_model:  # no disturbance model in the predictor (paper Fig. 3)
+            model = Carima(a=model.a, b=model.b, d=np.zeros(1), nk=model.nk)
         self.gpc = Gpc(
             model,
             GpcTuning(
@@ -231,7 +235,7 @@ class ZoneLogic:
             # bumpless start: the input that holds the model at y in steady state, given the known
             # constant inputs (fixed-temperature surfaces; neighbours when not decoupled)
             c0 = known_input_per_step(self.local, self.dt_s, self.t_nb_c, self.decoupler is not None)
-            u0 = (m.a.sum() * t_room_c - m.d.sum() * v0 - c0) / m.b.sum()
+            u0 = (m.a.sum() * t_room_c - self._d_start * v0 - c0) / m.b.sum()
             self.gpc.reset(t_room_c, u0, v0)
             self.t_supply_prev_c = self._t_supply_of(u0)
             self._started = True

@@ -190,6 +190,9 @@ class ControllerSettings:
     tc_s: float | None = None  # decoupled time constant [s]; None: V/Q of the zone
     kc: float = 1.0  # decoupled gain, > 0
     disturbance_comp: bool = True  # eq. 11: lambda_u = 0 while a future disturbance increment is seen
+    # the measured disturbance (outdoor temperature through the facade, D of eq. 6) in the predictor;
+    # false: an MPC without a disturbance model (paper Fig. 3), the outdoor change left to the feedback
+    disturbance_model: bool = True
     # |ΔT0| per step [K] above which a forecast increment switches eq. 11 on (paper: any non-zero one);
     # with hourly weather the forecast always moves, and "non-zero" would keep Λu = 0 for good
     dist_threshold_c: float = 1e-9

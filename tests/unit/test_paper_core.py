@@ -72,6 +72,32 @@ def test_fig3_fig4_disturbance_switch(disturbance_runs: tuple[Scenario, Recorder
     assert np.all(np.array(keep.text["mode"])[:, outer[0]] == "gpc")
 
 
+def test_fig3_without_disturbance_model_peaks_highest(
+    disturbance_runs: tuple[Scenario, Recorder, Recorder],
+) -> None:
+    """Paper Fig. 3 is an MPC *without* a disturbance model: the peak deviation after the outdoor step
+    without it (``gpc-nodist``) is at least the one with the model but Λu = 80 kept (``gpc-noswitch``,
+    which starts moving before the step), and both are at least the switched one (Fig. 4). Measured
+    (west): 0.314 K, 0.181 K, 7e-15 K."""
+    scn, sw, keep = disturbance_runs
+    nodist = run(scn, disturbance_model=False, disturbance_comp=False)
+    (step,) = scn.outdoor_steps
+    k = math.ceil(step.t_s / scn.dt_s)
+    outer = [scn.zone_index(z) for z in scn.zone_names if z != "central"]
+
+    def peak(rec: Recorder) -> float:
+        return float(np.abs(rec.num["t_room_c"] - rec.num["setpoint_c"])[k:, outer].max())
+
+    p_nodist, p_keep, p_sw = peak(nodist), peak(keep), peak(sw)
+    assert p_nodist >= p_keep >= p_sw
+    assert p_nodist > 1.5 * p_keep  # not a tie: the model of the disturbance matters
+    # without a disturbance model nothing moves before the step (it is not predicted) …
+    before = np.abs(nodist.num["t_room_c"] - nodist.num["setpoint_c"])[:k, outer].max()
+    assert before < 1e-9
+    # … and the integral action still removes the offset
+    assert np.abs(nodist.num["t_room_c"] - nodist.num["setpoint_c"])[-10:, outer].max() < 0.05
+
+
 def test_fig3_feedforward_move_is_d_over_b(disturbance_runs: tuple[Scenario, Recorder, Recorder]) -> None:
     """With Λu = 0 the compensation is the classical feed-forward D/B: Δv = −(d/b)·ΔT0 at the step."""
     scn, sw, _ = disturbance_runs
