@@ -11,8 +11,10 @@ their published predicted trajectories. Without decoupling e_v = 1, e_y = 0 and 
 neighbours: Tu = u. So a supply-air limit is a limit on v that moves with the own prediction (linear in
 x) and the neighbours' predictions — what the controllers exchange.
 
-Hard (input) rows: Tu_min ≤ Tu ≤ Tu_max and |Tu(k+j) − Tu(k+j−1)| ≤ ΔTu_max (Tu(k−1) = the last
-applied). Soft (output) rows: |ŷ(k+j) − ŷ(k+j−1)| ≤ Δy_max + σ, j = 1 … n_pred.
+Hard (input) rows: Tu_min ≤ Tu ≤ Tu_max, |Tu(k+j) − Tu(k+j−1)| ≤ ΔTu_max (Tu(k−1) = the last
+applied) and |Tu(k+j) − ŷ(k+j)| ≤ (Tu − T)_max (the paper's "maximal difference between room
+temperature and temperature of incoming air"; ŷ(k) = y(k)), j = 0 … n_c−1. Soft (output) rows:
+|ŷ(k+j) − ŷ(k+j−1)| ≤ Δy_max + σ and T_min − σ ≤ ŷ(k+j) ≤ T_max + σ, j = 1 … n_pred (one slack σ).
 
 The matrices depend only on the zone's own model and are built once; each step builds the right-hand
 sides. Shapes are in each docstring.
@@ -24,10 +26,12 @@ import numpy as np
 
 __all__ = [
     "ACTIVE_LATER",
+    "ACTIVE_OUTPUT_LEVEL",
     "ACTIVE_OUTPUT_RATE",
     "ACTIVE_RATE",
     "ACTIVE_TU_MAX",
     "ACTIVE_TU_MIN",
+    "ACTIVE_TU_ROOM",
     "LimitRhs",
     "Limits",
 ]
@@ -37,6 +41,8 @@ ACTIVE_TU_MAX = 2  # supply air at its maximum at the applied step
 ACTIVE_RATE = 4  # |ΔTu| limit binding at the applied step
 ACTIVE_OUTPUT_RATE = 8  # soft output-rate limit binding (or relaxed) somewhere in the horizon
 ACTIVE_LATER = 16  # a hard limit binds later in the horizon
+ACTIVE_TU_ROOM = 32  # |Tu − T| limit binding at the applied step
+ACTIVE_OUTPUT_LEVEL = 64  # soft output level bound binding (or relaxed) somewhere in the horizon
 
 _TOL = 1e-7  # [K] slack for "satisfies the limit" (skip test) and "binding" (active bits)
 
@@ -70,6 +76,8 @@ class Limits:
     t_supply_min_c, t_supply_max_c : float
     dt_supply_max_c : float or None  |ΔTu| per step
     dt_room_max_c : float or None    |Δy| per step (soft)
+    dt_supply_room_max_c : float or None   |Tu − T| (hard)
+    t_room_min_c, t_room_max_c : float or None   output level bounds (soft)
     """
 
     def __init__(
@@ -83,6 +91,9 @@ class Limits:
         t_supply_max_c: float,
         dt_supply_max_c: float | None = None,
         dt_room_max_c: float | None = None,
+        dt_supply_room_max_c: float | None = None,
+        t_room_min_c: float | None = None,
+        t_room_max_c: float | None = None,
     ) -> None:
         n_pred, n_c = g.shape
         self.n_c, self.n_pred = n_c, n_pred
@@ -92,23 +103,35 @@ class Limits:
         self.tu_min, self.tu_max = float(t_supply_min_c), float(t_supply_max_c)
         self.dtu = dt_supply_max_c
         self.dy = dt_room_max_c
+        self.dtr = dt_supply_room_max_c
+        self.y_min, self.y_max = t_room_min_c, t_room_max_c
+        self.has_soft = self.dy is not None or self.y_min is not None or self.y_max is not None
         lower = np.tril(np.ones((n_c, n_c)))
         g_sh = np.zeros((n_c, n_c))
         g_sh[1:] = g[: n_c - 1]
         self.m = self.e_v * lower + self.e_y * g_sh  # Tu = M x + c   (n_c, n_c)
         diff_c = np.eye(n_c) - np.eye(n_c, k=-1)
         self.dm = diff_c @ self.m  # ΔTu = DM x + (D c − Tu_prev e0)
+        self.tr = self.m - g_sh  # Tu − ŷ over the control horizon = TR x + (c − [y, base_0 … base_{n_c−2}])
         rows = [self.m, -self.m]
         if self.dtu is not None:
             rows += [self.dm, -self.dm]
+        if self.dtr is not None:
+            rows += [self.tr, -self.tr]
         self.a_hard = np.vstack(rows)
+        soft = []
         if self.dy is not None:
             diff_y = np.eye(n_pred) - np.eye(n_pred, k=-1)
             self.dg = diff_y @ g  # Δŷ = DG x + (D base − y e0)
-            self.a_soft = np.vstack([self.dg, -self.dg])
+            soft += [self.dg, -self.dg]
         else:
             self.dg = np.zeros((0, n_c))
-            self.a_soft = np.zeros((0, n_c))
+        self.g = g
+        if self.y_max is not None:
+            soft.append(g)
+        if self.y_min is not None:
+            soft.append(-g)
+        self.a_soft = np.vstack(soft) if soft else np.zeros((0, n_c))
         # the neighbours' part of c as one product with their flattened trajectories (n_nb (n_c+1),):
         # c_j += (e_n − f_n) T̂_n(k+j) + f_n T̂_n(k+j+1)
         n_nb = self.e_nb.size
@@ -167,7 +190,8 @@ class Limits:
         return c
 
     def b_hard(self, r: LimitRhs) -> np.ndarray:
-        """Right-hand side of A_hard x ≤ b_hard (rows: Tu max, Tu min, ΔTu max, −ΔTu max)."""
+        """Right-hand side of A_hard x ≤ b_hard (rows: Tu max, Tu min, ΔTu max, −ΔTu max, Tu − T max,
+        −(Tu − T) max)."""
         c = r.c
         parts = [self.tu_max - c, c - self.tu_min]
         if self.dtu is not None:
@@ -175,7 +199,17 @@ class Limits:
             d[0] = c[0] - r.t_supply_prev_c
             d[1:] = c[1:] - c[:-1]
             parts += [self.dtu - d, self.dtu + d]
+        if self.dtr is not None:
+            d = c - self._y_ctrl(r)
+            parts += [self.dtr - d, self.dtr + d]
         return np.concatenate(parts)
+
+    def _y_ctrl(self, r: LimitRhs) -> np.ndarray:
+        """The moves-free part of ŷ(k … k+n_c−1): y(k), base_0 … base_{n_c−2} (n_c,)."""
+        y = np.empty(self.n_c)
+        y[0] = r.y
+        y[1:] = r.base[: self.n_c - 1]
+        return y
 
     def _dbase(self, r: LimitRhs) -> np.ndarray:
         d = np.empty(self.n_pred)
@@ -184,11 +218,17 @@ class Limits:
         return d
 
     def b_soft(self, r: LimitRhs) -> np.ndarray:
-        """Right-hand side of A_soft x − σ ≤ b_soft (rows: Δŷ ≤ Δy_max, −Δŷ ≤ Δy_max)."""
-        if self.dy is None:
-            return np.zeros(0)
-        d = self._dbase(r)
-        return np.concatenate([self.dy - d, self.dy + d])
+        """Right-hand side of A_soft x − σ ≤ b_soft (rows: Δŷ ≤ Δy_max, −Δŷ ≤ Δy_max, ŷ ≤ T_max,
+        −ŷ ≤ −T_min)."""
+        parts = []
+        if self.dy is not None:
+            d = self._dbase(r)
+            parts += [self.dy - d, self.dy + d]
+        if self.y_max is not None:
+            parts.append(self.y_max - r.base)
+        if self.y_min is not None:
+            parts.append(r.base - self.y_min)
+        return np.concatenate(parts) if parts else np.zeros(0)
 
     def trajectories(self, x: np.ndarray, r: LimitRhs) -> tuple[np.ndarray, np.ndarray | None]:
         """Tu(k … k+n_c−1) (n_c,) and, with an output-rate limit, Δŷ(k+1 … k+n_pred) (n_pred,) for the
@@ -196,14 +236,30 @@ class Limits:
         dy = self.dg @ x + self._dbase(r) if self.dy is not None else None
         return self.m @ x + r.c, dy
 
+    @property
+    def level(self) -> bool:
+        """Rows on the output itself (|Tu − T|, T_min, T_max): the skip test needs ŷ."""
+        return self.dtr is not None or self.y_min is not None or self.y_max is not None
+
+    def outputs(self, x: np.ndarray, r: LimitRhs) -> np.ndarray:
+        """y(k), ŷ(k+1 … k+n_pred) (n_pred+1,) for the moves x."""
+        return np.concatenate(((r.y,), self.g @ x + r.base))
+
     def feasible(self, x: np.ndarray, r: LimitRhs) -> bool:
         """Does the move sequence x (n_c,) satisfy every hard and soft limit (within _TOL)?"""
         t, dy = self.trajectories(x, r)
-        return self.admits(t, r.t_supply_prev_c, dy)
+        return self.admits(t, r.t_supply_prev_c, dy, self.outputs(x, r) if self.level else None)
 
-    def admits(self, t_c: np.ndarray, t_supply_prev_c: float, dy_c: np.ndarray | None) -> bool:
-        """Do the supply air Tu(k … k+n_c−1) (n_c,) and the output steps Δŷ (n_pred,; None without an
-        output-rate limit) meet every hard and soft limit (within _TOL)? The skip test of a step."""
+    def admits(
+        self,
+        t_c: np.ndarray,
+        t_supply_prev_c: float,
+        dy_c: np.ndarray | None,
+        y_c: np.ndarray | None = None,
+    ) -> bool:
+        """Do the supply air Tu(k … k+n_c−1) (n_c,), the output steps Δŷ (n_pred,; None without an
+        output-rate limit) and the outputs y(k), ŷ(k+1 …) (n_pred+1,; needed when :attr:`level`) meet
+        every hard and soft limit (within _TOL)? The skip test of a step."""
         tl = t_c.tolist()  # min/max of a short list are cheaper in Python than numpy reductions
         t_lo, t_hi = min(tl), max(tl)
         self._range_of, self._range = t_c, (t_lo, t_hi)
@@ -217,6 +273,14 @@ class Limits:
         if self.dy is not None:
             assert dy_c is not None
             if np.abs(dy_c).max() > self.dy + _TOL:
+                return False
+        if self.level:
+            assert y_c is not None
+            if self.dtr is not None and np.abs(t_c - y_c[: self.n_c]).max() > self.dtr + _TOL:
+                return False
+            if self.y_max is not None and y_c[1:].max() > self.y_max + _TOL:
+                return False
+            if self.y_min is not None and y_c[1:].min() < self.y_min - _TOL:
                 return False
         return True
 
@@ -234,17 +298,29 @@ class Limits:
         return lo, hi
 
     def active(
-        self, t_c: np.ndarray, t_supply_prev_c: float, dy_c: np.ndarray | None, slack: float = 0.0
+        self,
+        t_c: np.ndarray,
+        t_supply_prev_c: float,
+        dy_c: np.ndarray | None,
+        slack: float = 0.0,
+        y_c: np.ndarray | None = None,
     ) -> int:
         """Bitmask of binding limits (ACTIVE_*) for the applied trajectories: Tu (n_c,) and Δŷ (n_pred,;
-        None without an output-rate limit), as :meth:`trajectories` gives them; ``slack`` the QP's σ."""
+        None without an output-rate limit), as :meth:`trajectories` gives them, and the outputs
+        (n_pred+1,; with :attr:`level`); ``slack`` the QP's σ."""
         tol = 10 * _TOL
         if t_c is self._range_of:  # the trajectory admits() just tested
             t_lo, t_hi = self._range
         else:
             tl = t_c.tolist()  # min/max of a short list are cheaper in Python than numpy reductions
             t_lo, t_hi = min(tl), max(tl)
-        if self.dtu is None and self.dy is None and t_lo > self.tu_min + tol and t_hi < self.tu_max - tol:
+        if (
+            self.dtu is None
+            and not self.has_soft
+            and self.dtr is None
+            and t_lo > self.tu_min + tol
+            and t_hi < self.tu_max - tol
+        ):
             return 0  # the common case: nothing near a limit
         lo = t_c - self.tu_min <= tol
         hi = self.tu_max - t_c <= tol
@@ -258,10 +334,20 @@ class Limits:
             if bind[0]:
                 bits |= ACTIVE_RATE
             later = later or bool(bind[1:].any())
+        if self.dtr is not None and y_c is not None:
+            bind = self.dtr - np.abs(t_c - y_c[: self.n_c]) <= tol
+            if bind[0]:
+                bits |= ACTIVE_TU_ROOM
+            later = later or bool(bind[1:].any())
         if later:
             bits |= ACTIVE_LATER
         if self.dy is not None:
             assert dy_c is not None
             if slack > _TOL or np.max(np.abs(dy_c)) >= self.dy - tol:
                 bits |= ACTIVE_OUTPUT_RATE
+        if (self.y_min is not None or self.y_max is not None) and y_c is not None:
+            hi_b = self.y_max is not None and y_c[1:].max() >= self.y_max - tol
+            lo_b = self.y_min is not None and y_c[1:].min() <= self.y_min + tol
+            if hi_b or lo_b or (slack > _TOL and self.dy is None):
+                bits |= ACTIVE_OUTPUT_LEVEL
         return bits

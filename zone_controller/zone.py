@@ -134,6 +134,9 @@ class ZoneLogic:
             cs.t_supply_max_c,
             cs.dt_supply_max_c,
             cs.dt_room_max_c,
+            cs.dt_supply_room_max_c,
+            cs.t_room_min_c,
+            cs.t_room_max_c,
         )
         self._qp: QpSolver | None = None
         self.y_cand: np.ndarray | None = None  # (n_pred, n_cand + n_delay): the candidates' ŷ (Fig. 5)
@@ -311,6 +314,12 @@ class ZoneLogic:
         best = float(cost.min())
         return int(np.argmax(cost <= best + 1e-12 * (1.0 + abs(best))))
 
+    def _y_c(self) -> np.ndarray | None:
+        """y(k), ŷ(k+1 … k+n_pred) of the unconstrained moves, when the limits need them (else None)."""
+        if not self.limits.level:
+            return None
+        return np.concatenate(((self.t_room_c,), self._y_pred))
+
     def _neighbour_traj(self, nb_plans: Mapping[str, NeighbourPlan | None] | None) -> int:
         """Fill the neighbours' T(k), T̂(k+1 … k+n_c) (n_nb, n_c+1); return how many were stale/missing.
 
@@ -400,7 +409,7 @@ class ZoneLogic:
         t0 = time.perf_counter()
         self._solve()
         t, _ = self._tu_traj(nb_plans)
-        if self.limits.admits(t, self.t_supply_prev_c, self._dy_pred):  # the solver is skipped
+        if self.limits.admits(t, self.t_supply_prev_c, self._dy_pred, self._y_c()):  # the solver is skipped
             y_pred = self._y_pred
         else:
             x, _, _ = self.qp_for(self._rhs())
@@ -415,13 +424,15 @@ class ZoneLogic:
         lim, g = self.limits, self.gpc
         t, stale = self._tu_traj(nb_plans)
         dy = self._dy_pred
-        if lim.admits(t, self.t_supply_prev_c, dy):  # the unconstrained moves meet every limit
+        y_c = self._y_c()
+        if lim.admits(t, self.t_supply_prev_c, dy, y_c):  # the unconstrained moves meet every limit
             x, status, slack = self._du, "skipped", 0.0
             off0 = self._own0 + self._nb0 - lim.e_v * g.u_prev
         else:
             r = self._rhs()
             x, status, slack = self.qp_for(r)
             t, dy = lim.trajectories(x, r)
+            y_c = lim.outputs(x, r) if lim.level else None
             off0 = r.off0
         self.moves = x  # Δu_f of the plan applied (the centralised MPC's bound test reads it)
         u = float(g.u_prev + x[0])
@@ -436,7 +447,7 @@ class ZoneLogic:
         if t_supply < lo or t_supply > hi:
             t_supply = min(max(t_supply, lo), hi)
             u = (t_supply - off0) / lim.e_v
-        active = lim.active(t, self.t_supply_prev_c, dy, slack)
+        active = lim.active(t, self.t_supply_prev_c, dy, slack, y_c)
         g.commit(u)
         self.t_supply_prev_c = t_supply
         mode = "gpc-dist" if g.dist_mode else "gpc"

@@ -201,3 +201,29 @@ def test_property_hard_limits_and_kkt(seed: int, dtu: float | None, dy: float | 
     assert 15.0 - 1e-9 <= c.t_supply_c <= 24.0 + 1e-9
     if dtu is not None:
         assert abs(c.t_supply_c - tu_prev) <= dtu + 1e-6
+
+
+@pytest.mark.parametrize("central", [False, True])
+def test_supply_room_difference_and_output_level_limits(central: bool) -> None:
+    """Eq. 16–17's other rows as scenario options, in the zones' QP and in the centralised MPC:
+    |Tu − T| <= 2 K (hard) on `paper-constrained` (0 °C outside: an outer office needs about 2.1 K
+    to hold 21 °C, so the limit binds), and T >= 20 °C (soft) against the north office's setpoint
+    step down to 18 °C. Without them: |Tu − T| reaches 2.7 K and north falls below 18.3 °C."""
+    base = load_scenario("paper-constrained")
+    base = dc.replace(base, duration_s=110 * base.dt_s)  # past north's step at 12 h (k = 87)
+
+    def run(**over: float) -> tuple[np.ndarray, np.ndarray]:
+        zones = tuple(dc.replace(z, controller=dc.replace(z.controller, **over)) for z in base.zones)
+        rec = simulate(dc.replace(base, zones=zones), central=central).recorder
+        return rec.num["t_room_c"], rec.num["t_supply_c"]
+
+    t0, tu0 = run()
+    assert np.abs(tu0 - t0).max() > 2.5
+    assert t0[:, base.zone_index("north")].min() < 18.3
+    t1, tu1 = run(dt_supply_room_max_c=2.0)
+    assert np.abs(tu1 - t1).max() <= 2.0 + 1e-6
+    assert np.abs(tu1 - t1).max() >= 2.0 - 1e-6  # binding
+    t2, _ = run(t_room_min_c=20.0)
+    north = t2[:, base.zone_index("north")]
+    assert north.min() >= 20.0 - 1e-3
+    assert north.min() <= 20.0 + 1e-3  # binding (the setpoint asks for 18)
