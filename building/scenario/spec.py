@@ -203,9 +203,9 @@ class ControllerSettings:
     shift_delays: int = 0
     delta_y: float = 1.0  # eq. 15 tracking weight, >= 0
     delta_u: float = 0.1  # eq. 15 move weight, >= 0
-    # weight of |ŷ − w| while unoccupied (our addition to eq. 15, 0 = the paper's J): arriving early
+    # weight of |ŷ − w| while unoccupied (our extension of eq. 15; 0 = the paper's J): arriving early
     # costs energy, so among candidates that meet the occupied setpoint the latest wins
-    delta_y_unocc: float = 0.1
+    delta_y_unocc: float = 0.0
     t_supply_min_c: float = 15.0  # supply-air limits (paper: 15..35 °C)
     t_supply_max_c: float = 35.0
     dt_supply_max_c: float | None = None  # hard limit on |ΔTu| per step [K], > 0
