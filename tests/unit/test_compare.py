@@ -64,7 +64,7 @@ def test_paper_compare_honest_ranking(tmp_path: Path) -> None:
     discomfort is the unmeasured occupant gains arriving at 8 h (overshoot) and the falling setpoint at
     18 h anticipated while still occupied — over 90 % of it in 8–9 h and 16–18 h. The two extensions
     that address exactly these (``gains_feedforward``, ``shift_delays``) bring it to at most half of
-    pid-os (measured 0.010 K·h)."""
+    pid-os (measured 0.0000 K·h)."""
     import dataclasses as dc
 
     from orchestrator.simulate import simulate
