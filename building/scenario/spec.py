@@ -53,7 +53,7 @@ __all__ = [
     "parse_scenario",
 ]
 
-DEFAULT_SCENARIO = "paper-six-offices"
+DEFAULT_SCENARIO = "office-day"
 
 NAME_RE = re.compile(r"[A-Za-z0-9_-]+")  # zone and scenario names become Zenoh key chunks
 FORECASTS = ("perfect", "persistent")

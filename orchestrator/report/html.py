@@ -19,7 +19,6 @@ each controller's own report in its sub-directory). The figures are drawn by
 from __future__ import annotations
 
 import html
-import json
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -53,6 +52,7 @@ tr.total td { font-weight: 700; background: #fafafa; border-top: 2px solid #999;
 figure { margin: 1em 0 2em 0; } figure img { max-width: 100%; border: 1px solid #eee; }
 figcaption { font-size: 0.9em; color: #444; margin-top: 0.3em; max-width: 1100px; }
 .note { color: #8a5a00; font-size: 0.9em; } .small { font-size: 0.85em; color: #555; }
+table.inner { font-size: 0.95em; margin: 0; } table.inner td, table.inner th { padding: 0.1em 0.4em; }
 """
 
 
@@ -118,18 +118,50 @@ def _events_table_html(kpis: Mapping[str, Any], zones: Sequence[str]) -> str:
     )
 
 
+def _scalar_text(value: Any) -> str:
+    if isinstance(value, bool) or value is None:
+        return "–" if value is None else ("yes" if value else "no")
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    if isinstance(value, list | tuple):
+        return ", ".join(_scalar_text(v) for v in value)
+    return str(value)
+
+
+def _value_html(value: Any, depth: int = 0) -> str:
+    """A run.json value for a person: scalars as text, a dict of dicts (per zone, per node) as a table
+    with a row per entry and a column per field, any other dict as a key/value table (nested)."""
+    if not isinstance(value, dict):
+        if isinstance(value, list | tuple) and any(isinstance(v, dict) for v in value):
+            return "<br>".join(_value_html(v, depth + 1) for v in value)
+        return html.escape(_scalar_text(value))
+    if not value:
+        return "–"
+    if depth < 3 and all(isinstance(v, dict) for v in value.values()):
+        cols: list[str] = []
+        for v in value.values():
+            cols += [c for c in v if c not in cols]
+        head = "".join(f"<th>{html.escape(str(c))}</th>" for c in ["", *cols])
+        rows = [
+            "<tr><td class='key'>" + html.escape(str(k)) + "</td>"
+            + "".join(f"<td>{_value_html(v.get(c, ''), depth + 1)}</td>" for c in cols)
+            + "</tr>"
+            for k, v in value.items()
+        ]  # fmt: skip
+        return f"<table class='inner'><thead><tr>{head}</tr></thead><tbody>{''.join(rows)}</tbody></table>"
+    rows = [
+        f"<tr><td class='key'>{html.escape(str(k))}</td><td>{_value_html(v, depth + 1)}</td></tr>"
+        for k, v in value.items()
+    ]
+    return f"<table class='inner'><tbody>{''.join(rows)}</tbody></table>"
+
+
 def _meta_table_html(meta: Mapping[str, Any]) -> str:
-    rows = []
-    for key, value in meta.items():
-        if isinstance(value, list | tuple):
-            text = ", ".join(str(v) for v in value)
-        elif isinstance(value, dict):
-            text = json.dumps(value, sort_keys=True)
-        elif isinstance(value, float):
-            text = f"{value:g}"
-        else:
-            text = str(value)
-        rows.append(f'<tr><td class="key">{html.escape(str(key))}</td><td>{html.escape(text)}</td></tr>')
+    """run.json as a table a person reads: nested statistics (per zone, per node) as sub-tables."""
+    rows = [
+        f'<tr><td class="key">{html.escape(str(key))}</td><td>{_value_html(value)}</td></tr>'
+        for key, value in meta.items()
+    ]
     return "<table><tbody>\n" + "\n".join(rows) + "\n</tbody></table>"
 
 

@@ -124,8 +124,8 @@ def _bound_run(name: str, n_steps: int) -> dict[str, float]:
 
 @pytest.mark.parametrize(
     "name",
-    ["paper-compare", "paper-constrained", "paper-decoupling", "paper-disturbance", "paper-occupancy",
-     "paper-six-offices", "winter-week"],
+    ["office-day", "paper-compare", "paper-constrained", "paper-decoupling", "paper-disturbance",
+     "paper-occupancy", "paper-six-offices", "winter-week"],
 )  # fmt: skip
 def test_central_optimum_bounds_the_decoupled_plan(name: str) -> None:
     """The centralised QP is an upper bound of the decoupled scheme: at every step its optimal J is at

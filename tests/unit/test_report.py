@@ -294,3 +294,25 @@ def test_comparison_missing_files_raise(cmp_dir: Path) -> None:
     (cmp_dir / "comparison.json").unlink()
     with pytest.raises(ReportError, match=r"comparison\.json"):
         make_comparison_report(cmp_dir)
+
+
+def test_run_table_is_readable(run_dir: Path) -> None:
+    """run.json of a distributed run holds per-node statistics (dicts of dicts): the Run table shows
+    them as sub-tables (a row per zone, a column per field), never as raw JSON."""
+    meta = json.loads((run_dir / "run.json").read_text())
+    meta.update(
+        {
+            "wall_s": 12.3456789,
+            "finished": True,
+            "plant": {"steps": 173, "failsafe_steps": {"west": 0, "east": 2}},
+            "zones": {"west": {"steps": 173, "drops": {"plan": 0}}, "east": {"steps": 171, "drops": {}}},
+        }
+    )
+    (run_dir / "run.json").write_text(json.dumps(meta))
+    page = make_report(run_dir).read_text()
+    run_table = page[page.index("<h2>Run</h2>") : page.index("<h2>", page.index("<h2>Run</h2>") + 5)]
+    assert "{" not in run_table
+    assert "<th>steps</th><th>drops</th>" in page
+    assert "<td class='key'>east</td><td>171</td>" in page
+    assert "12.35" in run_table
+    assert "yes" in run_table
