@@ -34,8 +34,7 @@ def run_dir(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, int, str]:
                 sys.executable,
                 "-m",
                 "orchestrator",
-                "run",
-                DEFAULT_SCENARIO,
+                "run",  # no scenario: the default one
                 "--out",
                 str(out),
                 "--wait",
@@ -60,6 +59,17 @@ def test_run_exits_zero_prints_kpis_and_writes_files(run_dir: tuple[Path, int, s
     assert rc == 0, text
     assert "discomf K·h" in text
     assert "total" in text
+    # the default scenario shows what the controller is for: every (occupied) office has non-zero
+    # discomfort, IAE and peak deviation in the printed table
+    scn = load_scenario(DEFAULT_SCENARIO)
+    rows = {
+        ln.split()[0]: ln.split()[1:]
+        for ln in text.splitlines()
+        if ln.split()[:1] in ([z] for z in scn.zone_names)
+    }
+    assert set(rows) == set(scn.zone_names)
+    for z, cols in rows.items():
+        assert min(float(cols[0]), float(cols[1]), float(cols[-1])) > 0, (z, cols)  # discomfort, IAE, peak
     for name in ("timeseries.csv", "kpis.json", "run.json", "scenario.toml", "drops.json", "plant.json"):
         assert (out / name).is_file(), name
     meta = json.loads((out / "run.json").read_text())
