@@ -21,7 +21,7 @@ def main() -> None:
             "orchestrator",
             "compare",
             "--controllers",
-            "gpc,gpc-nodecoupling,pid,pid-ff,central",
+            "gpc,gpc-nodecoupling,pid,pid-ff,pid-os,central",
             "--out",
             f"{d}/cmp",
         ]
@@ -32,7 +32,7 @@ def main() -> None:
     if r.returncode != 0:
         print(r.stderr[-2000:])
     print(
-        f"zonempc compare (default scenario, 5 controllers, with report): {wall:.1f} s, "
+        f"zonempc compare (default scenario, 6 controllers, with report): {wall:.1f} s, "
         f"target < 120 s, ratio {wall / 120:.2f}, exit {r.returncode}"
     )
 

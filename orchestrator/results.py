@@ -16,8 +16,8 @@ steps on disk and keeps what the first ``run.json`` says (cli_compare).
 from the scenario's controller settings (:func:`controller_meta`): ``"gpc"`` or ``"pid"`` when every
 zone runs that controller; a building that mixes them gets ``"mixed: gpc 4, pid 2"`` (zones per kind)
 and a ``zone_controllers`` object ``{zone: kind}`` naming which zone runs which. ``zonempc compare``
-writes the compared controller's name (``gpc``, ``gpc-nodecoupling``, ``pid``, ``pid-ff``, ``central``,
-…), the same in every zone.
+writes the compared controller's name (``gpc``, ``gpc-nodecoupling``, ``pid``, ``pid-ff``, ``pid-os``,
+``central``, …), the same in every zone.
 """
 
 from __future__ import annotations
