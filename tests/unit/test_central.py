@@ -158,3 +158,16 @@ def test_every_builtin_is_in_the_bound_test() -> None:
 
     params = test_central_optimum_bounds_the_decoupled_plan.pytestmark[0].args[1]  # type: ignore[attr-defined]
     assert sorted(params) == sorted(builtin_names())
+
+
+def test_central_records_per_zone_modes_and_shifts() -> None:
+    """office-day: the eq. 11 mode is per zone (the central office has no facade: never
+    ``central-dist``; the outer offices are around the outdoor step), and so is the eq. 15 shift (the
+    offices' shifts differ at some step before occupancy: west's setpoint schedule is not central's)."""
+    rec = simulate(load_scenario("office-day"), central=True).recorder
+    modes = np.array(rec.text["mode"])
+    assert set(modes[:, 0]) == {"central"}  # zone order: central first
+    assert all("central-dist" in set(modes[:, i]) for i in range(1, modes.shape[1]))
+    shifts = rec.num["shift"]
+    assert shifts.max() >= 2
+    assert np.any(shifts.max(axis=1) != shifts.min(axis=1))
