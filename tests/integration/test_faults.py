@@ -41,10 +41,13 @@ def test_killed_zone_goes_failsafe_and_restarted_zone_resumes(
     b = "killtest"
     out = tmp_path / "out"
     common = ["--connect", endpoint, "--building", b]
+    # the lightest built-in (no shift search): a 20 ms deadline on a loaded 2-core machine is what this
+    # test is tuned to (the default scenario's shift search once made a healthy zone miss it under load)
+    light = "paper-six-offices"
     plant = spawn_node(
-        "plant", "plant_sim", DEFAULT_SCENARIO, *common, "--out", str(out), "--realtime", "--speed", "5000"
+        "plant", "plant_sim", light, *common, "--out", str(out), "--realtime", "--speed", "5000"
     )  # 100 ms per step, 173 steps (50 ms saw whole-machine stalls on a loaded 2-core VM: every zone late)
-    zone_args = {z: [z, DEFAULT_SCENARIO, *common, "--deadline-s", "0.02"] for z in ZONES}
+    zone_args = {z: [z, light, *common, "--deadline-s", "0.02"] for z in ZONES}
     zones = {z: spawn_node(f"zone {z}", "zone_controller", *zone_args[z]) for z in ZONES}
     wait_for_liveliness(router, keys.all_alive(b), 7, timeout_s=30)
     k_kill = wait_for_state(router, b, 20, timeout_s=30)
