@@ -49,7 +49,7 @@ from dataclasses import dataclass
 import clarabel
 import numpy as np
 import scipy.sparse as sp
-from scipy.linalg import cho_factor, cho_solve
+from scipy.linalg import cho_factor, cho_solve, solve_triangular
 
 from building.scenario import ControllerSettings, Scenario
 from building.scenario.thermal import local_model, network_from_scenario
@@ -175,6 +175,7 @@ class CentralMpc:
         self._tty = self.theta.T * self.lam_y  # Θᵀ Λy  (nx, n_pred n)
         self._ttt = self._tty @ self.theta
         self._cache: dict[tuple[bool, ...], tuple[tuple[np.ndarray, bool], np.ndarray, np.ndarray]] = {}
+        self._linv: dict[tuple[bool, ...], np.ndarray] = {}
         # eq. 11 per zone, as GPC detects it: zones with a facade (a measured disturbance) only
         self.has_v = net.g_facade_w_per_k > 0
         self.dist_comp = np.array([c.disturbance_comp for c in css])
@@ -318,6 +319,16 @@ class CentralMpc:
         return np.concatenate(b_h), (np.concatenate(b_s) if b_s else np.zeros(0))
 
     # -- per-mode data ------------------------------------------------------------------------
+    def _l_inv_t(self, mode: tuple[bool, ...]) -> np.ndarray:
+        """L⁻ᵀ (nx, nx) of H = L Lᵀ of the mode (x = L⁻ᵀ y)."""
+        got = self._linv.get(mode)
+        if got is None:
+            _, h, _ = self._mode_data(mode)
+            low = np.linalg.cholesky(h)
+            got = solve_triangular(low, np.eye(self.nx), lower=True).T
+            self._linv[mode] = got
+        return got
+
     def _mode_data(self, mode: tuple[bool, ...]) -> tuple[tuple[np.ndarray, bool], np.ndarray, np.ndarray]:
         """(Cholesky of H, H, K = H⁻¹ΘᵀΛy) of the mode (per zone: eq. 11 on)."""
         got = self._cache.get(mode)
@@ -490,26 +501,28 @@ class CentralMpc:
     def _solve_rows(
         self, p: Problem, h: np.ndarray, rows: np.ndarray, m_h: int
     ) -> tuple[np.ndarray, str, bool]:
-        """The QP restricted to ``rows`` of [A_hard; A_soft] (and σ ≥ 0): (z = [x, σ], status, ok)."""
+        """The QP restricted to ``rows`` of [A_hard; A_soft] (and σ ≥ 0): (z = [x, σ], status, ok).
+
+        Solved in y = Lᵀx (H = L Lᵀ): the Hessian becomes the identity, the dense part moves into the
+        few working rows (A L⁻ᵀ), so the solver's factorisation stays small."""
         nx, ns = self.nx, self.n_s
         nz = nx + ns
+        l_inv_t = self._l_inv_t(p.mode)
         hard = rows[rows < m_h]
         soft = rows[rows >= m_h] - m_h
         a = np.zeros((hard.size + soft.size + ns, nz))
-        a[: hard.size, :nx] = self.a_hard[hard]
-        a[hard.size : hard.size + soft.size, :nx] = self.a_soft[soft]
+        a[: hard.size, :nx] = self.a_hard[hard] @ l_inv_t
+        a[hard.size : hard.size + soft.size, :nx] = self.a_soft[soft] @ l_inv_t
         a[hard.size : hard.size + soft.size, nx:] = -self.s_map[soft]
         a[hard.size + soft.size :, nx:] = -np.eye(ns)
         b = np.concatenate([p.b_hard[hard], p.b_soft[soft], np.zeros(ns)])
-        pm = np.zeros((nz, nz))
-        pm[:nx, :nx] = 2.0 * h
-        pm[nx:, nx:] = 2.0 * _RHO[1] * np.eye(ns)
-        q = np.concatenate([2.0 * p.g, np.full(ns, _RHO[0])])
+        diag = np.concatenate([np.full(nx, 2.0), np.full(ns, 2.0 * _RHO[1])])
+        q = np.concatenate([2.0 * (l_inv_t.T @ p.g), np.full(ns, _RHO[0])])
         st = clarabel.DefaultSettings()
         st.verbose = False
         st.max_iter = 200
         solver = clarabel.DefaultSolver(
-            sp.triu(sp.csc_matrix(pm)).tocsc(),
+            sp.diags(diag).tocsc(),
             q,
             sp.csc_matrix(a),
             b,
@@ -517,8 +530,9 @@ class CentralMpc:
             st,
         )
         sol = solver.solve()
-        xs = np.asarray(sol.x, dtype=float)
+        zs = np.asarray(sol.x, dtype=float)
         status = str(sol.status).rsplit(".", 1)[-1]
+        xs = np.concatenate([l_inv_t @ zs[:nx], zs[nx:]])
         return xs, status, bool(sol.status in _OK and np.all(np.isfinite(xs)))
 
     def solve(self) -> None:

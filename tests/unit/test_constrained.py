@@ -210,20 +210,20 @@ def test_supply_room_difference_and_output_level_limits(central: bool) -> None:
     to hold 21 °C, so the limit binds), and T >= 20 °C (soft) against the north office's setpoint
     step down to 18 °C. Without them: |Tu − T| reaches 2.7 K and north falls below 18.3 °C."""
     base = load_scenario("paper-constrained")
-    base = dc.replace(base, duration_s=110 * base.dt_s)  # past north's step at 12 h (k = 87)
 
-    def run(**over: float) -> tuple[np.ndarray, np.ndarray]:
+    def run(n_steps: int, **over: float) -> tuple[np.ndarray, np.ndarray]:
         zones = tuple(dc.replace(z, controller=dc.replace(z.controller, **over)) for z in base.zones)
-        rec = simulate(dc.replace(base, zones=zones), central=central).recorder
+        scn = dc.replace(base, duration_s=n_steps * base.dt_s, zones=zones)
+        rec = simulate(scn, central=central).recorder
         return rec.num["t_room_c"], rec.num["t_supply_c"]
 
-    t0, tu0 = run()
+    t0, tu0 = run(100)  # past north's step at 12 h (k = 87)
     assert np.abs(tu0 - t0).max() > 2.5
     assert t0[:, base.zone_index("north")].min() < 18.3
-    t1, tu1 = run(dt_supply_room_max_c=2.0)
+    t1, tu1 = run(40, dt_supply_room_max_c=2.0)  # it binds from the start (the outer offices need 2.1 K)
     assert np.abs(tu1 - t1).max() <= 2.0 + 1e-6
     assert np.abs(tu1 - t1).max() >= 2.0 - 1e-6  # binding
-    t2, _ = run(t_room_min_c=20.0)
+    t2, _ = run(100, t_room_min_c=20.0)
     north = t2[:, base.zone_index("north")]
     assert north.min() >= 20.0 - 1e-3
     assert north.min() <= 20.0 + 1e-3  # binding (the setpoint asks for 18)
