@@ -47,12 +47,24 @@ def _dev(rec: Any, zi: int | list[int], lo: int = 0) -> float:
 
 
 def fig1_2() -> Numbers:
-    """paper-decoupling: the central office's largest deviation with and without decoupling."""
+    """paper-decoupling: the central office's largest deviation while the outer offices step (before it
+    starts moving for its own step, n_pred steps ahead of it), and the outer offices' largest deviation
+    from then on, with and without decoupling."""
     scn = load_scenario("paper-decoupling")
     ci = scn.zone_index("central")
+    k_split = int(75600.0 / scn.dt_s) + 1 - scn.zones[ci].controller.n_pred
+    outer = [scn.zone_index(z) for z in scn.zone_names if z != "central"]
+    dec, nodec = _sim(scn), _sim(scn, decoupling=False)
+
+    def dev(rec: Any, zi: int | list[int], sl: slice) -> float:
+        return float(np.abs(rec.num["t_room_c"] - rec.num["setpoint_c"])[sl, zi].max())
+
+    before, after = slice(0, k_split), slice(k_split, None)
     return {
-        "central_dev_dec_k": _dev(_sim(scn), ci),
-        "central_dev_nodec_k": _dev(_sim(scn, decoupling=False), ci),
+        "central_dev_dec_k": dev(dec, ci, before),
+        "central_dev_nodec_k": dev(nodec, ci, before),
+        "outer_dev_dec_k": dev(dec, outer, after),
+        "outer_dev_nodec_k": dev(nodec, outer, after),
     }
 
 

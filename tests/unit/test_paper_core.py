@@ -26,20 +26,34 @@ def run(scn: Scenario, **override: object) -> Recorder:
 
 
 def test_fig1_fig2_decoupling_isolates_the_central_office() -> None:
+    """The outer offices step by +3 K in turn (2–14 h): the central office, held at 21 °C, moves < 0.02 K
+    with decoupling and >= 10x more without; then central steps by +3 K (21 h) and the outer offices,
+    held, move < 0.02 K with decoupling and >= 10x more without. (GPC sees a step n_pred steps ahead:
+    the windows are split n_pred steps before central's step.)"""
     scn = load_scenario("paper-decoupling")
     ci = scn.zone_index("central")
+    k_c = int(75600.0 / scn.dt_s) + 1  # central's own step (21 h)
+    k_split = k_c - scn.zones[ci].controller.n_pred  # central starts moving for its own step here
+    outer = [scn.zone_index(z) for z in ("west", "east", "north", "above", "below")]
     with_dec = run(scn, decoupling=True)
     without = run(scn, decoupling=False)
-    # the outer offices really did step by +3 K (and reached it)
-    for z in ("west", "east", "north", "above", "below"):
-        zi = scn.zone_index(z)
+    # every office really did step by +3 K (and reached it)
+    for zi in [*outer, ci]:
         assert with_dec.num["t_room_c"][:, zi].max() > 23.9
         assert without.num["t_room_c"][:, zi].max() > 23.9
-    dev_dec = np.abs(with_dec.num["t_room_c"][:, ci] - with_dec.num["setpoint_c"][:, ci]).max()
-    dev_nodec = np.abs(without.num["t_room_c"][:, ci] - without.num["setpoint_c"][:, ci]).max()
+
+    def dev(rec: Recorder, zones: int | list[int], sl: slice) -> float:
+        return float(np.abs(rec.num["t_room_c"] - rec.num["setpoint_c"])[sl, zones].max())
+
+    before, after = slice(0, k_split), slice(k_split, None)
+    dev_dec, dev_nodec = dev(with_dec, ci, before), dev(without, ci, before)
     assert dev_dec < 0.02
     assert dev_nodec >= 10 * dev_dec
     assert dev_nodec > 0.02  # the coupling is visible without decoupling
+    out_dec, out_nodec = dev(with_dec, outer, after), dev(without, outer, after)
+    assert out_dec < 0.02
+    assert out_nodec >= 10 * out_dec
+    assert out_nodec > 0.02
 
 
 @pytest.fixture(scope="module")
