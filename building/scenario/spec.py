@@ -547,6 +547,7 @@ _CONTROLLER_INTS = ("n_pred", "n_ctrl", "shift_candidates", "shift_delays")
 _CONTROLLER_BOOLS = (
     "decoupling",
     "disturbance_comp",
+    "disturbance_model",
     "shift",
     "gains_feedforward",
     "pid_feedforward",

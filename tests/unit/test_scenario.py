@@ -309,6 +309,27 @@ def test_controller_settings_validate_directly() -> None:
         ControllerSettings(n_pred=5, n_ctrl=6)
     with pytest.raises(ScenarioError, match=r"controller\.tc_s: must be > 0"):
         ControllerSettings(tc_s=0.0)
+    with pytest.raises(ScenarioError, match=r"controller\.dt_supply_room_max_c: must be > 0"):
+        ControllerSettings(dt_supply_room_max_c=0.0)
+    with pytest.raises(ScenarioError, match=r"controller\.t_room_min_c: need t_room_min_c < t_room_max_c"):
+        ControllerSettings(t_room_min_c=22.0, t_room_max_c=21.0)
+    with pytest.raises(ScenarioError, match=r"controller\.t_room_max_c: must lie in \[-60, 80\]"):
+        ControllerSettings(t_room_max_c=200.0)
+
+
+def test_new_controller_options_parse_from_toml() -> None:
+    """pid_optimum_start, disturbance_model and eq. 16-17's options are read from [controller]."""
+    text = builtin_text("paper-six-offices").replace(
+        "kc = 1.0\n",
+        "kc = 1.0\npid_optimum_start = true\ndisturbance_model = false\ndt_supply_room_max_c = 4.0\n"
+        "t_room_min_c = 18.0\nt_room_max_c = 26.0\n",
+        1,
+    )
+    c = parse_scenario(text, "x.toml").zones[0].controller
+    assert (c.pid_optimum_start, c.disturbance_model) == (True, False)
+    assert (c.dt_supply_room_max_c, c.t_room_min_c, c.t_room_max_c) == (4.0, 18.0, 26.0)
+    with pytest.raises(ScenarioError, match=r"^x\.toml: .*pid_optimum_start.*boolean"):
+        parse_scenario(text.replace("pid_optimum_start = true", "pid_optimum_start = 1"), "x.toml")
 
 
 # ----------------------------------------------------------------------------------------------- CLI
