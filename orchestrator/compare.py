@@ -4,10 +4,14 @@ Controllers (names for ``--controllers``):
 
 - ``gpc``               the scenario's decoupled GPC (as configured: shift, constraints, eq. 11)
 - ``gpc-nodecoupling``  the same GPC on each zone's own coupled model, decoupling off
-- ``gpc-nodist``        the same GPC with Λu kept (no eq. 11 switch): paper Fig. 3 vs Fig. 4
+- ``gpc-nodist``        the same GPC without a disturbance model in its predictor (no D, no eq. 11
+                        switch): the MPC of paper Fig. 3
+- ``gpc-noswitch``      the same GPC with its disturbance model but Λu kept (no eq. 11 switch)
 - ``gpc-noshift``       the same GPC without the occupancy shift: paper Fig. 6, classic GPC
 - ``pid``               the PID baseline on the supply air (zone_controller.pid_zone), no feed-forward
 - ``pid-ff``            the PID baseline with the static outdoor feed-forward
+- ``pid-os``            the PID baseline with optimum start (a learned lead time on scheduled setpoint
+                        rises, as building automation systems run PID); no feed-forward
 - ``central``           one centralised MPC on the full coupled model (orchestrator.central)
 
 Every controller is the same in all zones, whatever ``kind`` the scenario gives them (a ``gpc*`` entry
@@ -35,15 +39,17 @@ from building.scenario import Scenario
 from orchestrator.results import write_run
 from orchestrator.simulate import simulate
 
-__all__ = ["CONTROLLERS", "TOTAL_COLUMNS", "compare", "parse_controllers"]
+__all__ = ["CONTROLLERS", "TOTAL_COLUMNS", "closed_loop_j", "compare", "parse_controllers"]
 
 CONTROLLERS: dict[str, dict[str, Any]] = {
     "gpc": {"kind": "gpc"},
     "gpc-nodecoupling": {"kind": "gpc", "decoupling": False},
-    "gpc-nodist": {"kind": "gpc", "disturbance_comp": False},
+    "gpc-nodist": {"kind": "gpc", "disturbance_model": False, "disturbance_comp": False},
+    "gpc-noswitch": {"kind": "gpc", "disturbance_comp": False},
     "gpc-noshift": {"kind": "gpc", "shift": False},
     "pid": {"kind": "pid", "pid_feedforward": False},
     "pid-ff": {"kind": "pid", "pid_feedforward": True},
+    "pid-os": {"kind": "pid", "pid_feedforward": False, "pid_optimum_start": True},
     "central": {},
 }
 TOTAL_COLUMNS = (
@@ -57,6 +63,25 @@ TOTAL_COLUMNS = (
     "compute_p99_s",
     "compute_ratio",
 )
+
+
+def closed_loop_j(scn: Scenario, rec: Any) -> float:
+    """The zones' J summed over the run, as it happened: Σ_k Σ_i λy,i (T_i(k+1) − w_i(k+1))² +
+    λu,i Δv_i(k)², v the command's ``v`` (the zone's model input: GPC's v, the central MPC's zones' v;
+    Tu for PID), λu,i = 0 at steps in an eq. 11 mode (``-dist``), each zone's own weights."""
+    import numpy as np
+
+    n = rec.n_done
+    t = rec.num["t_room_c"][:n]
+    w = rec.num["setpoint_c"][:n]
+    v = rec.num["v"][:n]
+    lam_y = np.array([z.controller.lambda_y for z in scn.zones])
+    lam_u = np.array([z.controller.lambda_u for z in scn.zones])
+    dist = np.array([["-dist" in m for m in row] for row in rec.text["mode"][:n]], dtype=bool)
+    track = float(np.sum(lam_y * (t[1:] - w[1:]) ** 2))
+    dv = np.diff(v, axis=0)
+    move = float(np.sum(np.where(dist[1:], 0.0, lam_u) * dv**2))
+    return track + move
 
 
 def parse_controllers(text: str) -> list[str]:
@@ -94,6 +119,7 @@ def compare(
         wall = time.perf_counter() - t0
         meta = {"command": "compare", "controller": name, "wall_s": wall, "interrupted": res.interrupted}
         results[name] = write_run(out / name, scn, res.recorder, meta, res.plans)
+        results[name]["closed_loop_j"] = closed_loop_j(scn, res.recorder)
         if res.interrupted:  # Ctrl-C: this controller's steps so far are written; stop here
             raise KeyboardInterrupt
     (out / "comparison.json").write_text(json.dumps(results, indent=2) + "\n")
@@ -107,15 +133,18 @@ def compare(
 
 
 def gap_lines(results: dict[str, dict[str, Any]]) -> list[str]:
-    """Human-readable gaps: GPC vs PID on discomfort, and GPC vs the centralised MPC."""
+    """Human-readable gaps: GPC vs PID and PID with optimum start on discomfort, and GPC vs the
+    centralised MPC."""
     lines = []
     tot = {n: k["total"] for n, k in results.items()}
-    if "gpc" in tot and "pid" in tot:
-        d_g, d_p = tot["gpc"]["discomfort_kh"], tot["pid"]["discomfort_kh"]
-        if d_p and d_p > 0:
-            lines.append(
-                f"discomfort: gpc {d_g:.3f} K·h vs pid {d_p:.3f} K·h ({100 * (1 - d_g / d_p):.0f} % less)"
-            )
+    for pid in ("pid", "pid-os"):
+        if "gpc" in tot and pid in tot:
+            d_g, d_p = tot["gpc"]["discomfort_kh"], tot[pid]["discomfort_kh"]
+            if d_p and d_p > 0:
+                lines.append(
+                    f"discomfort: gpc {d_g:.3f} K·h vs {pid} {d_p:.3f} K·h "
+                    f"({100 * (1 - d_g / d_p):.0f} % less)"
+                )
     if "gpc" in tot and "central" in tot:
         g, c = tot["gpc"], tot["central"]
         lines.append(
@@ -123,4 +152,7 @@ def gap_lines(results: dict[str, dict[str, Any]]) -> list[str]:
             f"heating {g['heating_kwh'] - c['heating_kwh']:+.3f} kWh, "
             f"cooling {g['cooling_kwh'] - c['cooling_kwh']:+.3f} kWh"
         )
+        jg, jc = results["gpc"].get("closed_loop_j"), results["central"].get("closed_loop_j")
+        if jg is not None and jc is not None:
+            lines.append(f"closed-loop J (the zones' J summed over the run): gpc {jg:.4g}, central {jc:.4g}")
     return lines

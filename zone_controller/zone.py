@@ -26,6 +26,7 @@ from building.scenario.series import ZoneSchedule
 from building.scenario.thermal import LocalModel, ThermalNetwork, local_model, network_from_scenario
 from building.scenario.zone_model import ZoneModel
 from building.wire.messages import NO_RUN, Command
+from zone_controller.carima import Carima
 from zone_controller.controller import NeighbourPlan
 from zone_controller.decoupling import (
     ArxDecoupler,
@@ -112,6 +113,9 @@ class ZoneLogic:
         else:
             model_c = coupled_model(local, self.dt_s)
         self.decoupled = self.decoupler is not None or self.arx is not None
+        self._d_start = float(model_c.d.sum())  # the facade's steady-state effect, for the bumpless start
+        if not cs.disturbance_model:  # no disturbance model in the predictor (paper Fig. 3)
+            model_c = Carima(a=model_c.a, b=model_c.b, d=np.zeros(1), nk=model_c.nk)
         self.gpc = Gpc(
             model_c,
             GpcTuning(
@@ -156,6 +160,9 @@ class ZoneLogic:
             cs.t_supply_max_c,
             cs.dt_supply_max_c,
             cs.dt_room_max_c,
+            cs.dt_supply_room_max_c,
+            cs.t_room_min_c,
+            cs.t_room_max_c,
             nb_map=self.arx.nb_map if self.arx is not None else None,
         )
         # the generalised decoupling's memory: δ(k−1 …) applied, the neighbours' y(k−1 …) measured
@@ -194,6 +201,7 @@ class ZoneLogic:
         self._dy_pred: np.ndarray | None = None
         self._nb0 = 0.0  # the neighbours' part of Tu(k), of the last phase
         self._shift = 0
+        self.moves = np.zeros(cs.n_ctrl)  # the step's planned moves Δu_f (n_ctrl,), set by command
 
     @classmethod
     def from_scenario(
@@ -268,7 +276,7 @@ class ZoneLogic:
             # bumpless start: the input that holds the model at y in steady state, given the known
             # constant inputs (fixed-temperature surfaces; neighbours when not decoupled)
             c0 = self._known_input_per_step()
-            u0 = (m.a.sum() * t_room_c - m.d.sum() * v0 - c0) / m.b.sum()
+            u0 = (m.a.sum() * t_room_c - self._d_start * v0 - c0) / m.b.sum()
             self.gpc.reset(t_room_c, u0, v0)
             if self.arx is not None:  # the past as if the neighbours had been where they are
                 self._past_y[:] = self.t_nb_c[:, None]
@@ -384,6 +392,12 @@ class ZoneLogic:
         best = float(cost.min())
         return int(np.argmax(cost <= best + 1e-12 * (1.0 + abs(best))))
 
+    def _y_c(self) -> np.ndarray | None:
+        """y(k), ŷ(k+1 … k+n_pred) of the unconstrained moves, when the limits need them (else None)."""
+        if not self.limits.level:
+            return None
+        return np.concatenate(((self.t_room_c,), self._y_pred))
+
     def _neighbour_traj(self, nb_plans: Mapping[str, NeighbourPlan | None] | None) -> int:
         """Fill the neighbours' T(k), T̂(k+1 … k+n_c) (n_nb, n_c+1); return how many were stale/missing.
 
@@ -475,7 +489,7 @@ class ZoneLogic:
         t0 = time.perf_counter()
         self._solve()
         t, _ = self._tu_traj(nb_plans)
-        if self.limits.admits(t, self.t_supply_prev_c, self._dy_pred):  # the solver is skipped
+        if self.limits.admits(t, self.t_supply_prev_c, self._dy_pred, self._y_c()):  # the solver is skipped
             y_pred = self._y_pred
         else:
             x, _, _ = self.qp_for(self._rhs())
@@ -490,14 +504,17 @@ class ZoneLogic:
         lim, g = self.limits, self.gpc
         t, stale = self._tu_traj(nb_plans)
         dy = self._dy_pred
-        if lim.admits(t, self.t_supply_prev_c, dy):  # the unconstrained moves meet every limit
+        y_c = self._y_c()
+        if lim.admits(t, self.t_supply_prev_c, dy, y_c):  # the unconstrained moves meet every limit
             x, status, slack = self._du, "skipped", 0.0
             off0 = self._own0 + self._nb0 - lim.e_v * g.u_prev
         else:
             r = self._rhs()
             x, status, slack = self.qp_for(r)
             t, dy = lim.trajectories(x, r)
+            y_c = lim.outputs(x, r) if lim.level else None
             off0 = r.off0
+        self.moves = x  # Δu_f of the plan applied (the centralised MPC's bound test reads it)
         u = float(g.u_prev + x[0])
         v_min, v_max = lim.v_limits_at(off0, self.t_supply_prev_c)
         t_supply = lim.e_v * u + off0
@@ -510,7 +527,7 @@ class ZoneLogic:
         if t_supply < lo or t_supply > hi:
             t_supply = min(max(t_supply, lo), hi)
             u = (t_supply - off0) / lim.e_v
-        active = lim.active(t, self.t_supply_prev_c, dy, slack)
+        active = lim.active(t, self.t_supply_prev_c, dy, slack, y_c)
         g.commit(u)
         if self.arx is not None:
             self._push_delta(self._nb0 if self._nb_on else 0.0)  # δ(k): the neighbours' part of Tu(k)

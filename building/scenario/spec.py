@@ -58,7 +58,7 @@ __all__ = [
     "parse_scenario",
 ]
 
-DEFAULT_SCENARIO = "paper-six-offices"
+DEFAULT_SCENARIO = "office-day"
 
 NAME_RE = re.compile(r"[A-Za-z0-9_-]+")  # zone and scenario names become Zenoh key chunks
 FORECASTS = ("perfect", "persistent")
@@ -121,7 +121,11 @@ def controller_problem(c: Mapping[str, Any]) -> tuple[tuple[str, ...], str] | No
         (("lambda_y", "lambda_u", "delta_y", "delta_u", "delta_y_unocc"), WEIGHT_MAX, ""),
         (("tc_s",), TC_MAX_S, " s"),
         (("kc",), KC_MAX, ""),
-        (("dt_supply_max_c", "dt_room_max_c", "dist_threshold_c"), DT_TEMP_MAX_K, " K"),
+        (
+            ("dt_supply_max_c", "dt_room_max_c", "dist_threshold_c", "dt_supply_room_max_c"),
+            DT_TEMP_MAX_K,
+            " K",
+        ),
     ):
         for name in names:
             if c[name] is not None and c[name] > hi:
@@ -136,9 +140,28 @@ def controller_problem(c: Mapping[str, Any]) -> tuple[tuple[str, ...], str] | No
     for name in ("lambda_u", "delta_y", "delta_u", "delta_y_unocc"):
         if c[name] < 0:
             return (name,), f"must be >= 0, got {c[name]}"
-    for name in ("kc", "tc_s", "dt_supply_max_c", "dt_room_max_c", "dist_threshold_c"):
+    for name in (
+        "kc",
+        "tc_s",
+        "dt_supply_max_c",
+        "dt_room_max_c",
+        "dist_threshold_c",
+        "dt_supply_room_max_c",
+    ):
         if c[name] is not None and c[name] <= 0:
             return (name,), f"must be > 0, got {c[name]}"
+    for name in ("t_room_min_c", "t_room_max_c"):
+        if c[name] is not None and not T_AIR_MIN_C <= c[name] <= T_AIR_MAX_C:
+            return (name,), f"must lie in [{T_AIR_MIN_C:g}, {T_AIR_MAX_C:g}] °C, got {c[name]:g}"
+    if (
+        c["t_room_min_c"] is not None
+        and c["t_room_max_c"] is not None
+        and c["t_room_min_c"] >= c["t_room_max_c"]
+    ):
+        return (
+            ("t_room_min_c", "t_room_max_c"),
+            f"need t_room_min_c < t_room_max_c, got {c['t_room_min_c']} >= {c['t_room_max_c']}",
+        )
     if c["shift_candidates"] < 1:
         return ("shift_candidates",), f"need shift_candidates >= 1, got {c['shift_candidates']}"
     if c["shift_delays"] < 0:
@@ -173,6 +196,9 @@ class ControllerSettings:
     tc_s: float | None = None  # decoupled time constant [s]; None: V/Q of the zone
     kc: float = 1.0  # decoupled gain, > 0
     disturbance_comp: bool = True  # eq. 11: lambda_u = 0 while a future disturbance increment is seen
+    # the measured disturbance (outdoor temperature through the facade, D of eq. 6) in the predictor;
+    # false: an MPC without a disturbance model (paper Fig. 3), the outdoor change left to the feedback
+    disturbance_model: bool = True
     # |ΔT0| per step [K] above which a forecast increment switches eq. 11 on (paper: any non-zero one);
     # with hourly weather the forecast always moves, and "non-zero" would keep Λu = 0 for good
     dist_threshold_c: float = 1e-9
@@ -183,17 +209,24 @@ class ControllerSettings:
     shift_delays: int = 0
     delta_y: float = 1.0  # eq. 15 tracking weight, >= 0
     delta_u: float = 0.1  # eq. 15 move weight, >= 0
-    # weight of |ŷ − w| while unoccupied (our addition to eq. 15, 0 = the paper's J): arriving early
+    # weight of |ŷ − w| while unoccupied (our extension of eq. 15; 0 = the paper's J): arriving early
     # costs energy, so among candidates that meet the occupied setpoint the latest wins
-    delta_y_unocc: float = 0.1
+    delta_y_unocc: float = 0.0
     t_supply_min_c: float = 15.0  # supply-air limits (paper: 15..35 °C)
     t_supply_max_c: float = 35.0
     dt_supply_max_c: float | None = None  # hard limit on |ΔTu| per step [K], > 0
     dt_room_max_c: float | None = None  # soft limit on |Δy| per step [K], > 0
+    # eq. 16–17's other rows: hard limit on |Tu − T| [K] (the paper's "maximal difference between room
+    # temperature and temperature of incoming air"), and soft output level bounds T_min <= ŷ <= T_max
+    dt_supply_room_max_c: float | None = None
+    t_room_min_c: float | None = None
+    t_room_max_c: float | None = None
     # the controller knows the scheduled occupant gains (occupant_gain_w x occupancy) and cancels them
     # in the supply air (Tu -= q / (rho cp Q)); the paper leaves all gains to the integral action
     gains_feedforward: bool = False
     pid_feedforward: bool = False  # PID baseline only: static outdoor feed-forward (cancels facade loss)
+    # PID baseline only: optimum start, scheduled setpoint rises taken early by a learned lead time
+    pid_optimum_start: bool = False
 
     def __post_init__(self) -> None:
         problem = controller_problem({f.name: getattr(self, f.name) for f in fields(self)})
@@ -544,7 +577,15 @@ _PROFILE_KEYS = {
 _PROFILE_DEFAULTS: dict[str, Any] = {f.name: f.default for f in fields(Profile)}
 _CONTROLLER_DEFAULTS: dict[str, Any] = {f.name: f.default for f in fields(ControllerSettings)}
 _CONTROLLER_INTS = ("n_pred", "n_ctrl", "shift_candidates", "shift_delays")
-_CONTROLLER_BOOLS = ("decoupling", "disturbance_comp", "shift", "gains_feedforward", "pid_feedforward")
+_CONTROLLER_BOOLS = (
+    "decoupling",
+    "disturbance_comp",
+    "disturbance_model",
+    "shift",
+    "gains_feedforward",
+    "pid_feedforward",
+    "pid_optimum_start",
+)
 _EVENT_KEYS = {
     "outdoor_step": ("kind", "t_s", "delta_c"),
     "window": ("kind", "zone", "start_s", "duration_s", "ua_w_per_k"),

@@ -248,3 +248,29 @@ def test_daqp_and_clarabel_reach_the_same_optimum(
     assert c_d <= c_c + 1e-9 * max(1.0, abs(c_c))  # the exact active-set optimum is never worse
     if mode == "normal":  # with Λu = 0 the moves are not unique to clarabel's tolerance
         assert np.max(np.abs(x_d - x_c)) <= 1e-2
+
+
+@pytest.mark.parametrize("central", [False, True])
+def test_supply_room_difference_and_output_level_limits(central: bool) -> None:
+    """Eq. 16–17's other rows as scenario options, in the zones' QP and in the centralised MPC:
+    |Tu − T| <= 2 K (hard) on `paper-constrained` (0 °C outside: an outer office needs about 2.1 K
+    to hold 21 °C, so the limit binds), and T >= 20 °C (soft) against the north office's setpoint
+    step down to 18 °C. Without them: |Tu − T| reaches 2.7 K and north falls below 18.3 °C."""
+    base = load_scenario("paper-constrained")
+
+    def run(n_steps: int, **over: float) -> tuple[np.ndarray, np.ndarray]:
+        zones = tuple(dc.replace(z, controller=dc.replace(z.controller, **over)) for z in base.zones)
+        scn = dc.replace(base, duration_s=n_steps * base.dt_s, zones=zones)
+        rec = simulate(scn, central=central).recorder
+        return rec.num["t_room_c"], rec.num["t_supply_c"]
+
+    t0, tu0 = run(100)  # past north's step at 12 h (k = 87)
+    assert np.abs(tu0 - t0).max() > 2.5
+    assert t0[:, base.zone_index("north")].min() < 18.3
+    t1, tu1 = run(40, dt_supply_room_max_c=2.0)  # it binds from the start (the outer offices need 2.1 K)
+    assert np.abs(tu1 - t1).max() <= 2.0 + 1e-6
+    assert np.abs(tu1 - t1).max() >= 2.0 - 1e-6  # binding
+    t2, _ = run(100, t_room_min_c=20.0)
+    north = t2[:, base.zone_index("north")]
+    assert north.min() >= 20.0 - 1e-3
+    assert north.min() <= 20.0 + 1e-3  # binding (the setpoint asks for 18)
