@@ -44,17 +44,33 @@ def keys_init(
         ),
     ] = None,
     days: Annotated[int, typer.Option("--days", min=1, help="Validity of the certificates.")] = 825,
+    zone_host: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--zone-host",
+            help="A zone host and the zones it runs, NAME=Z1,Z2,... (repeat): a certificate zones-NAME "
+            "that speaks for those zones only (`zonempc zones --host NAME`).",
+            show_default=False,
+        ),
+    ] = None,
 ) -> None:
-    """Make the CA (ca.pem, ca.key) and a certificate and key per node: plant, orchestrator, router and
-    zone-<zone> for every zone. Key files are readable by their owner only."""
+    """Make the CA (ca.pem, ca.key) and a certificate and key per node: plant, orchestrator, router,
+    zone-<zone> for every zone and zones-<host> for every zone host. Key files are readable by their
+    owner only."""
     try:
         zones = list(zone) if zone else list(load_scenario(scenario, weather=False).zone_names)
         directory = out if out is not None else Path("keys") / building
-        creds = init_keys(directory, building, zones, hosts=list(host or ()), days=days)
+        hosts_of: dict[str, list[str]] = {}
+        for item in zone_host or ():
+            name, sep, members = item.partition("=")
+            if not sep or not name or not members:
+                raise ValueError(f"--zone-host must be NAME=Z1,Z2,..., got {item!r}")
+            hosts_of[name] = [m.strip() for m in members.split(",") if m.strip()]
+        creds = init_keys(directory, building, zones, hosts=list(host or ()), days=days, zone_hosts=hosts_of)
     except (ScenarioError, CredentialsError, ValueError, OSError) as exc:
         raise fail(str(exc)) from None
     typer.echo(
         f"credentials of building {creds.building!r} in {directory}: ca.pem, ca.key (keep it off the "
         f"nodes), and a certificate and key for plant, orchestrator, router, "
-        f"{', '.join('zone-' + z for z in creds.zones)}"
+        f"{', '.join(['zone-' + z for z in creds.zones] + ['zones-' + h for h in creds.zone_hosts])}"
     )

@@ -109,3 +109,34 @@ def test_access_control_lets_each_node_speak_only_for_itself() -> None:
     assert not _denied(acl, "orchestrator", "liveliness_token", f"{r}/alive/orchestrator/run")
     assert _denied(acl, "zone-west", "liveliness_token", f"{r}/alive/orchestrator/run")
     assert all("router" not in p["subjects"] for p in acl["policies"])  # it relays what was checked
+
+
+def test_a_zone_host_speaks_for_its_own_zones_only(tmp_path: Path) -> None:
+    """A zone host's certificate (zones-<host>) and its access-control rules: puts and tokens of the
+    other zones denied, its own zones' allowed, the plant's keys denied (read from the rules the
+    nodes load, independently of how they are built)."""
+    from building.transport.credentials import Credentials, access_control, init_keys
+
+    zones = ["central", "west", "east", "north"]
+    creds = init_keys(tmp_path / "k", "b", zones, zone_hosts={"a": ["central", "west"]})
+    again = Credentials.load(tmp_path / "k")
+    assert again.zone_hosts == {"a": ("central", "west")}
+    again.check("zones-a", "b")  # its files exist, its key is private
+    acl = access_control("b", zones, again.zone_hosts)
+    (policy,) = [p for p in acl["policies"] if p["subjects"] == ["zones-a"]]
+    rules = {r["id"]: r for r in acl["rules"]}
+    denied_put = {
+        k for rid in policy["rules"] for k in rules[rid]["key_exprs"] if "put" in rules[rid]["messages"]
+    }
+    denied_tok = {
+        k
+        for rid in policy["rules"]
+        for k in rules[rid]["key_exprs"]
+        if "liveliness_token" in rules[rid]["messages"]
+    }
+    assert {"zonempc/b/zone/east/**", "zonempc/b/zone/north/**", "zonempc/b/plant/**"} <= denied_put
+    assert not {k for k in denied_put if k.startswith(("zonempc/b/zone/central", "zonempc/b/zone/west"))}
+    assert {"zonempc/b/alive/zone/east", "zonempc/b/alive/zone/north"} <= denied_tok
+    assert not {k for k in denied_tok if k in ("zonempc/b/alive/zone/central", "zonempc/b/alive/zone/west")}
+    assert any(s["cert_common_names"] == ["zones-a"] for s in acl["subjects"])
+    assert creds.zone_hosts == again.zone_hosts
