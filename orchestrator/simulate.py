@@ -34,6 +34,7 @@ class SimResult:
     series: Series
     plans: dict[str, np.ndarray] | None = None  # predicted trajectories at chosen steps (plans.npz)
     interrupted: bool = False  # Ctrl-C: the recorder holds the steps done (rec.n_done)
+    engine: dict[str, object] | None = None  # the plant engine's statistics (Lockstep.finish)
 
 
 def plan_steps(scn: Scenario, series: Series) -> list[int]:
@@ -112,6 +113,8 @@ def simulate(
                 progress(k + 1)
     except KeyboardInterrupt:  # Ctrl-C: keep what was done; the caller writes it
         interrupted = True
+    finally:
+        engine_stats = lock.finish()
     if progress is not None and not interrupted:
         progress(scn.n_steps)
     captured = None
@@ -123,4 +126,4 @@ def simulate(
             "t_pred_cand_c": np.array(cap_cand),
             "shift": np.array(cap_shift),
         }
-    return SimResult(scn, lock.rec, series, captured, interrupted)
+    return SimResult(scn, lock.rec, series, captured, interrupted, engine_stats)

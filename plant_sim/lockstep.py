@@ -6,11 +6,13 @@ Per step k (docs/protocol.md, "One step"):
    over the longest horizon;
 2. the zones answer with their ``Command(k)``s (in memory, or over the bus);
 3. ``close(commands)`` applies them over [t_k, t_k+1): a zone without a command of step k keeps its
-   last one (failsafe; never commanded: neutral supply air, Tu = T), integrates the coupled model;
+   last one (failsafe; never commanded: neutral supply air, Tu = T), and the engine advances the
+   building to t_k+1 (``plant_sim.engine``: the coupled model, or EnergyPlus);
 4. ``record()`` stores the closed step in the ``Recorder`` (the plant node calls it after the next
    ``State`` is out, keeping the bookkeeping off the lockstep's critical path; ``simulate`` right away).
 
-Pure: no clock, no bus, no threads. Shapes: per-zone vectors are (n_zones,) in scenario order.
+Pure with the model engine: no clock, no bus, no threads (EnergyPlus runs in a thread of its own).
+Shapes: per-zone vectors are (n_zones,) in scenario order.
 """
 
 from __future__ import annotations
@@ -22,10 +24,9 @@ import msgspec
 import numpy as np
 
 from building.scenario import Scenario
-from building.scenario.series import Series, compile_series, forecast_window, horizon_extra
-from building.scenario.thermal import network_from_scenario
+from building.scenario.series import Series, compile_series, horizon_extra
 from building.wire.messages import NO_RUN, Command
-from plant_sim.thermal import CoupledPlant
+from plant_sim.engine import Engine, make_engine
 from plant_sim.timeseries import Recorder
 
 __all__ = ["Lockstep"]
@@ -48,6 +49,9 @@ class Lockstep:
         Forecast length of each State (default: the longest horizon of the scenario's zones).
     log : logging.Logger, optional
         Where a zone's entering and leaving the failsafe is logged.
+    engine : Engine, optional
+        What integrates the building (default ``make_engine``: the scenario's ``[plant] engine``);
+        raises ``plant_sim.engine.EngineError`` when it cannot start.
     """
 
     def __init__(
@@ -58,15 +62,16 @@ class Lockstep:
         series: Series | None = None,
         n_forecast: int | None = None,
         log: logging.Logger | None = None,
+        engine: Engine | None = None,
     ) -> None:
         self.scn = scn
         self.names = scn.zone_names
         self.n_steps = scn.n_steps if n_steps is None else n_steps
         self.series = series if series is not None else compile_series(scn, horizon_extra(scn))
         self.n_forecast = n_forecast or max(z.controller.n_pred for z in scn.zones)
-        self.plant = CoupledPlant(
-            network_from_scenario(scn), scn.dt_s, np.array([z.t_init_c for z in scn.zones])
-        )
+        self.engine = engine or make_engine(scn, self.series, self.n_forecast, self.n_steps)
+        self.engine_stats: dict[str, object] = {}
+        self.t_out_c = np.full(self.n_steps, np.nan)  # the outdoor temperature held over each step
         self.rec = Recorder(self.names, self.n_steps, scn.dt_s)
         self.forecasts = np.full((self.n_steps, self.n_forecast), np.nan)  # what each State(k) sent
         self.log = log or logging.getLogger("plant")
@@ -76,7 +81,7 @@ class Lockstep:
         self.failsafe_steps = dict.fromkeys(self.names, 0)
         self.in_failsafe = dict.fromkeys(self.names, False)
         self._t_supply = np.empty(nz)
-        self._t_room = self.plant.t_room_c.copy()
+        self._t_room = np.array([z.t_init_c for z in scn.zones], dtype=float)
         self._closed: tuple[int, np.ndarray, list[Command], list[bool]] | None = None
 
     @property
@@ -89,8 +94,7 @@ class Lockstep:
         k = self.k
         if k >= self.n_steps:
             raise IndexError(f"the run has {self.n_steps} steps; step {k} cannot be opened")
-        self._t_room = self.plant.t_room_c.copy()
-        fc = forecast_window(self.series, self.scn, k, self.n_forecast)
+        self._t_room, self.t_out_c[k], fc = self.engine.observe(k)
         self.forecasts[k] = fc
         return k, self._t_room, fc
 
@@ -103,7 +107,7 @@ class Lockstep:
         rather than "is not alive").
         """
         k = self.k
-        series, t_room, t_supply = self.series, self._t_room, self._t_supply
+        t_room, t_supply = self._t_room, self._t_supply
         applied: list[Command] = []
         held: list[bool] = []
         for zi, z in enumerate(self.names):
@@ -131,7 +135,7 @@ class Lockstep:
             applied.append(c)
             held.append(True)
             t_supply[zi] = c.t_supply_c
-        self.plant.step(t_supply, float(series.t_out_c[k]), series.gains_w[k], series.facade_ua_w_per_k[k])
+        self.engine.apply(k, t_supply)
         self._closed = (k, t_room, applied, held)
         self.k = k + 1
 
@@ -143,6 +147,12 @@ class Lockstep:
         self._closed = None
         s = self.series
         self.rec.record_step(
-            k, float(s.t_out_c[k]), t_room.tolist(), s.setpoint_c[k].tolist(), s.occupancy[k].tolist(),
+            k, float(self.t_out_c[k]), t_room.tolist(), s.setpoint_c[k].tolist(), s.occupancy[k].tolist(),
             applied, held,
         )  # fmt: skip
+
+    def finish(self) -> dict[str, object]:
+        """End the engine's run (EnergyPlus: its thread); its statistics (also in ``engine_stats``)."""
+        if not self.engine_stats:
+            self.engine_stats = self.engine.finish()
+        return self.engine_stats

@@ -63,6 +63,7 @@ from building.wire.messages import (
     decode,
     new_run_id,
 )
+from plant_sim.engine import EngineError
 from plant_sim.lockstep import Lockstep
 from plant_sim.rundir import claim_dir
 from plant_sim.timeseries import Recorder
@@ -413,6 +414,7 @@ class PlantNode:
             "messages_out": self.msgs_out,
             "drops": self.drops.counts(),
             "peak_rss_mb": peak_rss_mb(),
+            "engine": self.lockstep.engine_stats or {"engine": self.scn.plant_engine},
         }
 
 
@@ -475,6 +477,10 @@ def run_plant(scn: Scenario, cfg: zenoh.Config, opts: PlantOptions) -> PlantResu
                 return p.finished
 
             zb.serve_until(p, finished)
+        except NodeCrash as exc:
+            if isinstance(exc.__cause__, EngineError):  # EnergyPlus failed or hung: a one-line cause
+                raise PlantError(str(exc.__cause__)) from None
+            raise
         except KeyboardInterrupt:
             interrupted = True
             log.warning("interrupted at step %d", p.rec.n_done)
@@ -484,6 +490,7 @@ def run_plant(scn: Scenario, cfg: zenoh.Config, opts: PlantOptions) -> PlantResu
             signal.signal(signal.SIGINT, signal.SIG_IGN)
             signal.signal(signal.SIGTERM, signal.SIG_IGN)
             zb.stop()
+            p.lockstep.finish()  # the engine's thread ends; its statistics go into plant.json
             stats = p.write(opts.out, interrupted) if opts.out is not None else p.stats(interrupted)
         log.info(
             "done: %d steps in %.3f s (%s steps/s); drops %s; failsafe steps %s",
@@ -574,7 +581,7 @@ def plant_cmd(
         opts = PlantOptions(b, out, deadline_s, realtime, speed, wait_zones_s, max_steps=max_steps)
         opts.history_steps = history_steps
         run_plant(scn, cfg, opts)
-    except (ScenarioError, PlantError, bus.BusError, ValueError) as exc:
+    except (ScenarioError, PlantError, EngineError, bus.BusError, ValueError) as exc:
         log.error("%s", exc)
         raise typer.Exit(code=1) from None
     except KeyboardInterrupt:

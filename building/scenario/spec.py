@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import datetime as _dt
 import difflib
+import importlib.util
 import math
 import re
 import tomllib
@@ -59,6 +60,10 @@ DEFAULT_SCENARIO = "paper-six-offices"
 
 NAME_RE = re.compile(r"[A-Za-z0-9_-]+")  # zone and scenario names become Zenoh key chunks
 FORECASTS = ("perfect", "persistent")
+ENGINES = ("model", "energyplus")  # [plant] engine: what integrates the building (plant_sim.engine)
+ENERGYPLUS_MISSING = (
+    "engine 'energyplus' needs EnergyPlus, which is not installed: pip install 'zonempc[energyplus]'"
+)
 CONTROLLER_KINDS = ("gpc", "pid")
 
 # Physical and size bounds (docs/scenario-format.md, "Bounds"): a scenario outside them is refused
@@ -282,6 +287,8 @@ class Scenario:
     windows: tuple[Window, ...]
     forecast: str = "perfect"  # "perfect" | "persistent"
     calendar: Calendar | None = None  # [calendar]: the date of t_s = 0 and the holidays
+    plant_engine: str = "model"  # [plant] engine: "model" (eq. 2) or "energyplus"
+    plant_model: str = ""  # [plant] model: the EnergyPlus IDF (a path, or a file of the wheel)
     text: str = field(default="", repr=False)  # the TOML text it was parsed from
 
     @property
@@ -488,7 +495,9 @@ _TOP_KEYS = (
     "boundaries",
     "facades",
     "events",
+    "plant",
 )
+_PLANT_KEYS = ("engine", "model")
 _SCENARIO_KEYS = ("name", "description", "dt_s", "duration_s", "forecast")
 _CALENDAR_KEYS = ("start_date", "holidays")
 _PHYSICS_KEYS = ("rho_kg_per_m3", "cp_j_per_kgk")
@@ -523,8 +532,18 @@ _EVENT_KEYS = {
 }
 
 
-def _epw_data(t: _Table, file: str) -> EpwData:
-    """Find and read weather file ``file`` for the profile table ``t`` (see the module docstring)."""
+def _energyplus_weather(file: str) -> Path | None:
+    """``file`` among the weather files of the EnergyPlus wheel (``zonempc[energyplus]``), if installed."""
+    spec = importlib.util.find_spec("pyenergyplus")  # finds the package without importing it
+    if spec is None or spec.origin is None:
+        return None
+    path = Path(spec.origin).parent / "data" / "weather" / Path(file).name
+    return path if Path(file).name == file and path.is_file() else None
+
+
+def _epw_data(t: _Table, file: str, energyplus: bool = False) -> EpwData:
+    """Find and read weather file ``file`` for the profile table ``t`` (see the module docstring);
+    ``energyplus``: the scenario's engine is EnergyPlus (its wheel's weather files are looked at too)."""
     path = Path(file)
     looked = []
     if not t.source.startswith("builtin:"):
@@ -539,17 +558,24 @@ def _epw_data(t: _Table, file: str) -> EpwData:
     if file in names:
         return read_builtin_epw(file)
     looked.append(f"the built-in weather files ({', '.join(names)})")
+    if energyplus:
+        wheel = _energyplus_weather(file)
+        if wheel is not None:
+            return read_epw(wheel)
+        if importlib.util.find_spec("pyenergyplus") is None:
+            t.fail("file", f"{file!r}: {ENERGYPLUS_MISSING}")
+        looked.append("the EnergyPlus weather files")
     t.fail(
         "file", f"no such weather file {file!r}{_suggest(file, names)} (looked for {' and '.join(looked)})"
     )
 
 
-def _epw_profile(t: _Table, duration_s: float, *, read: bool = True) -> Profile:
+def _epw_profile(t: _Table, duration_s: float, *, read: bool = True, energyplus: bool = False) -> Profile:
     file = t.string("file")
     start = (t.integer("start_month"), t.integer("start_day"), t.integer("start_hour", 0))
     if not read:
         return Profile("unread", file=file)
-    epw = _epw_data(t, file)
+    epw = _epw_data(t, file, energyplus)
     problem = start_problem(epw, start, duration_s)
     if problem is not None:
         t.fail(problem[0], problem[1])
@@ -563,6 +589,7 @@ def _profile(
     *,
     duration_s: float | None = None,
     weather: bool = True,
+    energyplus: bool = False,
 ) -> Profile:
     """Read a profile: a bare number (constant) or a table with ``kind``; ``default=None``: required.
 
@@ -595,7 +622,7 @@ def _profile(
     if kind == "epw":
         if duration_s is None:
             t.fail("kind", "profile kind 'epw' (a weather file) is only allowed for [weather] t_out_c")
-        return _epw_profile(t, duration_s, read=weather)
+        return _epw_profile(t, duration_s, read=weather, energyplus=energyplus)
     kw: dict[str, Any] = {"kind": kind}
     if kind == "constant":
         kw["value"] = t.number("value")
@@ -849,8 +876,24 @@ def parse_scenario(text: str, source: str, *, weather: bool = True) -> Scenario:
 
     ctrl_values, ctrl_paths = _controller_values(top.table("controller", _CONTROLLER_DEFAULTS))
 
+    plant_t = top.table("plant", _PLANT_KEYS)
+    engine = "model" if plant_t is None else plant_t.string("engine", "model", choices=ENGINES)
+    plant_model = "" if plant_t is None else plant_t.string("model", "")
     weather_t = top.required_table("weather", ("t_out_c",))
-    t_out_c = _profile(weather_t, "t_out_c", None, duration_s=duration_s, weather=weather)
+    eplus = engine == "energyplus"
+    t_out_c = _profile(weather_t, "t_out_c", None, duration_s=duration_s, weather=weather, energyplus=eplus)
+    if eplus:
+        assert plant_t is not None
+        if not plant_model:
+            plant_t.fail(None, "engine 'energyplus' needs 'model' (the building's IDF file)")
+        if calendar is None:
+            top.fail(
+                "calendar", "engine 'energyplus' needs [calendar] start_date (its run period's first day)"
+            )
+        if t_out_c.kind not in ("epw", "unread"):
+            weather_t.fail(
+                "t_out_c", "engine 'energyplus' reads its weather file: give a profile of kind 'epw'"
+            )
     if calendar is not None and t_out_c.kind in ("epw", "unread"):
         _check_weather_date(weather_t, calendar)
 
@@ -962,6 +1005,8 @@ def parse_scenario(text: str, source: str, *, weather: bool = True) -> Scenario:
         windows=tuple(windows),
         forecast=forecast,
         calendar=calendar,
+        plant_engine=engine,
+        plant_model=plant_model,
         text=text,
     )
 
