@@ -50,14 +50,18 @@ def simulate(scenario: ScenarioArg = DEFAULT_SCENARIO, out: OutOpt = None, repor
     from orchestrator.kpi import kpi_table
     from orchestrator.results import controller_meta, write_run
     from orchestrator.simulate import simulate as run_sim
+    from plant_sim.engine import EngineError
 
     scn = load_or_exit(scenario)
     out = claim_out(out, scn, "simulate")
     t0 = time.perf_counter()
-    res = run_sim(scn, progress=Progress(scn.n_steps, f"simulate {scn.name}"))
+    try:
+        res = run_sim(scn, progress=Progress(scn.n_steps, f"simulate {scn.name}"))
+    except EngineError as exc:  # EnergyPlus missing, failed or hung
+        raise fail(str(exc)) from None
     wall = time.perf_counter() - t0
     meta = {"command": "simulate", **controller_meta(scn), "wall_s": wall, "interrupted": res.interrupted}
-    kpis = write_run(out, scn, res.recorder, meta, res.plans)
+    kpis = write_run(out, scn, res.recorder, meta, res.plans, res.engine)
     if res.interrupted:
         typer.echo(
             f"\ninterrupted at step {res.recorder.n_done} of {scn.n_steps}: the steps done are in {out}",

@@ -37,6 +37,7 @@ from plant_sim.timeseries import Recorder, read_csv
 __all__ = [
     "EVENT_WINDOW_S",
     "controller_meta",
+    "engine_kpis",
     "finish_run",
     "kpis_of",
     "recorder_from_csv",
@@ -87,11 +88,32 @@ def kpis_of(scn: Scenario, rec: Recorder) -> dict[str, Any]:
     return compute_kpis(trace_of(scn, rec), window_s=EVENT_WINDOW_S)
 
 
+def engine_kpis(engine: dict[str, Any] | None) -> dict[str, Any]:
+    """The KPIs an engine measured itself: EnergyPlus's ideal loads' own heating and cooling [kWh]
+    (``kpis.json`` ``"ideal_loads"``: per zone and in total); {} for the model."""
+    if not engine or "ideal_loads_heating_kwh" not in engine:
+        return {}
+    heat, cool = engine["ideal_loads_heating_kwh"], engine["ideal_loads_cooling_kwh"]
+    return {
+        "ideal_loads": {
+            "zones": {z: {"heating_kwh": heat[z], "cooling_kwh": cool[z]} for z in heat},
+            "heating_kwh": float(sum(heat.values())),
+            "cooling_kwh": float(sum(cool.values())),
+        }
+    }
+
+
 def _write_meta(
-    out: Path, scn: Scenario, rec: Recorder, meta: dict[str, Any], *, keep_scenario: bool = False
+    out: Path,
+    scn: Scenario,
+    rec: Recorder,
+    meta: dict[str, Any],
+    *,
+    keep_scenario: bool = False,
+    engine: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """kpis.json, run.json and scenario.toml (kept if present and ``keep_scenario``) of a run."""
-    kpis = kpis_of(scn, rec)
+    kpis = {**kpis_of(scn, rec), **engine_kpis(engine)}
     (out / "kpis.json").write_text(json.dumps(kpis, indent=2) + "\n")
     if scn.text and not (keep_scenario and (out / "scenario.toml").exists()):
         (out / "scenario.toml").write_text(scn.text)
@@ -119,14 +141,20 @@ def start_run(out: Path, scn: Scenario, meta: dict[str, Any]) -> None:
 
 
 def write_run(
-    out: Path, scn: Scenario, rec: Recorder, meta: dict[str, Any], plans: dict[str, np.ndarray] | None = None
+    out: Path,
+    scn: Scenario,
+    rec: Recorder,
+    meta: dict[str, Any],
+    plans: dict[str, np.ndarray] | None = None,
+    engine: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Write the run directory and return the KPIs; ``plans`` (optional) goes to plans.npz."""
+    """Write the run directory and return the KPIs; ``plans`` (optional) goes to plans.npz; ``engine``:
+    the plant engine's statistics (``engine_kpis``)."""
     out.mkdir(parents=True, exist_ok=True)
     if plans:
         np.savez(out / "plans.npz", **plans)  # type: ignore[arg-type]  # numpy's stub: savez(file, *args, **kwds)
     rec.write_csv(out / "timeseries.csv")
-    return _write_meta(out, scn, rec, meta)
+    return _write_meta(out, scn, rec, meta, engine=engine)
 
 
 def recorder_from_csv(path: Path, dt_s: float) -> Recorder:
@@ -153,4 +181,6 @@ def finish_run(out: Path, scn: Scenario, meta: dict[str, Any]) -> dict[str, Any]
     rec = recorder_from_csv(out / "timeseries.csv", scn.dt_s)
     if rec.n_done == 0:
         raise ValueError("no step recorded")
-    return _write_meta(out, scn, rec, meta, keep_scenario=True)
+    plant = out / "plant.json"
+    engine = json.loads(plant.read_text()).get("engine") if plant.is_file() else None
+    return _write_meta(out, scn, rec, meta, keep_scenario=True, engine=engine)

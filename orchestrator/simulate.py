@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -34,7 +35,7 @@ class SimResult:
     series: Series
     plans: dict[str, np.ndarray] | None = None  # predicted trajectories at chosen steps (plans.npz)
     interrupted: bool = False  # Ctrl-C: the recorder holds the steps done (rec.n_done)
-    engine: dict[str, object] | None = None  # the plant engine's statistics (Lockstep.finish)
+    engine: dict[str, Any] | None = None  # the plant engine's statistics (Lockstep.finish)
 
 
 def plan_steps(scn: Scenario, series: Series) -> list[int]:

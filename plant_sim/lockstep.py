@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Mapping
+from typing import Any
 
 import msgspec
 import numpy as np
@@ -70,7 +71,7 @@ class Lockstep:
         self.series = series if series is not None else compile_series(scn, horizon_extra(scn))
         self.n_forecast = n_forecast or max(z.controller.n_pred for z in scn.zones)
         self.engine = engine or make_engine(scn, self.series, self.n_forecast, self.n_steps)
-        self.engine_stats: dict[str, object] = {}
+        self.engine_stats: dict[str, Any] = {}
         self.t_out_c = np.full(self.n_steps, np.nan)  # the outdoor temperature held over each step
         self.rec = Recorder(self.names, self.n_steps, scn.dt_s)
         self.forecasts = np.full((self.n_steps, self.n_forecast), np.nan)  # what each State(k) sent
@@ -151,7 +152,7 @@ class Lockstep:
             applied, held,
         )  # fmt: skip
 
-    def finish(self) -> dict[str, object]:
+    def finish(self) -> dict[str, Any]:
         """End the engine's run (EnergyPlus: its thread); its statistics (also in ``engine_stats``)."""
         if not self.engine_stats:
             self.engine_stats = self.engine.finish()

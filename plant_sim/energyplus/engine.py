@@ -48,6 +48,7 @@ from typing import Any, Final
 import numpy as np
 
 from plant_sim.energyplus.model import ACTUATOR_COMPONENT, building_zones, edit_model, ideal_loads_name
+from plant_sim.engine import EngineError
 
 __all__ = [
     "MISSING",
@@ -68,7 +69,7 @@ KIND_RUN_PERIOD_WEATHER: Final = 3  # EnergyPlus's KindOfSim::RunPeriodWeather
 _SEVERE_LINES: Final = 12  # lines of eplusout.err shown with an error
 
 
-class EnergyPlusError(RuntimeError):
+class EnergyPlusError(EngineError):
     """EnergyPlus is missing, failed, hung, or a callback raised (one-line cause, then details)."""
 
 
@@ -210,10 +211,12 @@ class EnergyPlusEngine:
         self._to_eplus: queue.SimpleQueue[np.ndarray | None] = queue.SimpleQueue()
         self._stop = threading.Event()
         self._k_e = 0  # run-period steps EnergyPlus has begun
+        self._applied = 0  # steps the plant has applied
         self._handles: dict[str, Any] | None = None
         n, nz = cfg.n_steps, self.nz
         self.heating_w = np.full((n, nz), np.nan)  # the ideal loads' sensible heating over step k
         self.cooling_w = np.full((n, nz), np.nan)
+        self.t_supply_c = np.full((n, nz), np.nan)  # the supply temperature the ideal loads reported
         self.t_attic_c = np.full(n, np.nan)  # the attic at t_k (a measured disturbance for models)
         self.weekday = -1  # EnergyPlus's day of week at step 0 (1 = Sunday … 7 = Saturday)
         self.failed: str | None = None
@@ -230,6 +233,7 @@ class EnergyPlusEngine:
             x.request_variable(st, "Zone Mean Air Temperature", z)
             x.request_variable(st, "Zone Ideal Loads Supply Air Sensible Heating Rate", ideal_loads_name(z))
             x.request_variable(st, "Zone Ideal Loads Supply Air Sensible Cooling Rate", ideal_loads_name(z))
+            x.request_variable(st, "Zone Ideal Loads Supply Air Temperature", ideal_loads_name(z))
         x.request_variable(st, "Site Outdoor Air Drybulb Temperature", "Environment")
         x.request_variable(st, "Zone Mean Air Temperature", "Attic")  # a handle of -1 if there is none
         api.runtime.callback_begin_zone_timestep_after_init_heat_balance(st, self._on_begin_step)
@@ -266,6 +270,10 @@ class EnergyPlusEngine:
                 )
                 for z in self.cfg.zones
             ],
+            "tu_out": [
+                x.get_variable_handle(st, "Zone Ideal Loads Supply Air Temperature", ideal_loads_name(z))
+                for z in self.cfg.zones
+            ],
             "tu": [
                 x.get_actuator_handle(st, ACTUATOR_COMPONENT, "Air Temperature", ideal_loads_name(z))
                 for z in self.cfg.zones
@@ -279,7 +287,7 @@ class EnergyPlusEngine:
         }
         bad = [
             f"{what} of {z}"
-            for what in ("t", "heat", "cool", "tu", "m")
+            for what in ("t", "heat", "cool", "tu_out", "tu", "m")
             for z, v in zip(self.cfg.zones, h[what], strict=True)
             if v < 0
         ]
@@ -342,6 +350,7 @@ class EnergyPlusEngine:
             if 0 <= k < self.cfg.n_steps:
                 self.heating_w[k] = [x.get_variable_value(st, v) for v in h["heat"]]
                 self.cooling_w[k] = [x.get_variable_value(st, v) for v in h["cool"]]
+                self.t_supply_c[k] = [x.get_variable_value(st, v) for v in h["tu_out"]]
         except BaseException as exc:
             self._fail(st, f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}")
 
@@ -429,6 +438,7 @@ class EnergyPlusEngine:
     def apply(self, k: int, t_supply_c: np.ndarray) -> None:
         """Hold ``t_supply_c`` (n_zones,) over step k (clipped to the limits in EnergyPlus's thread)."""
         self._to_eplus.put(np.array(t_supply_c, dtype=float))
+        self._applied = k + 1
 
     def _abort(self) -> None:
         self._stop.set()
@@ -441,7 +451,7 @@ class EnergyPlusEngine:
         the heat the ideal loads delivered per zone [kWh] (``heating_kwh``, ``cooling_kwh``)."""
         t = self._thread
         if t is not None and t.is_alive():
-            if self._k_e < self.cfg.n_steps:
+            if self._applied < self.cfg.n_steps:
                 self._abort()
             else:  # the last step is applied: let EnergyPlus end that timestep, then stop at the next
                 self._to_eplus.put(None)
