@@ -304,6 +304,7 @@ def zone_geometry(model: Mapping[str, Any]) -> tuple[list[ZoneGeometry], list[Su
                 acc[0] += area
                 acc[1] += area * _u_value(model, s["construction_name"])
     geo = [
-        ZoneGeometry(z, floors.get(z, 0.0) * (z_hi[z] - z_lo[z]), floors.get(z, 0.0)) for z in model["Zone"]
+        ZoneGeometry(z, floors.get(z, 0.0) * (z_hi.get(z, 0.0) - z_lo.get(z, 0.0)), floors.get(z, 0.0))
+        for z in model["Zone"]
     ]
     return geo, [SurfaceLink(p, a, ua) for p, (a, ua) in sorted(links.items())]
