@@ -1,0 +1,112 @@
+"""``zonempc run`` with EnergyPlus as the plant: the built-in eplus-small-office over two January days,
+the unchanged zone processes over Zenoh on loopback. A command every step from every zone, no failsafe
+step, and the same trajectory as ``simulate`` (in-process, the same engine) to 1e-6 K: EnergyPlus is
+deterministic given the same inputs. Skipped without ``zonempc[energyplus]``."""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pyenergyplus")
+
+from building.scenario import builtin_text, load_scenario
+from orchestrator.simulate import simulate
+from plant_sim.timeseries import read_csv
+
+pytestmark = pytest.mark.integration
+
+DAYS = 2
+
+
+def _two_days(tmp_path: Path) -> Path:
+    text = re.sub(
+        r"(?m)^duration_s\s*=.*$", f"duration_s = {DAYS * 86400.0}", builtin_text("eplus-small-office")
+    )
+    path = tmp_path / "eplus-2d.toml"
+    path.write_text(text)
+    return path
+
+
+def test_distributed_equals_in_process(tmp_path: Path) -> None:
+    scn_file = _two_days(tmp_path)
+    out = tmp_path / "run"
+    r = subprocess.run(
+        [sys.executable, "-m", "orchestrator", "run", str(scn_file), "--out", str(out), "--no-report"],
+        capture_output=True,
+        text=True,
+        timeout=240,
+        check=False,
+        cwd=tmp_path,
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+    scn = load_scenario(scn_file)
+    n = DAYS * 144
+    assert scn.n_steps == n
+    zones, _, t_out, num, text = read_csv(out / "timeseries.csv")
+    assert zones == scn.zone_names
+    assert len(t_out) == n
+    # every zone commanded every step: nothing held, every mode a controller's
+    assert not num["failsafe"].any()
+    assert all(m != "failsafe" for row in text["mode"] for m in row)
+    plant = json.loads((out / "plant.json").read_text())
+    assert plant["failsafe_steps"] == dict.fromkeys(scn.zone_names, 0)
+    assert plant["messages_in"] == n * len(zones)  # one command per zone and step, none dropped
+    assert plant["drops"] == {}
+    fallbacks = sum(s == "fallback" for row in text["qp_status"] for s in row)
+    assert fallbacks == 0
+    # the same run in one process
+    ref = simulate(scn)
+    np.testing.assert_allclose(t_out, ref.recorder.t_out_c, atol=1e-9)
+    for f in ("t_room_c", "t_supply_c", "v"):
+        np.testing.assert_allclose(num[f], ref.recorder.num[f], atol=1e-6, err_msg=f)
+    assert text["mode"] == ref.recorder.text["mode"]
+    # the closed loop did its job in the real building: occupied steps near 21 °C, none below 17 - 0.5
+    occ = num["setpoint_c"] == 21.0
+    settled = occ[12:] & occ[:-12]  # occupied now and two hours earlier (the working day's 8-18 h)
+    assert settled.sum() == DAYS * 8 * 6 * len(zones)  # Monday and Tuesday, 10-18 h
+    assert np.abs(num["t_room_c"][12:][settled] - 21.0).mean() < 0.3
+    assert num["t_room_c"].min() > 16.5
+    # the ideal loads' own heat is in the KPIs, the same as in-process
+    kpis = json.loads((out / "kpis.json").read_text())
+    ideal = kpis["ideal_loads"]
+    assert ideal["heating_kwh"] > 10.0
+    assert ref.engine is not None
+    for z in scn.zone_names:
+        assert ideal["zones"][z]["heating_kwh"] == pytest.approx(
+            ref.engine["ideal_loads_heating_kwh"][z], abs=1e-6
+        )
+
+
+def test_a_zone_not_in_the_building_ends_the_run_naming_the_buildings_zones(tmp_path: Path) -> None:
+    scn_file = tmp_path / "odd.toml"
+    scn_file.write_text(_two_days(tmp_path).read_text().replace("Perimeter_ZN_4", "Perimeter_ZN_5"))
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "orchestrator",
+            "run",
+            str(scn_file),
+            "--out",
+            str(tmp_path / "run"),
+            "--no-report",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+        cwd=tmp_path,
+    )
+    assert r.returncode == 1
+    assert "a node died: plant" in r.stderr
+    assert (
+        "zone 'Perimeter_ZN_5' is not in the building (its zones: Core_ZN, Perimeter_ZN_1, Perimeter_ZN_2,"
+        " Perimeter_ZN_3, Perimeter_ZN_4)"
+    ) in r.stderr
