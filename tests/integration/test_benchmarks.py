@@ -8,6 +8,7 @@ against targets.
 
 from __future__ import annotations
 
+import importlib.util
 import re
 import subprocess
 import sys
@@ -32,10 +33,21 @@ CASES = [
         r"router\s+c\s+(\d+)",
     ),
     ("compare_default.py", [], r"with report\): ([\d.]+) s, target"),
+    pytest.param(
+        "eplus_week.py",
+        ["--days", "1", "--no-simulate"],
+        r"distributed \(zonempc run\):\s+([\d.]+) s",
+        marks=pytest.mark.skipif(
+            importlib.util.find_spec("pyenergyplus") is None, reason="zonempc[energyplus]"
+        ),
+        id="eplus_week.py",
+    ),
 ]
 
 
-@pytest.mark.parametrize(("script", "args", "pattern"), CASES, ids=[c[0] for c in CASES])
+@pytest.mark.parametrize(
+    ("script", "args", "pattern"), CASES, ids=[c[0] if isinstance(c, tuple) else c.id for c in CASES]
+)
 def test_benchmark_runs_and_prints_its_figure(
     script: str, args: list[str], pattern: str, tmp_path: Path
 ) -> None:
