@@ -11,6 +11,7 @@ import re
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from building.errors import ScenarioError
@@ -181,6 +182,19 @@ def test_builtin_zone_parameters_come_from_the_idf(tmp_path: Path) -> None:
     assert {frozenset(w.zones) for w in scn.walls} == set(ua)  # core-each perimeter, ring 1-2-3-4-1
     for w in scn.walls:
         assert w.area_m2 * w.u_w_per_m2k == pytest.approx(ua[frozenset(w.zones)], rel=2e-3)
+    # the occupancy window: the weekday hours where the IDF's BLDG_OCC_SCH is >= 0.3
+    data = [d["field"] for d in ref["Schedule:Compact"]["BLDG_OCC_SCH"]["data"]]
+    i = data.index("For: Weekdays") + 1
+    hourly, h0 = np.zeros(24), 0
+    while isinstance(data[i], str) and data[i].startswith("Until:"):
+        h1 = int(data[i].split(":")[1])
+        hourly[h0:h1] = float(data[i + 1])
+        h0, i = h1, i + 2
+    assert h0 == 24
+    occupied = np.flatnonzero(hourly >= 0.3)
+    z0 = scn.zones[0].occupancy
+    assert (z0.start_h, z0.end_h, z0.days) == (occupied[0], occupied[-1] + 1, (0, 1, 2, 3, 4))
+    assert len(occupied) == occupied[-1] + 1 - occupied[0]  # one window
     attic = {next(z for z in lk.zones if z != "Attic"): lk.ua_w_per_k for lk in links if "Attic" in lk.zones}
     for z in scn.zone_names:  # the ceiling to the attic is one of each zone's facades
         assert any(
@@ -188,3 +202,30 @@ def test_builtin_zone_parameters_come_from_the_idf(tmp_path: Path) -> None:
             for f in scn.facades
             if f.zone == z
         )
+
+
+def test_builtin_topology_and_schedule() -> None:
+    s = load_scenario("eplus-small-office", weather=False)  # what a zone reads: no EnergyPlus needed
+    assert parse_scenario(builtin_text(s.name), "copy.toml", weather=False) == parse_scenario(
+        s.text, "copy.toml", weather=False
+    )
+    assert (s.dt_s, s.n_steps, s.plant_engine) == (600.0, 7 * 144, "energyplus")
+    assert s.calendar is not None
+    assert dt.date.fromisoformat(s.calendar.start_date).weekday() == 0  # EnergyPlus's run starts Monday
+    assert s.neighbours("Core_ZN") == ("Perimeter_ZN_1", "Perimeter_ZN_2", "Perimeter_ZN_3", "Perimeter_ZN_4")
+    ring = {
+        "Perimeter_ZN_1": ("2", "4"),
+        "Perimeter_ZN_2": ("1", "3"),
+        "Perimeter_ZN_3": ("2", "4"),
+        "Perimeter_ZN_4": ("1", "3"),
+    }
+    for z, (a, b) in ring.items():
+        assert s.neighbours(z) == ("Core_ZN", f"Perimeter_ZN_{a}", f"Perimeter_ZN_{b}")
+    assert not any(f.zone == "Core_ZN" and f.u_w_per_m2k > 0.5 for f in s.facades)  # no wall, no window
+    t = np.arange(0, 7 * 86400, 600.0)
+    for z in s.zones:
+        occ = z.occupancy.sample(t)
+        sp = z.setpoint_c.sample(t)
+        np.testing.assert_array_equal(sp, np.where(occ > 0, 21.0, 17.0))
+        day, hour = t // 86400, (t % 86400) / 3600
+        np.testing.assert_array_equal(occ > 0, (day < 5) & (hour >= 8) & (hour < 18))

@@ -105,7 +105,13 @@ def test_default_is_builtin() -> None:
     assert {"paper-decoupling", "paper-disturbance", "paper-occupancy", "paper-constrained"} <= set(names)
 
 
-@pytest.mark.parametrize("name", builtin_names())
+# the built-ins that model the paper's building (eplus-small-office is EnergyPlus's: its own tests)
+PAPER_BUILTINS = [
+    n for n in builtin_names() if parse_scenario(builtin_text(n), n, weather=False).plant_engine == "model"
+]
+
+
+@pytest.mark.parametrize("name", PAPER_BUILTINS)
 def test_builtin_loads_and_round_trips(name: str) -> None:
     s = load_scenario(name)
     assert s.name == name
@@ -133,7 +139,7 @@ def _outer_disturbance_gain(s: Scenario, zone: str) -> float:
     return gamma * ua_facade / c
 
 
-@pytest.mark.parametrize("name", builtin_names())
+@pytest.mark.parametrize("name", PAPER_BUILTINS)
 @pytest.mark.parametrize("zone", OUTER)
 def test_facade_reproduces_paper_disturbance_gain(name: str, zone: str) -> None:
     s = load_scenario(name)
