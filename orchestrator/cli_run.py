@@ -24,7 +24,7 @@ from building.scenario import DEFAULT_SCENARIO, load_scenario
 from building.transport import bus
 from building.wire import keys
 from orchestrator.cli_common import Progress, claim_out, fail
-from orchestrator.launch import RunError, available_mb, memory_problem, run_distributed
+from orchestrator.launch import ENERGYPLUS_RSS_MB, RunError, available_mb, memory_problem, run_distributed
 from orchestrator.router import router_cmd
 
 __all__ = ["register", "run"]
@@ -86,7 +86,8 @@ def run(
         raise fail(str(exc)) from None
     if speed <= 0 or deadline_s <= 0:
         raise fail("--speed and --deadline-s must be > 0")
-    problem = None if ignore_memory else memory_problem(len(scn.zones), available_mb())
+    extra = ENERGYPLUS_RSS_MB if scn.plant_engine == "energyplus" else 0.0
+    problem = None if ignore_memory else memory_problem(len(scn.zones), available_mb(), extra_mb=extra)
     if problem is not None:
         raise fail(f"{scn.name}: {problem}")
     out = claim_out(out, scn, "run")

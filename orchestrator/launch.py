@@ -45,6 +45,7 @@ from building.wire.messages import MessageError, State
 from orchestrator.results import controller_meta, start_run
 
 __all__ = [
+    "ENERGYPLUS_RSS_MB",
     "LEAF_NICE",
     "Child",
     "RunError",
@@ -271,16 +272,24 @@ def available_mb(meminfo: Path = Path("/proc/meminfo")) -> float | None:
     return None
 
 
-def memory_problem(n_zones: int, avail_mb: float | None, per_node_mb: float = NODE_RSS_MB) -> str | None:
-    """Why one process per zone (and the plant) would not fit in ``avail_mb``; None if it fits or
-    the memory is unknown. One line, for ``zonempc run``."""
-    need_mb = (n_zones + 1) * per_node_mb
+ENERGYPLUS_RSS_MB = 320.0
+"""Resident memory of the plant's EnergyPlus worker [MB] (312 MB measured for the small office,
+``plant.json`` ``engine.worker_peak_rss_mb``)."""
+
+
+def memory_problem(
+    n_zones: int, avail_mb: float | None, per_node_mb: float = NODE_RSS_MB, extra_mb: float = 0.0
+) -> str | None:
+    """Why one process per zone (and the plant, and ``extra_mb`` more: an EnergyPlus worker) would not
+    fit in ``avail_mb``; None if it fits or the memory is unknown. One line, for ``zonempc run``."""
+    need_mb = (n_zones + 1) * per_node_mb + extra_mb
     if avail_mb is None or need_mb <= avail_mb:
         return None
-    fits = max(0, int(avail_mb // per_node_mb) - 1)
+    fits = max(0, int((avail_mb - extra_mb) // per_node_mb) - 1)
+    more = f" and {extra_mb:g} MB for EnergyPlus" if extra_mb else ""
     return (
         f"{n_zones} zones need about {need_mb / 1024:.1f} GB here (one process per zone and the plant,"
-        f" ~{per_node_mb:g} MB each) but {avail_mb / 1024:.1f} GB is available: about {fits} zones fit;"
+        f" ~{per_node_mb:g} MB each{more}) but {avail_mb / 1024:.1f} GB is available: about {fits} zones fit;"
         " run the zones on several hosts (docs/deployment.md) or pass --ignore-memory"
     )
 

@@ -214,6 +214,7 @@ class EnergyPlusEngine:
         self._t_start = 0.0
         self._applied = 0  # steps the plant has applied
         self._rc: int | None = None  # the worker's EnergyPlus exit code (its D frame)
+        self.worker_rss_mb: float | None = None  # the worker's peak resident memory (its D frame)
         self.model_path = self.work / "model.epJSON"
         self.err_path = self.work / "run" / "eplusout.err"
         self.log_path = self.work / "worker.log"
@@ -371,7 +372,7 @@ class EnergyPlusEngine:
                 self._own_work = False
                 raise EnergyPlusError(f"EnergyPlus stopped: a callback raised at step {k}: {body.decode()}")
             elif tag == b"D":
-                self._rc = struct.unpack("<q", body)[0]
+                self._rc, self.worker_rss_mb = struct.unpack("<qd", body)
 
     def apply(self, k: int, t_supply_c: np.ndarray) -> None:
         """Hold ``t_supply_c`` (n_zones,) over step k (clipped to the limits by the worker)."""
@@ -394,6 +395,8 @@ class EnergyPlusEngine:
                 while (fr := self._frame(t_end)) is not None:
                     if fr[0] == b"H":
                         self._keep(*fr)
+                    elif fr[0] == b"D":
+                        self._rc, self.worker_rss_mb = struct.unpack("<qd", fr[1])
             self._kill()
             p.wait()
             for fd in (self._rd, self._wr):
@@ -413,6 +416,7 @@ class EnergyPlusEngine:
             "ideal_loads_heating_kwh": dict(zip(self.cfg.zones, heat.tolist(), strict=True)),
             "ideal_loads_cooling_kwh": dict(zip(self.cfg.zones, cool.tolist(), strict=True)),
             "energyplus_work_dir": None if self._own_work else str(self.work),
+            "worker_peak_rss_mb": self.worker_rss_mb,
         }
 
 

@@ -22,8 +22,8 @@ only be stopped for sure by killing it; the plant then reports the ``eplusout.er
 
 Frames on the pipes: a tag byte, a little-endian uint32 length, the payload (float64 arrays or
 UTF-8). Worker → plant: ``M`` (the converted epJSON's path), ``S`` (step: k, weekday, t_room (nz),
-t_out, t_attic, forecast (n_fc)),
-``H`` (k, heating_w (nz), cooling_w (nz), t_supply_c (nz)), ``E`` (error text), ``D`` (exit code).
+t_out, t_attic, forecast (n_fc)), ``H`` (k, heating_w (nz), cooling_w (nz), t_supply_c (nz)), ``E``
+(error text), ``D`` (exit code, peak RSS [MB]).
 Plant → worker: ``R`` (the edited model's path), ``C`` (t_supply_c (nz)), ``X`` (stop).
 """
 
@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import json
 import os
+import resource
 import signal
 import struct
 import sys
@@ -119,7 +120,8 @@ class Worker:
         api.runtime.callback_begin_zone_timestep_after_init_heat_balance(st, self.on_begin)
         api.runtime.callback_end_zone_timestep_after_zone_reporting(st, self.on_end)
         rc = int(api.runtime.run_energyplus(st, ["-d", c["run_dir"], "-w", c["epw"], self.model]))
-        write_frame(self.fd_out, b"D", struct.pack("<q", rc))
+        peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # Linux: kB
+        write_frame(self.fd_out, b"D", struct.pack("<qd", rc, peak_kb / 1024.0))
         return rc
 
     def handles(self, st: Any) -> dict[str, Any] | None:

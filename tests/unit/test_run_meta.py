@@ -104,3 +104,9 @@ def test_memory_problem_counts_a_process_per_zone_and_the_plant(tmp_path: Path) 
     assert "18 zones need about 2.0 GB" in msg
     assert "about 17 zones fit" in msg
     assert memory_problem(10_000, None) is None  # unknown memory: no claim
+    # an EnergyPlus plant's worker counts too: 6 × 110 + 320 = 980 MB
+    assert memory_problem(5, 1000.0, per_node_mb=110.0, extra_mb=320.0) is None
+    msg = memory_problem(5, 900.0, per_node_mb=110.0, extra_mb=320.0)
+    assert msg is not None
+    assert "and 320 MB for EnergyPlus" in msg
+    assert "about 4 zones fit" in msg  # (900 − 320) // 110 = 5 processes: the plant and 4 zones
