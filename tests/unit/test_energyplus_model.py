@@ -4,6 +4,7 @@ parameters recomputed from the wheel's IDF."""
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as dt
 import importlib.util
 import math
@@ -15,7 +16,7 @@ import numpy as np
 import pytest
 
 from building.errors import ScenarioError
-from building.scenario import builtin_text, load_scenario, parse_scenario
+from building.scenario import Zone, builtin_text, load_scenario, parse_scenario
 from plant_sim.energyplus.model import (
     KEEP,
     ModelError,
@@ -229,3 +230,40 @@ def test_builtin_topology_and_schedule() -> None:
         np.testing.assert_array_equal(sp, np.where(occ > 0, 21.0, 17.0))
         day, hour = t // 86400, (t % 86400) / 3600
         np.testing.assert_array_equal(occ > 0, (day < 5) & (hour >= 8) & (hour < 18))
+
+
+@pytest.mark.parametrize(
+    ("name", "start", "days", "ground_c"),
+    [
+        ("eplus-small-office-july", "2006-07-10", 7, 22.2),
+        ("eplus-small-office-year", "2006-01-02", 364, 20.4),
+    ],
+)
+def test_the_other_periods_differ_only_in_period_and_ground(
+    name: str, start: str, days: int, ground_c: float
+) -> None:
+    jan = load_scenario("eplus-small-office", weather=False)
+    other = load_scenario(name, weather=False)
+    assert other.calendar is not None
+    assert other.calendar.start_date == start
+    assert other.duration_s == days * 86400.0
+    assert other.t_out_c.file == jan.t_out_c.file
+    assert {b.t_c for b in other.boundaries} == {ground_c}  # the IDF's ground temperature of the period
+    assert [dataclasses.replace(b, t_c=0.0) for b in other.boundaries] == [
+        dataclasses.replace(b, t_c=0.0) for b in jan.boundaries
+    ]
+    for f in ("dt_s", "physics", "walls", "facades", "plant_engine", "plant_model", "forecast"):
+        assert getattr(other, f) == getattr(jan, f), f
+
+    def undated(z: Zone) -> Zone:  # a weekly profile keeps the calendar (its dates differ)
+        return dataclasses.replace(
+            z,
+            **{
+                p: dataclasses.replace(getattr(z, p), calendar=None)
+                for p in ("setpoint_c", "occupancy", "gains_w")
+            },
+        )
+
+    assert [undated(z) for z in other.zones] == [undated(z) for z in jan.zones]
+    m, d = int(start[5:7]), int(start[8:10])
+    assert f"start_month = {m}, start_day = {d} }}" in other.text
