@@ -282,13 +282,12 @@ class EnergyPlusEngine:
 
     def _frame(self, t_end: float) -> tuple[bytes, bytes] | None:
         """The worker's next frame, or None at its end (EOF); raises TimeoutError at ``t_end``."""
-        while True:
-            left = t_end - time.monotonic()
-            if left <= 0:
-                raise TimeoutError
-            ready, _, _ = select.select([self._rd], [], [], left)
+        while True:  # a frame already there is taken even after t_end (the plant was busy elsewhere)
+            ready, _, _ = select.select([self._rd], [], [], max(0.0, t_end - time.monotonic()))
             if ready:
                 break
+            if time.monotonic() >= t_end:
+                raise TimeoutError
         head = read_exact(self._rd, 5)
         if len(head) < 5:
             return None

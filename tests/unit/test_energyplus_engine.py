@@ -165,3 +165,20 @@ def test_a_zone_not_in_the_building_lists_the_buildings_zones() -> None:
         "odd.toml: zone 'Perimeter_ZN_5' is not in the building (its zones: Core_ZN, Perimeter_ZN_1,"
         " Perimeter_ZN_2, Perimeter_ZN_3, Perimeter_ZN_4)"
     )
+
+
+def test_a_step_that_waits_for_the_plant_is_not_a_hang() -> None:
+    """The plant may open step 0 long after EnergyPlus reached it (zones slow to come up): the step
+    waiting in the pipe is taken, whatever the start deadline."""
+    import select
+
+    e = _engine(3, start_timeout_s=0.5)
+    e.start()
+    ready, _, _ = select.select([e._rd], [], [], 120.0)  # step 0 is in the pipe
+    assert ready
+    time.sleep(0.6)  # past the start deadline
+    t_room, _, _ = e.observe(0)
+    assert t_room.shape == (5,)
+    e.apply(0, np.full(5, 25.0))
+    e.observe(1)
+    e.finish()
