@@ -172,10 +172,11 @@ def test_a_step_that_waits_for_the_plant_is_not_a_hang() -> None:
     waiting in the pipe is taken, whatever the start deadline."""
     import select
 
-    e = _engine(3, start_timeout_s=0.5)
+    e = _engine(3)
     e.start()
     ready, _, _ = select.select([e._rd], [], [], 120.0)  # step 0 is in the pipe
     assert ready
+    e.cfg = dataclasses.replace(e.cfg, start_timeout_s=0.5)
     time.sleep(0.6)  # past the start deadline
     t_room, _, _ = e.observe(0)
     assert t_room.shape == (5,)
