@@ -17,8 +17,6 @@ the scenario's. Shapes: per-zone vectors are (n_zones,) in scenario order.
 
 from __future__ import annotations
 
-import datetime as _dt
-from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
@@ -74,38 +72,11 @@ def make_engine(scn: Scenario, series: Series, n_forecast: int, n_steps: int) ->
     """The engine of ``scn`` (``[plant] engine``), started. Raises ``EngineError``."""
     if scn.plant_engine == "model":
         return ModelEngine(scn, series, n_forecast)
-    from plant_sim.energyplus.engine import (
-        EnergyPlusEngine,
-        EnergyPlusError,
-        EngineConfig,
-        find_data_file,
-        zone_mass_flow,
-    )
-    from plant_sim.energyplus.model import ModelError
+    from plant_sim.energyplus.engine import from_scenario
 
-    if scn.calendar is None or scn.t_out_c.kind != "epw":  # parse_scenario checks both
-        raise EngineError(f"{scn.source}: engine 'energyplus' needs [calendar] and an 'epw' [weather]")
-    base = None if scn.source.startswith("builtin:") else Path(scn.source).parent
+    eng = from_scenario(scn, n_steps, n_forecast)
     try:
-        cfg = EngineConfig(
-            zones=scn.zone_names,
-            dt_s=scn.dt_s,
-            start=_dt.date.fromisoformat(scn.calendar.start_date),
-            n_steps=n_steps,
-            n_forecast=n_forecast,
-            mass_flow_kg_per_s=zone_mass_flow(
-                scn.physics.rho_kg_per_m3, [z.airflow_m3_per_h for z in scn.zones]
-            ),
-            t_supply_min_c=np.array([z.controller.t_supply_min_c for z in scn.zones]),
-            t_supply_max_c=np.array([z.controller.t_supply_max_c for z in scn.zones]),
-            t_init_c=np.array([z.t_init_c for z in scn.zones]),
-        )
-        eng = EnergyPlusEngine(
-            cfg,
-            find_data_file(scn.plant_model, "model", base),
-            find_data_file(scn.t_out_c.file, "weather", base),
-        )
         eng.start()
-    except (EnergyPlusError, ModelError) as exc:
+    except EngineError as exc:
         raise EngineError(f"{scn.source}: {exc}") from None
     return eng

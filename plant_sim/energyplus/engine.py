@@ -48,7 +48,14 @@ from typing import Any, Final
 
 import numpy as np
 
-from plant_sim.energyplus.model import building_zones, edit_model
+from building.scenario import Scenario
+from plant_sim.energyplus.model import (
+    ModelError,
+    WeekdaySetpoint,
+    add_ideal_thermostat,
+    building_zones,
+    edit_model,
+)
 from plant_sim.energyplus.worker import read_exact, write_frame
 from plant_sim.engine import EngineError
 
@@ -191,6 +198,7 @@ class EnergyPlusEngine:
         work: Path | None = None,
         edit: Callable[[dict[str, Any]], None] | None = None,
         fault: dict[str, Any] | None = None,
+        thermostat: tuple[Sequence[WeekdaySetpoint], str] | None = None,
     ) -> None:
         require_energyplus()
         self.cfg = cfg
@@ -202,12 +210,15 @@ class EnergyPlusEngine:
         self.epw = epw
         self.edit = edit
         self.fault = fault
+        self.thermostat = thermostat  # (heating setpoints, cooling schedule): run_free's reference
         self.building_zones: tuple[str, ...] = ()
         n, nz = cfg.n_steps, self.nz
         self.heating_w = np.full((n, nz), np.nan)  # the ideal loads' sensible heating over step k
         self.cooling_w = np.full((n, nz), np.nan)
         self.t_supply_c = np.full((n, nz), np.nan)  # the supply temperature the ideal loads reported
         self.t_attic_c = np.full(n, np.nan)  # the attic at t_k (a measured disturbance for models)
+        self.t_room_c = np.full((n, nz), np.nan)  # run_free: the rooms at t_k
+        self.t_out_c = np.full(n, np.nan)  # run_free: the outdoor temperature of step k
         self.weekday = -1  # EnergyPlus's day of week at step 0 (1 = Sunday … 7 = Saturday)
         self.proc: subprocess.Popen[bytes] | None = None
         self._rd = self._wr = -1
@@ -242,6 +253,7 @@ class EnergyPlusEngine:
             "fd_in": to_eplus_r,
             "fd_out": to_plant_w,
             "fault": self.fault,
+            "free": self.thermostat is not None,
         }
         conf_path = self.work / "worker.json"
         conf_path.write_text(json.dumps(conf))
@@ -272,6 +284,11 @@ class EnergyPlusEngine:
             ref = json.loads(Path(fr[1].decode()).read_text())
             self.building_zones = building_zones(ref)
             model = edit_model(ref, c.zones, dt_s=c.dt_s, start=c.start, days=c.days)
+            if self.thermostat is not None:
+                add_ideal_thermostat(model, c.zones, *self.thermostat)
+        except ModelError as exc:  # a zone not in the building, a timestep EnergyPlus cannot take
+            self.finish()
+            raise EnergyPlusError(str(exc)) from None
         except BaseException:
             self.finish()
             raise
@@ -373,6 +390,46 @@ class EnergyPlusEngine:
             elif tag == b"D":
                 self._rc, self.worker_rss_mb = struct.unpack("<qd", body)
 
+    def run_free(self) -> dict[str, Any]:
+        """Run the model under its own thermostat (``thermostat`` given) to the end, no lockstep:
+        fills ``t_room_c``, ``t_out_c`` and the ideal loads' outputs; returns ``finish()``'s statistics.
+
+        Raises EnergyPlusError as ``observe`` does.
+        """
+        if self.thermostat is None:
+            raise EnergyPlusError("run_free needs the engine made with a thermostat")
+        self.start()
+        nz = self.nz
+        t_end = self._t_start + self.cfg.start_timeout_s
+        while True:
+            try:
+                fr = self._frame(t_end)
+            except TimeoutError:
+                self._kill()
+                raise EnergyPlusError(
+                    f"EnergyPlus gave no step within {self.cfg.step_timeout_s:g} s (hung?)"
+                ) from None
+            if fr is None:
+                break
+            tag, body = fr
+            if tag == b"F":
+                v = np.frombuffer(body, dtype="<f8")
+                k = int(v[0])
+                self.t_room_c[k] = v[2 : 2 + nz]
+                self.t_out_c[k] = v[2 + nz]
+                t_end = time.monotonic() + self.cfg.step_timeout_s
+            elif tag == b"H":
+                self._keep(tag, body)
+            elif tag == b"E":
+                raise EnergyPlusError(f"EnergyPlus stopped: a callback raised: {body.decode()}")
+            elif tag == b"D":
+                self._rc, self.worker_rss_mb = struct.unpack("<qd", body)
+        self._applied = self.cfg.n_steps
+        done = int(np.sum(~np.isnan(self.t_room_c[:, 0])))
+        if self._rc != 0 or done < self.cfg.n_steps:
+            raise self._ended(done)
+        return self.finish()
+
     def apply(self, k: int, t_supply_c: np.ndarray) -> None:
         """Hold ``t_supply_c`` (n_zones,) over step k (clipped to the limits by the worker)."""
         payload = np.asarray(t_supply_c, dtype="<f8").tobytes()
@@ -425,6 +482,55 @@ def _tail(path: Path, n: int = 5) -> str:
     except OSError:
         return ""
     return ("\n--- " + str(path) + " ---\n" + "\n".join(lines)) if lines else ""
+
+
+def from_scenario(
+    scn: Scenario, n_steps: int, n_forecast: int, *, thermostat_cooling: str | None = None
+) -> EnergyPlusEngine:
+    """The engine of scenario ``scn`` (``[plant] engine = "energyplus"``), not started.
+
+    ``thermostat_cooling``: instead of the lockstep, the reference run (``run_free``): the zones'
+    heating setpoints (weekly profiles on weekdays) and the model's schedule of that name as the
+    cooling setpoint, on a dual-setpoint thermostat. Raises ``EngineError`` (subclasses).
+    """
+    if scn.calendar is None or scn.t_out_c.kind not in ("epw", "unread"):  # parse_scenario checks both
+        raise EnergyPlusError(f"{scn.source}: engine 'energyplus' needs [calendar] and an 'epw' [weather]")
+    base = None if scn.source.startswith("builtin:") else Path(scn.source).parent
+    cfg = EngineConfig(
+        zones=scn.zone_names,
+        dt_s=scn.dt_s,
+        start=_dt.date.fromisoformat(scn.calendar.start_date),
+        n_steps=n_steps,
+        n_forecast=n_forecast,
+        mass_flow_kg_per_s=zone_mass_flow(scn.physics.rho_kg_per_m3, [z.airflow_m3_per_h for z in scn.zones]),
+        t_supply_min_c=np.array([z.controller.t_supply_min_c for z in scn.zones]),
+        t_supply_max_c=np.array([z.controller.t_supply_max_c for z in scn.zones]),
+        t_init_c=np.array([z.t_init_c for z in scn.zones]),
+    )
+    thermostat = None
+    if thermostat_cooling is not None:
+        heating = []
+        for z in scn.zones:
+            p = z.setpoint_c
+            if p.kind == "constant":
+                heating.append(WeekdaySetpoint(0.0, 24.0, p.value, p.value))
+            elif p.kind == "weekly" and tuple(p.days) == (0, 1, 2, 3, 4):
+                heating.append(WeekdaySetpoint(p.start_h, p.end_h, p.value_in, p.value_out))
+            else:
+                raise EnergyPlusError(
+                    f"{scn.source}: zone {z.name}: the ideal thermostat takes a constant or a Monday-Friday"
+                    f" weekly setpoint, not kind {p.kind!r} on days {p.days}"
+                )
+        thermostat = (heating, thermostat_cooling)
+    try:
+        return EnergyPlusEngine(
+            cfg,
+            find_data_file(scn.plant_model, "model", base),
+            find_data_file(scn.t_out_c.file, "weather", base),
+            thermostat=thermostat,
+        )
+    except EnergyPlusError as exc:
+        raise EnergyPlusError(f"{scn.source}: {exc}") from None
 
 
 def zone_mass_flow(rho_kg_per_m3: float, airflow_m3_per_h: Sequence[float]) -> np.ndarray:

@@ -32,7 +32,9 @@ __all__ = [
     "KEEP",
     "ModelError",
     "SurfaceLink",
+    "WeekdaySetpoint",
     "ZoneGeometry",
+    "add_ideal_thermostat",
     "building_zones",
     "edit_model",
     "ideal_loads_name",
@@ -308,3 +310,69 @@ def zone_geometry(model: Mapping[str, Any]) -> tuple[list[ZoneGeometry], list[Su
         for z in model["Zone"]
     ]
     return geo, [SurfaceLink(p, a, ua) for p, (a, ua) in sorted(links.items())]
+
+
+# ------------------------------------------------------------------------------- ideal thermostat
+
+
+@dataclass(frozen=True)
+class WeekdaySetpoint:
+    """A setpoint of ``in_c`` on weekdays from ``start_h`` to ``end_h``, ``out_c`` otherwise [°C]."""
+
+    start_h: float
+    end_h: float
+    in_c: float
+    out_c: float
+
+
+def _until(h: float) -> str:
+    hh, mm = divmod(round(h * 60), 60)
+    return f"Until: {hh:02d}:{mm:02d}"
+
+
+def add_ideal_thermostat(
+    model: dict[str, Any], zones: Sequence[str], heating: Sequence[WeekdaySetpoint], cooling_schedule: str
+) -> None:
+    """Give each zone's ideal loads (``edit_model``'s) a dual-setpoint thermostat, in place: the
+    reference the controllers are compared with (perfect tracking at the least energy: EnergyPlus's
+    own "ideal thermostat"). ``heating[i]``: zone i's heating setpoint (a ``Schedule:Compact`` is made
+    of it); ``cooling_schedule``: the name of a schedule of the model for every zone's cooling setpoint
+    (the reference buildings' ``CLGSETP_SCH``).
+
+    Raises ModelError if the cooling schedule is not in the model.
+    """
+    scheds = model.setdefault("Schedule:Compact", {})
+    if cooling_schedule not in scheds:
+        raise ModelError(f"no schedule {cooling_schedule!r} for the cooling setpoint in the model")
+    scheds["zonempc dual setpoint control"] = {
+        "data": [
+            {"field": "Through: 12/31"},
+            {"field": "For: AllDays"},
+            {"field": "Until: 24:00"},
+            {"field": 4},
+        ]
+    }
+    thermostats: dict[str, Any] = {}
+    duals: dict[str, Any] = {}
+    for z, sp in zip(zones, heating, strict=True):
+        z = _zone_key(model, z)
+        fields: list[Any] = ["Through: 12/31", "For: Weekdays"]
+        if sp.start_h > 0:
+            fields += [_until(sp.start_h), sp.out_c]
+        fields += [_until(sp.end_h), sp.in_c]
+        if sp.end_h < 24:
+            fields += ["Until: 24:00", sp.out_c]
+        fields += ["For: AllOtherDays", "Until: 24:00", sp.out_c]
+        scheds[f"{z} zonempc heating setpoint"] = {"data": [{"field": f} for f in fields]}
+        duals[f"{z} zonempc dual setpoint"] = {
+            "heating_setpoint_temperature_schedule_name": f"{z} zonempc heating setpoint",
+            "cooling_setpoint_temperature_schedule_name": cooling_schedule,
+        }
+        thermostats[f"{z} zonempc thermostat"] = {
+            "zone_or_zonelist_name": z,
+            "control_type_schedule_name": "zonempc dual setpoint control",
+            "control_1_object_type": "ThermostatSetpoint:DualSetpoint",
+            "control_1_name": f"{z} zonempc dual setpoint",
+        }
+    model["ZoneControl:Thermostat"] = thermostats
+    model["ThermostatSetpoint:DualSetpoint"] = duals

@@ -23,7 +23,8 @@ only be stopped for sure by killing it; the plant then reports the ``eplusout.er
 Frames on the pipes: a tag byte, a little-endian uint32 length, the payload (float64 arrays or
 UTF-8). Worker → plant: ``M`` (the converted epJSON's path), ``S`` (step: k, weekday, t_room (nz),
 t_out, t_attic, forecast (n_fc)), ``H`` (k, heating_w (nz), cooling_w (nz), t_supply_c (nz)), ``E``
-(error text), ``D`` (exit code, peak RSS [MB]).
+(error text), ``D`` (exit code, peak RSS [MB]); with ``free`` (the model's own thermostat, no
+lockstep) ``F`` (k, weekday, t_room (nz), t_out) instead of ``S``, and no answer awaited.
 Plant → worker: ``R`` (the edited model's path), ``C`` (t_supply_c (nz)), ``X`` (stop).
 """
 
@@ -86,6 +87,7 @@ class Worker:
         self.fd_in: int = cfg["fd_in"]
         self.fd_out: int = cfg["fd_out"]
         self.fault: dict[str, Any] = cfg.get("fault") or {}
+        self.free: bool = bool(cfg.get("free"))  # the model's own thermostat: no lockstep, no actuators
         self.api = EnergyPlusAPI()
         self.state = self.api.state_manager.new_state()
         self.model = ""
@@ -175,7 +177,8 @@ class Worker:
             x = self.api.exchange
             t_room = np.array([x.get_variable_value(st, v) for v in h["t"]])
             if x.warmup_flag(st):
-                self.set(st, h, self.t_init + WARMUP_GAIN * (self.t_init - t_room))
+                if not self.free:
+                    self.set(st, h, self.t_init + WARMUP_GAIN * (self.t_init - t_room))
                 return
             if x.kind_of_sim(st) != KIND_RUN_PERIOD_WEATHER:
                 return
@@ -185,6 +188,10 @@ class Worker:
                 return
             self.inject(k)
             t_out = x.get_variable_value(st, h["t_out"])
+            if self.free:  # only observed: F (k, weekday, t_room, t_out)
+                write_frame(self.fd_out, b"F", floats(k, x.day_of_week(st), t_room, t_out))
+                self.k = k + 1
+                return
             attic = x.get_variable_value(st, h["attic"]) if h["attic"] >= 0 else float("nan")
             payload = floats(k, x.day_of_week(st), t_room, t_out, attic, self.forecast(st, t_out))
             write_frame(self.fd_out, b"S", payload)

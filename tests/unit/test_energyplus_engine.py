@@ -183,3 +183,30 @@ def test_a_step_that_waits_for_the_plant_is_not_a_hang() -> None:
     e.apply(0, np.full(5, 25.0))
     e.observe(1)
     e.finish()
+
+
+def test_the_ideal_thermostat_reference_tracks_its_setpoints() -> None:
+    """EnergyPlus's own dual-setpoint thermostat on the ideal loads (the energy reference): two
+    January days of eplus-small-office; heating to the scenario's 21 / 17 °C within one step, never
+    above the IDF's cooling setpoint (24 °C occupied, 26.7 °C otherwise)."""
+    from building.scenario import load_scenario
+    from plant_sim.energyplus.engine import from_scenario
+
+    scn = dataclasses.replace(load_scenario("eplus-small-office"), duration_s=2 * 86400.0)
+    n = scn.n_steps
+    e = from_scenario(scn, n, 1, thermostat_cooling="CLGSETP_SCH")
+    stats = e.run_free()
+    t = np.arange(n) * scn.dt_s
+    sp = np.array([z.setpoint_c.sample(t) for z in scn.zones]).T  # (n, nz)
+    assert not np.isnan(e.t_room_c).any()
+    step_up = np.vstack([np.zeros((1, 5), bool), np.diff(sp, axis=0) > 0])  # 8:00: 17 -> 21 °C
+    assert step_up.sum() == 2 * 5
+    # T(k) is the start of step k: the first step of a setpoint rise is still below it
+    assert np.all(e.t_room_c[~step_up] >= sp[~step_up] - 0.05)
+    assert np.all(e.t_room_c[step_up] < sp[step_up])
+    hour = (t % 86400) / 3600
+    cool = np.where((hour >= 6) & (hour < 22), 24.0, 26.7)  # CLGSETP_SCH on weekdays
+    assert np.all(e.t_room_c <= cool[:, None] + 0.05)
+    heat = stats["ideal_loads_heating_kwh"]
+    assert heat["Perimeter_ZN_3"] > heat["Core_ZN"] > 0.0  # the north facade loses most; the core gains
+    assert e.weekday == -1  # free run: no step handed over
