@@ -11,7 +11,7 @@ Per step k (docs/protocol.md, "One step"):
 4. ``record()`` stores the closed step in the ``Recorder`` (the plant node calls it after the next
    ``State`` is out, keeping the bookkeeping off the lockstep's critical path; ``simulate`` right away).
 
-Pure with the model engine: no clock, no bus, no threads (EnergyPlus runs in a thread of its own).
+Pure with the model engine: no clock, no bus, no threads (EnergyPlus runs in a worker process).
 Shapes: per-zone vectors are (n_zones,) in scenario order.
 """
 
@@ -153,7 +153,8 @@ class Lockstep:
         )  # fmt: skip
 
     def finish(self) -> dict[str, Any]:
-        """End the engine's run (EnergyPlus: its thread); its statistics (also in ``engine_stats``)."""
+        """End the engine's run (EnergyPlus: its worker process); return its statistics (kept in
+        ``engine_stats``)."""
         if not self.engine_stats:
             self.engine_stats = self.engine.finish()
         return self.engine_stats

@@ -490,7 +490,7 @@ def run_plant(scn: Scenario, cfg: zenoh.Config, opts: PlantOptions) -> PlantResu
             signal.signal(signal.SIGINT, signal.SIG_IGN)
             signal.signal(signal.SIGTERM, signal.SIG_IGN)
             zb.stop()
-            p.lockstep.finish()  # the engine's thread ends; its statistics go into plant.json
+            p.lockstep.finish()  # the engine ends (EnergyPlus: its worker); its statistics go into plant.json
             stats = p.write(opts.out, interrupted) if opts.out is not None else p.stats(interrupted)
         log.info(
             "done: %d steps in %.3f s (%s steps/s); drops %s; failsafe steps %s",
