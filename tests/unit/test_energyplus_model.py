@@ -20,6 +20,8 @@ from building.scenario import Zone, builtin_text, load_scenario, parse_scenario
 from plant_sim.energyplus.model import (
     KEEP,
     ModelError,
+    WeekdaySetpoint,
+    add_ideal_thermostat,
     building_zones,
     edit_model,
     ideal_loads_name,
@@ -267,3 +269,36 @@ def test_the_other_periods_differ_only_in_period_and_ground(
     assert [undated(z) for z in other.zones] == [undated(z) for z in jan.zones]
     m, d = int(start[5:7]), int(start[8:10])
     assert f"start_month = {m}, start_day = {d} }}" in other.text
+
+
+def test_ideal_thermostat_schedules() -> None:
+    model = edit_model(_box_model(), ["A", "B"], dt_s=600.0, start=dt.date(2006, 1, 9), days=1)
+    with pytest.raises(ModelError, match="no schedule 'CLG'"):
+        add_ideal_thermostat(model, ["A", "B"], [WeekdaySetpoint(8, 18, 21, 17)] * 2, "CLG")
+    model["Schedule:Compact"] = {"CLG": {"data": []}}
+    heat = [WeekdaySetpoint(8.0, 18.5, 21.0, 17.0), WeekdaySetpoint(0.0, 24.0, 20.0, 20.0)]
+    add_ideal_thermostat(model, ["a", "B"], heat, "CLG")
+    fields = [d["field"] for d in model["Schedule:Compact"]["A zonempc heating setpoint"]["data"]]
+    assert fields == [
+        "Through: 12/31",
+        "For: Weekdays",
+        "Until: 08:00",
+        17.0,
+        "Until: 18:30",
+        21.0,
+        "Until: 24:00",
+        17.0,
+        "For: AllOtherDays",
+        "Until: 24:00",
+        17.0,
+    ]
+    fields = [d["field"] for d in model["Schedule:Compact"]["B zonempc heating setpoint"]["data"]]
+    assert fields[2:4] == ["Until: 24:00", 20.0]  # a constant: one period
+    (tz,) = [t for t in model["ZoneControl:Thermostat"].values() if t["zone_or_zonelist_name"] == "A"]
+    dual = model["ThermostatSetpoint:DualSetpoint"][tz["control_1_name"]]
+    assert dual == {
+        "heating_setpoint_temperature_schedule_name": "A zonempc heating setpoint",
+        "cooling_setpoint_temperature_schedule_name": "CLG",
+    }
+    control = model["Schedule:Compact"][tz["control_type_schedule_name"]]["data"]
+    assert control[-1]["field"] == 4  # dual setpoint, all days
