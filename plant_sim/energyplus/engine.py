@@ -232,7 +232,9 @@ class EnergyPlusEngine:
 
     # ------------------------------------------------------------------------------------ worker
     def start(self) -> None:
-        """Start the worker process (returns at once; ``observe(0)`` waits for the first step)."""
+        """Start the worker process, wait for its conversion of the IDF, edit the model and hand it over
+        (``observe(0)`` then waits for the first step). Raises EnergyPlusError (a zone not in the
+        building, a failed conversion)."""
         if self.proc is not None:
             return
         to_plant_r, to_plant_w = os.pipe()
@@ -272,11 +274,13 @@ class EnergyPlusEngine:
         try:  # the worker converts the IDF; the model is edited here (ModelError: a zone not in it)
             fr = self._frame(self._t_start + c.start_timeout_s)
         except TimeoutError:
+            self._own_work = False  # keep the files of a failed run
             self.finish()
             raise EnergyPlusError(
                 f"EnergyPlus did not convert {self.idf} within {c.start_timeout_s:g} s"
             ) from None
         if fr is None or fr[0] != b"M":
+            self._own_work = False
             self.finish()
             why = fr[1].decode() if fr is not None and fr[0] == b"E" else "the worker ended"
             raise EnergyPlusError(f"{why}:\n{_err_lines(self.work / 'convert' / 'eplusout.err')}")
