@@ -88,7 +88,7 @@ def main() -> None:
         rec = recorder_from_csv(out / "timeseries.csv", scn.dt_s)
         fallbacks = sum(s == "fallback" for row in rec.text["qp_status"][: rec.n_done] for s in row)
         print(
-            f"distributed (zonempc run): {wall:7.2f} s wall in all (target < 30 s for the week);"
+            f"distributed (zonempc run): {wall:7.2f} s wall in all (targets: a week < 30 s, a year < 10 min);"
             f" nodes up in {meta['startup_s']:.2f} s; stepping {p['steps_per_s']:.0f} steps/s"
             f" ({p['wall_s']:.2f} s for {p['steps_done']} steps)"
         )
