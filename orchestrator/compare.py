@@ -93,7 +93,7 @@ def compare(
             res = simulate(scn, settings=settings, progress=cb)
         wall = time.perf_counter() - t0
         meta = {"command": "compare", "controller": name, "wall_s": wall, "interrupted": res.interrupted}
-        results[name] = write_run(out / name, scn, res.recorder, meta, res.plans)
+        results[name] = write_run(out / name, scn, res.recorder, meta, res.plans, res.engine)
         if res.interrupted:  # Ctrl-C: this controller's steps so far are written; stop here
             raise KeyboardInterrupt
     (out / "comparison.json").write_text(json.dumps(results, indent=2) + "\n")
