@@ -88,19 +88,29 @@ def kpis_of(scn: Scenario, rec: Recorder) -> dict[str, Any]:
     return compute_kpis(trace_of(scn, rec), window_s=EVENT_WINDOW_S)
 
 
-def engine_kpis(engine: dict[str, Any] | None) -> dict[str, Any]:
-    """The KPIs an engine measured itself: EnergyPlus's ideal loads' own heating and cooling [kWh]
-    (``kpis.json`` ``"ideal_loads"``: per zone and in total); {} for the model."""
+def engine_kpis(kpis: dict[str, Any], engine: dict[str, Any] | None) -> dict[str, Any]:
+    """``kpis`` with the heat an engine measured itself: for EnergyPlus the ideal loads' own heating
+    and cooling [kWh] replace the supply-air estimate ρ·c_p·Q·(Tu − T(k)) per zone and in total
+    (``settings.heat_source``: ``"ideal loads"``), which is kept under ``"supply_air_estimate"``;
+    unchanged for the model (``settings.heat_source``: ``"supply air"``)."""
+    kpis.setdefault("settings", {})["heat_source"] = "supply air"
     if not engine or "ideal_loads_heating_kwh" not in engine:
-        return {}
+        return kpis
     heat, cool = engine["ideal_loads_heating_kwh"], engine["ideal_loads_cooling_kwh"]
-    return {
-        "ideal_loads": {
-            "zones": {z: {"heating_kwh": heat[z], "cooling_kwh": cool[z]} for z in heat},
-            "heating_kwh": float(sum(heat.values())),
-            "cooling_kwh": float(sum(cool.values())),
-        }
+    zones, total = kpis["zones"], kpis["total"]
+    kpis["supply_air_estimate"] = {
+        "zones": {
+            z: {"heating_kwh": zones[z]["heating_kwh"], "cooling_kwh": zones[z]["cooling_kwh"]} for z in heat
+        },
+        "heating_kwh": total["heating_kwh"],
+        "cooling_kwh": total["cooling_kwh"],
     }
+    for z in heat:
+        zones[z]["heating_kwh"], zones[z]["cooling_kwh"] = float(heat[z]), float(cool[z])
+    total["heating_kwh"] = float(sum(heat.values()))
+    total["cooling_kwh"] = float(sum(cool.values()))
+    kpis["settings"]["heat_source"] = "ideal loads"
+    return kpis
 
 
 def _write_meta(
@@ -113,7 +123,7 @@ def _write_meta(
     engine: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """kpis.json, run.json and scenario.toml (kept if present and ``keep_scenario``) of a run."""
-    kpis = {**kpis_of(scn, rec), **engine_kpis(engine)}
+    kpis = engine_kpis(kpis_of(scn, rec), engine)
     (out / "kpis.json").write_text(json.dumps(kpis, indent=2) + "\n")
     if scn.text and not (keep_scenario and (out / "scenario.toml").exists()):
         (out / "scenario.toml").write_text(scn.text)

@@ -73,15 +73,22 @@ def test_distributed_equals_in_process(tmp_path: Path) -> None:
     assert settled.sum() == DAYS * 8 * 6 * len(zones)  # Monday and Tuesday, 10-18 h
     assert np.abs(num["t_room_c"][12:][settled] - 21.0).mean() < 0.3
     assert num["t_room_c"].min() > 16.5
-    # the ideal loads' own heat is in the KPIs, the same as in-process
+    # the KPIs' heat is the ideal loads' own (the same as in-process); the supply-air estimate is kept
     kpis = json.loads((out / "kpis.json").read_text())
-    ideal = kpis["ideal_loads"]
-    assert ideal["heating_kwh"] > 10.0
+    assert kpis["settings"]["heat_source"] == "ideal loads"
     assert ref.engine is not None
     for z in scn.zone_names:
-        assert ideal["zones"][z]["heating_kwh"] == pytest.approx(
+        assert kpis["zones"][z]["heating_kwh"] == pytest.approx(
             ref.engine["ideal_loads_heating_kwh"][z], abs=1e-6
         )
+        assert kpis["zones"][z]["cooling_kwh"] == pytest.approx(
+            ref.engine["ideal_loads_cooling_kwh"][z], abs=1e-6
+        )
+    est = kpis["supply_air_estimate"]
+    g = 1.2 * 1005.0 * np.array([zn.airflow_m3_per_h for zn in scn.zones]) / 3600.0
+    q = g * (num["t_supply_c"] - num["t_room_c"])  # (n, nz) [W]
+    assert est["heating_kwh"] == pytest.approx(float(np.maximum(q, 0).sum() * 600.0 / 3.6e6), rel=1e-9)
+    assert kpis["total"]["heating_kwh"] == pytest.approx(est["heating_kwh"], rel=0.1)  # two estimates
 
 
 def test_a_zone_not_in_the_building_ends_the_run_naming_the_buildings_zones(tmp_path: Path) -> None:
