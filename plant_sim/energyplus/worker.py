@@ -176,9 +176,8 @@ class Worker:
                 return
             x = self.api.exchange
             t_room = np.array([x.get_variable_value(st, v) for v in h["t"]])
-            if x.warmup_flag(st):
-                if not self.free:
-                    self.set(st, h, self.t_init + WARMUP_GAIN * (self.t_init - t_room))
+            if x.warmup_flag(st):  # also in a free run: both start from the same building
+                self.set(st, h, self.t_init + WARMUP_GAIN * (self.t_init - t_room))
                 return
             if x.kind_of_sim(st) != KIND_RUN_PERIOD_WEATHER:
                 return
@@ -189,6 +188,9 @@ class Worker:
             self.inject(k)
             t_out = x.get_variable_value(st, h["t_out"])
             if self.free:  # only observed: F (k, weekday, t_room, t_out)
+                if k == 0:  # the thermostat takes over from the warm-up's actuators
+                    for handle in (*h["tu"], *h["m"]):
+                        x.reset_actuator(st, handle)
                 write_frame(self.fd_out, b"F", floats(k, x.day_of_week(st), t_room, t_out))
                 self.k = k + 1
                 return
