@@ -42,6 +42,15 @@ CASES = [
         ),
         id="eplus_week.py",
     ),
+    pytest.param(
+        "eplus_compare.py",
+        ["--days", "0.5", "--controllers", "gpc"],
+        r"^ideal thermostat\s+[\d.]+\s+[\d.]+\s+([\d.]+)",
+        marks=pytest.mark.skipif(
+            importlib.util.find_spec("pyenergyplus") is None, reason="zonempc[energyplus]"
+        ),
+        id="eplus_compare.py",
+    ),
 ]
 
 
