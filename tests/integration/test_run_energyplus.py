@@ -5,10 +5,14 @@ deterministic given the same inputs. Skipped without ``zonempc[energyplus]``."""
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 import re
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -117,3 +121,55 @@ def test_a_zone_not_in_the_building_ends_the_run_naming_the_buildings_zones(tmp_
         "zone 'Perimeter_ZN_5' is not in the building (its zones: Core_ZN, Perimeter_ZN_1, Perimeter_ZN_2,"
         " Perimeter_ZN_3, Perimeter_ZN_4)"
     ) in r.stderr
+
+
+def _children(pid: int) -> list[int]:
+    """The child processes of ``pid`` (Linux /proc)."""
+    kids: list[int] = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        with contextlib.suppress(OSError):
+            kids += [int(c) for c in (task / "children").read_text().split()]
+    return kids
+
+
+def test_energyplus_dying_mid_run_ends_the_run_with_its_cause(tmp_path: Path) -> None:
+    """The plant's EnergyPlus worker killed mid-run (as a crash would): the plant ends with one line
+    naming the signal and the step, the orchestrator stops every node and keeps the steps done."""
+    scn_file = _two_days(tmp_path)
+    out = tmp_path / "run"
+    log = tmp_path / "orchestrator.log"
+    with log.open("wb") as fh:
+        orch = subprocess.Popen(
+            [sys.executable, "-m", "orchestrator", "run", str(scn_file), "--out", str(out), "--no-report"],
+            stdout=fh,
+            stderr=subprocess.STDOUT,
+            cwd=tmp_path,
+            start_new_session=True,
+            env={**os.environ, "TMPDIR": str(tmp_path)},  # the failed run's EnergyPlus files stay here
+        )
+    try:
+        t_end = time.monotonic() + 120
+        worker = None
+        while worker is None:  # the worker: a child of the plant whose command line names it
+            assert time.monotonic() < t_end, log.read_text()
+            assert orch.poll() is None, log.read_text()
+            ts = out / "timeseries.csv"
+            if ts.is_file() and ts.read_text().count("\n") > 20:
+                for child in _children(orch.pid):
+                    for grandchild in _children(child):
+                        cmd = Path(f"/proc/{grandchild}/cmdline").read_bytes()
+                        if b"plant_sim.energyplus.worker" in cmd:
+                            worker = grandchild
+            time.sleep(0.05)
+        os.kill(worker, signal.SIGKILL)
+        assert orch.wait(timeout=60) == 1
+    finally:
+        if orch.poll() is None:
+            os.killpg(orch.pid, signal.SIGKILL)
+            orch.wait()
+    text = log.read_text()
+    assert "a node died: plant" in text or "the plant failed" in text, text
+    assert re.search(r"EnergyPlus crashed \(signal 9\) before step \d+", text), text
+    m = re.search(r"the (\d+) steps done are in", text)
+    assert m is not None, text
+    assert 20 <= int(m.group(1)) < DAYS * 144

@@ -31,7 +31,8 @@ ZONES = ("Core_ZN", "Perimeter_ZN_1", "Perimeter_ZN_2", "Perimeter_ZN_3", "Perim
 VOL = np.array([456.455, 346.0225, 205.265, 346.0225, 205.265])
 
 
-def _engine(n_steps: int, **kw: Any) -> EnergyPlusEngine:
+def _engine(n_steps: int, work: Path, **kw: Any) -> EnergyPlusEngine:
+    """The small office under a test configuration; EnergyPlus's files in ``work`` (kept)."""
     cfg = EngineConfig(
         ZONES,
         600.0,
@@ -52,12 +53,13 @@ def _engine(n_steps: int, **kw: Any) -> EnergyPlusEngine:
         find_data_file("USA_IL_Chicago-OHare.Intl.AP.725300_TMY3.epw", "weather"),
         edit=kw.get("edit"),
         fault=kw.get("fault"),
+        work=work,
     )
 
 
-def test_lockstep_actuators_forecast_and_heat() -> None:
+def test_lockstep_actuators_forecast_and_heat(tmp_path: Path) -> None:
     n = 30
-    e = _engine(n)
+    e = _engine(n, tmp_path)
     rng = np.random.default_rng(7)
     cmds, rooms, outs, fcs = [], [], [], []
     for k in range(n):
@@ -95,8 +97,8 @@ def test_lockstep_actuators_forecast_and_heat() -> None:
     assert not np.isnan(e.heating_w).any()
 
 
-def test_a_callback_that_raises_stops_energyplus() -> None:
-    e = _engine(10, fault={"kind": "raise", "step": 2})
+def test_a_callback_that_raises_stops_energyplus(tmp_path: Path) -> None:
+    e = _engine(10, tmp_path, fault={"kind": "raise", "step": 2})
     for k in range(2):
         e.observe(k)
         e.apply(k, np.full(5, 25.0))
@@ -110,8 +112,8 @@ def test_a_callback_that_raises_stops_energyplus() -> None:
     e.finish()
 
 
-def test_a_hung_energyplus_is_stopped_by_the_deadline() -> None:
-    e = _engine(10, step_timeout_s=0.5, fault={"kind": "hang", "step": 1})
+def test_a_hung_energyplus_is_stopped_by_the_deadline(tmp_path: Path) -> None:
+    e = _engine(10, tmp_path, step_timeout_s=0.5, fault={"kind": "hang", "step": 1})
     e.observe(0)
     e.apply(0, np.full(5, 25.0))
     t0 = time.perf_counter()
@@ -124,8 +126,8 @@ def test_a_hung_energyplus_is_stopped_by_the_deadline() -> None:
     e.finish()
 
 
-def test_a_crashed_energyplus_is_reported() -> None:
-    e = _engine(10, fault={"kind": "crash", "step": 3})
+def test_a_crashed_energyplus_is_reported(tmp_path: Path) -> None:
+    e = _engine(10, tmp_path, fault={"kind": "crash", "step": 3})
     for k in range(3):
         e.observe(k)
         e.apply(k, np.full(5, 25.0))
@@ -141,7 +143,7 @@ def test_a_severe_error_shows_the_err_file(tmp_path: Path) -> None:
         people = next(iter(model["People"].values()))
         people["number_of_people_schedule_name"] = "NO_SUCH_SCHEDULE"
 
-    e = _engine(5, edit=broken)
+    e = _engine(5, tmp_path, edit=broken)
     e.start()
     with pytest.raises(EnergyPlusError) as exc:
         e.observe(0)
@@ -167,12 +169,12 @@ def test_a_zone_not_in_the_building_lists_the_buildings_zones() -> None:
     )
 
 
-def test_a_step_that_waits_for_the_plant_is_not_a_hang() -> None:
+def test_a_step_that_waits_for_the_plant_is_not_a_hang(tmp_path: Path) -> None:
     """The plant may open step 0 long after EnergyPlus reached it (zones slow to come up): the step
     waiting in the pipe is taken, whatever the start deadline."""
     import select
 
-    e = _engine(3)
+    e = _engine(3, tmp_path)
     e.start()
     ready, _, _ = select.select([e._rd], [], [], 120.0)  # step 0 is in the pipe
     assert ready
