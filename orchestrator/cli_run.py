@@ -27,7 +27,14 @@ from building.transport import bus
 from building.transport.credentials import init_keys
 from building.wire import keys
 from orchestrator.cli_common import Progress, claim_out, fail
-from orchestrator.launch import RunError, available_mb, memory_problem, run_distributed, zone_hosts
+from orchestrator.launch import (
+    ENERGYPLUS_RSS_MB,
+    RunError,
+    available_mb,
+    memory_problem,
+    run_distributed,
+    zone_hosts,
+)
 from orchestrator.router import router_cmd
 
 __all__ = ["register", "run"]
@@ -129,8 +136,11 @@ def run(
     if speed <= 0 or deadline_s <= 0:
         raise fail("--speed and --deadline-s must be > 0")
     avail = available_mb()
+    extra = ENERGYPLUS_RSS_MB if scn.plant_engine == "energyplus" else 0.0
     problem = (
-        None if ignore_memory else memory_problem(len(scn.zones), avail, zones_per_process=zones_per_process)
+        None
+        if ignore_memory
+        else memory_problem(len(scn.zones), avail, zones_per_process=zones_per_process, extra_mb=extra)
     )
     if problem is not None:
         raise fail(f"{scn.name}: {problem}")

@@ -118,7 +118,7 @@ def compare(
             res = simulate(scn, settings=settings, progress=cb)
         wall = time.perf_counter() - t0
         meta = {"command": "compare", "controller": name, "wall_s": wall, "interrupted": res.interrupted}
-        results[name] = write_run(out / name, scn, res.recorder, meta, res.plans)
+        results[name] = write_run(out / name, scn, res.recorder, meta, res.plans, res.engine)
         results[name]["closed_loop_j"] = closed_loop_j(scn, res.recorder)
         if res.interrupted:  # Ctrl-C: this controller's steps so far are written; stop here
             raise KeyboardInterrupt

@@ -46,6 +46,7 @@ from building.wire.messages import MessageError, State
 from orchestrator.results import controller_meta, start_run
 
 __all__ = [
+    "ENERGYPLUS_RSS_MB",
     "LEAF_NICE",
     "Child",
     "RunError",
@@ -337,28 +338,37 @@ def _cgroup_free_mb(cgroup: Path, root: Path = Path("/sys/fs/cgroup")) -> float 
 ZONE_IN_HOST_MB = 5.0
 """Resident memory budgeted per zone of a zone host beyond the host's own process [MB]."""
 
+ENERGYPLUS_RSS_MB = 320.0
+"""Resident memory of the plant's EnergyPlus worker [MB] (312 MB measured for the small office,
+``plant.json`` ``engine.worker_peak_rss_mb``)."""
+
 
 def memory_problem(
-    n_zones: int, avail_mb: float | None, per_node_mb: float = NODE_RSS_MB, zones_per_process: int = 1
+    n_zones: int,
+    avail_mb: float | None,
+    per_node_mb: float = NODE_RSS_MB,
+    zones_per_process: int = 1,
+    extra_mb: float = 0.0,
 ) -> str | None:
     """Why the processes of ``zonempc run`` (the plant and one per zone, or one per zone host of
-    ``zones_per_process`` zones) would not fit in ``avail_mb``; None if they fit or the memory is
-    unknown. One line."""
+    ``zones_per_process`` zones, and ``extra_mb`` more: an EnergyPlus worker) would not fit in
+    ``avail_mb``; None if they fit or the memory is unknown. One line."""
     per = max(1, zones_per_process)
     n_procs = -(-n_zones // per)
-    need_mb = (n_procs + 1) * per_node_mb + (n_zones * ZONE_IN_HOST_MB if per > 1 else 0.0)
+    need_mb = (n_procs + 1) * per_node_mb + (n_zones * ZONE_IN_HOST_MB if per > 1 else 0.0) + extra_mb
     if avail_mb is None or need_mb <= avail_mb:
         return None
+    more = f" and {extra_mb:g} MB for EnergyPlus" if extra_mb else ""
     if per > 1:
         return (
-            f"{n_zones} zones in {n_procs} zone hosts need about {need_mb / 1024:.1f} GB here"
+            f"{n_zones} zones in {n_procs} zone hosts need about {need_mb / 1024:.1f} GB here{more}"
             f" but {avail_mb / 1024:.1f} GB is available: put more zones in a host (--zones-per-process),"
             " run them on several hosts (docs/deployment.md) or pass --ignore-memory"
         )
-    fits = max(0, int(avail_mb // per_node_mb) - 1)
+    fits = max(0, int((avail_mb - extra_mb) // per_node_mb) - 1)
     return (
         f"{n_zones} zones need about {need_mb / 1024:.1f} GB here (one process per zone and the plant,"
-        f" ~{per_node_mb:g} MB each) but {avail_mb / 1024:.1f} GB is available: about {fits} zones fit;"
+        f" ~{per_node_mb:g} MB each{more}) but {avail_mb / 1024:.1f} GB is available: about {fits} zones fit;"
         " run several zones per process (--zones-per-process), the zones on several hosts"
         " (docs/deployment.md), or pass --ignore-memory"
     )

@@ -37,6 +37,7 @@ from plant_sim.timeseries import Recorder, read_csv
 __all__ = [
     "EVENT_WINDOW_S",
     "controller_meta",
+    "engine_kpis",
     "finish_run",
     "kpis_of",
     "recorder_from_csv",
@@ -91,11 +92,42 @@ def kpis_of(scn: Scenario, rec: Recorder) -> dict[str, Any]:
     return compute_kpis(trace_of(scn, rec), window_s=EVENT_WINDOW_S)
 
 
+def engine_kpis(kpis: dict[str, Any], engine: dict[str, Any] | None) -> dict[str, Any]:
+    """``kpis`` with the heat an engine measured itself: for EnergyPlus the ideal loads' own heating
+    and cooling [kWh] replace the supply-air estimate ρ·c_p·Q·(Tu − T(k)) per zone and in total
+    (``settings.heat_source``: ``"ideal loads"``), which is kept under ``"supply_air_estimate"``;
+    unchanged for the model (``settings.heat_source``: ``"supply air"``)."""
+    kpis.setdefault("settings", {})["heat_source"] = "supply air"
+    if not engine or "ideal_loads_heating_kwh" not in engine:
+        return kpis
+    heat, cool = engine["ideal_loads_heating_kwh"], engine["ideal_loads_cooling_kwh"]
+    zones, total = kpis["zones"], kpis["total"]
+    kpis["supply_air_estimate"] = {
+        "zones": {
+            z: {"heating_kwh": zones[z]["heating_kwh"], "cooling_kwh": zones[z]["cooling_kwh"]} for z in heat
+        },
+        "heating_kwh": total["heating_kwh"],
+        "cooling_kwh": total["cooling_kwh"],
+    }
+    for z in heat:
+        zones[z]["heating_kwh"], zones[z]["cooling_kwh"] = float(heat[z]), float(cool[z])
+    total["heating_kwh"] = float(sum(heat.values()))
+    total["cooling_kwh"] = float(sum(cool.values()))
+    kpis["settings"]["heat_source"] = "ideal loads"
+    return kpis
+
+
 def _write_meta(
-    out: Path, scn: Scenario, rec: Recorder, meta: dict[str, Any], *, keep_scenario: bool = False
+    out: Path,
+    scn: Scenario,
+    rec: Recorder,
+    meta: dict[str, Any],
+    *,
+    keep_scenario: bool = False,
+    engine: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """kpis.json, run.json and scenario.toml (kept if present and ``keep_scenario``) of a run."""
-    kpis = kpis_of(scn, rec)
+    kpis = engine_kpis(kpis_of(scn, rec), engine)
     (out / "kpis.json").write_text(json.dumps(kpis, indent=2) + "\n")
     if scn.text and not (keep_scenario and (out / "scenario.toml").exists()):
         (out / "scenario.toml").write_text(scn.text)
@@ -123,14 +155,20 @@ def start_run(out: Path, scn: Scenario, meta: dict[str, Any]) -> None:
 
 
 def write_run(
-    out: Path, scn: Scenario, rec: Recorder, meta: dict[str, Any], plans: dict[str, np.ndarray] | None = None
+    out: Path,
+    scn: Scenario,
+    rec: Recorder,
+    meta: dict[str, Any],
+    plans: dict[str, np.ndarray] | None = None,
+    engine: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Write the run directory and return the KPIs; ``plans`` (optional) goes to plans.npz."""
+    """Write the run directory and return the KPIs; ``plans`` (optional) goes to plans.npz; ``engine``:
+    the plant engine's statistics (``engine_kpis``)."""
     out.mkdir(parents=True, exist_ok=True)
     if plans:
         np.savez(out / "plans.npz", **plans)  # type: ignore[arg-type]  # numpy's stub: savez(file, *args, **kwds)
     rec.write_csv(out / "timeseries.csv")
-    return _write_meta(out, scn, rec, meta)
+    return _write_meta(out, scn, rec, meta, engine=engine)
 
 
 def recorder_from_csv(path: Path, dt_s: float) -> Recorder:
@@ -157,4 +195,6 @@ def finish_run(out: Path, scn: Scenario, meta: dict[str, Any]) -> dict[str, Any]
     rec = recorder_from_csv(out / "timeseries.csv", scn.dt_s)
     if rec.n_done == 0:
         raise ValueError("no step recorded")
-    return _write_meta(out, scn, rec, meta, keep_scenario=True)
+    plant = out / "plant.json"
+    engine = json.loads(plant.read_text()).get("engine") if plant.is_file() else None
+    return _write_meta(out, scn, rec, meta, keep_scenario=True, engine=engine)

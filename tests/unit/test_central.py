@@ -157,12 +157,19 @@ def test_central_optimum_bounds_the_decoupled_plan(name: str) -> None:
 
 def test_every_builtin_is_in_the_bound_test() -> None:
     """Every built-in but the generated campuses (100 and 1,000 zones: one dense QP over all of them
-    is no unit test; the bound is a property of the scheme, not of the building's size)."""
-    from building.scenario import builtin_names
+    is no unit test; the bound is a property of the scheme, not of the building's size) and the
+    EnergyPlus ones (their plant is EnergyPlus, the bound is on the controllers' model)."""
+    from building.scenario import builtin_names, builtin_text, parse_scenario
     from building.scenario.spec import GENERATED_BUILTINS
 
     params = test_central_optimum_bounds_the_decoupled_plan.pytestmark[0].args[1]  # type: ignore[attr-defined]
-    assert sorted(params) == sorted(n for n in builtin_names() if n not in GENERATED_BUILTINS)
+    model_builtins = [
+        n
+        for n in builtin_names()
+        if n not in GENERATED_BUILTINS
+        and parse_scenario(builtin_text(n), n, weather=False).plant_engine == "model"
+    ]
+    assert sorted(params) == sorted(model_builtins)
 
 
 def test_central_records_per_zone_modes_and_shifts() -> None:

@@ -123,8 +123,9 @@ def test_lockstep_starts_the_mass_at_its_initial_temperature() -> None:
     )
     s = parse_scenario(text, "m.toml")
     lock = Lockstep(s)
-    assert lock.plant.t_mass_c[0] == 12.5
-    assert lock.plant.t_mass_c[1] == s.zones[1].t_init_c == 19.0
+    plant = lock.engine.plant  # type: ignore[attr-defined]  # the model engine's coupled plant
+    assert plant.t_mass_c[0] == 12.5
+    assert plant.t_mass_c[1] == s.zones[1].t_init_c == 19.0
 
 
 @pytest.mark.parametrize(

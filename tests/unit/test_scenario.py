@@ -106,11 +106,23 @@ def test_default_is_builtin() -> None:
     assert {"paper-decoupling", "paper-disturbance", "paper-occupancy", "paper-constrained"} <= set(names)
 
 
-PAPER_BUILDINGS = [n for n in builtin_names() if n not in GENERATED_BUILTINS]  # the paper's six offices
+# the built-ins that model the paper's building: not the generated campuses, not EnergyPlus's
+# (eplus-small-office: its own tests)
+PAPER_BUILDINGS = [
+    n
+    for n in builtin_names()
+    if n not in GENERATED_BUILTINS
+    and parse_scenario(builtin_text(n), n, weather=False).plant_engine == "model"
+]
 
 
 @pytest.mark.parametrize("name", builtin_names())
 def test_every_builtin_loads_and_round_trips(name: str) -> None:
+    import importlib.util
+
+    engine = parse_scenario(builtin_text(name), name, weather=False).plant_engine
+    if engine == "energyplus" and importlib.util.find_spec("pyenergyplus") is None:
+        pytest.skip("its weather comes with zonempc[energyplus]")
     s = load_scenario(name)
     assert s.name == name
     assert s.source == f"builtin:{name}"
