@@ -6,7 +6,8 @@
 - ``paper-six-offices-mass`` (occupancy 8–18 h, the −10 K outdoor step of paper-compare): GPC with the
   identified models against GPC with the true model of the same order (``physical_zone_model``: exact
   ZOH of each office's 2R2C, neighbours first-order hold), GPC with the air-only physical model and
-  PID; discomfort and heating printed; identified no worse than 1.5 × true on discomfort.
+  PID and PID with optimum start; discomfort, heating and occupied IAE printed; identified no worse
+  than 1.5 × true on discomfort and on occupied IAE.
 """
 
 from __future__ import annotations
@@ -49,11 +50,13 @@ def test_mass_building_closed_loop_comparison(
     scn = load_scenario("paper-six-offices-mass")
     true_models = [physical_zone_model(scn, z) for z in scn.zone_names]
     pid = {z.name: dc.replace(z.controller, kind="pid") for z in scn.zones}
+    pid_os = {z.name: dc.replace(z.controller, kind="pid", pid_optimum_start=True) for z in scn.zones}
     runs = {
         "gpc, identified (order 2)": simulate(with_models(scn, mass_models)),
         "gpc, true model (order 2)": simulate(with_models(scn, true_models)),
         "gpc, air-only physical": simulate(scn),
         "pid": simulate(scn, settings=pid),
+        "pid-os (optimum start)": simulate(scn, settings=pid_os),
     }
     kp = {name: kpis_of(scn, r.recorder)["total"] for name, r in runs.items()}
     with capsys.disabled():
@@ -63,8 +66,14 @@ def test_mass_building_closed_loop_comparison(
                 f"  {name:28s} {k['discomfort_kh']:8.3f} {k['heating_kwh']:8.2f} {k['iae_occupied_kh']:8.3f}"
             )
     ident, true = kp["gpc, identified (order 2)"], kp["gpc, true model (order 2)"]
+    air, os_ = kp["gpc, air-only physical"], kp["pid-os (optimum start)"]
     assert ident["discomfort_kh"] <= 1.5 * true["discomfort_kh"]
+    # with the paper's objective every GPC has (almost) no discomfort here: the occupied tracking error
+    # tells them apart (measured: identified 0.366, true 0.394, air-only 2.762 K·h)
+    assert ident["iae_occupied_kh"] <= 1.5 * true["iae_occupied_kh"]
+    assert ident["iae_occupied_kh"] < 0.5 * air["iae_occupied_kh"]
     assert ident["heating_kwh"] == pytest.approx(true["heating_kwh"], rel=0.05)
+    assert ident["discomfort_kh"] < os_["discomfort_kh"]  # measured 0.000 against 0.822 K·h
 
 
 def test_identified_models_under_tight_limits(mass_models: tuple[ZoneModel, ...]) -> None:
