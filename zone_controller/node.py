@@ -297,8 +297,9 @@ class ZoneNode:
             return
         i, nb = at
         tr = st.t_room_c
-        if not (_plausible(tr[i]) and all(_plausible(tr[j]) for j in nb)) or not all(
-            _plausible(t) for t in st.t_out_forecast_c
+        fc = st.t_out_forecast_c  # finite (decode checked): the range in two C calls
+        if not (_plausible(tr[i]) and all(_plausible(tr[j]) for j in nb)) or not (
+            min(fc) >= T_AIR_MIN_C and max(fc) <= T_AIR_MAX_C
         ):
             self.drops.drop("implausible", f"state of step {st.k} with a temperature outside the air range")
             return
@@ -352,7 +353,9 @@ class ZoneNode:
         if p.zone != z:
             self.drops.drop("foreign", f"plan of zone {p.zone!r} on key {key}")
             return
-        if not _plausible(p.t_room_c) or not all(_plausible(t) for t in p.t_pred_c):
+        if not _plausible(p.t_room_c) or not (
+            min(p.t_pred_c) >= T_AIR_MIN_C and max(p.t_pred_c) <= T_AIR_MAX_C
+        ):
             self.drops.drop(
                 "implausible", f"plan of {z} for step {p.k} with a temperature outside the air range"
             )
