@@ -54,6 +54,7 @@ class West:
         self.states = 0
         self.denied_sent = 0  # sent on keys west may not use: the access control refuses them
         self.west_key_sent = 0  # sent on west's own key: the plant's checks refuse them
+        self.queries = 0  # history queries (a zone may ask): a flood the plant's budget refuses
         self.lock = threading.Lock()
         self.pubs = {
             "east_cmd": session.declare_publisher(keys.zone_command(B, "east")),
@@ -70,6 +71,12 @@ class West:
             return
         with self.lock:
             self.states += 1
+            if self.states == 5:  # a burst of history queries, far beyond a resync's
+                for _ in range(300):
+                    self.s.get(
+                        keys.history_selector(B, 0), zenoh.handlers.Callback(lambda r: None), timeout=1.0
+                    )
+                    self.queries += 1
             hot = Command(st.run, "east", st.k, 60.0, 60.0, "gpc", 0, "skipped", 15.0, 35.0, 0, 0, 0.0)
             self.pubs["east_cmd"].put(hot.to_bytes())
             fake = State(st.run, st.k + 1, -1.0, st.zones, (60.0,) * len(st.zones), st.t_out_forecast_c)
@@ -153,8 +160,15 @@ def test_attacks_on_a_secure_run_change_nothing(tmp_path: Path) -> None:
     rejected = plant["rejected_messages"]
     assert {z: v for z, v in rejected.items() if v} == {"west": rejected["west"]}
     assert 0 < rejected["west"] <= on_west
-    assert set(plant["drops"]) <= {"foreign", "other run"}
-    assert sum(plant["drops"].values()) == rejected["west"]
+    drops_p = dict(plant["drops"])
+    flood = drops_p.pop("query flood", 0)
+    assert set(drops_p) <= {"foreign", "other run"}
+    assert sum(drops_p.values()) == rejected["west"]
+    # every query reached the plant: the flood and each zone's scenario query at its start
+    assert plant["queries"] == 300 + len(scn.zone_names)
+    # beyond the budget "busy": at the flood's start 26 to 32 tokens (32 less the zones' 6, refilled at
+    # 16 per s), and 16 more per second of it at most
+    assert 300 - 32 - 16 * plant["wall_s"] <= flood <= 300 - 26
     assert int(num["rejected"][:, scn.zone_index("west")].sum()) <= rejected["west"]
     drops = json.loads((out / "drops.json").read_text())
     assert drops["zones"] == {z: {} for z in scn.zone_names}  # no forged State or plan reached a zone
