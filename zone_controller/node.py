@@ -32,6 +32,11 @@ Runs (docs/protocol.md, "The run id"). Every lockstep message carries the plant'
   got the next run's first ``State`` first), else dropped (``"other run"``).
   One of the current run is kept only for steps ``k_cur … k_cur + PLAN_AHEAD`` (else ``"late"``,
   ``"future"``), so the books hold a handful of plans per neighbour whatever arrives.
+* a ``State`` of the current run is taken on only up to ``k_cur + STATE_AHEAD`` (else ``"future"``),
+  unless none was taken on for ``STARVED_S`` (or twice the deadline): then the plant went on without
+  this zone, which follows it again through a resync from ``k_cur + 1``;
+* a ``State`` or ``Plan`` whose temperatures (the zone's own, its neighbours', the forecast, the
+  prediction) lie outside the air range ``T_AIR_MIN_C … T_AIR_MAX_C`` is dropped (``"implausible"``).
 
 Bad or foreign messages are dropped, counted (``DropCounter``) and logged once; the counts are logged,
 published as telemetry and written to ``--stats`` at exit. SIGINT/SIGTERM end the main loop and the

@@ -56,11 +56,12 @@ class West:
         self.west_key_sent = 0  # sent on west's own key: the plant's checks refuse them
         self.queries = 0  # history queries (a zone may ask): a flood the plant's budget refuses
         self.lock = threading.Lock()
+        drop = zenoh.CongestionControl.DROP  # a put never blocks on a node that is exiting
         self.pubs = {
-            "east_cmd": session.declare_publisher(keys.zone_command(B, "east")),
-            "state": session.declare_publisher(keys.plant_state(B)),
-            "central_plan": session.declare_publisher(keys.zone_plan(B, "central")),
-            "west_cmd": session.declare_publisher(keys.zone_command(B, "west")),
+            "east_cmd": session.declare_publisher(keys.zone_command(B, "east"), congestion_control=drop),
+            "state": session.declare_publisher(keys.plant_state(B), congestion_control=drop),
+            "central_plan": session.declare_publisher(keys.zone_plan(B, "central"), congestion_control=drop),
+            "west_cmd": session.declare_publisher(keys.zone_command(B, "west"), congestion_control=drop),
         }
         self.token = session.liveliness().declare_token(keys.alive(B, "zone", "east"))
         self.sub = session.declare_subscriber(keys.plant_state(B), self.on_state)
@@ -139,8 +140,9 @@ def test_attacks_on_a_secure_run_change_nothing(tmp_path: Path) -> None:
             # the mesh linked the attacker straight to the plant and the zones: no router in between
             n_peers = len(ws.info.peers_zid())
             rc = p.wait(timeout=120)
-            with attacker.lock:
-                states, denied, on_west = attacker.states, attacker.denied_sent, attacker.west_key_sent
+            attacker.sub.undeclare()
+            # ints: read without the lock (a callback may still be in a put)
+            states, denied, on_west = attacker.states, attacker.denied_sent, attacker.west_key_sent
         assert rc == 0, log.read_text()
     finally:
         stop_group(p, first=signal.SIGINT, grace_s=5.0)

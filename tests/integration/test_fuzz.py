@@ -38,6 +38,9 @@ RSS_BOUND_MB = 250.0  # every node (a zone process is 75-95 MB, docs/performance
 
 
 class Fuzzer:
+    """Sends TOTAL messages from a thread of its own as soon as the first State is seen, each built
+    on the newest State's run and step (the subscriber's callback only records it)."""
+
     def __init__(self, session: zenoh.Session, zones: tuple[str, ...]) -> None:
         self.s = session
         self.zones = zones
@@ -45,69 +48,82 @@ class Fuzzer:
         self.sent = 0
         self.commands = 0
         self.queries = 0
-        self.lock = threading.Lock()
+        self.newest: State | None = None
+        self.first = threading.Event()
+        self.stop = threading.Event()
         self.pubs: dict[str, zenoh.Publisher] = {}
         self.sub = session.declare_subscriber(keys.plant_state(B), self.on_state)
+        self.thread = threading.Thread(target=self.run, daemon=True)
+        self.thread.start()
 
     def _pub(self, key: str) -> zenoh.Publisher:
         if key not in self.pubs:
-            self.pubs[key] = self.s.declare_publisher(key)
+            # DROP: a put never blocks (with BLOCK, a put to a node that is exiting stalled)
+            self.pubs[key] = self.s.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP)
         return self.pubs[key]
 
     def on_state(self, sample: zenoh.Sample) -> None:
-        payload = sample.payload.to_bytes()
         try:
-            st = State.from_bytes(payload)
+            st = State.from_bytes(sample.payload.to_bytes())
         except ValueError:
             return
+        if st.t_s == st.k * 500.0:  # the plant's (ours say t_s = 0)
+            self.newest = st
+            self.first.set()
+
+    def run(self) -> None:
         rng = self.rng
         absurd = [1e308, -1e308, math.nan, math.inf, 1e6, -273.15]
-        with self.lock:
-            for _ in range(40):
-                if self.sent >= TOTAL:
-                    return
-                z = self.zones[int(rng.integers(len(self.zones)))]
-                run = [st.run, st.run + 1, 0][int(rng.integers(3))]
-                k = [st.k, st.k + 1, 10**6][int(rng.integers(3))]
-                bad = absurd[int(rng.integers(len(absurd)))]
-                kind = int(rng.integers(5))
-                if kind == 0:
-                    key = keys.zone_command(B, z)
-                    other = z if rng.random() < 0.7 else self.zones[int(rng.integers(len(self.zones)))]
-                    data = msgpack.packb([f"command/{SCHEMA_VERSION}", run, other, k, bad, bad, "gpc", 0,
-                                          "skipped", 15.0, 35.0, 0, 0, 0.0])  # fmt: skip
-                elif kind == 1:
-                    key = keys.zone_plan(B, z)
-                    data = msgpack.packb([f"plan/{SCHEMA_VERSION}", run, z, k, bad, [bad] * 20])
-                elif kind == 2:
-                    key = keys.plant_state(B)
-                    # every temperature absurd: a State a zone would take on is an attack, not a fuzz
-                    # (test_attacks.py: refused in secure mode; insecure, anyone may speak for the plant)
-                    t = [absurd[int(rng.integers(len(absurd)))] for _ in self.zones]
-                    data = msgpack.packb(
-                        [f"state/{SCHEMA_VERSION}", run, k, 0.0, list(self.zones), t, [bad] * 20]
-                    )
-                elif kind == 3:
-                    key = [keys.plant_state(B), keys.zone_command(B, z), keys.zone_plan(B, z)][
-                        int(rng.integers(3))
-                    ]
-                    data = rng.bytes(int(rng.integers(0, 120)))
-                else:
-                    sel = (
-                        keys.history_selector(B, int(rng.integers(0, 10**6)))
-                        if rng.random() < 0.5
-                        else keys.scenario(B)
-                    )
-                    self.s.get(sel, zenoh.handlers.Callback(lambda r: None), timeout=0.5)
-                    self.queries += 1
-                    self.sent += 1
-                    continue
-                if rng.random() < 0.05:
-                    data = data[: int(rng.integers(len(data) + 1))]
-                self._pub(key).put(data)
+        while not self.first.wait(0.1):
+            if self.stop.is_set():
+                return
+        while self.sent < TOTAL and not self.stop.is_set():
+            st = self.newest
+            assert st is not None
+            z = self.zones[int(rng.integers(len(self.zones)))]
+            run = [st.run, st.run + 1, 0][int(rng.integers(3))]
+            k = [st.k, st.k + 1, 10**6][int(rng.integers(3))]
+            bad = absurd[int(rng.integers(len(absurd)))]
+            kind = int(rng.integers(5))
+            if kind == 0:
+                key = keys.zone_command(B, z)
+                other = z if rng.random() < 0.7 else self.zones[int(rng.integers(len(self.zones)))]
+                data = msgpack.packb([f"command/{SCHEMA_VERSION}", run, other, k, bad, bad, "gpc", 0,
+                                      "skipped", 15.0, 35.0, 0, 0, 0.0])  # fmt: skip
+            elif kind == 1:
+                key = keys.zone_plan(B, z)
+                data = msgpack.packb([f"plan/{SCHEMA_VERSION}", run, z, k, bad, [bad] * 20])
+            elif kind == 2:
+                key = keys.plant_state(B)
+                # every temperature absurd: a State a zone would take on is an attack, not a fuzz
+                # (test_attacks.py: refused in secure mode; insecure, anyone may speak for the plant)
+                t = [absurd[int(rng.integers(len(absurd)))] for _ in self.zones]
+                data = msgpack.packb(
+                    [f"state/{SCHEMA_VERSION}", run, k, 0.0, list(self.zones), t, [bad] * 20]
+                )
+            elif kind == 3:
+                key = [keys.plant_state(B), keys.zone_command(B, z), keys.zone_plan(B, z)][
+                    int(rng.integers(3))
+                ]
+                data = rng.bytes(int(rng.integers(0, 120)))
+            else:
+                sel = (
+                    keys.history_selector(B, int(rng.integers(0, 10**6)))
+                    if rng.random() < 0.5
+                    else keys.scenario(B)
+                )
+                self.s.get(sel, zenoh.handlers.Callback(lambda r: None), timeout=0.5)
+                self.queries += 1
                 self.sent += 1
-                if "command" in key:
-                    self.commands += 1
+                continue
+            if rng.random() < 0.05:
+                data = data[: int(rng.integers(len(data) + 1))]
+            self._pub(key).put(data)
+            self.sent += 1
+            if "command" in key:
+                self.commands += 1
+            if self.sent % 50 == 0:
+                time.sleep(0.002)  # spread over the run's first steps rather than all in one
 
 
 def test_fuzz_of_ten_thousand_messages_against_an_insecure_run(tmp_path: Path) -> None:
@@ -131,8 +147,9 @@ def test_fuzz_of_ten_thousand_messages_against_an_insecure_run(tmp_path: Path) -
         with open_session(make_config(mode="peer", connect=[ep], listen=["tcp/127.0.0.1:0"])) as s:
             fz = Fuzzer(s, scn.zone_names)
             rc = p.wait(timeout=150)
-            with fz.lock:
-                sent, commands = fz.sent, fz.commands
+            fz.stop.set()
+            fz.thread.join(timeout=10)
+            sent, commands = fz.sent, fz.commands
         assert rc == 0, log.read_text()[-3000:]
     finally:
         stop_group(p, first=signal.SIGINT, grace_s=5.0)
