@@ -1,6 +1,6 @@
 """Identity per node (issue 14): a router with the building's credentials (``zonempc keys init``) admits a
 zone with its own certificate (its liveliness token arrives) and refuses one with a certificate of
-another CA, or with none, with a one-line error; a node asked to listen beyond loopback without
+another CA, which ends with a one-line error; a node asked to listen beyond loopback without
 credentials refuses, naming ``--insecure``."""
 
 from __future__ import annotations
@@ -38,15 +38,22 @@ def test_router_admits_the_building_s_certificates_only(tmp_path: Path) -> None:
             assert keys.alive("auth", "zone", "west") in seen
         finally:
             stop_group(c.proc, grace_s=5.0)
-        for argv in (
-            ["--keys", str(other.directory)],  # another CA: the router refuses the handshake
-            ["--insecure"],  # no certificate at all
-        ):
-            r = run_cli("zone_controller", "west", "paper-six-offices", "--connect", endpoint, *argv)
-            text = r.stdout + r.stderr
-            assert r.returncode == 1, text
-            assert "Traceback" not in text
-            assert endpoint.split("/")[1] in text
+        # another CA's certificate: the router refuses the handshake; the zone retries for its 10 s
+        # connect timeout, then ends with one line naming the endpoint (no certificate at all:
+        # tests/integration/test_attacks.py, in-process, without the wait)
+        r = run_cli(
+            "zone_controller",
+            "west",
+            "paper-six-offices",
+            "--connect",
+            endpoint,
+            "--keys",
+            str(other.directory),
+        )
+        text = r.stdout + r.stderr
+        assert r.returncode == 1, text
+        assert "Traceback" not in text
+        assert endpoint.split("/")[1] in text
 
 
 def test_no_listening_beyond_loopback_without_credentials(tmp_path: Path) -> None:
