@@ -32,6 +32,11 @@ Runs (docs/protocol.md, "The run id"). Every lockstep message carries the plant'
   got the next run's first ``State`` first), else dropped (``"other run"``).
   One of the current run is kept only for steps ``k_cur … k_cur + PLAN_AHEAD`` (else ``"late"``,
   ``"future"``), so the books hold a handful of plans per neighbour whatever arrives.
+* a ``State`` of the current run is taken on only up to ``k_cur + STATE_AHEAD`` (else ``"future"``),
+  unless none was taken on for ``STARVED_S`` (or twice the deadline): then the plant went on without
+  this zone, which follows it again through a resync from ``k_cur + 1``;
+* a ``State`` or ``Plan`` whose temperatures (the zone's own, its neighbours', the forecast, the
+  prediction) lie outside the air range ``T_AIR_MIN_C … T_AIR_MAX_C`` is dropped (``"implausible"``).
 
 Bad or foreign messages are dropped, counted (``DropCounter``) and logged once; the counts are logged,
 published as telemetry and written to ``--stats`` at exit. SIGINT/SIGTERM end the main loop and the
@@ -319,8 +324,9 @@ class ZoneNode:
             return
         i, nb = at
         tr = st.t_room_c
-        if not (_plausible(tr[i]) and all(_plausible(tr[j]) for j in nb)) or not all(
-            _plausible(t) for t in st.t_out_forecast_c
+        fc = st.t_out_forecast_c  # finite (decode checked): the range in two C calls
+        if not (_plausible(tr[i]) and all(_plausible(tr[j]) for j in nb)) or not (
+            min(fc) >= T_AIR_MIN_C and max(fc) <= T_AIR_MAX_C
         ):
             self.drops.drop("implausible", f"state of step {st.k} with a temperature outside the air range")
             return
@@ -374,7 +380,9 @@ class ZoneNode:
         if p.zone != z:
             self.drops.drop("foreign", f"plan of zone {p.zone!r} on key {key}")
             return
-        if not _plausible(p.t_room_c) or not all(_plausible(t) for t in p.t_pred_c):
+        if not _plausible(p.t_room_c) or not (
+            min(p.t_pred_c) >= T_AIR_MIN_C and max(p.t_pred_c) <= T_AIR_MAX_C
+        ):
             self.drops.drop(
                 "implausible", f"plan of {z} for step {p.k} with a temperature outside the air range"
             )
