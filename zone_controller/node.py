@@ -782,6 +782,38 @@ def _never() -> bool:
     return False
 
 
+# the options a zone process and a zone host (``zone_controller.zones``) share
+BuildingOpt = Annotated[
+    str | None, typer.Option("--building", envvar=bus.ENV_BUILDING, help="Building name.")
+]
+ConnectOpt = Annotated[
+    list[str] | None, typer.Option("--connect", help="Router endpoint(s) (env ZONEMPC_CONNECT).")
+]
+ListenOpt = Annotated[list[str] | None, typer.Option("--listen", help="Listen endpoint(s) (peer mode).")]
+DeadlineOpt = Annotated[
+    float, typer.Option("--deadline-s", help="How long to wait for a neighbour's plan (s).")
+]
+ScenarioTimeoutOpt = Annotated[
+    float, typer.Option("--scenario-timeout", help="How long to wait for the plant's scenario (s).")
+]
+ZenohConfigOpt = Annotated[
+    Path | None, typer.Option("--zenoh-config", help="Zenoh JSON5 config file (env ZENOH_CONFIG).")
+]
+LogLevelOpt = Annotated[str, typer.Option("--log-level")]
+KeysOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--keys",
+        help="The building's credentials (`zonempc keys init`; env ZONEMPC_KEYS): mutual TLS and "
+        "access control, tls/ endpoints; the building defaults to theirs.",
+        show_default=False,
+    ),
+]
+InsecureOpt = Annotated[
+    bool, typer.Option("--insecure", help="No credentials, and listening beyond loopback allowed.")
+]
+
+
 def zone_cmd(
     zone: Annotated[str, typer.Argument(help="Zone name (as in the scenario).", envvar="ZONEMPC_ZONE")],
     scenario: Annotated[
@@ -790,40 +822,18 @@ def zone_cmd(
             help="Scenario file or built-in name; default: ask the plant.", envvar="ZONEMPC_SCENARIO"
         ),
     ] = None,
-    building: Annotated[
-        str | None, typer.Option("--building", envvar=bus.ENV_BUILDING, help="Building name.")
-    ] = None,
-    connect: Annotated[
-        list[str] | None, typer.Option("--connect", help="Router endpoint(s) (env ZONEMPC_CONNECT).")
-    ] = None,
-    listen: Annotated[
-        list[str] | None, typer.Option("--listen", help="Listen endpoint(s) (peer mode).")
-    ] = None,
-    deadline_s: Annotated[
-        float, typer.Option("--deadline-s", help="How long to wait for a neighbour's plan (s).")
-    ] = 2.0,
-    scenario_timeout_s: Annotated[
-        float, typer.Option("--scenario-timeout", help="How long to wait for the plant's scenario (s).")
-    ] = 30.0,
+    building: BuildingOpt = None,
+    connect: ConnectOpt = None,
+    listen: ListenOpt = None,
+    deadline_s: DeadlineOpt = 2.0,
+    scenario_timeout_s: ScenarioTimeoutOpt = 30.0,
     stats: Annotated[
         Path | None, typer.Option("--stats", help="Write drop counts etc. here at exit.")
     ] = None,
-    zenoh_config: Annotated[
-        Path | None, typer.Option("--zenoh-config", help="Zenoh JSON5 config file (env ZENOH_CONFIG).")
-    ] = None,
-    log_level: Annotated[str, typer.Option("--log-level")] = "INFO",
-    keys_dir: Annotated[
-        Path | None,
-        typer.Option(
-            "--keys",
-            help="The building's credentials (`zonempc keys init`; env ZONEMPC_KEYS): mutual TLS and "
-            "access control, tls/ endpoints; the building defaults to theirs.",
-            show_default=False,
-        ),
-    ] = None,
-    insecure: Annotated[
-        bool, typer.Option("--insecure", help="No credentials, and listening beyond loopback allowed.")
-    ] = False,
+    zenoh_config: ZenohConfigOpt = None,
+    log_level: LogLevelOpt = "INFO",
+    keys_dir: KeysOpt = None,
+    insecure: InsecureOpt = False,
     nice: Annotated[
         int,
         typer.Option(

@@ -22,7 +22,18 @@ from building.transport import bus
 from building.transport.credentials import host_node
 from building.transport.proc import setup_logging, signals_to_interrupt
 from zone_controller.host import run_zones
-from zone_controller.node import ZoneError
+from zone_controller.node import (
+    BuildingOpt,
+    ConnectOpt,
+    DeadlineOpt,
+    InsecureOpt,
+    KeysOpt,
+    ListenOpt,
+    LogLevelOpt,
+    ScenarioTimeoutOpt,
+    ZenohConfigOpt,
+    ZoneError,
+)
 
 __all__ = ["zones_cmd"]
 
@@ -41,39 +52,18 @@ def zones_cmd(
         str | None,
         typer.Option("--scenario", help="Scenario file or built-in name; default: ask the plant."),
     ] = None,
-    building: Annotated[
-        str | None, typer.Option("--building", envvar=bus.ENV_BUILDING, help="Building name.")
-    ] = None,
-    connect: Annotated[
-        list[str] | None, typer.Option("--connect", help="Router endpoint(s) (env ZONEMPC_CONNECT).")
-    ] = None,
-    listen: Annotated[
-        list[str] | None, typer.Option("--listen", help="Listen endpoint(s) (peer mode).")
-    ] = None,
-    deadline_s: Annotated[
-        float, typer.Option("--deadline-s", help="How long to wait for a neighbour's plan (s).")
-    ] = 2.0,
-    scenario_timeout_s: Annotated[
-        float, typer.Option("--scenario-timeout", help="How long to wait for the plant's scenario (s).")
-    ] = 30.0,
+    building: BuildingOpt = None,
+    connect: ConnectOpt = None,
+    listen: ListenOpt = None,
+    deadline_s: DeadlineOpt = 2.0,
+    scenario_timeout_s: ScenarioTimeoutOpt = 30.0,
     stats_dir: Annotated[
         Path | None, typer.Option("--stats-dir", help="Write zone-<z>.json per zone here at exit.")
     ] = None,
-    zenoh_config: Annotated[
-        Path | None, typer.Option("--zenoh-config", help="Zenoh JSON5 config file (env ZENOH_CONFIG).")
-    ] = None,
-    log_level: Annotated[str, typer.Option("--log-level")] = "INFO",
-    keys_dir: Annotated[
-        Path | None,
-        typer.Option(
-            "--keys",
-            help="The building's credentials (env ZONEMPC_KEYS), with this host's.",
-            show_default=False,
-        ),
-    ] = None,
-    insecure: Annotated[
-        bool, typer.Option("--insecure", help="No credentials, and listening beyond loopback allowed.")
-    ] = False,
+    zenoh_config: ZenohConfigOpt = None,
+    log_level: LogLevelOpt = "INFO",
+    keys_dir: KeysOpt = None,
+    insecure: InsecureOpt = False,
     nice: Annotated[int, typer.Option("--nice", min=0, max=19, help="Lower the CPU priority by N.")] = 0,
 ) -> None:
     """Run several zones' controllers in one process (a zone host)."""
