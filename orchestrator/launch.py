@@ -26,10 +26,12 @@ import ctypes
 import json
 import os
 import queue
+import shutil
 import signal
 import subprocess
 import sys
 import time
+import tomllib
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -277,6 +279,24 @@ NODE_RSS_MB = 120.0
 76–108 MB per zone and 110–118 MB for the plant of a 6-zone building (benchmarks/soak.py)."""
 
 
+def _weather_beside(scn: Scenario, out: Path) -> None:
+    """A scenario run from its copy in ``out`` finds a weather file given relative to its own file:
+    the file is copied to the same relative place in ``out`` (never outside it)."""
+    if scn.t_out_c.kind not in ("epw", "unread") or scn.source.startswith("builtin:"):
+        return
+    try:  # the name as the scenario's text gives it (the profile holds the path it was read from)
+        file = tomllib.loads(scn.text)["weather"]["t_out_c"]["file"]
+    except (tomllib.TOMLDecodeError, KeyError, TypeError):
+        return
+    if not isinstance(file, str) or Path(file).is_absolute():
+        return
+    there = Path(scn.source).parent / file
+    here = (out / file).resolve()
+    if there.is_file() and here.is_relative_to(out.resolve()) and not here.exists():
+        here.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(there, here)
+
+
 def zone_hosts(zones: Sequence[str], per_process: int) -> dict[str, list[str]]:
     """The zone hosts of ``zonempc run --zones-per-process N``: ``h1``, ``h2``, … with N zones each
     (the last may have fewer), in scenario order; none for N <= 1 (one process per zone)."""
@@ -400,7 +420,8 @@ def run_distributed(
     copy = out / "scenario.toml"
     copy.write_text(scn.text)  # the record of the run
     # the plant reads the original file, so paths inside it (a weather file) resolve as for simulate;
-    # a built-in goes by name; a scenario made in code (no file) by the copy
+    # a built-in goes by name; a scenario made in code (no file, or one derived from a file: identify's
+    # experiment, --models) by the copy, with its weather file copied beside it
     src = scn.source
     if src.startswith("builtin:"):
         scn_arg = src.removeprefix("builtin:")
@@ -408,6 +429,7 @@ def run_distributed(
         scn_arg = str(Path(src).resolve())
     else:
         scn_arg = str(copy)
+        _weather_beside(scn, out)
     cfg, endpoint, embedded = _session_config(connect, zenoh_config, creds)
     peer_args = _peer_args(creds is not None) if embedded else []
     run_meta = {

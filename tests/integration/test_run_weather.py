@@ -86,3 +86,27 @@ def test_zones_need_no_weather_file(spawn_node, router: zenoh.Session, endpoint:
     assert not num["failsafe"].any()
     for f in ("t_room_c", "t_supply_c"):
         np.testing.assert_allclose(num[f], ref.num[f], atol=1e-9, err_msg=f)
+
+
+def test_a_scenario_derived_from_a_file_finds_its_relative_weather(tmp_path: Path) -> None:
+    """A scenario made from a file in code (what `identify` and `--models` run: its text is not the
+    file's) is handed to the plant as its copy in the run directory; the weather file it names
+    relative to the original is copied beside it, so the run goes as simulate's."""
+    import dataclasses
+
+    from orchestrator.launch import run_distributed
+
+    scn_file = _my_week(tmp_path / "site", 6 * 3600.0)
+    base = load_scenario(scn_file)
+    derived = dataclasses.replace(base, text=base.text + "\n# derived in code\n")
+    out = tmp_path / "out"
+    meta = run_distributed(
+        derived, out, building="derived", connect=[], deadline_s=2.0, realtime=False, speed=1.0,
+        wait_s=60.0, keep_going=False, zenoh_config=None,
+    )  # fmt: skip
+    assert meta["finished"]
+    assert (out / "my-weather.epw").read_bytes() == (tmp_path / "site" / "my-weather.epw").read_bytes()
+    ref = simulate(base).recorder
+    _, _, t_out, num, _ = read_csv(out / "timeseries.csv")
+    np.testing.assert_allclose(t_out, ref.t_out_c, atol=1e-9)
+    np.testing.assert_allclose(num["t_room_c"], ref.num["t_room_c"], atol=1e-9)
