@@ -46,6 +46,8 @@ def test_the_guard_takes_only_checked_versions(
 
 def test_a_thread_is_kept_once(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(threadstate, "_ENABLED", False)  # a Python thread: no extra PyGILState_Ensure
+    # a fresh book: a new thread may reuse the ident of one kept earlier in this process (CI saw it)
+    monkeypatch.setattr(threadstate, "KEPT", set())
     seen: list[bool] = []
 
     def work() -> None:
