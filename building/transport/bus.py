@@ -384,6 +384,11 @@ def _cfg_get(cfg: zenoh.Config, key: str) -> object:
         return "?"
 
 
+ACL_KEYS_SINGLE_WORKER_MAX: Final = 12_000
+"""Key expressions of a node's access-control rules above which it keeps Zenoh's thread pools
+(``use_node_runtime``)."""
+
+
 def use_node_runtime(cfg: zenoh.Config) -> bool:
     """Default ``ZENOH_RUNTIME`` to ``NODE_RUNTIME`` in this process unless ``cfg`` is a router's;
     return whether it did. Call it before the first session (Zenoh reads the variable once, when
@@ -392,9 +397,19 @@ def use_node_runtime(cfg: zenoh.Config) -> bool:
 
     A router keeps Zenoh's pools: it forwards its clients' traffic, and on a single thread a
     forwarding router stalls (a standalone plant, which embeds the router its zones connect to as
-    clients, missed every deadline and dropped its links)."""
-    if _cfg_get(cfg, "mode") == "router":
-        if os.environ.get(ENV_RUNTIME) == "":
+    clients, missed every deadline and dropped its links). So does a node whose access control has
+    more than ``ACL_KEYS_SINGLE_WORKER_MAX`` key expressions: with the 100-zone building's rules
+    (19,909 key expressions) the plant crashed (SIGSEGV) at its first step on the single worker and
+    ran on Zenoh's pools; with 75 zones (11,184) it ran on one worker."""
+    acl = _cfg_get(cfg, "access_control")
+    rules = acl.get("rules") if isinstance(acl, dict) else None
+    n_keys = (
+        sum(len(r.get("key_exprs") or ()) for r in rules if isinstance(r, dict))
+        if isinstance(rules, list)
+        else 0
+    )
+    if _cfg_get(cfg, "mode") == "router" or n_keys > ACL_KEYS_SINGLE_WORKER_MAX:
+        if os.environ.get(ENV_RUNTIME) in ("", NODE_RUNTIME):
             del os.environ[ENV_RUNTIME]
         return False
     if not os.environ.get(ENV_RUNTIME):

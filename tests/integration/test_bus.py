@@ -4,6 +4,7 @@ and configuration errors are reported as BusError."""
 
 from __future__ import annotations
 
+import json
 import os
 import queue
 import threading
@@ -230,3 +231,12 @@ def test_node_runtime_is_for_nodes_that_do_not_route(monkeypatch: pytest.MonkeyP
         cfg = make_config(mode=mode, listen=["tcp/127.0.0.1:0"] if mode != "client" else [])
         assert use_node_runtime(cfg) is want_ret, (mode, env)
         assert os.environ.get(ENV_RUNTIME) == want_env, (mode, env)
+    # a node with a large access control keeps Zenoh's pools (the 100-zone building's crashed on one)
+    from building.transport.credentials import access_control
+
+    for n_zones, want_ret in ((75, True), (100, False)):
+        monkeypatch.delenv(ENV_RUNTIME, raising=False)
+        cfg = make_config(mode="peer", listen=["tcp/127.0.0.1:0"])
+        cfg.insert_json5("access_control", json.dumps(access_control("b", [f"z{i}" for i in range(n_zones)])))
+        assert use_node_runtime(cfg) is want_ret, n_zones
+        assert os.environ.get(ENV_RUNTIME) == (NODE_RUNTIME if want_ret else None), n_zones

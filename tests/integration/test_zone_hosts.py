@@ -77,3 +77,21 @@ def test_a_killed_host_leaves_its_zones_to_failsafe_and_a_restarted_one_resyncs(
         assert not col[-20:].any(), z
     log = again.log_path.read_text()
     assert "resync" in log
+
+
+def test_campus_100_in_four_secure_zone_hosts_equals_simulate(tmp_path: Path) -> None:
+    """100 generated offices in 4 zone hosts, secure (the default): every step commanded, equal to
+    simulate. The building's access control (19,909 key expressions) once crashed the plant (SIGSEGV)
+    on Zenoh's single-worker runtime: such nodes keep Zenoh's pools (bus.use_node_runtime)."""
+    out = tmp_path / "out"
+    argv = [sys.executable, "-m", "orchestrator", "run", "campus-100", "--zones-per-process", "25"]
+    r = subprocess.run(
+        [*argv, "--out", str(out), "--no-report"], capture_output=True, text=True, timeout=140, check=False
+    )
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    ref = simulate(load_scenario("campus-100")).recorder
+    _, _, _, num, _ = read_csv(out / "timeseries.csv")
+    assert num["t_room_c"].shape == (144, 100)
+    assert not num["failsafe"].any()
+    for f in ("t_room_c", "t_supply_c"):
+        np.testing.assert_allclose(num[f], ref.num[f], rtol=0, atol=1e-9, err_msg=f)
