@@ -24,13 +24,10 @@ import numpy as np
 from building.scenario import Scenario
 from building.scenario.series import Series, forecast_window
 from building.scenario.thermal import network_from_scenario
+from plant_sim.errors import EngineError
 from plant_sim.thermal import CoupledPlant
 
 __all__ = ["Engine", "EngineError", "ModelEngine", "make_engine"]
-
-
-class EngineError(RuntimeError):
-    """The engine cannot run or stopped (EnergyPlus missing, failed, hung): one line, then details."""
 
 
 class Engine(Protocol):

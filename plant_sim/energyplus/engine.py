@@ -57,7 +57,7 @@ from plant_sim.energyplus.model import (
     edit_model,
 )
 from plant_sim.energyplus.worker import read_exact, write_frame
-from plant_sim.engine import EngineError
+from plant_sim.errors import EngineError
 
 __all__ = [
     "MISSING",
