@@ -61,13 +61,7 @@ def main() -> None:
                 scn,
                 out,
                 building="bench",
-                connect=[],
                 deadline_s=args.deadline_s,
-                realtime=False,
-                speed=1.0,
-                wait_s=60.0,
-                keep_going=False,
-                zenoh_config=None,
             )
         except RunError:
             for log in sorted((out / "logs").glob("*.log")):  # before the temporary directory goes

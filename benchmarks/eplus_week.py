@@ -70,13 +70,7 @@ def main() -> None:
                 scn,
                 out,
                 building="eplusbench",
-                connect=[],
-                deadline_s=2.0,
-                realtime=False,
-                speed=1.0,
                 wait_s=120.0,
-                keep_going=False,
-                zenoh_config=None,
             )
         except RunError:
             for log in sorted((out / "logs").glob("*.log")):

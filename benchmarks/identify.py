@@ -62,13 +62,6 @@ def _experiment_benchmark(days: float) -> None:
                 s,
                 Path(d) / "out",
                 building=f"bench-{int(time.time() * 1000) % 100000}",
-                connect=[],
-                deadline_s=2.0,
-                realtime=False,
-                speed=1.0,
-                wait_s=60.0,
-                keep_going=False,
-                zenoh_config=None,
             )
             p = meta["plant"]
             rate = p.get("steps_per_s", float("nan"))

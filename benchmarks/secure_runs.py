@@ -34,10 +34,7 @@ def _one(scn: Scenario, tmp: Path, name: str, secure: bool) -> dict[str, Any] | 
     out = tmp / name
     creds = init_keys(tmp / f"{name}-keys", "bench", scn.zone_names) if secure else None
     try:
-        meta = run_distributed(
-            scn, out, building="bench", connect=[], deadline_s=2.0, realtime=False, speed=1.0,
-            wait_s=60.0, keep_going=False, zenoh_config=None, creds=creds,
-        )  # fmt: skip
+        meta = run_distributed(scn, out, building="bench", creds=creds)
     except RunError as exc:
         return str(exc).splitlines()[0]
     return meta

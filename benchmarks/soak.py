@@ -115,13 +115,7 @@ def main() -> None:
                 scn,
                 out,
                 building="soak",
-                connect=[],
                 deadline_s=args.deadline_s,
-                realtime=False,
-                speed=1.0,
-                wait_s=60.0,
-                keep_going=False,
-                zenoh_config=None,
                 make_progress=make_progress,
             )
         except RunError:

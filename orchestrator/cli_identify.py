@@ -64,12 +64,6 @@ def _experiment_trend(exp: Scenario, run_dir: Path, in_process: bool, connect: l
             run_dir,
             building=b,
             connect=connect,
-            deadline_s=2.0,
-            realtime=False,
-            speed=1.0,
-            wait_s=60.0,
-            keep_going=False,
-            zenoh_config=None,
             make_progress=lambda: Progress(n, f"identify {exp.name}"),
         )
     except (RunError, bus.BusError) as exc:

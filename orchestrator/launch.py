@@ -399,13 +399,13 @@ def run_distributed(
     out: Path,
     *,
     building: str,
-    connect: list[str],
-    deadline_s: float,
-    realtime: bool,
-    speed: float,
-    wait_s: float,
-    keep_going: bool,
-    zenoh_config: Path | None,
+    connect: Sequence[str] = (),
+    deadline_s: float = 2.0,
+    realtime: bool = False,
+    speed: float = 1.0,
+    wait_s: float = 60.0,
+    keep_going: bool = False,
+    zenoh_config: Path | None = None,
     make_progress: Callable[[], Callable[[int], None]] | None = None,
     log_level: str = "INFO",
     creds: Credentials | None = None,
@@ -430,7 +430,7 @@ def run_distributed(
     else:
         scn_arg = str(copy)
         _weather_beside(scn, out)
-    cfg, endpoint, embedded = _session_config(connect, zenoh_config, creds)
+    cfg, endpoint, embedded = _session_config(list(connect), zenoh_config, creds)
     peer_args = _peer_args(creds is not None) if embedded else []
     run_meta = {
         "command": "run",

@@ -100,10 +100,7 @@ def test_a_scenario_derived_from_a_file_finds_its_relative_weather(tmp_path: Pat
     base = load_scenario(scn_file)
     derived = dataclasses.replace(base, text=base.text + "\n# derived in code\n")
     out = tmp_path / "out"
-    meta = run_distributed(
-        derived, out, building="derived", connect=[], deadline_s=2.0, realtime=False, speed=1.0,
-        wait_s=60.0, keep_going=False, zenoh_config=None,
-    )  # fmt: skip
+    meta = run_distributed(derived, out, building="derived")
     assert meta["finished"]
     assert (out / "my-weather.epw").read_bytes() == (tmp_path / "site" / "my-weather.epw").read_bytes()
     ref = simulate(base).recorder
