@@ -87,11 +87,7 @@ def zones_cmd(
                 )
         cfg = bus.node_config(connect, listen, zenoh_config, require_endpoint=True)
         bus.apply_security(cfg, creds, host_node(name), building, insecure=insecure)
-        # Zenoh's own thread pools, not a single worker (bus.NODE_RUNTIME): one State callback here
-        # publishes the plans of several zones, and on one thread a put that finds its queue full
-        # waits for the very thread it blocks (then Zenoh closes the link after 5 s)
-        if os.environ.get(bus.ENV_RUNTIME) == bus.NODE_RUNTIME:
-            del os.environ[bus.ENV_RUNTIME]
+        bus.use_node_runtime(cfg, bursts=True)  # Zenoh's pools: one State publishes several plans
         run_zones(
             zones or None,
             cfg,

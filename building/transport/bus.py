@@ -389,7 +389,7 @@ ACL_KEYS_SINGLE_WORKER_MAX: Final = 12_000
 (``use_node_runtime``)."""
 
 
-def use_node_runtime(cfg: zenoh.Config) -> bool:
+def use_node_runtime(cfg: zenoh.Config, *, bursts: bool = False) -> bool:
     """Default ``ZENOH_RUNTIME`` to ``NODE_RUNTIME`` in this process unless ``cfg`` is a router's;
     return whether it did. Call it before the first session (Zenoh reads the variable once, when
     its runtime starts). An explicit value is kept; an empty one (which would make Zenoh panic) is
@@ -400,7 +400,10 @@ def use_node_runtime(cfg: zenoh.Config) -> bool:
     clients, missed every deadline and dropped its links). So does a node whose access control has
     more than ``ACL_KEYS_SINGLE_WORKER_MAX`` key expressions: with the 100-zone building's rules
     (19,909 key expressions) the plant crashed (SIGSEGV) at its first step on the single worker and
-    ran on Zenoh's pools; with 75 zones (11,184) it ran on one worker."""
+    ran on Zenoh's pools; with 75 zones (11,184) it ran on one worker. And so does a node that
+    publishes a burst from one callback (``bursts``: a zone host, several zones' plans per State): on
+    one thread a put that finds its queue full waits for the very thread it blocks, and Zenoh closes
+    the link after 5 s."""
     acl = _cfg_get(cfg, "access_control")
     rules = acl.get("rules") if isinstance(acl, dict) else None
     n_keys = (
@@ -408,7 +411,7 @@ def use_node_runtime(cfg: zenoh.Config) -> bool:
         if isinstance(rules, list)
         else 0
     )
-    if _cfg_get(cfg, "mode") == "router" or n_keys > ACL_KEYS_SINGLE_WORKER_MAX:
+    if bursts or _cfg_get(cfg, "mode") == "router" or n_keys > ACL_KEYS_SINGLE_WORKER_MAX:
         if os.environ.get(ENV_RUNTIME) in ("", NODE_RUNTIME):
             del os.environ[ENV_RUNTIME]
         return False

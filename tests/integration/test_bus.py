@@ -240,3 +240,7 @@ def test_node_runtime_is_for_nodes_that_do_not_route(monkeypatch: pytest.MonkeyP
         cfg.insert_json5("access_control", json.dumps(access_control("b", [f"z{i}" for i in range(n_zones)])))
         assert use_node_runtime(cfg) is want_ret, n_zones
         assert os.environ.get(ENV_RUNTIME) == (NODE_RUNTIME if want_ret else None), n_zones
+    # so does a zone host (a burst of plans from one callback), even where a zone process set the worker
+    monkeypatch.setenv(ENV_RUNTIME, NODE_RUNTIME)
+    assert use_node_runtime(make_config(mode="peer", listen=["tcp/127.0.0.1:0"]), bursts=True) is False
+    assert os.environ.get(ENV_RUNTIME) is None
