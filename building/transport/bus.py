@@ -398,9 +398,12 @@ def use_node_runtime(cfg: zenoh.Config, *, bursts: bool = False) -> bool:
     A router keeps Zenoh's pools: it forwards its clients' traffic, and on a single thread a
     forwarding router stalls (a standalone plant, which embeds the router its zones connect to as
     clients, missed every deadline and dropped its links). So does a node whose access control has
-    more than ``ACL_KEYS_SINGLE_WORKER_MAX`` key expressions: with the 100-zone building's rules
-    (19,909 key expressions) the plant crashed (SIGSEGV) at its first step on the single worker and
-    ran on Zenoh's pools; with 75 zones (11,184) it ran on one worker. And so does a node that
+    more than ``ACL_KEYS_SINGLE_WORKER_MAX`` key expressions: the secure plant of the 100-zone
+    building (19,909 key expressions) crashed at its first step on the single worker — SIGSEGV inside
+    OpenBLAS on Zenoh's ``app-0`` thread, at an address just above the stack pointer (most likely that
+    thread's stack exhausted: the step's linear algebra runs in the command callback, below Zenoh's
+    TLS and access-control frames) — and ran on Zenoh's pools; insecure, and secure with 75 zones
+    (11,184), it ran on one worker. The size of the rules is a proxy for that, not the cause. And so does a node that
     publishes a burst from one callback (``bursts``: a zone host, several zones' plans per State): on
     one thread a put that finds its queue full waits for the very thread it blocks, and Zenoh closes
     the link after 5 s."""

@@ -81,8 +81,9 @@ def test_a_killed_host_leaves_its_zones_to_failsafe_and_a_restarted_one_resyncs(
 
 def test_campus_100_in_four_secure_zone_hosts_equals_simulate(tmp_path: Path) -> None:
     """100 generated offices in 4 zone hosts, secure (the default): every step commanded, equal to
-    simulate. The building's access control (19,909 key expressions) once crashed the plant (SIGSEGV)
-    on Zenoh's single-worker runtime: such nodes keep Zenoh's pools (bus.use_node_runtime)."""
+    simulate. Secure, on Zenoh's single-worker runtime, the plant once crashed here (SIGSEGV in
+    OpenBLAS on the worker thread, most likely its stack): nodes with access control this large keep
+    Zenoh's pools (bus.use_node_runtime)."""
     out = tmp_path / "out"
     argv = [sys.executable, "-m", "orchestrator", "run", "campus-100", "--zones-per-process", "25"]
     r = subprocess.run(
