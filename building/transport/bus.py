@@ -403,10 +403,10 @@ def use_node_runtime(cfg: zenoh.Config, *, bursts: bool = False) -> bool:
     OpenBLAS on Zenoh's ``app-0`` thread, at an address just above the stack pointer (most likely that
     thread's stack exhausted: the step's linear algebra runs in the command callback, below Zenoh's
     TLS and access-control frames) — and ran on Zenoh's pools; insecure, and secure with 75 zones
-    (11,184), it ran on one worker. The size of the rules is a proxy for that, not the cause. And so does a node that
-    publishes a burst from one callback (``bursts``: a zone host, several zones' plans per State): on
-    one thread a put that finds its queue full waits for the very thread it blocks, and Zenoh closes
-    the link after 5 s."""
+    (11,184), it ran on one worker. The size of the rules is a proxy for that, not the cause. And so
+    does a node that publishes a burst from one callback (``bursts``: a zone host, several zones'
+    plans per State): on one thread a put that finds its queue full waits for the very thread it
+    blocks, and Zenoh closes the link after 5 s."""
     acl = _cfg_get(cfg, "access_control")
     rules = acl.get("rules") if isinstance(acl, dict) else None
     n_keys = (
