@@ -44,11 +44,18 @@ def usage() -> tuple[float, int]:
 
 
 def signals_to_interrupt() -> None:
-    """SIGTERM (docker stop) and SIGINT both raise KeyboardInterrupt in the main thread."""
+    """SIGTERM (docker stop) and SIGINT both raise KeyboardInterrupt in the main thread, once: the
+    first one ignores both from then on, so that a second signal cannot cut the node's clean-up short
+    (its results, its statistics) wherever the first one caught it — the nodes' ``finally`` blocks
+    ignore them too, but only from their first line on. Seen in CI after a SIGKILLed orchestrator
+    (the parent-death SIGTERM): a zone interrupted a second time, in ``threading._shutdown``; most
+    likely also the one plant that exited without writing plant.json."""
 
     def handler(signum: int, frame: object) -> None:
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, handler)
     # a process started in the background by a non-interactive shell inherits SIGINT ignored
-    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGINT, handler)
