@@ -23,7 +23,7 @@ import typer
 
 from building.errors import ScenarioError
 from building.scenario import DEFAULT_SCENARIO, load_scenario
-from building.transport import bus
+from building.transport import acl_audit, bus
 from building.transport.credentials import init_keys
 from building.wire import keys
 from orchestrator.cli_common import Progress, claim_out, fail
@@ -166,6 +166,8 @@ def run(
         creds = init_keys(
             made / "keys", b, scn.zone_names, zone_hosts=zone_hosts(scn.zone_names, zones_per_process)
         )
+    if creds is not None:
+        acl_audit.install()  # the embedded router counts what its access control refuses (drops.json)
     try:
         meta = run_distributed(
             scn,

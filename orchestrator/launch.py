@@ -41,8 +41,8 @@ import typer
 import zenoh
 
 from building.scenario import Scenario
-from building.transport import bus
-from building.transport.credentials import Credentials
+from building.transport import acl_audit, bus
+from building.transport.credentials import Credentials, host_node, zone_node
 from building.wire import keys
 from building.wire.messages import MessageError, State
 from orchestrator.results import controller_meta, start_run
@@ -237,6 +237,25 @@ class _Run:
 # the ``orchestrator`` node (it may publish nothing). The children get the endpoint and the
 # credentials directory in their environment (``ZONEMPC_CONNECT``, ``ZONEMPC_KEYS``), not on their
 # command lines; key files are readable by their owner only.
+def _access_denied(
+    plant: dict[str, Any], zones: dict[str, dict[str, Any]], hosts: Mapping[str, Sequence[str]]
+) -> dict[str, Any]:
+    """What each node's access control refused, by node then certificate subject (``acl_audit``):
+    the embedded router (this process, when it counts: the ``zonempc run`` CLI), the plant, each zone or
+    zone host; a node that did not count (or wrote no statistics) is left out."""
+    res: dict[str, Any] = {}
+    own = acl_audit.denials()
+    if own is not None:
+        res["router"] = own
+    if plant.get("access_denied") is not None:
+        res["plant"] = plant["access_denied"]
+    node_of = {z: host_node(h) for h, group in hosts.items() for z in group}
+    for z, s in zones.items():
+        if s.get("access_denied") is not None:
+            res[node_of.get(z, zone_node(z))] = s["access_denied"]
+    return res
+
+
 def _peer_args(secure: bool) -> list[str]:
     return ["--listen", f"{'tls' if secure else 'tcp'}/127.0.0.1:0"]
 
@@ -548,8 +567,11 @@ def run_distributed(
     drops_path = out / "drops.json"
     drops = json.loads(drops_path.read_text()) if drops_path.is_file() else {}
     drops["zones"] = {z: s.get("drops", {}) for z, s in zone_stats.items()}
-    drops_path.write_text(json.dumps(drops, indent=2) + "\n")
     plant_stats = json.loads((out / "plant.json").read_text()) if (out / "plant.json").is_file() else {}
+    if creds is not None:
+        hosts = zone_hosts(scn.zone_names, zones_per_process)
+        drops["access_denied"] = _access_denied(plant_stats, zone_stats, hosts)
+    drops_path.write_text(json.dumps(drops, indent=2) + "\n")
     return {
         **run_meta,
         "finished": True,

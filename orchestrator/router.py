@@ -17,7 +17,7 @@ from typing import Annotated
 import typer
 import zenoh
 
-from building.transport import bus
+from building.transport import acl_audit, bus
 from building.transport.credentials import Credentials
 
 __all__ = ["router_cmd", "router_config", "serve_router"]
@@ -50,7 +50,8 @@ def serve_router(cfg: zenoh.Config, stop: threading.Event | None = None) -> None
                 pass
         except KeyboardInterrupt:
             pass
-    log.info("router stopped")
+    denied = acl_audit.denials()
+    log.info("router stopped%s", "" if denied is None else f"; access control refused {denied or 'nothing'}")
 
 
 def router_cmd(
@@ -88,6 +89,8 @@ def router_cmd(
     signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         creds = bus.load_credentials(keys_dir, insecure)
+        if creds is not None:
+            acl_audit.install()  # count what the access control refuses here (logged at exit)
         default = "tls/127.0.0.1:7447" if creds else "tcp/127.0.0.1:7447"
         eps = list(listen or ()) or list(bus.endpoints_from_env(bus.ENV_LISTEN)) or [default]
         serve_router(router_config(eps, zenoh_config, creds=creds, insecure=insecure))

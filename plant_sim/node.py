@@ -47,7 +47,7 @@ import zenoh
 
 from building.errors import ScenarioError
 from building.scenario import DEFAULT_SCENARIO, Scenario, load_scenario
-from building.transport import bus
+from building.transport import acl_audit, bus
 from building.transport.base import ALIVE, Bus, Clock, Query
 from building.transport.proc import peak_rss_mb, setup_logging, signals_to_interrupt, usage
 from building.transport.zenohbus import NodeCrash, ZenohBus
@@ -468,6 +468,8 @@ class PlantNode:
             "messages_in": self.msgs_in,
             "messages_out": self.msgs_out,
             "drops": self.drops.counts(),
+            # refused by the access control here, by certificate (None: not counted, insecure)
+            "access_denied": acl_audit.denials(),
             "peak_rss_mb": peak_rss_mb(),
             "engine": self.lockstep.engine_stats or {"engine": self.scn.plant_engine},
         }
@@ -632,6 +634,8 @@ def plant_cmd(
     try:
         scn = load_scenario(scenario)
         creds = bus.load_credentials(keys_dir, insecure)
+        if creds is not None:
+            acl_audit.install()  # count what the access control refuses here (plant.json)
         b = keys.check_name(building or (creds.building if creds else scn.name), "building")
         if speed <= 0 or deadline_s <= 0:
             raise PlantError("--speed and --deadline-s must be > 0")

@@ -31,7 +31,7 @@ from typing import Any
 import zenoh
 
 from building.scenario import Scenario, load_scenario
-from building.transport import bus
+from building.transport import acl_audit, bus
 from building.transport.base import Bus, Clock
 from building.transport.zenohbus import ZenohBus
 from building.wire import keys
@@ -229,6 +229,9 @@ def run_zones(
             zb.stop()
             if host is not None:
                 stats = host.stats()
+                denied = acl_audit.denials()  # refused by the access control here (the host's)
+                for s in stats.values():
+                    s["access_denied"] = denied
                 steps = [s["steps"] for s in stats.values()]
                 log.info("stopping: %d zones, %d .. %d steps", len(stats), min(steps), max(steps))
                 for node in host.nodes.values():

@@ -65,7 +65,7 @@ import zenoh
 from building.errors import ScenarioError
 from building.scenario import Scenario, load_scenario, parse_scenario
 from building.scenario.spec import T_AIR_MAX_C, T_AIR_MIN_C
-from building.transport import bus
+from building.transport import acl_audit, bus
 from building.transport.base import ALIVE, Bus, Clock
 from building.transport.credentials import zone_node
 from building.transport.proc import peak_rss_mb, setup_logging, signals_to_interrupt, usage
@@ -763,6 +763,7 @@ def run_zone(
             zb.stop()
             if node is not None:
                 stats = node.stats()
+                stats["access_denied"] = acl_audit.denials()  # refused by the access control here
                 log.info(
                     "stopping after %d steps (last %d); stale plans %d; drops %s",
                     stats["steps"],
@@ -855,6 +856,8 @@ def zone_cmd(
         log.info("CPU priority lowered by %d (nice)", nice)
     try:
         creds = bus.load_credentials(keys_dir, insecure)
+        if creds is not None:
+            acl_audit.install()  # count what the access control refuses here (--stats)
         if creds is not None and building is None:
             building = creds.building
         cfg = bus.node_config(connect, listen, zenoh_config, require_endpoint=True)

@@ -19,7 +19,8 @@ Environment variables (read by the CLIs and by the helpers named here):
     with it a node runs secure (mutual TLS, access control: ``secure_config``). Without it a node
     listens on loopback only, unless ``--insecure``.
 ``RUST_LOG``
-    Zenoh's own log filter; ``open_session`` defaults it to ``error``.
+    Zenoh's own log filter; ``open_session`` defaults it to ``error`` (a node that counts its
+    access-control refusals adds the access-control target at ``trace``: ``acl_audit``).
 ``ZENOH_RUNTIME``
     Zenoh's thread pools (RON). The plant and zone nodes default it to ``NODE_RUNTIME``
     (``use_node_runtime``): every pool handed over to one worker thread. A node's traffic is a few
@@ -56,6 +57,7 @@ from typing import Any, Final, Literal, ParamSpec, TypeAlias
 
 import zenoh
 
+from building.transport import acl_audit
 from building.transport.base import ALIVE, GONE
 from building.transport.credentials import Credentials, CredentialsError, access_control
 from building.transport.threadstate import KEPT, get_ident, keep_thread_state
@@ -423,6 +425,19 @@ def use_node_runtime(cfg: zenoh.Config, *, bursts: bool = False) -> bool:
     return os.environ[ENV_RUNTIME] == NODE_RUNTIME
 
 
+@contextlib.contextmanager
+def _env(name: str, value: str) -> Iterator[None]:
+    old = os.environ.get(name)
+    os.environ[name] = value
+    try:
+        yield
+    finally:
+        if old is None:
+            del os.environ[name]
+        else:
+            os.environ[name] = old
+
+
 def open_session(cfg: zenoh.Config) -> zenoh.Session:
     """Open a Zenoh session; use it as a context manager so it is always closed.
 
@@ -434,7 +449,11 @@ def open_session(cfg: zenoh.Config) -> zenoh.Session:
     """
     global _log_initialised
     if not _log_initialised:
-        zenoh.init_log_from_env_or("error")
+        if acl_audit.installed():  # Zenoh's refusals are in its access-control trace lines only
+            with _env("RUST_LOG", acl_audit.log_filter(os.environ.get("RUST_LOG"))):
+                zenoh.init_log_from_env_or("error")
+        else:
+            zenoh.init_log_from_env_or("error")
         _log_initialised = True
     try:
         return zenoh.open(cfg)

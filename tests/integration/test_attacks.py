@@ -4,7 +4,8 @@ another CA's certificates cannot join; one with zone west's own certificate join
 (direct links to the plant and the zones) and answers every State with a command for east, a State of
 its own, a plan for central, a token for east — all refused by the receivers' access control — and with
 commands on west's own key that the plant rejects and counts. The trajectory equals ``simulate`` to
-1e-9, no zone saw anything of it, and the plant counted exactly what reached it on west's key."""
+1e-9, no zone saw anything of it, the plant counted exactly what reached it on west's key, and every
+node counted what its access control refused, as west's (drops.json ``access_denied``)."""
 
 from __future__ import annotations
 

@@ -1,0 +1,311 @@
+"""Count what Zenoh's access control refuses at this node, per certificate subject.
+
+Zenoh 1.10 drops a message its access control denies without telling the application; it says so
+only in its own log, at ``trace`` level, on the ``zenoh::net::routing::interceptor::access_control``
+target — in the same stream as a line for every message it *allows* (one per message received). So
+a node that counts its refusals (``install()``, in the node CLIs when they run secure):
+
+* turns that one target up to ``trace`` (``log_filter``; ``bus.open_session`` applies it);
+* points its file descriptor 1, where Zenoh's Rust log goes, at a pipe (Python's own ``sys.stdout``
+  keeps the original), which a daemon thread reads in batches: it passes every other line on to the
+  original stdout unchanged, and of the access-control lines keeps only counts (``DenialCounter``), so
+  the node's log grows by one warning per (subject, refused kind of message), not by a line per
+  message, also under a flood;
+* reports ``denials()``: ``{subject: {"<what> <key>": n}}`` — the subject is the common name of the
+  certificate the refused message came with (``zone-west``), the key what it was sent on.
+
+What the log says, and what is counted (``DenialCounter.feed``):
+
+* ``Using cached result: <zid> is unauthorized to <what> on <key>`` — a message on a declared key
+  refused (counted, the subject from the zid);
+* ``<zid> on <subject> is unauthorized to <what> on <key>`` — a message on an undeclared key refused
+  (counted); the same form, in a block of nine right after ``ACL (ingress): caching permissions for
+  `<key>` ...`` on the same thread, is Zenoh working out its cache for a newly declared key, not a
+  message (not counted; it also teaches the counter which certificate a zid presented);
+* ``<zid> on <subject> has an authorization error to <what> on <key>: ...`` (debug): refused, counted.
+
+The format is Zenoh's, not an API: ``tests/unit/test_acl_audit.py`` holds lines recorded from
+Zenoh 1.10.2, and ``tests/integration/test_attacks.py`` checks that an attack is counted and a clean
+run counts nothing, so a change of format shows up as a failing test, not as silent zeros.
+
+Cost: Zenoh formats one line per message it receives (about 300 bytes), and the reader parses it in
+batches (every 50 ms unless the pipe is filling): measured with ``benchmarks/secure_runs.py`` (see
+docs/performance.md). No ``zenoh`` import here: ``bus`` owns the sessions.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import fcntl
+import io
+import logging
+import os
+import re
+import select
+import sys
+import threading
+from collections.abc import Callable
+from typing import Final
+
+__all__ = [
+    "MAX_SUBJECTS",
+    "MAX_WHATS",
+    "TARGET",
+    "Audit",
+    "DenialCounter",
+    "denials",
+    "install",
+    "installed",
+    "log_filter",
+]
+
+TARGET: Final = "zenoh::net::routing::interceptor::access_control"
+MAX_WHATS: Final = 32
+"""Distinct ``"<what> <key>"`` counted per subject; beyond them into ``"other"``."""
+MAX_SUBJECTS: Final = 64
+"""Distinct subjects counted; beyond them into ``"other"`` (subjects are certificate names of one CA,
+but a subject Zenoh names only by a zid could be new for every session)."""
+
+_log = logging.getLogger(__name__)
+
+_ANSI: Final = re.compile(r"\x1b\[[0-9;]*m")
+_LINE: Final = re.compile(
+    r"^\S+\s+(?P<level>TRACE|DEBUG|INFO|WARN|ERROR)\s+(?:.*?\s)?(?P<thread>ThreadId\(\d+\))\s+"
+    r"(?P<target>[\w:]+): (?P<msg>.*)$"
+)
+_CACHING: Final = re.compile(
+    r"^ACL \((?P<flow>ingress|egress)\): caching permissions for `(?P<key>.*)` \.\.\.$"
+)
+_CACHED: Final = re.compile(
+    r"^Using cached result: (?P<zid>\S+) is (?P<un>un)?authorized to (?P<what>.+) on (?P<key>\S+)$"
+)
+_ACTION: Final = re.compile(
+    r"^(?P<zid>\S+) on (?P<subject>\S+) is (?P<un>un)?authorized to (?P<what>.+) on (?P<key>\S+)$"
+)
+_ERROR: Final = re.compile(
+    r"^(?P<zid>\S+) on (?P<subject>\S+) has an authorization error to (?P<what>.+?) on (?P<key>\S+?): "
+)
+_CN: Final = re.compile(r"CertCommonName\(([^)]*)\)")
+_USER: Final = re.compile(r"Username\(([^)]*)\)")
+# the order in which Zenoh works out a key's cache (compute_keyexpr_cache)
+_CACHE_ORDER: Final = (
+    "Query",
+    "Reply",
+    "Put",
+    "Delete",
+    "Declare/Undeclare Subscriber",
+    "Declare/Undeclare Queryable",
+    "Declare/Undeclare Liveliness Token",
+    "Liveliness Query",
+    "Declare Liveliness Subscriber",
+)
+
+
+def log_filter(current: str | None) -> str:
+    """Zenoh's log filter (``RUST_LOG`` syntax) ``current`` (default ``error``) with the access-control
+    target at ``trace``."""
+    return f"{current or 'error'},{TARGET}=trace"
+
+
+class DenialCounter:
+    """Counts the refusals in Zenoh's access-control log lines (module docstring); not thread-safe.
+
+    ``feed(line)`` returns True when the line is the access-control target's below ``WARN`` (consumed:
+    not to be passed on), False for any other line. ``on_first(subject, what)`` is called the first
+    time a subject is refused a kind of message (for a warning).
+    """
+
+    def __init__(self, on_first: Callable[[str, str], None] | None = None) -> None:
+        self.counts: dict[str, dict[str, int]] = {}
+        self.subject_of: dict[str, str] = {}  # zid -> the certificate (or user) it presented
+        self._block: dict[str, tuple[str, str, int]] = {}  # thread -> (key, flow, position in the order)
+        self._on_first = on_first
+
+    def feed(self, line: str) -> bool:
+        m = _LINE.match(_ANSI.sub("", line).rstrip("\r\n"))
+        if m is None or m["target"] != TARGET:
+            return False
+        if m["level"] in ("WARN", "ERROR"):
+            return False
+        thread, msg = m["thread"], m["msg"]
+        c = _CACHING.match(msg)
+        if c is not None:
+            self._block[thread] = (c["key"], c["flow"], -1)
+            return True
+        a = _ACTION.match(msg)
+        if a is not None:
+            self.subject_of[a["zid"]] = self._subject(a["subject"], a["zid"])
+            if self._in_block(thread, a["what"], a["key"]):
+                return True
+            if a["un"]:
+                self._count(self.subject_of[a["zid"]], a["what"], a["key"])
+            return True
+        self._block.pop(thread, None)
+        c2 = _CACHED.match(msg)
+        if c2 is not None:
+            if c2["un"]:
+                self._count(self.subject_of.get(c2["zid"], f"zid {c2['zid']}"), c2["what"], c2["key"])
+            return True
+        e = _ERROR.match(msg)
+        if e is not None:
+            self._count(self._subject(e["subject"], e["zid"]), e["what"], e["key"])
+        return True
+
+    @staticmethod
+    def _subject(text: str, zid: str) -> str:
+        cn = _CN.search(text) or _USER.search(text)
+        return cn.group(1) if cn is not None else f"zid {zid}"
+
+    def _in_block(self, thread: str, what: str, key: str) -> bool:
+        """``what`` on ``key`` continues the cache computation under way on ``thread`` (the nine kinds
+        in order, each once per subject of the link); else that block is over."""
+        blk = self._block.get(thread)
+        if blk is None:
+            return False
+        bkey, flow, pos = blk
+        if key == bkey:
+            for j in (pos, pos + 1):
+                if 0 <= j < len(_CACHE_ORDER) and what == f"{_CACHE_ORDER[j]} ({flow})":
+                    self._block[thread] = (bkey, flow, j)
+                    return True
+        del self._block[thread]
+        return False
+
+    def _count(self, subject: str, what: str, key: str) -> None:
+        if subject not in self.counts and len(self.counts) >= MAX_SUBJECTS:
+            subject = "other"
+        per = self.counts.setdefault(subject, {})
+        item = f"{what} {key}"
+        if item not in per and len(per) >= MAX_WHATS:
+            item = "other"
+        if item not in per and self._on_first is not None:
+            self._on_first(subject, item)
+        per[item] = per.get(item, 0) + 1
+
+
+class Audit:
+    """fd 1 pointed at a pipe read by a daemon thread (module docstring). ``denials()`` is safe from any
+    thread; ``close()`` puts fd 1 back."""
+
+    BATCH_S: Final = 0.05
+    PIPE_BYTES: Final = 1 << 20
+
+    def __init__(self) -> None:
+        self.counter = DenialCounter(self._warn)
+        self._lock = threading.Lock()
+        self._tail = b""
+        sys.stdout.flush()
+        self._orig = os.dup(1)
+        r, w = os.pipe()
+        with contextlib.suppress(OSError, AttributeError):  # Linux: room for a flood's burst
+            fcntl.fcntl(w, fcntl.F_SETPIPE_SZ, self.PIPE_BYTES)  # type: ignore[attr-defined,unused-ignore]
+        os.set_blocking(r, False)
+        os.dup2(w, 1)
+        os.close(w)
+        self._r = r
+        # Python's own output goes where it went (line-buffered as before), not through the pipe
+        self._stdout = sys.stdout
+        sys.stdout = io.TextIOWrapper(
+            io.FileIO(self._orig, "w", closefd=False),
+            encoding=getattr(sys.stdout, "encoding", None) or "utf-8",
+            errors="replace",
+            line_buffering=True,
+            write_through=True,
+        )
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="acl-audit", daemon=True)
+        self._thread.start()
+
+    @staticmethod
+    def _warn(subject: str, item: str) -> None:
+        _log.warning("access control refused %s: %s (counted; further ones are not logged)", subject, item)
+
+    def _drain(self) -> int:
+        """Read what the pipe holds now and handle it (under the lock); bytes read."""
+        n = 0
+        with self._lock:
+            while True:
+                try:
+                    data = os.read(self._r, self.PIPE_BYTES)
+                except OSError as exc:
+                    if exc.errno in (errno.EAGAIN, errno.EWOULDBLOCK):
+                        break
+                    raise
+                if not data:
+                    break
+                n += len(data)
+                self._handle(data)
+        return n
+
+    def _handle(self, data: bytes) -> None:
+        lines = (self._tail + data).split(b"\n")
+        self._tail = lines.pop()
+        out = [ln + b"\n" for ln in lines if not self.counter.feed(ln.decode("utf-8", "replace"))]
+        if out:
+            self._write(b"".join(out))
+
+    def _write(self, data: bytes) -> None:
+        with contextlib.suppress(OSError):
+            while data:
+                data = data[os.write(self._orig, data) :]
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            ready, _, _ = select.select([self._r], [], [], 0.2)
+            if not ready:
+                with self._lock:  # a partial line (not Zenoh's: its lines come whole) goes on
+                    if self._tail:
+                        self._write(self._tail)
+                        self._tail = b""
+                continue
+            if self._drain() < self.PIPE_BYTES // 4:
+                self._stop.wait(self.BATCH_S)  # let lines gather: one wake-up per batch, not per line
+
+    def denials(self) -> dict[str, dict[str, int]]:
+        """What was refused so far (everything written to the pipe before the call)."""
+        self._drain()
+        with self._lock:
+            return {s: dict(sorted(w.items())) for s, w in sorted(self.counter.counts.items())}
+
+    def close(self) -> None:
+        """Stop reading and put fd 1 (and ``sys.stdout``) back."""
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self._drain()
+        with self._lock:
+            if self._tail:
+                self._write(self._tail)
+                self._tail = b""
+        sys.stdout.flush()
+        sys.stdout = self._stdout
+        os.dup2(self._orig, 1)
+        os.close(self._r)
+        os.close(self._orig)
+
+
+_audit: Audit | None = None
+
+
+def install() -> Audit | None:
+    """Count this process's access-control refusals from now on (once per process; call it before the
+    first Zenoh session opens, from a node's CLI, never in a test process). None where fd 1 cannot be
+    redirected (then nothing is counted)."""
+    global _audit
+    if _audit is None:
+        try:
+            _audit = Audit()
+        except OSError as exc:
+            _log.warning("access-control refusals not counted: %s", exc)
+            return None
+    return _audit
+
+
+def installed() -> bool:
+    return _audit is not None
+
+
+def denials() -> dict[str, dict[str, int]] | None:
+    """``{subject: {"<what> <key>": n}}`` refused at this node so far; None when not counted
+    (``install`` not called: an insecure node, or a process that is not a node's CLI)."""
+    return _audit.denials() if _audit is not None else None
