@@ -1,0 +1,163 @@
+"""Counting access-control refusals from Zenoh's log lines (building.transport.acl_audit).
+
+The lines are the forms Zenoh 1.10.2 writes (recorded from a secure run under attack, zids shortened);
+the fd-1 pipe is exercised in a child process (never in the test process, whose fd 1 pytest owns)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+from building.transport.acl_audit import MAX_WHATS, TARGET, DenialCounter, log_filter
+
+WEST, EAST, PLANT = "a1" * 16, "b2" * 16, "c3" * 16
+B = "zonempc/attack"
+T2 = "app-0 ThreadId(02)"
+
+
+def _line(msg: str, *, thread: str = T2, level: str = "TRACE", target: str = TARGET) -> str:
+    return f"2026-12-18T14:55:35.030126Z {level} {thread} {target}: {msg}\n"
+
+
+def _subject(zid: str, cn: str) -> str:
+    return f"{zid} on Interface(lo)+CertCommonName({cn})+Transport(Tls)+{zid}"
+
+
+def _action(zid: str, cn: str, what: str, key: str, *, allowed: bool, thread: str = T2) -> str:
+    verdict = "authorized" if allowed else "unauthorized"
+    return _line(f"{_subject(zid, cn)} is {verdict} to {what} on {key}", thread=thread)
+
+
+def _cache_block(zid: str, cn: str, key: str, denied: set[str], *, thread: str = T2) -> list[str]:
+    """What Zenoh writes when it works out its cache for a newly declared key: nine verdicts."""
+    dec = "Declare/Undeclare"
+    kinds = ["Query", "Reply", "Put", "Delete", f"{dec} Subscriber", f"{dec} Queryable",
+             f"{dec} Liveliness Token", "Liveliness Query", "Declare Liveliness Subscriber"]  # fmt: skip
+    head = _line(f"ACL (ingress): caching permissions for `{key}` ...", thread=thread)
+    return [head] + [
+        _action(zid, cn, f"{k} (ingress)", key, allowed=k not in denied, thread=thread) for k in kinds
+    ]
+
+
+def _cached(zid: str, what: str, key: str, *, allowed: bool) -> str:
+    verdict = "authorized" if allowed else "unauthorized"
+    return _line(f"Using cached result: {zid} is {verdict} to {what} on {key}")
+
+
+def test_refusals_are_counted_by_certificate_and_cache_computations_are_not() -> None:
+    c = DenialCounter()
+    lines = [
+        _line("Access control is enabled", level="DEBUG", thread="ThreadId(01)"),
+        # west declares a State publisher: the cache says no to Put, Reply, Delete, ... (not messages)
+        *_cache_block(
+            WEST, "zone-west", f"{B}/plant/state", {"Put", "Reply", "Delete", "Declare/Undeclare Queryable"}
+        ),
+        # the plant's own block on the same key, all allowed
+        *_cache_block(PLANT, "plant", f"{B}/plant/state", set()),
+    ]  # fmt: skip
+    lines += [_cached(WEST, "Put (ingress)", f"{B}/plant/state", allowed=False)] * 7
+    lines += [_cached(PLANT, "Put (ingress)", f"{B}/plant/state", allowed=True)] * 7
+    # commands on an undeclared key: one verdict per message, west's refused, east's allowed
+    for _ in range(5):
+        lines.append(_action(WEST, "zone-west", "Put (ingress)", f"{B}/zone/east/command", allowed=False))
+        lines.append(_action(EAST, "zone-east", "Put (ingress)", f"{B}/zone/east/command", allowed=True))
+    error = f"{_subject(WEST, 'zone-west')} has an authorization error to Query (ingress) on {B}/x: boom"
+    lines.append(_line(error, level="DEBUG"))
+    consumed = [c.feed(ln) for ln in lines]
+    assert all(consumed)  # every line of the target is kept out of the log
+    assert c.counts == {
+        "zone-west": {
+            f"Put (ingress) {B}/plant/state": 7,
+            f"Put (ingress) {B}/zone/east/command": 5,
+            f"Query (ingress) {B}/x": 1,
+        }
+    }
+    assert c.subject_of == {WEST: "zone-west", PLANT: "plant", EAST: "zone-east"}
+
+
+def test_a_message_right_after_a_block_on_another_thread_or_key_is_a_message() -> None:
+    c = DenialCounter()
+    key = f"{B}/zone/central/plan"
+    block = _cache_block(WEST, "zone-west", key, {"Put", "Delete"})
+    # a refused put on another thread lands in the middle of the block: a message
+    other = _action(WEST, "zone-west", "Put (ingress)", key, allowed=False, thread="ThreadId(01)")
+    for ln in [*block[:4], other, *block[4:]]:
+        c.feed(ln)
+    # after the block, the same kind on the same key and thread starts over: a message too
+    c.feed(_action(WEST, "zone-west", "Put (ingress)", key, allowed=False))
+    assert c.counts == {"zone-west": {f"Put (ingress) {key}": 2}}
+
+
+def test_ansi_colours_other_targets_and_warnings_pass_through() -> None:
+    c = DenialCounter()
+    coloured = (
+        f"\x1b[2m2026-12-18T14:55:35.030126Z\x1b[0m \x1b[35mTRACE\x1b[0m \x1b[2mapp-0\x1b[0m ThreadId(02) "
+        f"\x1b[2m{TARGET}\x1b[0m\x1b[2m:\x1b[0m Using cached result: {WEST} is unauthorized to Put (ingress) "
+        f"on {B}/plant/state\n"
+    )
+    assert c.feed(coloured)
+    assert not c.feed(_line("link closed", target="zenoh_transport::unicast", level="ERROR"))
+    assert not c.feed(_line("something the operator should see", level="WARN"))
+    assert not c.feed("plain text from a child process\n")
+    assert c.counts == {f"zid {WEST}": {f"Put (ingress) {B}/plant/state": 1}}  # zid never seen with a name
+
+
+def test_counts_are_bounded_under_a_flood_of_new_keys() -> None:
+    firsts: list[tuple[str, str]] = []
+    c = DenialCounter(lambda s, w: firsts.append((s, w)))
+    for i in range(10 * MAX_WHATS):
+        c.feed(_action(WEST, "zone-west", "Put (ingress)", f"{B}/zone/east/x{i}", allowed=False))
+    per = c.counts["zone-west"]
+    assert len(per) == MAX_WHATS + 1
+    assert per["other"] == 9 * MAX_WHATS
+    assert sum(per.values()) == 10 * MAX_WHATS
+    assert len(firsts) == MAX_WHATS + 1  # one warning per kind, "other" included
+
+
+def test_log_filter_keeps_the_base_and_adds_the_target() -> None:
+    assert log_filter(None) == f"error,{TARGET}=trace"
+    assert log_filter("warn,zenoh_link_tls=debug") == f"warn,zenoh_link_tls=debug,{TARGET}=trace"
+
+
+CHILD = textwrap.dedent(
+    """
+    import json, os, sys, threading
+    from building.transport import acl_audit
+    audit = acl_audit.install()
+    assert acl_audit.installed()
+    line = sys.argv[1].encode()
+    def flood():  # what Zenoh's threads do: whole lines straight to fd 1
+        for _ in range(int(sys.argv[2])):
+            os.write(1, line)
+    ts = [threading.Thread(target=flood) for _ in range(2)]
+    for t in ts: t.start()
+    os.write(1, b"native line passed on\\n")
+    print("python line", flush=True)
+    for t in ts: t.join()
+    print(json.dumps(acl_audit.denials()), flush=True)
+    audit.close()
+    os.write(1, b"after close\\n")
+    """
+)
+
+
+def test_fd1_pipe_counts_a_flood_and_passes_the_rest_on(tmp_path: Path) -> None:
+    n = 50_000
+    line = _cached(WEST, "Put (ingress)", f"{B}/plant/state", allowed=False)
+    out = tmp_path / "out.txt"
+    with out.open("wb") as fh:
+        r = subprocess.run(
+            [sys.executable, "-c", CHILD, line, str(n)], stdout=fh, stderr=subprocess.PIPE, timeout=120
+        )
+    assert r.returncode == 0, r.stderr.decode()
+    text = out.read_text().splitlines()
+    # 100,000 refusals (about 15 MB of Zenoh log) became one count, and the log holds 4 lines
+    assert len(text) == 4, text[:5]
+    assert {"native line passed on", "python line", "after close"} <= set(text)
+    assert json.loads(next(t for t in text if t.startswith("{"))) == {
+        f"zid {WEST}": {f"Put (ingress) {B}/plant/state": 2 * n}
+    }
+    assert r.stderr.decode().count("access control refused") == 1
