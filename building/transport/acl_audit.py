@@ -49,6 +49,7 @@ from collections.abc import Callable
 from typing import Final
 
 __all__ = [
+    "ENV_COUNT",
     "MAX_SUBJECTS",
     "MAX_WHATS",
     "TARGET",
@@ -61,6 +62,8 @@ __all__ = [
 ]
 
 TARGET: Final = "zenoh::net::routing::interceptor::access_control"
+ENV_COUNT: Final = "ZONEMPC_COUNT_REFUSALS"
+"""``0`` turns the counting off (``install`` does nothing; the results say None: not counted)."""
 MAX_WHATS: Final = 32
 """Distinct ``"<what> <key>"`` counted per subject; beyond them into ``"other"``."""
 MAX_SUBJECTS: Final = 64
@@ -290,8 +293,10 @@ _audit: Audit | None = None
 def install() -> Audit | None:
     """Count this process's access-control refusals from now on (once per process; call it before the
     first Zenoh session opens, from a node's CLI, never in a test process). None where fd 1 cannot be
-    redirected (then nothing is counted)."""
+    redirected (then nothing is counted) or ``ZONEMPC_COUNT_REFUSALS=0``."""
     global _audit
+    if os.environ.get(ENV_COUNT, "").strip() == "0":
+        return None
     if _audit is None:
         try:
             _audit = Audit()
