@@ -63,7 +63,8 @@ def keys_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The recipe run in a fresh directory with this checkout's zonempc."""
     work = tmp_path_factory.mktemp("compose")
     script = _recipe()
-    assert "zonempc keys init" in script and "for n in" in script, script
+    assert "zonempc keys init" in script, script
+    assert "for n in" in script, script
     env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
     r = subprocess.run(["bash", "-euo", "pipefail", "-c", script], cwd=work, env=env, capture_output=True,
                        text=True, timeout=120)  # fmt: skip
@@ -129,3 +130,23 @@ def test_every_service_command_parses_and_configures_its_node(
     cert = x509.load_pem_x509_certificate((keys_root / "keys/office/router/router.pem").read_bytes())
     san = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
     assert "router" in san.get_values_for_type(x509.DNSName)
+
+
+def test_every_concrete_command_of_deployment_md_parses() -> None:
+    """The commands docs/deployment.md gives to copy (its code blocks, not the synopses in brackets)
+    are accepted by the CLI as written: subcommand, options, arguments."""
+    text = (ROOT / "docs" / "deployment.md").read_text()
+    blocks = re.findall(r"(?ms)^ *```[^\n]*\n(.*?)^ *```", text)
+    cmds = [ln.split("  #")[0].strip() for b in blocks for ln in b.splitlines()]
+    cmds = [c for c in cmds if c.startswith("zonempc ") and "[" not in c and "$" not in c]
+    assert len(cmds) >= 5, cmds
+    command: Any = typer.main.get_command(app)
+    seen = set()
+    for c in cmds:
+        args = shlex.split(c)[1:]
+        sub = command.commands[args[0]]
+        if args[0] == "keys":
+            sub, args = sub.commands[args[1]], args[1:]
+        sub.make_context(args[0], args[1:], resilient_parsing=False)  # an unknown option raises
+        seen.add(args[0])
+    assert {"init", "router", "plant", "zone"} <= seen
