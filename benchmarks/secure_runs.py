@@ -10,6 +10,8 @@ does for the router it embeds) then an insecure one (plain TCP, ``--insecure``).
   start-up time (all nodes' tokens up) of each kind;
 * lockstep steps/s of each kind (counted by the plant from State(0) to the last step), and the
   throughput ratio secure ÷ insecure, of the medians and the median of the paired ratios (target >= 0.8);
+* CPU per step of the plant and the zones together, of each kind (steadier than steps/s when the
+  machine is busy);
 * failsafe steps and stale plans (both 0 when nothing went wrong), and the refusals the secure runs'
   nodes counted (0: nobody attacked).
 
@@ -47,6 +49,21 @@ def _one(scn: Scenario, tmp: Path, name: str, secure: bool) -> dict[str, Any] | 
     return meta
 
 
+def _cpu_ms(meta: dict[str, Any]) -> float | None:
+    """CPU per lockstep step of the plant and every zone together [ms] (all their threads: Zenoh's, TLS
+    and access control included): less sensitive to a busy machine than steps/s."""
+    p = meta["plant"]
+    if not p.get("cpu_run_s") or not p.get("steps_done"):
+        return None
+    total = p["cpu_run_s"] / p["steps_done"]
+    for z in meta["zones"].values():
+        w = z.get("cpu_window")
+        if not w or not w["steps"]:
+            return None
+        total += w["cpu_s"] / w["steps"]
+    return 1e3 * total
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=20, help="pairs of runs (default 20)")
@@ -64,6 +81,7 @@ def main() -> None:
     failed: dict[bool, list[str]] = {True: [], False: []}
     bad = {True: 0, False: 0}
     refused = 0
+    cpu: dict[str, list[float]] = {"secure": [], "insecure": [], "secure, not counting": []}
     paired: list[float] = []
     uncounted: list[float] = []  # secure counting ÷ secure not counting, paired
     t0 = time.perf_counter()
@@ -82,6 +100,8 @@ def main() -> None:
                     failed[secure].append(f"{p['steps_done']} of {scn.n_steps} steps")
                     continue
                 got[secure] = p["steps_per_s"]
+                if (c := _cpu_ms(meta)) is not None:
+                    cpu["secure" if secure else "insecure"].append(c)
                 rate[secure].append(p["steps_per_s"])
                 up[secure].append(meta["startup_s"])
                 bad[secure] += sum(p["failsafe_steps"].values()) + sum(
@@ -96,6 +116,8 @@ def main() -> None:
                 del os.environ[acl_audit.ENV_COUNT]
                 if isinstance(meta, dict) and meta["plant"]["steps_done"] == scn.n_steps and True in got:
                     rate_u = meta["plant"]["steps_per_s"]
+                    if (c := _cpu_ms(meta)) is not None:
+                        cpu["secure, not counting"].append(c)
                     uncounted.append(got[True] / rate_u)
                     print(f"  run {i} secure, not counting refusals: {rate_u:6.0f} steps/s")
             if len(got) == 2:
@@ -124,6 +146,9 @@ def main() -> None:
             f" (medians), {statistics.median(paired):.2f} (median of {len(paired)} paired ratios;"
             f" target >= 0.8)"
         )
+    for kind, values in cpu.items():
+        if values:
+            print(f"CPU per step, plant + zones, {kind}: median {statistics.median(values):.2f} ms")
     if uncounted:
         print(
             f"secure counting refusals / not counting: {statistics.median(uncounted):.2f}"
