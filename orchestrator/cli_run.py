@@ -13,6 +13,7 @@ Mount with ``register(app)`` (cli.py does).
 
 from __future__ import annotations
 
+import json
 import shutil
 import signal
 import tempfile
@@ -217,12 +218,34 @@ def run(
     bad = {k: v for k, v in p.get("failsafe_steps", {}).items() if v}
     if bad:
         typer.echo(f"failsafe steps: {bad}", err=True)
+    refused = refusal_summary(out / "drops.json")
+    if refused is not None:
+        typer.echo(refused, err=True)
     if report:
         from orchestrator.cli_compare import report_or_warn
 
         html = report_or_warn(out)
         if html is not None:
             typer.echo(f"report: {html}")
+
+
+def refusal_summary(drops_file: Path) -> str | None:
+    """One line on what the nodes' access control refused in a run (``drops.json`` ``access_denied``):
+    how many messages, and by which certificates at which nodes; None when nothing was (or nothing
+    could be counted)."""
+    try:
+        denied = json.loads(drops_file.read_text()).get("access_denied") or {}
+    except (OSError, ValueError, AttributeError):
+        return None
+    parts = []
+    for node, by_subject in denied.items():
+        for subject, whats in by_subject.items():
+            parts.append((node, subject, sum(whats.values())))
+    total = sum(n for *_, n in parts)
+    if not total:
+        return None
+    where = ", ".join(f"{n} from {subject} at {node}" for node, subject, n in parts if n)
+    return f"access control refused {total} messages: {where} (drops.json access_denied)"
 
 
 def _steps_on_disk(out: Path) -> int:

@@ -175,3 +175,22 @@ def test_attacks_on_a_secure_run_change_nothing(tmp_path: Path) -> None:
     assert int(num["rejected"][:, scn.zone_index("west")].sum()) <= rejected["west"]
     drops = json.loads((out / "drops.json").read_text())
     assert drops["zones"] == {z: {} for z in scn.zone_names}  # no forged State or plan reached a zone
+    # ... because each node's access control refused them, counted there as zone-west's (at most what
+    # was sent: one of each per State seen; at least half of it: the attacker's puts may drop)
+    denied = drops["access_denied"]
+    zones = [f"zone-{z}" for z in scn.zone_names]
+    assert set(denied) == {"router", "plant", *zones}
+    assert {s for d in denied.values() for s in d} == {"zone-west"}  # every refusal was west's
+    root = f"zonempc/{B}"
+    put, token = "Put (ingress)", f"Liveliness Token (ingress) {root}/alive/zone/east"
+    at_plant = denied["plant"]["zone-west"]
+    assert states // 2 <= at_plant[f"{put} {root}/zone/east/command"] <= states, at_plant
+    assert at_plant[token] == 1  # the token for east, declared once
+    for z in zones:  # every zone subscribes to the State; central's neighbours to its plan
+        got = denied[z]["zone-west"]
+        assert states // 2 <= got[f"{put} {root}/plant/state"] <= states, (z, got)
+        assert got[token] == 1, (z, got)
+        if z != "zone-central":
+            assert states // 2 <= got[f"{put} {root}/zone/central/plan"] <= states, (z, got)
+    total = sum(n for d in denied.values() for w in d.values() for n in w.values())
+    assert f"access control refused {total} messages: " in log.read_text()  # zonempc run says so

@@ -83,6 +83,7 @@ def test_run_exits_zero_prints_kpis_and_writes_files(run_dir: tuple[Path, int, s
     # secure by default: every node counted what its access control refused, and that is nothing
     nodes = ["router", "plant", *(f"zone-{z}" for z in scn.zone_names)]
     assert drops["access_denied"] == {n: {} for n in nodes}
+    assert "access control refused" not in text
     assert sum(json.loads((out / "plant.json").read_text())["failsafe_steps"].values()) == 0
 
 
