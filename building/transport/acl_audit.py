@@ -73,23 +73,25 @@ but a subject Zenoh names only by a zid could be new for every session)."""
 _log = logging.getLogger(__name__)
 
 _ANSI: Final = re.compile(r"\x1b\[[0-9;]*m")
-_LINE: Final = re.compile(
-    r"^\S+\s+(?P<level>TRACE|DEBUG|INFO|WARN|ERROR)\s+(?:.*?\s)?(?P<thread>ThreadId\(\d+\))\s+"
-    r"(?P<target>[\w:]+): (?P<msg>.*)$"
-)
+_SEP: Final = f" {TARGET}: "
+_LEVELS: Final = ("TRACE", "DEBUG", "INFO", "WARN", "ERROR")
+_USING: Final = "Using cached result: "
+_UN: Final = " is unauthorized to "
+_OK: Final = " is authorized to "
 _CACHING: Final = re.compile(
     r"^ACL \((?P<flow>ingress|egress)\): caching permissions for `(?P<key>.*)` \.\.\.$"
-)
-_CACHED: Final = re.compile(
-    r"^Using cached result: (?P<zid>\S+) is (?P<un>un)?authorized to (?P<what>.+) on (?P<key>\S+)$"
-)
-_ACTION: Final = re.compile(
-    r"^(?P<zid>\S+) on (?P<subject>\S+) is (?P<un>un)?authorized to (?P<what>.+) on (?P<key>\S+)$"
 )
 _ERROR: Final = re.compile(
     r"^(?P<zid>\S+) on (?P<subject>\S+) has an authorization error to (?P<what>.+?) on (?P<key>\S+?): "
 )
 _CN: Final = re.compile(r"CertCommonName\(([^)]*)\)")
+# the fast path of a batch without refusals (feed_chunk): the certificates zids present, and markers
+_ZID_NAME_B: Final = re.compile(
+    rb"(\S+) on \S*?(?:CertCommonName|Username)\(([^)]*)\)\S* is (?:un)?authorized to "
+)
+_SEP_B: Final = _SEP.encode()
+_SLOW_B: Final = (_UN.encode(), b" has an authorization error to ", b" WARN ", b" ERROR ", b"\x1b")
+_TAIL_LINES: Final = 64  # more than a cache computation (ten lines) interleaved with other threads
 _USER: Final = re.compile(r"Username\(([^)]*)\)")
 # the order in which Zenoh works out a key's cache (compute_keyexpr_cache)
 _CACHE_ORDER: Final = (
@@ -125,31 +127,64 @@ class DenialCounter:
         self._block: dict[str, tuple[str, str, int]] = {}  # thread -> (key, flow, position in the order)
         self._on_first = on_first
 
+    def feed_chunk(self, whole: bytes) -> bytes:
+        """Feed whole lines (``whole`` ends with a newline); return those to pass on (every line not
+        consumed by ``feed``). A batch that holds only access-control lines and no refusal (the usual
+        one: a line per message let through) is read at C speed: the certificates its zids presented
+        are noted, and only the lines that end the cache computations left open before it and its last
+        lines (which may leave one open) are parsed."""
+        n = whole.count(b"\n")
+        if n and whole.count(_SEP_B) == n and not any(m in whole for m in _SLOW_B):
+            for zid, name in _ZID_NAME_B.findall(whole):
+                self.subject_of.setdefault(zid.decode("utf-8", "replace"), name.decode("utf-8", "replace"))
+            lines = whole.split(b"\n")[:-1]
+            k = 0
+            while self._block and k < len(lines):  # the cache computations left open: to their end
+                self.feed(lines[k].decode("utf-8", "replace"))
+                k += 1
+            for ln in lines[max(k, len(lines) - _TAIL_LINES) :]:  # and those the batch leaves open
+                self.feed(ln.decode("utf-8", "replace"))
+            return b""
+        lines = whole.split(b"\n")[:-1]
+        return b"".join(ln + b"\n" for ln in lines if not self.feed(ln.decode("utf-8", "replace")))
+
     def feed(self, line: str) -> bool:
-        m = _LINE.match(_ANSI.sub("", line).rstrip("\r\n"))
-        if m is None or m["target"] != TARGET:
+        # string operations, not one big regex: a node feeds a line per message it receives
+        if "\x1b" in line:
+            line = _ANSI.sub("", line)
+        i = line.find(_SEP)
+        if i < 0:
             return False
-        if m["level"] in ("WARN", "ERROR"):
+        head = line[:i].split()  # time, level, [thread name], ThreadId(n)
+        if len(head) < 3 or head[1] not in _LEVELS or not head[-1].startswith("ThreadId("):
             return False
-        thread, msg = m["thread"], m["msg"]
-        c = _CACHING.match(msg)
-        if c is not None:
-            self._block[thread] = (c["key"], c["flow"], -1)
+        if head[1] in ("WARN", "ERROR"):
+            return False
+        thread, msg = head[-1], line[i + len(_SEP) :].rstrip("\r\n")
+        if msg.startswith(_USING):
+            self._block.pop(thread, None)
+            zid, un, tail = msg[len(_USING) :].partition(_UN)
+            if un:
+                what, _, key = tail.rpartition(" on ")
+                self._count(self.subject_of.get(zid, f"zid {zid}"), what, key)
             return True
-        a = _ACTION.match(msg)
-        if a is not None:
-            self.subject_of[a["zid"]] = self._subject(a["subject"], a["zid"])
-            if self._in_block(thread, a["what"], a["key"]):
-                return True
-            if a["un"]:
-                self._count(self.subject_of[a["zid"]], a["what"], a["key"])
+        if msg.startswith("ACL ("):
+            c = _CACHING.match(msg)
+            if c is not None:
+                self._block[thread] = (c["key"], c["flow"], -1)
+            return True
+        left, un, tail = msg.partition(_UN)
+        if not un:
+            left, ok, tail = msg.partition(_OK)
+        if (un or ok) and " on " in left:
+            zid, _, subject = left.partition(" on ")
+            if zid not in self.subject_of:
+                self.subject_of[zid] = self._subject(subject, zid)
+            what, _, key = tail.rpartition(" on ")
+            if not self._in_block(thread, what, key) and un:
+                self._count(self.subject_of[zid], what, key)
             return True
         self._block.pop(thread, None)
-        c2 = _CACHED.match(msg)
-        if c2 is not None:
-            if c2["un"]:
-                self._count(self.subject_of.get(c2["zid"], f"zid {c2['zid']}"), c2["what"], c2["key"])
-            return True
         e = _ERROR.match(msg)
         if e is not None:
             self._count(self._subject(e["subject"], e["zid"]), e["what"], e["key"])
@@ -242,11 +277,12 @@ class Audit:
         return n
 
     def _handle(self, data: bytes) -> None:
-        lines = (self._tail + data).split(b"\n")
-        self._tail = lines.pop()
-        out = [ln + b"\n" for ln in lines if not self.counter.feed(ln.decode("utf-8", "replace"))]
+        buf = self._tail + data
+        cut = buf.rfind(b"\n") + 1
+        whole, self._tail = buf[:cut], buf[cut:]
+        out = self.counter.feed_chunk(whole) if whole else b""
         if out:
-            self._write(b"".join(out))
+            self._write(out)
 
     def _write(self, data: bytes) -> None:
         with contextlib.suppress(OSError):

@@ -450,7 +450,8 @@ def open_session(cfg: zenoh.Config) -> zenoh.Session:
     global _log_initialised
     if not _log_initialised:
         if acl_audit.installed():  # Zenoh's refusals are in its access-control trace lines only
-            with _env("RUST_LOG", acl_audit.log_filter(os.environ.get("RUST_LOG"))):
+            # NO_COLOR: plain lines, fewer bytes per message to write and to read
+            with _env("RUST_LOG", acl_audit.log_filter(os.environ.get("RUST_LOG"))), _env("NO_COLOR", "1"):
                 zenoh.init_log_from_env_or("error")
         else:
             zenoh.init_log_from_env_or("error")

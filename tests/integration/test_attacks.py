@@ -3,7 +3,8 @@ building's certificates, access control on every link): a session without creden
 another CA's certificates cannot join; one with zone west's own certificate joins the mesh as a peer
 (direct links to the plant and the zones) and answers every State with a command for east, a State of
 its own, a plan for central, a token for east — all refused by the receivers' access control — and with
-commands on west's own key that the plant rejects and counts. The trajectory equals ``simulate`` to
+commands on west's own key that the plant rejects and counts, and once with a flood of 5,000 commands
+for north. The trajectory equals ``simulate`` to
 1e-9, no zone saw anything of it, the plant counted exactly what reached it on west's key, and every
 node counted what its access control refused, as west's (drops.json ``access_denied``)."""
 
@@ -35,6 +36,7 @@ pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 
 B = "attack"
 DAYS = 3  # 518 lockstep steps: a second or two under attack
+BURST = 5000
 
 
 def _endpoint(out: Path, timeout_s: float = 30.0) -> str:
@@ -64,6 +66,9 @@ class West:
             "central_plan": session.declare_publisher(keys.zone_plan(B, "central"), congestion_control=drop),
             "west_cmd": session.declare_publisher(keys.zone_command(B, "west"), congestion_control=drop),
         }
+        # early in the run (the plant is alive): BLOCK, so that every message of the flood is sent
+        self.pubs["north_cmd"] = session.declare_publisher(keys.zone_command(B, "north"))
+        self.burst = 0  # commands for north sent in one burst: a flood the access control refuses
         self.token = session.liveliness().declare_token(keys.alive(B, "zone", "east"))
         self.sub = session.declare_subscriber(keys.plant_state(B), self.on_state)
 
@@ -73,6 +78,12 @@ class West:
             return
         with self.lock:
             self.states += 1
+            if self.states == 8:  # a flood of commands for north, all refused and counted
+                cold = Command(st.run, "north", st.k, 15.0, 15.0, "gpc", 0, "skipped", 15.0, 35.0, 0, 0, 0.0)
+                data = cold.to_bytes()
+                for _ in range(BURST):
+                    self.pubs["north_cmd"].put(data)
+                self.burst = BURST
             if self.states == 5:  # a burst of history queries, far beyond a resync's
                 for _ in range(300):
                     self.s.get(
@@ -192,5 +203,10 @@ def test_attacks_on_a_secure_run_change_nothing(tmp_path: Path) -> None:
         assert got[token] == 1, (z, got)
         if z != "zone-central":
             assert states // 2 <= got[f"{put} {root}/zone/central/plan"] <= states, (z, got)
+    # the flood: every message of it counted, one warning in the plant's log
+    assert at_plant[f"{put} {root}/zone/north/command"] == BURST, at_plant
+    plant_log = (out / "logs" / "plant.log").read_text()
+    assert plant_log.count("access control refused zone-west") == len(at_plant), plant_log
+    assert len(plant_log) < 16_000  # the flood's ~1.5 MB of Zenoh trace lines were counted, not logged
     total = sum(n for d in denied.values() for w in d.values() for n in w.values())
     assert f"access control refused {total} messages: " in log.read_text()  # zonempc run says so

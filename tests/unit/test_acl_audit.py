@@ -11,6 +11,9 @@ import sys
 import textwrap
 from pathlib import Path
 
+import numpy as np
+import pytest
+
 from building.transport.acl_audit import MAX_WHATS, TARGET, DenialCounter, log_filter
 
 WEST, EAST, PLANT = "a1" * 16, "b2" * 16, "c3" * 16
@@ -161,3 +164,77 @@ def test_fd1_pipe_counts_a_flood_and_passes_the_rest_on(tmp_path: Path) -> None:
         f"zid {WEST}": {f"Put (ingress) {B}/plant/state": 2 * n}
     }
     assert r.stderr.decode().count("access control refused") == 1
+
+
+def _stream(seed: int, p_refused: float) -> list[str]:
+    """A node's log as Zenoh writes it: mostly messages let through, cache computations, refusals here
+    and there (cached and not), a line of another target now and then; two threads."""
+    rng = np.random.default_rng(seed)
+    lines: list[str] = []
+    keys = [f"{B}/plant/state", f"{B}/zone/east/command", f"{B}/zone/central/plan"]
+    for i in range(3000):
+        r = rng.random()
+        key = keys[int(rng.integers(len(keys)))]
+        thread = T2 if rng.random() < 0.8 else "ThreadId(01)"
+        if r < 0.6:
+            lines.append(_cached(EAST, "Put (ingress)", key, allowed=True))
+        elif r < 0.75:
+            lines.append(_action(EAST, "zone-east", "Put (ingress)", key, allowed=True, thread=thread))
+        elif r < 0.9 and rng.random() > p_refused:
+            lines.append(_cached(PLANT, "Put (ingress)", key, allowed=True))
+        elif r < 0.8:
+            lines += _cache_block(WEST, "zone-west", key, {"Put", "Delete"}, thread=thread)
+        elif r < 0.85:
+            lines.append(_cached(WEST, "Put (ingress)", key, allowed=False))
+        elif r < 0.9:
+            lines.append(_action(WEST, "zone-west", "Put (ingress)", key, allowed=False, thread=thread))
+        elif r < 0.92:
+            if rng.random() < 10 * p_refused:
+                lines.append(_line(f"link {i} closed", target="zenoh_transport::unicast", level="WARN"))
+        else:
+            lines.append(_cached(PLANT, "Put (ingress)", key, allowed=True))
+    return lines
+
+
+@pytest.mark.parametrize(("seed", "p_refused"), [(1, 1.0), (2, 0.05), (3, 0.01)])
+def test_batches_count_as_the_lines_one_by_one(seed: int, p_refused: float) -> None:
+    """feed_chunk's fast path (batches without a refusal) against feed on every line: the same counts,
+    the same lines passed on, for batches cut anywhere between lines (1 to 5 lines, or up to 400)."""
+    lines = _stream(seed, p_refused)
+    one = DenialCounter()
+    passed_one = [ln for ln in lines if not one.feed(ln)]
+    rng = np.random.default_rng(100 + seed)
+    chunked = DenialCounter()
+    fed = 0
+    slow = chunked.feed
+
+    def feed(line: str) -> bool:
+        nonlocal fed
+        fed += 1
+        return slow(line)
+
+    chunked.feed = feed  # type: ignore[method-assign]
+    passed: list[bytes] = []
+    i = 0
+    while i < len(lines):
+        n = int(rng.integers(1, 6) if rng.random() < 0.5 else rng.integers(1, 400))  # a read: lines or many
+        passed.append(chunked.feed_chunk("".join(lines[i : i + n]).encode()))
+        i += n
+    assert chunked.counts == one.counts
+    assert b"".join(passed).decode() == "".join(passed_one)
+    assert sum(one.counts["zone-west"].values()) > (100 if p_refused == 1.0 else 0)
+    if p_refused < 0.05:
+        assert fed < len(lines)  # long batches without a refusal took the fast path
+
+
+def test_a_cache_computation_split_over_three_reads_is_not_counted() -> None:
+    """A read that ends right after ``caching permissions``, one that holds only allowed lines of the
+    computation (the fast path), then one with its refusals: still the cache's, not messages (found in
+    a router's log: a batch of one allowed line used to forget the computation under way)."""
+    key = f"{B}/zone/central/plan"
+    block = _cache_block(EAST, "zone-east", key, {"Reply", "Put", "Delete"})
+    refused = _cached(WEST, "Put (ingress)", f"{B}/plant/state", allowed=False)
+    c = DenialCounter()
+    for read in ([refused, block[0]], block[1:2], block[2:]):
+        assert c.feed_chunk("".join(read).encode()) == b""
+    assert c.counts == {f"zid {WEST}": {f"Put (ingress) {B}/plant/state": 1}}
