@@ -86,9 +86,7 @@ _ERROR: Final = re.compile(
 )
 _CN: Final = re.compile(r"CertCommonName\(([^)]*)\)")
 # the fast path of a batch without refusals (feed_chunk): the certificates zids present, and markers
-_ZID_NAME_B: Final = re.compile(
-    rb"(\S+) on \S*?(?:CertCommonName|Username)\(([^)]*)\)\S* is (?:un)?authorized to "
-)
+_ZID_NAME_B: Final = re.compile(rb": ([0-9a-f]+) on [^ ]*?(?:CertCommonName|Username)\(([^)]*)\)")
 _SEP_B: Final = _SEP.encode()
 _SLOW_B: Final = (_UN.encode(), b" has an authorization error to ", b" WARN ", b" ERROR ", b"\x1b")
 _TAIL_LINES: Final = 64  # more than a cache computation (ten lines) interleaved with other threads
@@ -142,8 +140,10 @@ class DenialCounter:
             while self._block and k < len(lines):  # the cache computations left open: to their end
                 self.feed(lines[k].decode("utf-8", "replace"))
                 k += 1
-            for ln in lines[max(k, len(lines) - _TAIL_LINES) :]:  # and those the batch leaves open
-                self.feed(ln.decode("utf-8", "replace"))
+            tail = lines[max(k, len(lines) - _TAIL_LINES) :]
+            if any(b"caching permissions" in ln for ln in tail):  # and those the batch leaves open
+                for ln in tail:
+                    self.feed(ln.decode("utf-8", "replace"))
             return b""
         lines = whole.split(b"\n")[:-1]
         return b"".join(ln + b"\n" for ln in lines if not self.feed(ln.decode("utf-8", "replace")))
