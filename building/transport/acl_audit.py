@@ -28,7 +28,7 @@ The format is Zenoh's, not an API: ``tests/unit/test_acl_audit.py`` holds lines 
 Zenoh 1.10.2, and ``tests/integration/test_attacks.py`` checks that an attack is counted and a clean
 run counts nothing, so a change of format shows up as a failing test, not as silent zeros.
 
-Cost: Zenoh formats and writes one line per message it receives (about 250 bytes), and the reader
+Cost: Zenoh formats and writes one line per message it receives (about 300 bytes), and the reader
 takes them in batches (every 50 ms unless the pipe is filling); a batch without a refusal is read at C
 speed (``DenialCounter.feed_chunk``). Measured with ``benchmarks/secure_runs.py --uncounted``: the plant
 and six zones use about 12 % more CPU per step than secure without counting, most of it Zenoh's
