@@ -245,7 +245,7 @@ def refusal_summary(drops_file: Path) -> str | None:
     if not total:
         return None
     where = ", ".join(f"{n} from {subject} at {node}" for node, subject, n in parts if n)
-    return f"access control refused {total} messages: {where} (drops.json access_denied)"
+    return f"access control refused {total} messages or TLS handshakes: {where} (drops.json access_denied)"
 
 
 def _steps_on_disk(out: Path) -> int:

@@ -22,7 +22,10 @@ What the log says, and what is counted (``DenialCounter.feed``):
   (counted); the same form, in a block of nine right after ``ACL (ingress): caching permissions for
   `<key>` ...`` on the same thread, is Zenoh working out its cache for a newly declared key, not a
   message (not counted; it also teaches the counter which certificate a zid presented);
-* ``<zid> on <subject> has an authorization error to <what> on <key>: ...`` (debug): refused, counted.
+* ``<zid> on <subject> has an authorization error to <what> on <key>: ...`` (debug): refused, counted;
+* ``<reason>. Hint: increase the system open file limit.`` (``zenoh_link_tls``, warn): a TLS handshake
+  the node's listener refused (no certificate, another CA's), counted under ``TLS handshake`` by reason
+  (the peer has no name the node trusts).
 
 The format is Zenoh's, not an API: ``tests/unit/test_acl_audit.py`` holds lines recorded from
 Zenoh 1.10.2, and ``tests/integration/test_attacks.py`` checks that an attack is counted and a clean
@@ -65,6 +68,12 @@ __all__ = [
 ]
 
 TARGET: Final = "zenoh::net::routing::interceptor::access_control"
+TLS_TARGET: Final = "zenoh_link_tls"
+TLS_SUBJECT: Final = "TLS handshake"
+"""The subject under which refused TLS handshakes are counted (no certificate, another CA's: the peer
+has no name the node trusts), by Zenoh's reason."""
+_TLS_SEP: Final = f" {TLS_TARGET}::unicast: "
+_TLS_HINT: Final = ". Hint: increase the system open file limit."  # Zenoh's words on any accept error
 ENV_COUNT: Final = "ZONEMPC_COUNT_REFUSALS"
 """``0`` turns the counting off (``install`` does nothing; the results say None: not counted)."""
 MAX_WHATS: Final = 32
@@ -110,8 +119,8 @@ _CACHE_ORDER: Final = (
 
 def log_filter(current: str | None) -> str:
     """Zenoh's log filter (``RUST_LOG`` syntax) ``current`` (default ``error``) with the access-control
-    target at ``trace``."""
-    return f"{current or 'error'},{TARGET}=trace"
+    target at ``trace`` and the TLS link's at ``warn`` (a refused handshake)."""
+    return f"{current or 'error'},{TARGET}=trace,{TLS_TARGET}=warn"
 
 
 class DenialCounter:
@@ -157,7 +166,7 @@ class DenialCounter:
             line = _ANSI.sub("", line)
         i = line.find(_SEP)
         if i < 0:
-            return False
+            return self._tls(line)
         head = line[:i].split()  # time, level, [thread name], ThreadId(n)
         if len(head) < 3 or head[1] not in _LEVELS or not head[-1].startswith("ThreadId("):
             return False
@@ -193,6 +202,15 @@ class DenialCounter:
             self._count(self._subject(e["subject"], e["zid"]), e["what"], e["key"])
         return True
 
+    def _tls(self, line: str) -> bool:
+        """A TLS handshake the node's listener refused (Zenoh warns, then pauses its accept loop)."""
+        i = line.find(_TLS_SEP)
+        msg = line[i + len(_TLS_SEP) :].rstrip("\r\n") if i >= 0 else ""
+        if not msg.endswith(_TLS_HINT):
+            return False
+        self._count(TLS_SUBJECT, msg.removesuffix(_TLS_HINT), "")
+        return True
+
     @staticmethod
     def _subject(text: str, zid: str) -> str:
         cn = _CN.search(text) or _USER.search(text)
@@ -217,7 +235,7 @@ class DenialCounter:
         if subject not in self.counts and len(self.counts) >= MAX_SUBJECTS:
             subject = "other"
         per = self.counts.setdefault(subject, {})
-        item = f"{what} {key}"
+        item = f"{what} {key}" if key else what
         if item not in per and len(per) >= MAX_WHATS:
             item = "other"
         if item not in per and self._on_first is not None:

@@ -191,7 +191,11 @@ def test_attacks_on_a_secure_run_change_nothing(tmp_path: Path) -> None:
     denied = drops["access_denied"]
     zones = [f"zone-{z}" for z in scn.zone_names]
     assert set(denied) == {"router", "plant", *zones}
-    assert {s for d in denied.values() for s in d} == {"zone-west"}  # every refusal was west's
+    # every refusal was west's, but the handshakes the router refused: no certificate, another CA's
+    tls = denied["router"].pop("TLS handshake")
+    assert tls.get("peer sent no certificates", 0) >= 1, tls
+    assert sum(tls.values()) >= 3, tls  # plain TCP, no certificate, another CA's (and its peer's retries)
+    assert {s for d in denied.values() for s in d} == {"zone-west"}
     root = f"zonempc/{B}"
     put, token = "Put (ingress)", f"Liveliness Token (ingress) {root}/alive/zone/east"
     at_plant = denied["plant"]["zone-west"]
@@ -208,5 +212,5 @@ def test_attacks_on_a_secure_run_change_nothing(tmp_path: Path) -> None:
     plant_log = (out / "logs" / "plant.log").read_text()
     assert plant_log.count("access control refused zone-west") == len(at_plant), plant_log
     assert len(plant_log) < 16_000  # the flood's ~1.5 MB of Zenoh trace lines were counted, not logged
-    total = sum(n for d in denied.values() for w in d.values() for n in w.values())
-    assert f"access control refused {total} messages: " in log.read_text()  # zonempc run says so
+    total = sum(tls.values()) + sum(n for d in denied.values() for w in d.values() for n in w.values())
+    assert f"access control refused {total} messages or TLS handshakes: " in log.read_text()  # run says so

@@ -121,8 +121,27 @@ def test_counts_are_bounded_under_a_flood_of_new_keys() -> None:
 
 
 def test_log_filter_keeps_the_base_and_adds_the_target() -> None:
-    assert log_filter(None) == f"error,{TARGET}=trace"
-    assert log_filter("warn,zenoh_link_tls=debug") == f"warn,zenoh_link_tls=debug,{TARGET}=trace"
+    assert log_filter(None) == f"error,{TARGET}=trace,zenoh_link_tls=warn"
+    assert log_filter("warn,zenoh=debug") == f"warn,zenoh=debug,{TARGET}=trace,zenoh_link_tls=warn"
+
+
+def test_refused_tls_handshakes_are_counted_by_reason() -> None:
+    """What a listener logs when a peer without a certificate, or with another CA's, tries to connect
+    (recorded from Zenoh 1.10.2)."""
+    c = DenialCounter()
+    hint = ". Hint: increase the system open file limit."
+    for reason in [
+        "peer sent no certificates",
+        "received fatal alert: DecryptError",
+        "peer sent no certificates",
+    ]:
+        line = (
+            f"2026-12-18T16:04:14.696670Z  WARN acc-0 ThreadId(05) zenoh_link_tls::unicast: {reason}{hint}\n"
+        )
+        assert c.feed(line)  # counted, not logged
+    assert c.counts == {
+        "TLS handshake": {"peer sent no certificates": 2, "received fatal alert: DecryptError": 1}
+    }
 
 
 CHILD = textwrap.dedent(
