@@ -1,4 +1,5 @@
-"""Count what Zenoh's access control refuses at this node, per certificate subject.
+"""Count what Zenoh's access control refuses at this node, per certificate subject (and the TLS
+handshakes its listeners refuse, by reason).
 
 Zenoh 1.10 drops a message its access control denies without telling the application; it says so
 only in its own log, at ``trace`` level, on the ``zenoh::net::routing::interceptor::access_control``
@@ -59,6 +60,8 @@ __all__ = [
     "MAX_SUBJECTS",
     "MAX_WHATS",
     "TARGET",
+    "TLS_SUBJECT",
+    "TLS_TARGET",
     "Audit",
     "DenialCounter",
     "denials",
