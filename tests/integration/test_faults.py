@@ -82,7 +82,10 @@ def _junk(b: str, k: int, run: int) -> list[tuple[str, bytes]]:
     st = State(run=run, k=k, t_s=0.0, zones=tuple(zones), t_room_c=(21.0,) * 6, t_out_forecast_c=(5.0,) * 20)
     doc = msgpack.unpackb(st.to_bytes())  # [tag, run, k, t_s, zones, t_room_c, t_out_forecast_c]
     nan_state = [*doc[:5], [float("nan")] * 6, doc[6]]
-    short_state = [*doc[:4], zones[:5], [21.0] * 5, doc[6]]
+    # five names, six temperatures: malformed. (Five and five would be a well-formed State for the
+    # zones whose neighbours it names, a forgery that wins whenever it overtakes the real one: CI saw
+    # four zones take it at step 33. Forgeries are issue 14's, refused in secure mode.)
+    short_state = [*doc[:4], zones[:5], [21.0] * 6, doc[6]]
     other_zones = [*doc[:4], ["a", "b", "c", "d", "e", "f"], *doc[5:]]
     plan = Plan(run=run, zone="west", k=k, t_room_c=21.0, t_pred_c=(21.0,) * 20)
     pdoc = msgpack.unpackb(plan.to_bytes())  # [tag, run, zone, k, t_room_c, t_pred_c]
