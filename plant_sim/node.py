@@ -267,7 +267,8 @@ class PlantNode:
             # pause matters — a zone's token at the plant does not mean its neighbours know its
             # subscribers yet (declarations propagate asynchronously, zenoh-notes §7.9): starting at
             # once lost a neighbour's Plan(0) now and then (central stale at step 0, in about 1 of
-            # 5 runs of benchmarks/distributed_step.py on a loaded machine)
+            # 5 runs of benchmarks/distributed_step.py on a loaded machine); zones now also re-send
+            # a plan when a neighbour's token comes after it (ZoneNode._resend_plan), the pause stays
             if len(self.alive) == self.nz:
                 self.zones_up = True
             return

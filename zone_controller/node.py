@@ -241,6 +241,8 @@ class ZoneNode:
         self._resync: _Resync | None = None
         self._resync_gen = 0
         self.local_plan: Callable[[str, bytes], None] | None = None  # set by a zone host
+        self._sent: tuple[int, int, bytes] | None = None  # (run, k, payload) of the last plan published
+        self.plans_resent = 0
         self.steps = 0
         self.msgs_in = 0
         self.msgs_out = 0
@@ -407,10 +409,27 @@ class ZoneNode:
         if z in self.plans:
             self.seen_nb.add(z)
             if state == ALIVE:
+                if z not in self.alive_nb:
+                    self._resend_plan(z)
                 self.alive_nb.add(z)
             else:
                 self.alive_nb.discard(z)
                 self._try_finish()  # no longer waiting for its plan
+
+    def _resend_plan(self, z: str) -> None:
+        """Publish the plan of the step under way again for neighbour ``z``, whose token arrives now.
+
+        Its token was declared after its subscriptions and comes on the same links, so until now this
+        session may not have known that ``z`` listens: a plan published before could have missed it
+        (zenoh-notes §7.9; the plant's token wait does not cover zone-to-zone paths). A copy ``z``
+        already has is dropped there as a duplicate.
+        """
+        sent = self._sent
+        if sent is not None and sent[0] == self.run and sent[1] == self.k_cur:
+            self.plan_pub.put(sent[2])
+            self.msgs_out += 1
+            self.plans_resent += 1
+            self.log.info("re-sent the plan of step %d for %s, whose token came after it", sent[1], z)
 
     # ---------------------------------------------------------------------------------- runs
     def _plan_of_other_run(self, z: str, p: Plan) -> None:
@@ -598,6 +617,7 @@ class ZoneNode:
         plan = Plan(self.run, self.zone, k, mine.t_room_c, tuple(np.asarray(mine.t_pred_c).tolist()))
         data = plan.to_bytes()
         self.plan_pub.put(data)
+        self._sent = (self.run, k, data)
         self.msgs_out += 1
         if self.local_plan is not None:  # a zone host's neighbours of this zone: handed over directly
             self.local_plan(self.plan_key, data)
@@ -684,6 +704,7 @@ class ZoneNode:
             "last_k": self.last_k,
             "steps": self.steps,
             "stale_plans": self.stale_plans,
+            "plans_resent": self.plans_resent,
             "resynced_at": self.resynced_at,
             "msgs_in": self.msgs_in,
             "msgs_out": self.msgs_out,

@@ -80,11 +80,21 @@ def assert_equals_simulate(rec: Recorder, ref: Recorder, upto: int | None = None
 class Building:
     """A plant and the six zone nodes on one in-memory network with a manual clock."""
 
-    def __init__(self) -> None:
+    def __init__(
+        self,
+        order: tuple[str, ...] | None = None,
+        before_zone: Callable[[MemoryNetwork, str], None] | None = None,
+    ) -> None:
+        """The zones come up in ``order`` (default the scenario's), ``before_zone(net, z)`` called
+        before each (to set faults up)."""
         self.scn = _scenario()
         self.clock = ManualClock()
         self.net = MemoryNetwork(self.clock)
-        self.zones = {z: self.zone(z) for z in self.scn.zone_names}
+        self.zones = {}
+        for z in order or self.scn.zone_names:
+            if before_zone is not None:
+                before_zone(self.net, z)
+            self.zones[z] = self.zone(z)
         self.plant: PlantNode | None = None
         self.n_plants = 0
 
@@ -128,6 +138,31 @@ class Building:
         if self.plant is not None:
             out["plant"] = self.plant.drops.counts()
         return out
+
+
+def test_a_plan_that_missed_a_neighbour_not_yet_known_is_resent_when_its_token_comes() -> None:
+    """West publishes Plan(0) before its session knows that central listens (central's token, which
+    follows central's subscriptions, reaches west late; the plan is lost on the way): when the token
+    comes, west re-sends the plan, and central commands step 0 without waiting for its deadline."""
+
+    def faults(net: MemoryNetwork, z: str) -> None:
+        if z == "central":
+            net.hold(keys.alive(B, "zone", "central"), to="west")
+            net.drop(keys.zone_plan(B, "west"), to="central", where=lambda d: _step_of(d) == 0)
+
+    bld = Building(order=("west", "central", "east", "north", "above", "below"), before_zone=faults)
+    p = bld.new_plant()
+    bld.net.pump()
+    central, west = bld.zones["central"], bld.zones["west"]
+    assert central.waiting_k == 0
+    assert 0 not in central.plans["west"]  # west's Plan(0) was lost
+    assert bld.net.release() == 1  # central's token reaches west
+    bld.settle()
+    assert p.finished
+    assert bld.clock() == 0.0  # no deadline was needed
+    assert (west.plans_resent, central.stale_plans) == (1, 0)
+    assert sum(n.plans_resent for n in bld.zones.values()) == 1
+    assert_equals_simulate(p.rec, _reference())
 
 
 def test_normal_run_equals_simulate() -> None:
