@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import zenoh
 
 from building.transport.bus import QueueItem, subscribe_queue
@@ -68,3 +69,22 @@ def alive(pid: int) -> bool:
     except OSError:
         return False
     return state != "Z"
+
+
+# In real-time mode a step's commands must arrive within its period (100 ms in the fault tests): a
+# whole-machine stall on a loaded 2-core machine makes a healthy zone miss one now and then (CI saw
+# central held once, at step 7 of 173, with the load at 10). A healthy zone is held in at most this
+# share of the steps, never for more than two steps in a row; a dead zone is held every step.
+SPORADIC_HELD = 0.05
+
+
+def assert_healthy(failsafe: np.ndarray, what: str) -> None:
+    """``failsafe`` ``(n_steps,)`` of a zone that ran throughout: held only sporadically."""
+    fs = np.asarray(failsafe, dtype=bool)
+    n_held = int(fs.sum())
+    assert n_held <= max(2, SPORADIC_HELD * fs.size), f"{what}: held in {n_held} of {fs.size} steps"
+    run = longest = 0
+    for held in fs:
+        run = run + 1 if held else 0
+        longest = max(longest, run)
+    assert longest <= 2, f"{what}: held {longest} steps in a row"

@@ -20,7 +20,7 @@ import msgpack
 import numpy as np
 import pytest
 import zenoh
-from integration_helpers import print_logs, wait_for_state
+from integration_helpers import assert_healthy, print_logs, wait_for_state
 
 from building.scenario import DEFAULT_SCENARIO, builtin_text, parse_scenario
 from building.transport.bus import QueueItem, declare_pub, subscribe_queue, wait_for_liveliness
@@ -60,18 +60,21 @@ def test_killed_zone_goes_failsafe_and_restarted_zone_resumes(
 
     _, _, _, num, txt = read_csv(out / "timeseries.csv")
     wi = ZONES.index("west")
-    fs = num["failsafe"][:, wi]
-    down = np.flatnonzero(fs)
-    assert down.size >= 3, "the plant never marked west failsafe"
-    assert down[0] > k_kill - 2, "failsafe before the kill"
-    k_back = int(down[-1]) + 1  # first step with a command from the restarted zone
-    assert k_back < len(fs) - 5, "west never came back"
-    assert np.all(fs[k_back:] == 0)
+    fs = num["failsafe"][:, wi].astype(bool)
+    assert_healthy(fs[: k_kill - 1], "west before the kill")
+    down = k_kill - 1 + int(np.argmax(fs[k_kill - 1 :]))  # the first step held after the kill
+    assert fs[down], "the plant never marked west failsafe"
+    assert not fs[down:].all(), "west never came back"
+    k_back = down + int(np.argmax(~fs[down:]))  # first step with a command from the restarted zone
+    assert k_back - down >= 3, (down, k_back)  # held while it was gone
+    assert k_back < len(fs) - 5, "west came back too late to tell"
+    assert_healthy(fs[k_back:], "west restarted")
     for k in range(k_back, len(fs)):
-        assert txt["mode"][k][wi].startswith("gpc"), (k, txt["mode"][k][wi])
-    # only west was ever failsafe; everyone else went on
-    others = np.delete(num["failsafe"], wi, axis=1)
-    assert not others.any()
+        if not fs[k]:
+            assert txt["mode"][k][wi].startswith("gpc"), (k, txt["mode"][k][wi])
+    for j, z in enumerate(ZONES):  # everyone else went on
+        if z != "west":
+            assert_healthy(num["failsafe"][:, j], z)
     assert "resynced from the plant's history" in west2.log_path.read_text()
 
 

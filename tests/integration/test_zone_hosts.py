@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-from integration_helpers import wait_for_state
+from integration_helpers import assert_healthy, wait_for_state
 
 from building.scenario import load_scenario
 from building.transport.bus import wait_for_liveliness
@@ -69,12 +69,12 @@ def test_a_killed_host_leaves_its_zones_to_failsafe_and_a_restarted_one_resyncs(
     scn = load_scenario(LIGHT)
     fs = num["failsafe"]
     for z in ("central", "west", "east"):  # host 1 ran throughout
-        assert not fs[:, scn.zone_index(z)].any(), z
+        assert_healthy(fs[:, scn.zone_index(z)], z)
     for z in ("north", "above", "below"):  # host 2: held after the kill, commanded again later
         col = fs[:, scn.zone_index(z)]
-        assert not col[:k_kill].any(), z
+        assert_healthy(col[:k_kill], f"{z} before the kill")
         assert col[k_kill + 2 : k_back].all(), z
-        assert not col[-20:].any(), z
+        assert_healthy(col[-20:], f"{z} at the end")
     log = again.log_path.read_text()
     assert "resync" in log
 
