@@ -2,18 +2,25 @@
 
 Target (issue 5): under two minutes on the project machine. Printed, not asserted:
 
-    python benchmarks/compare_default.py
+    python benchmarks/compare_default.py [--controllers gpc,pid]
 """
 
 from __future__ import annotations
 
+import argparse
 import subprocess
 import sys
 import tempfile
 import time
 
+ALL = "gpc,gpc-nodecoupling,pid,pid-ff,pid-os,central"
+
 
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--controllers", default=ALL, help=f"comma-separated (default: {ALL})")
+    args = ap.parse_args()
+    n = len(args.controllers.split(","))
     with tempfile.TemporaryDirectory() as d:
         cmd = [
             sys.executable,
@@ -21,7 +28,7 @@ def main() -> None:
             "orchestrator",
             "compare",
             "--controllers",
-            "gpc,gpc-nodecoupling,pid,pid-ff,pid-os,central",
+            args.controllers,
             "--out",
             f"{d}/cmp",
         ]
@@ -32,7 +39,7 @@ def main() -> None:
     if r.returncode != 0:
         print(r.stderr[-2000:])
     print(
-        f"zonempc compare (default scenario, 6 controllers, with report): {wall:.1f} s, "
+        f"zonempc compare (default scenario, {n} controllers, with report): {wall:.1f} s, "
         f"target < 120 s, ratio {wall / 120:.2f}, exit {r.returncode}"
     )
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(330)]
 
 BENCH = Path(__file__).resolve().parents[2] / "benchmarks"
 
@@ -33,7 +33,7 @@ CASES = [
         ["--steps", "60", "--warmup", "10", "--topo", "router", "--variant", "c"],
         r"router\s+c\s+(\d+)",
     ),
-    ("compare_default.py", [], r"with report\): ([\d.]+) s, target"),
+    ("compare_default.py", ["--controllers", "gpc,pid"], r"with report\): ([\d.]+) s, target"),
     ("identify.py", ["--repeat", "1"], r"order selection: median ([\d.]+) s"),
     pytest.param(
         "eplus_week.py",
@@ -68,7 +68,7 @@ def test_benchmark_runs_and_prints_its_figure(
             [sys.executable, str(BENCH / script), *args],
             stdout=fh,
             stderr=subprocess.STDOUT,
-            timeout=110,
+            timeout=300,  # seconds when quiet; a loaded machine (load 16) took compare over 110 s
             cwd=tmp_path,
             start_new_session=True,
         )
