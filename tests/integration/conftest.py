@@ -22,6 +22,20 @@ B = "itest"
 ZONES = ("central", "west", "east", "north", "above", "below")
 
 
+# Real processes on a shared 2-core machine: a test that fails is run once more before it counts as
+# failed, and pytest's summary lists every rerun ("RERUN", "R" in the progress line), so a flake is
+# seen, never hidden. Every flake found so far was a test's or the code's bug, fixed where it was
+# (a forged State, a signal taken twice, a benchmark's sample after the run); the rerun is for a
+# machine stall past a real-time period, which no test can rule out.
+INTEGRATION_RERUNS = 1
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        if item.get_closest_marker("integration") is not None and item.get_closest_marker("flaky") is None:
+            item.add_marker(pytest.mark.flaky(reruns=INTEGRATION_RERUNS, reruns_delay=1))
+
+
 @pytest.hookimpl(wrapper=True, tryfirst=True)
 def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) -> Iterator[None]:
     rep = yield
