@@ -7,6 +7,7 @@ logs of a failed test are printed. Tests wait on liveliness tokens, never on sle
 
 from __future__ import annotations
 
+import os
 import signal
 from collections.abc import Iterator
 from pathlib import Path
@@ -26,12 +27,15 @@ ZONES = ("central", "west", "east", "north", "above", "below")
 # failed, and pytest's summary lists every rerun ("RERUN", "R" in the progress line), so a flake is
 # seen, never hidden. Every flake found so far was a test's or the code's bug, fixed where it was
 # (a forged State, a signal taken twice, a benchmark's sample after the run); the rerun is for a
-# machine stall past a real-time period, which no test can rule out.
-INTEGRATION_RERUNS = 1
+# machine stall past a real-time period, which no test can rule out. ZONEMPC_RERUNS=0 turns it off
+# (to hunt flakes).
+INTEGRATION_RERUNS = int(os.environ.get("ZONEMPC_RERUNS", "1"))
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     for item in items:
+        if INTEGRATION_RERUNS <= 0:
+            return
         if item.get_closest_marker("integration") is not None and item.get_closest_marker("flaky") is None:
             item.add_marker(pytest.mark.flaky(reruns=INTEGRATION_RERUNS, reruns_delay=1))
 
