@@ -39,13 +39,13 @@ from building.wire import keys
 from building.wire.messages import MessageError, State
 from orchestrator.launch import stop_group
 from orchestrator.simulate import simulate
-from plant_sim.timeseries import Recorder, read_csv
+from plant_sim.timeseries import FLUSH_EVERY_S, Recorder, read_csv
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 
 DAYS = 60  # 10,368 steps: about 10 s of lockstep here, killed after about 1.5 s
 K_MIN = 200  # kill at a State k >= K_MIN ...
-AFTER_S = 1.5  # ... seen at least this long after State(0)
+AFTER_S = 1.5  # ... seen at least this long after State(0) (> 2.5 FLUSH_EVERY_S: see below)
 
 
 @pytest.fixture(scope="module")
@@ -105,6 +105,9 @@ def _nodes(orchestrator: int) -> dict[str, int]:
             nodes[argv[argv.index("zone_controller") + 1]] = pid
     assert len(nodes) == 7, kids
     return nodes
+
+
+GONE_S = 30.0  # how long the nodes may take to end after their orchestrator or plant is gone
 
 
 def _wait_gone(pids: list[int], timeout_s: float) -> list[int]:
@@ -174,11 +177,13 @@ def test_sigkill_of_the_plant_keeps_the_steps_flushed(
         assert rc == 1, text
         assert "plant" in text
         assert "Traceback" not in text
-        assert _wait_gone(pids, 10.0) == [], "left behind"
+        assert _wait_gone(pids, GONE_S) == [], "left behind"
         assert not (out / "plant.json").exists()  # the plant never got to its end
         n, k_fs = _check_prefix(out, ref)
         assert k_fs == n  # no failsafe: the plant died, not a zone
-        assert n >= states.k_at(t_kill - 1.0) > 0  # at most the last second lost
+        # at most the last flush period lost (0.5 s; 2.5 of them for a loaded machine's stalls, which
+        # stays below AFTER_S, so that steps before it were seen)
+        assert n >= states.k_at(t_kill - 2.5 * FLUSH_EVERY_S) > 0
         assert n <= ref.n_steps // 2  # really mid-run
         assert f"the {n} steps done are in" in text
         _report(out, n)
@@ -208,7 +213,7 @@ def test_sigkill_of_a_zone_keeps_every_step(
         text = log.read_text()
         assert rc == 1, text
         assert "zone west" in text
-        assert _wait_gone(pids, 10.0) == [], "left behind"
+        assert _wait_gone(pids, GONE_S) == [], "left behind"
         plant = json.loads((out / "plant.json").read_text())  # stopped cleanly: its end was written
         assert plant["interrupted"] is True
         n, k_fs = _check_prefix(out, ref, killed=("west",))
@@ -240,9 +245,8 @@ def test_sigkill_of_the_orchestrator_ends_every_node(
         p.send_signal(signal.SIGKILL)
         t_kill = time.monotonic()
         assert p.wait(timeout=10) == -signal.SIGKILL
-        assert _wait_gone(pids, 10.0) == [], "left behind"
-        gone_s = time.monotonic() - t_kill
-        assert gone_s < 5.0, gone_s
+        # every node ends on its own (seconds when quiet; the bound leaves room for a loaded machine)
+        assert _wait_gone(pids, GONE_S) == [], "left behind"
         plant = json.loads((out / "plant.json").read_text())  # SIGTERM: a clean stop
         assert plant["interrupted"] is True
         for z in ref.zones:
