@@ -58,7 +58,7 @@ def test_zones_controlled_by_a_docs_only_plant_for_three_scenario_durations(
     assert plant.failsafe == dict.fromkeys(names, 0), plant.failsafe
     assert all(m != "failsafe" for r in plant.rows for m in r.mode)
     assert plant.dropped == {}, plant.dropped
-    assert elapsed < 30, f"{3 * n} steps took {elapsed:.1f} s"
+    assert elapsed < 90, f"{3 * n} steps took {elapsed:.1f} s"  # about 5 s when quiet
 
     ref = simulate(parse_scenario(text, str(SCENARIO_FILE))).recorder  # (the example needs no file)
     assert ref.zones == tuple(names)

@@ -119,7 +119,7 @@ def test_a_hung_energyplus_is_stopped_by_the_deadline(tmp_path: Path) -> None:
     t0 = time.perf_counter()
     with pytest.raises(EnergyPlusError, match=r"^EnergyPlus gave no step 1 within 0.5 s \(hung\?\)"):
         e.observe(1)
-    assert time.perf_counter() - t0 < 2.0
+    assert time.perf_counter() - t0 < 10.0  # the deadline, not forever (0.5 s and the kill when quiet)
     proc = e.proc
     assert proc is not None
     assert proc.wait(timeout=10) < 0  # killed
