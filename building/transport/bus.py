@@ -29,6 +29,9 @@ Environment variables (read by the CLIs and by the helpers named here):
     a plant in router mode included, keep Zenoh's defaults: a single-thread router that forwards
     its clients' traffic stalls (for seconds when a client was killed; every step when the zones
     were its clients).
+``RUST_MIN_STACK``
+    The stack of every thread Zenoh starts [bytes]. The plant and zone nodes default it to
+    ``NODE_STACK_BYTES`` (``use_node_stack``): their numpy work runs in Zenoh's callbacks.
 
 Threading rule (see docs/protocol.md): the lockstep messages are handled *inside* Zenoh's callback
 (``subscribe_callback``, ``indirect=False``: on Zenoh's own thread, no hand-off), under the node's
@@ -69,9 +72,11 @@ __all__ = [
     "ENV_KEYS",
     "ENV_LISTEN",
     "ENV_RUNTIME",
+    "ENV_RUST_MIN_STACK",
     "ENV_ZENOH_CONFIG",
     "GONE",
     "NODE_RUNTIME",
+    "NODE_STACK_BYTES",
     "BusError",
     "LockedPublisher",
     "NodeLock",
@@ -94,6 +99,7 @@ __all__ = [
     "subscribe_liveliness_queue",
     "subscribe_queue",
     "use_node_runtime",
+    "use_node_stack",
     "wait_for_liveliness",
 ]
 
@@ -103,6 +109,7 @@ ENV_ZENOH_CONFIG: Final = "ZENOH_CONFIG"
 ENV_BUILDING: Final = "ZONEMPC_BUILDING"
 ENV_RUNTIME: Final = "ZENOH_RUNTIME"
 ENV_KEYS: Final = "ZONEMPC_KEYS"
+ENV_RUST_MIN_STACK: Final = "RUST_MIN_STACK"
 
 NODE_RUNTIME: Final = (
     "(rx: (handover: app), acc: (handover: app), tx: (handover: app), net: (handover: app),"
@@ -384,37 +391,42 @@ def _cfg_get(cfg: zenoh.Config, key: str) -> object:
         return "?"
 
 
-ACL_KEYS_SINGLE_WORKER_MAX: Final = 12_000
-"""Key expressions of a node's access-control rules above which it keeps Zenoh's thread pools
-(``use_node_runtime``)."""
+NODE_STACK_BYTES: Final = 16 << 20
+"""Default ``RUST_MIN_STACK`` of the plant and zone processes: the stack of every thread Zenoh starts
+[bytes] (Zenoh's runtime leaves it to Rust's default, 2 MiB)."""
+
+
+def use_node_stack() -> bool:
+    """Default ``RUST_MIN_STACK`` to ``NODE_STACK_BYTES`` in this process (an explicit value is kept);
+    return whether it did. Call it before the first session: Rust reads the variable when it starts
+    its first thread.
+
+    The nodes' numpy work runs in Zenoh's callbacks (the plant's step, a zone's or a zone host's
+    controllers), on Zenoh's threads, below Zenoh's own frames (TLS, routing, access control): on
+    Rust's default 2 MiB the secure plant of the 100-zone building crashed with SIGSEGV inside
+    OpenBLAS at its first step (the old access control of 19,909 key expressions); with
+    ``RUST_MIN_STACK=524288`` it crashes so at once. 16 MiB (twice the main thread's usual 8 MiB)
+    costs address space only: pages are committed when touched."""
+    if os.environ.get(ENV_RUST_MIN_STACK, "").strip().isdigit():
+        return False
+    os.environ[ENV_RUST_MIN_STACK] = str(NODE_STACK_BYTES)
+    return True
 
 
 def use_node_runtime(cfg: zenoh.Config, *, bursts: bool = False) -> bool:
     """Default ``ZENOH_RUNTIME`` to ``NODE_RUNTIME`` in this process unless ``cfg`` is a router's;
     return whether it did. Call it before the first session (Zenoh reads the variable once, when
     its runtime starts). An explicit value is kept; an empty one (which would make Zenoh panic) is
-    replaced.
+    replaced. Zenoh's threads get the nodes' stack in any case (``use_node_stack``).
 
     A router keeps Zenoh's pools: it forwards its clients' traffic, and on a single thread a
     forwarding router stalls (a standalone plant, which embeds the router its zones connect to as
-    clients, missed every deadline and dropped its links). So does a node whose access control has
-    more than ``ACL_KEYS_SINGLE_WORKER_MAX`` key expressions: the secure plant of the 100-zone
-    building (19,909 key expressions) crashed at its first step on the single worker — SIGSEGV inside
-    OpenBLAS on Zenoh's ``app-0`` thread, at an address just above the stack pointer (most likely that
-    thread's stack exhausted: the step's linear algebra runs in the command callback, below Zenoh's
-    TLS and access-control frames) — and ran on Zenoh's pools; insecure, and secure with 75 zones
-    (11,184), it ran on one worker. The size of the rules is a proxy for that, not the cause. And so
-    does a node that publishes a burst from one callback (``bursts``: a zone host, several zones'
-    plans per State): on one thread a put that finds its queue full waits for the very thread it
-    blocks, and Zenoh closes the link after 5 s."""
-    acl = _cfg_get(cfg, "access_control")
-    rules = acl.get("rules") if isinstance(acl, dict) else None
-    n_keys = (
-        sum(len(r.get("key_exprs") or ()) for r in rules if isinstance(r, dict))
-        if isinstance(rules, list)
-        else 0
-    )
-    if bursts or _cfg_get(cfg, "mode") == "router" or n_keys > ACL_KEYS_SINGLE_WORKER_MAX:
+    clients, missed every deadline and dropped its links). So does a node that publishes a burst
+    from one callback (``bursts``: a zone host, several zones' plans per State): on one thread a put
+    that finds its queue full waits for the very thread it blocks, and Zenoh closes the link after
+    5 s."""
+    use_node_stack()
+    if bursts or _cfg_get(cfg, "mode") == "router":
         if os.environ.get(ENV_RUNTIME) in ("", NODE_RUNTIME):
             del os.environ[ENV_RUNTIME]
         return False

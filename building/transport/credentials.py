@@ -17,15 +17,20 @@ of ``access_control(building, zones)``, which every node applies to every link, 
 
 * only ``plant`` publishes under ``plant/``, declares the ``scenario`` and ``history`` queryables and
   replies on them, and declares the plant's liveliness token;
-* only ``zone-Z`` publishes under ``zone/Z/`` (plan, command, telemetry) and declares zone Z's token;
+* only ``zone-Z`` publishes under ``zone/Z/`` (plan, command, telemetry) and declares zone Z's token,
+  and so does a zone host ``zones-H`` for each of its zones;
 * ``orchestrator`` publishes nothing; it declares only the orchestrator's token;
 * ``router`` forwards the others' traffic (what it forwards was checked where it entered, by the same
   rules), so nothing is denied to it.
 
-The rules are "deny" rules over a default of "allow": every certificate the building's CA issued is one
-of the names above, so "allow" only ever applies to a known node; a certificate of another CA (or none)
-cannot open a link at all. (Default "deny" would also filter the declarations Zenoh forwards on behalf
-of others, a trap: zenoh-notes §10.)
+The rules are "allow" rules over a default of "deny" (a node may do only what its rules say; a
+certificate of another CA, or none, cannot open a link at all): every node may send anything (the
+receiver checks), subscribe to and query anything of its building; what it may publish, serve or
+declare a token on is its own keys only. Zenoh's rules cannot say "every zone but Z" (a deny rule wins
+over any allow rule), so the rules name what each node may do, never what the others may not: two rules
+per zone, a zone host's policy naming its zones' rules, so their size grows linearly with the zones.
+(A default "deny" filters what a node *sends* too, the trap of zenoh-notes §10: every node is allowed
+to send everything, egress.)
 
 Pure Python (``cryptography`` for the X.509 work); no Zenoh here: ``building.transport.bus`` puts the
 files and rules into a session's configuration.
@@ -311,10 +316,17 @@ class Credentials:
 # --- access control ----------------------------------------------------------------------------
 
 _PUT: Final = ["put", "delete"]
+_READ: Final = ["declare_subscriber", "query", "declare_liveliness_subscriber", "liveliness_query"]
+_SERVE: Final = ["declare_queryable", "reply"]
+_TOKEN: Final = ["liveliness_token"]
+MESSAGES: Final = (*_PUT, *_READ, *_SERVE, *_TOKEN)
+"""Every message Zenoh's access control filters (1.x)."""
 
 
-def _rule(rid: str, messages: list[str], key_exprs: list[str]) -> dict[str, Any]:
-    return {"id": rid, "permission": "deny", "flows": ["ingress"], "messages": messages,
+def _rule(
+    rid: str, messages: Sequence[str], key_exprs: list[str], *, flow: str = "ingress"
+) -> dict[str, Any]:
+    return {"id": rid, "permission": "allow", "flows": [flow], "messages": list(messages),
             "key_exprs": key_exprs}  # fmt: skip
 
 
@@ -323,61 +335,50 @@ def access_control(
 ) -> dict[str, Any]:
     """The ``access_control`` section of every node's Zenoh configuration (module docstring).
 
-    The rules are ingress rules: a node refuses, on every link, what the node at the other end may not
-    send (a router checks its clients, a peer its peers; what a router relays was checked where it
-    entered).
+    Default "deny", and "allow" rules per subject: every node may send anything (egress), may
+    subscribe and query anything of the building, and may publish, serve and declare tokens only on
+    its own keys (ingress: a node refuses, on every link, what the node at the other end may not
+    send; a router checks its clients, a peer its peers; what a router relays was checked where it
+    entered, so the ``router`` may send everything). Zenoh's access control has no "everything but"
+    (a deny rule wins over an allow rule, whatever their keys), so the rules say what each node may
+    do: two rules of one key expression per zone (its keys, its token), a zone host's policy naming
+    its zones' rules — the size grows as the number of zones, not as its square.
     """
     root = f"{keys.PREFIX}/{keys.check_name(building, 'building')}"
     zs = [keys.check_name(z, "zone") for z in zones]
+    zh = {
+        keys.check_name(h, "zone host"): [keys.check_name(z, "zone") for z in g]
+        for h, g in (zone_hosts or {}).items()
+    }
     plant_keys = [f"{root}/plant/**", f"{root}/scenario"]
     rules = [
-        _rule("not-plant", [*_PUT, "declare_queryable", "reply"], plant_keys),
-        _rule("not-plant-token", ["liveliness_token"], [f"{root}/alive/plant/**"]),
-        _rule("not-orchestrator-token", ["liveliness_token"], [f"{root}/alive/orchestrator/**"]),
-        _rule("no-zone-queryable", ["declare_queryable", "reply"], [f"{root}/zone/**", f"{root}/alive/**"]),
-        _rule("no-zone-put", _PUT, [f"{root}/zone/**"]),
-        _rule("no-zone-token", ["liveliness_token"], [f"{root}/alive/zone/**"]),
-        _rule("no-other-put", _PUT, [f"{root}/alive/**"]),
+        _rule("send", MESSAGES, ["**"], flow="egress"),  # each receiver checks what it gets
+        _rule("read", _READ, [f"{root}/**"]),
+        _rule("relay", MESSAGES, ["**"]),
+        _rule("plant", [*_PUT, *_SERVE], plant_keys),
+        _rule("plant-token", _TOKEN, [f"{root}/alive/plant/*"]),
+        _rule("orchestrator-token", _TOKEN, [f"{root}/alive/orchestrator/*"]),
     ]
-    # zone Z may not speak for any other zone Y
     for z in zs:
-        others = [y for y in zs if y != z]
-        if others:
-            rules.append(_rule(f"not-{z}", _PUT, [f"{root}/zone/{y}/**" for y in others]))
-            tokens = [f"{root}/alive/zone/{y}" for y in others]
-            rules.append(_rule(f"not-{z}-token", ["liveliness_token"], tokens))
-        rules.append(_rule(f"not-{z}-queryable", ["declare_queryable", "reply"], [f"{root}/zone/**"]))
-    # zone host H may speak for its zones only
-    zh = dict(zone_hosts or {})
-    for h, group in zh.items():
-        others = [y for y in zs if y not in group]
-        if others:
-            rules.append(_rule(f"not-{host_node(h)}", _PUT, [f"{root}/zone/{y}/**" for y in others]))
-            tokens = [f"{root}/alive/zone/{y}" for y in others]
-            rules.append(_rule(f"not-{host_node(h)}-token", ["liveliness_token"], tokens))
-    names = ("plant", "orchestrator", *map(zone_node, zs), *map(host_node, zh))
+        rules.append(_rule(f"zone-{z}", _PUT, [f"{root}/zone/{z}/**"]))
+        rules.append(_rule(f"zone-{z}-token", _TOKEN, [f"{root}/alive/zone/{z}"]))
+    names = ("plant", "orchestrator", "router", *map(zone_node, zs), *map(host_node, zh))
     subjects = [{"id": n, "cert_common_names": [n]} for n in names]
-    policies: list[dict[str, Any]] = [
-        # the plant: nothing of the zones', nor the orchestrator's token
-        {"rules": ["no-zone-put", "no-zone-token", "no-zone-queryable", "not-orchestrator-token"],
-         "subjects": ["plant"]},
-        # the orchestrator: nothing at all but its own token
-        {"rules": ["not-plant", "not-plant-token", "no-zone-put", "no-zone-token", "no-zone-queryable",
-                   "no-other-put"], "subjects": ["orchestrator"]},
-    ]  # fmt: skip
-    for z in zs:
-        own = [f"not-{z}-queryable", "not-plant", "not-plant-token", "not-orchestrator-token", "no-other-put"]
-        if len(zs) > 1:
-            own += [f"not-{z}", f"not-{z}-token"]
-        policies.append({"rules": own, "subjects": [zone_node(z)]})
+
+    def policy(subject: str, *own: str) -> dict[str, Any]:
+        return {"rules": ["send", "read", *own], "subjects": [subject]}
+
+    policies = [
+        policy("plant", "plant", "plant-token"),
+        policy("orchestrator", "orchestrator-token"),
+        policy("router", "relay"),
+    ]
+    policies += [policy(zone_node(z), f"zone-{z}", f"zone-{z}-token") for z in zs]
     for h, group in zh.items():
-        own = ["no-zone-queryable", "not-plant", "not-plant-token", "not-orchestrator-token", "no-other-put"]
-        if set(group) != set(zs):
-            own += [f"not-{host_node(h)}", f"not-{host_node(h)}-token"]
-        policies.append({"rules": own, "subjects": [host_node(h)]})
+        policies.append(policy(host_node(h), *(r for z in group for r in (f"zone-{z}", f"zone-{z}-token"))))
     return {
         "enabled": True,
-        "default_permission": "allow",
+        "default_permission": "deny",
         "rules": rules,
         "subjects": subjects,
         "policies": policies,

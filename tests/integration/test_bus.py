@@ -231,16 +231,72 @@ def test_node_runtime_is_for_nodes_that_do_not_route(monkeypatch: pytest.MonkeyP
         cfg = make_config(mode=mode, listen=["tcp/127.0.0.1:0"] if mode != "client" else [])
         assert use_node_runtime(cfg) is want_ret, (mode, env)
         assert os.environ.get(ENV_RUNTIME) == want_env, (mode, env)
-    # a node with a large access control keeps Zenoh's pools (the 100-zone building's crashed on one)
+    # the size of the access control no longer matters (the step's stack is the nodes', below)
     from building.transport.credentials import access_control
 
-    for n_zones, want_ret in ((75, True), (100, False)):
-        monkeypatch.delenv(ENV_RUNTIME, raising=False)
-        cfg = make_config(mode="peer", listen=["tcp/127.0.0.1:0"])
-        cfg.insert_json5("access_control", json.dumps(access_control("b", [f"z{i}" for i in range(n_zones)])))
-        assert use_node_runtime(cfg) is want_ret, n_zones
-        assert os.environ.get(ENV_RUNTIME) == (NODE_RUNTIME if want_ret else None), n_zones
-    # so does a zone host (a burst of plans from one callback), even where a zone process set the worker
+    monkeypatch.delenv(ENV_RUNTIME, raising=False)
+    cfg = make_config(mode="peer", listen=["tcp/127.0.0.1:0"])
+    cfg.insert_json5("access_control", json.dumps(access_control("b", [f"z{i}" for i in range(1000)])))
+    assert use_node_runtime(cfg) is True
+    assert os.environ.get(ENV_RUNTIME) == NODE_RUNTIME
+    # a zone host (a burst of plans from one callback) keeps Zenoh's pools, even where a zone set the worker
     monkeypatch.setenv(ENV_RUNTIME, NODE_RUNTIME)
     assert use_node_runtime(make_config(mode="peer", listen=["tcp/127.0.0.1:0"]), bursts=True) is False
     assert os.environ.get(ENV_RUNTIME) is None
+
+
+_STACK_PROBE = """
+import ctypes, ctypes.util, json, queue, sys
+from building.transport import bus
+print(json.dumps({"set": bus.use_node_stack()}), flush=True)
+import zenoh
+libc = ctypes.CDLL(ctypes.util.find_library("c"))
+libc.pthread_self.restype = ctypes.c_ulong
+
+def stack_bytes() -> int:
+    attr = ctypes.create_string_buffer(256)
+    assert libc.pthread_getattr_np(ctypes.c_ulong(libc.pthread_self()), attr) == 0
+    addr, size = ctypes.c_void_p(), ctypes.c_size_t()
+    libc.pthread_attr_getstack(attr, ctypes.byref(addr), ctypes.byref(size))
+    libc.pthread_attr_destroy(attr)
+    return size.value
+
+ep = sys.argv[1]
+got = queue.Queue()
+with bus.open_session(bus.make_config(mode="peer", listen=[ep])) as s:
+    bus.subscribe_callback(s, "t/x", lambda k, p: got.put(stack_bytes()))
+    with bus.open_session(bus.make_config(mode="client", connect=[ep])) as c:
+        pub = c.declare_publisher("t/x")
+        while True:  # until the subscriber's declaration reached the client
+            pub.put(b"x")
+            try:
+                n = got.get(timeout=0.2)
+                break
+            except queue.Empty:
+                pass
+print(json.dumps({"callback": n, "main": stack_bytes()}), flush=True)
+"""
+
+
+@pytest.mark.parametrize("preset", [None, "4194304"])
+def test_zenoh_callbacks_run_on_the_nodes_stack(preset: str | None, endpoint: str) -> None:
+    """A node's Zenoh callbacks (where the plant steps and the zones compute) run on threads whose
+    stack is NODE_STACK_BYTES (Rust's default is 2 MiB; the 100-zone plant crashed on it), read
+    from the thread itself (pthread_getattr_np); an explicit RUST_MIN_STACK is kept."""
+    import subprocess
+    import sys
+
+    from building.transport.bus import ENV_RUST_MIN_STACK, NODE_STACK_BYTES
+
+    env = {k: v for k, v in os.environ.items() if k != ENV_RUST_MIN_STACK}
+    env[ENV_RUNTIME] = NODE_RUNTIME
+    if preset is not None:
+        env[ENV_RUST_MIN_STACK] = preset
+    r = subprocess.run(
+        [sys.executable, "-c", _STACK_PROBE, endpoint], capture_output=True, text=True, timeout=50, env=env
+    )
+    assert r.returncode == 0, r.stderr[-2000:]
+    first, last = (json.loads(line) for line in r.stdout.splitlines()[-2:])
+    assert first["set"] is (preset is None)
+    assert last["callback"] == (NODE_STACK_BYTES if preset is None else int(preset))
+    assert last["main"] >= 1 << 20  # the main thread's own stack, whatever the variable

@@ -59,62 +59,103 @@ def test_credentials_refuse_reuse_open_keys_and_other_buildings(tmp_path: Path) 
         Credentials.load(tmp_path / "nothing")
 
 
-def _denied(acl: dict, subject: str, message: str, key: str) -> bool:
-    """Whether ``subject``'s policies deny ``message`` on the concrete ``key`` (ingress): a small
-    evaluator of the rules' key expressions (``*`` one chunk, ``**`` any number)."""
+def _match(expr: str, key: str) -> bool:
+    """Whether the key expression ``expr`` (``*`` one chunk, ``**`` any number) matches ``key``."""
+    e, c = expr.split("/"), key.split("/")
 
-    def match(expr: str, k: str) -> bool:
-        e, c = expr.split("/"), k.split("/")
+    def m(i: int, j: int) -> bool:
+        if i == len(e):
+            return j == len(c)
+        if e[i] == "**":
+            return any(m(i + 1, jj) for jj in range(j, len(c) + 1))
+        return j < len(c) and (e[i] in ("*", c[j])) and m(i + 1, j + 1)
 
-        def m(i: int, j: int) -> bool:
-            if i == len(e):
-                return j == len(c)
-            if e[i] == "**":
-                return any(m(i + 1, jj) for jj in range(j, len(c) + 1))
-            return j < len(c) and (e[i] in ("*", c[j])) and m(i + 1, j + 1)
+    return m(0, 0)
 
-        return m(0, 0)
 
+def _denied(acl: dict, subject: str, message: str, key: str, flow: str = "ingress") -> bool:
+    """Whether Zenoh refuses ``message`` on the concrete ``key`` from (ingress) or to (egress) the node
+    ``subject``: a small evaluator of Zenoh's rule, written from its documentation — a matching deny
+    rule of the subject's policies wins, then a matching allow rule, then the default."""
     rules = {r["id"]: r for r in acl["rules"]}
+    found = set()
     for pol in acl["policies"]:
         if subject in pol["subjects"]:
             for rid in pol["rules"]:
                 r = rules[rid]
-                if message in r["messages"] and any(match(x, key) for x in r["key_exprs"]):
-                    assert r["permission"] == "deny"
-                    assert r["flows"] == ["ingress"]
-                    return True
-    return False
+                if (
+                    flow in r["flows"]
+                    and message in r["messages"]
+                    and any(_match(x, key) for x in r["key_exprs"])
+                ):
+                    found.add(r["permission"])
+    if "deny" in found:
+        return True
+    if "allow" in found:
+        return False
+    return bool(acl["default_permission"] == "deny")
+
+
+NODES = ["plant", "orchestrator", "router"]
 
 
 def test_access_control_lets_each_node_speak_only_for_itself() -> None:
     zones = ["west", "east", "north"]
     acl = access_control("hq", zones)
-    assert acl["default_permission"] == "allow"
     r = "zonempc/hq"
+    zone_nodes = [f"zone-{y}" for y in zones]
     plant_says = [("put", f"{r}/plant/state"), ("declare_queryable", f"{r}/plant/history"),
                   ("reply", f"{r}/scenario"), ("liveliness_token", f"{r}/alive/plant/sim")]  # fmt: skip
     for msg, key in plant_says:
         assert not _denied(acl, "plant", msg, key)
-        for other in ("orchestrator", "zone-west"):
+        for other in ("orchestrator", *zone_nodes):
             assert _denied(acl, other, msg, key), (other, msg, key)
     for z in zones:
         for kind in ("plan", "command", "telemetry"):
             key = f"{r}/zone/{z}/{kind}"
-            for subject in ["plant", "orchestrator", *(f"zone-{y}" for y in zones)]:
-                assert _denied(acl, subject, "put", key) == (subject != f"zone-{z}"), (subject, key)
+            for subject in ["plant", "orchestrator", *zone_nodes]:
+                for msg in ("put", "delete"):
+                    assert _denied(acl, subject, msg, key) == (subject != f"zone-{z}"), (subject, key)
         token = f"{r}/alive/zone/{z}"
-        for subject in ["plant", "orchestrator", *(f"zone-{y}" for y in zones)]:
+        for subject in ["plant", "orchestrator", *zone_nodes]:
             assert _denied(acl, subject, "liveliness_token", token) == (subject != f"zone-{z}")
+            # nothing of another building, nor a put on a liveliness key, nor a zone's queryable
+            assert _denied(acl, subject, "put", f"zonempc/other/zone/{z}/command")
+            assert _denied(acl, subject, "put", token)
+            assert _denied(acl, subject, "declare_queryable", f"{r}/zone/{z}/plan")
     assert not _denied(acl, "orchestrator", "liveliness_token", f"{r}/alive/orchestrator/run")
     assert _denied(acl, "zone-west", "liveliness_token", f"{r}/alive/orchestrator/run")
-    assert all("router" not in p["subjects"] for p in acl["policies"])  # it relays what was checked
+    assert _denied(acl, "orchestrator", "put", f"{r}/zone/west/command")
+    # everybody reads everything of the building and sends everything (the receiver checks); the
+    # router relays what was checked where it entered; an unknown name may do nothing at all
+    for subject in [*NODES, *zone_nodes]:
+        for msg in ("declare_subscriber", "query", "declare_liveliness_subscriber", "liveliness_query"):
+            assert not _denied(acl, subject, msg, f"{r}/zone/east/plan")
+        for msg in ("put", "reply", "liveliness_token", "declare_subscriber"):
+            assert not _denied(acl, subject, msg, f"{r}/zone/east/plan", flow="egress")
+    for msg, key in [
+        *plant_says,
+        ("put", f"{r}/zone/east/command"),
+        ("liveliness_token", f"{r}/alive/zone/east"),
+    ]:
+        assert not _denied(acl, "router", msg, key)
+        assert _denied(acl, "zone-nobody", msg, key)
+
+
+def test_the_access_control_grows_linearly_with_the_zones() -> None:
+    """Key expressions of the rules: two per zone and a few (issue 16: it grew as N²)."""
+    for n in (3, 30, 300):
+        zs = [f"z{i}" for i in range(n)]
+        acl = access_control("b", zs, {"a": zs[: n // 2], "b": zs[n // 2 :]})
+        n_keys = sum(len(r["key_exprs"]) for r in acl["rules"])
+        assert n_keys == 2 * n + 7, n
+        assert len(acl["policies"]) == n + 3 + 2
 
 
 def test_a_zone_host_speaks_for_its_own_zones_only(tmp_path: Path) -> None:
     """A zone host's certificate (zones-<host>) and its access-control rules: puts and tokens of the
     other zones denied, its own zones' allowed, the plant's keys denied (read from the rules the
-    nodes load, independently of how they are built)."""
+    nodes load, through the evaluator above)."""
     from building.transport.credentials import Credentials, access_control, init_keys
 
     zones = ["central", "west", "east", "north"]
@@ -123,20 +164,12 @@ def test_a_zone_host_speaks_for_its_own_zones_only(tmp_path: Path) -> None:
     assert again.zone_hosts == {"a": ("central", "west")}
     again.check("zones-a", "b")  # its files exist, its key is private
     acl = access_control("b", zones, again.zone_hosts)
-    (policy,) = [p for p in acl["policies"] if p["subjects"] == ["zones-a"]]
-    rules = {r["id"]: r for r in acl["rules"]}
-    denied_put = {
-        k for rid in policy["rules"] for k in rules[rid]["key_exprs"] if "put" in rules[rid]["messages"]
-    }
-    denied_tok = {
-        k
-        for rid in policy["rules"]
-        for k in rules[rid]["key_exprs"]
-        if "liveliness_token" in rules[rid]["messages"]
-    }
-    assert {"zonempc/b/zone/east/**", "zonempc/b/zone/north/**", "zonempc/b/plant/**"} <= denied_put
-    assert not {k for k in denied_put if k.startswith(("zonempc/b/zone/central", "zonempc/b/zone/west"))}
-    assert {"zonempc/b/alive/zone/east", "zonempc/b/alive/zone/north"} <= denied_tok
-    assert not {k for k in denied_tok if k in ("zonempc/b/alive/zone/central", "zonempc/b/alive/zone/west")}
+    for z in zones:
+        mine = z in ("central", "west")
+        for kind in ("plan", "command", "telemetry"):
+            assert _denied(acl, "zones-a", "put", f"zonempc/b/zone/{z}/{kind}") is not mine, z
+        assert _denied(acl, "zones-a", "liveliness_token", f"zonempc/b/alive/zone/{z}") is not mine, z
+    assert _denied(acl, "zones-a", "put", "zonempc/b/plant/state")
+    assert _denied(acl, "zones-a", "reply", "zonempc/b/plant/history")
     assert any(s["cert_common_names"] == ["zones-a"] for s in acl["subjects"])
     assert creds.zone_hosts == again.zone_hosts
