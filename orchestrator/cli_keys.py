@@ -6,6 +6,7 @@ Mount with ``keys_app`` (cli.py does).
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Annotated
 
@@ -15,6 +16,7 @@ from building.errors import ScenarioError
 from building.scenario import DEFAULT_SCENARIO, load_scenario
 from building.transport.credentials import CredentialsError, init_keys
 from orchestrator.cli_common import fail
+from zone_controller.host import part_of
 
 __all__ = ["keys_app"]
 
@@ -48,8 +50,9 @@ def keys_init(
         list[str] | None,
         typer.Option(
             "--zone-host",
-            help="A zone host and the zones it runs, NAME=Z1,Z2,... (repeat): a certificate zones-NAME "
-            "that speaks for those zones only (`zonempc zones --host NAME`).",
+            help="A zone host and the zones it runs, NAME=Z1,Z2,... or NAME=i/n (the zones of "
+            "`zonempc zones --part i/n`) (repeat): a certificate zones-NAME that speaks for those zones "
+            "only (`zonempc zones --host NAME`).",
             show_default=False,
         ),
     ] = None,
@@ -64,8 +67,11 @@ def keys_init(
         for item in zone_host or ():
             name, sep, members = item.partition("=")
             if not sep or not name or not members:
-                raise ValueError(f"--zone-host must be NAME=Z1,Z2,..., got {item!r}")
-            hosts_of[name] = [m.strip() for m in members.split(",") if m.strip()]
+                raise ValueError(f"--zone-host must be NAME=Z1,Z2,... or NAME=i/n, got {item!r}")
+            if re.fullmatch(r"\s*\d+\s*/\s*\d+\s*", members):  # a slice, as `zonempc zones --part i/n`
+                hosts_of[name] = part_of(zones, members.replace(" ", ""))
+            else:
+                hosts_of[name] = [m.strip() for m in members.split(",") if m.strip()]
         creds = init_keys(directory, building, zones, hosts=list(host or ()), days=days, zone_hosts=hosts_of)
     except (ScenarioError, CredentialsError, ValueError, OSError) as exc:
         raise fail(str(exc)) from None

@@ -31,11 +31,14 @@ def router_config(
     *,
     creds: Credentials | None = None,
     insecure: bool = False,
+    connect: list[str] | None = None,
 ) -> zenoh.Config:
-    """Router-mode configuration listening on ``listen`` (items may be comma-separated); secure with
+    """Router-mode configuration listening on ``listen`` and linked to the routers at ``connect``
+    (items may be comma-separated: a floor's router linked to the campus's core router); secure with
     ``creds`` (the ``router`` node's certificate), else loopback only unless ``insecure``."""
     eps = [e for item in listen for e in bus.split_endpoints(item)]
-    cfg = bus.make_config(mode="router", listen=eps, config_file=zenoh_config)
+    con = [e for item in connect or () for e in bus.split_endpoints(item)]
+    cfg = bus.make_config(mode="router", listen=eps, connect=con, config_file=zenoh_config)
     bus.apply_security(cfg, creds, "router", None, insecure=insecure)
     return cfg
 
@@ -57,6 +60,14 @@ def router_cmd(
     listen: Annotated[
         list[str] | None,
         typer.Option("--listen", help="Endpoint(s) to listen on (env ZONEMPC_LISTEN).", show_default=False),
+    ] = None,
+    connect: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--connect",
+            help="Other routers to link to, e.g. a campus's core router (repeat or comma-separate).",
+            show_default=False,
+        ),
     ] = None,
     zenoh_config: Annotated[
         Path | None, typer.Option("--zenoh-config", help="Zenoh JSON5 config file (env ZENOH_CONFIG).")
@@ -90,7 +101,7 @@ def router_cmd(
         creds = bus.load_credentials(keys_dir, insecure)
         default = "tls/127.0.0.1:7447" if creds else "tcp/127.0.0.1:7447"
         eps = list(listen or ()) or list(bus.endpoints_from_env(bus.ENV_LISTEN)) or [default]
-        serve_router(router_config(eps, zenoh_config, creds=creds, insecure=insecure))
+        serve_router(router_config(eps, zenoh_config, creds=creds, insecure=insecure, connect=connect))
     except bus.BusError as exc:
         log.error("%s", exc)
         raise typer.Exit(code=1) from None

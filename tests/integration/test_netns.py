@@ -8,12 +8,13 @@ namespaces cannot be made (not root, or `ip netns add` fails)."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import signal
 import subprocess
 import sys
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +28,7 @@ from building.wire import keys
 from orchestrator.launch import stop_group
 from orchestrator.simulate import simulate
 from plant_sim.timeseries import read_csv
+from zone_controller.host import part_of
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 
@@ -37,15 +39,14 @@ def _ip(*args: str) -> None:
     subprocess.run(["ip", *args], check=True, capture_output=True, text=True)
 
 
-@pytest.fixture
-def netns() -> Iterator[dict[str, str]]:
-    """Namespaces hub, plant and one per zone; returns {role: (namespace)} plus the router address."""
+@contextlib.contextmanager
+def _namespaces(roles: Sequence[str]) -> Iterator[dict[str, str]]:
+    """Namespaces hub and one per role; yields {role: namespace} plus the router's address."""
     if os.geteuid() != 0 or shutil.which("ip") is None:
         pytest.skip("network namespaces need root and iproute2")
     tag = f"{os.getpid() % 100000}"
     net = f"10.{200 + os.getpid() % 50}.{os.getpid() % 250}"
     hub = f"zmh{tag}"
-    roles = ["plant", *ZONES]
     made: list[str] = []
     host_if = f"zmv{tag}h"
     try:
@@ -81,6 +82,20 @@ def netns() -> Iterator[dict[str, str]]:
             subprocess.run(["ip", "netns", "del", ns], capture_output=True)
 
 
+@pytest.fixture
+def netns() -> Iterator[dict[str, str]]:
+    """Namespaces hub, plant and one per zone."""
+    with _namespaces(["plant", *ZONES]) as out:
+        yield out
+
+
+@pytest.fixture
+def netns_hosts() -> Iterator[dict[str, str]]:
+    """Namespaces hub, plant and two zone hosts."""
+    with _namespaces(["plant", "h1", "h2"]) as out:
+        yield out
+
+
 def _host_keys(keys_dir: Path, node: str, dest: Path) -> Path:
     """What one host gets: the manifest, the CA's certificate and the node's own certificate and key
     (never the CA's key nor another node's), key mode 0600 kept."""
@@ -88,6 +103,82 @@ def _host_keys(keys_dir: Path, node: str, dest: Path) -> Path:
     for name in (MANIFEST, "ca.pem", f"{node}.pem", f"{node}.key"):
         shutil.copy2(keys_dir / name, dest / name)
     return dest
+
+
+class _Hosts:
+    """Processes started in namespaces (``ip netns exec``), output to files, stopped at the end."""
+
+    def __init__(self, tmp_path: Path) -> None:
+        self.tmp = tmp_path
+        self.procs: list[tuple[subprocess.Popen[bytes], Path]] = []
+
+    def start(self, ns: str, name: str, *argv: str) -> subprocess.Popen[bytes]:
+        log = self.tmp / f"{name}.log"
+        with log.open("wb") as fh:
+            p = subprocess.Popen(
+                ["ip", "netns", "exec", ns, sys.executable, "-m", *argv],
+                stdout=fh,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+            )
+        self.procs.append((p, log))
+        return p
+
+    def stop(self, ok: bool) -> None:
+        for p, _ in self.procs:
+            stop_group(p, first=signal.SIGINT, grace_s=5.0)
+        if not ok:
+            print_logs([log for _, log in self.procs])
+
+
+def _assert_equals_simulate(out: Path) -> None:
+    ref = simulate(load_scenario(DEFAULT_SCENARIO)).recorder
+    _, _, _, num, txt = read_csv(out / "timeseries.csv")
+    assert not num["failsafe"].any()
+    for f in ("t_room_c", "t_supply_c"):
+        np.testing.assert_allclose(num[f], ref.num[f], rtol=0, atol=1e-9, err_msg=f)
+    assert txt["mode"] == ref.text["mode"]
+
+
+@pytest.mark.timeout(240)
+def test_plant_and_two_zone_hosts_in_three_namespaces(netns_hosts: dict[str, str], tmp_path: Path) -> None:
+    """The plant and two zone hosts (three zones each, `zonempc zones --part i/2 --host h<i>`), each in
+    a namespace of its own with only its own credentials, clients of a router in the hub: the run
+    equals `simulate`, no step in failsafe."""
+    ns = netns_hosts
+    ep = f"tls/{ns['router_ip']}:7447"
+    b = "netnshosts"
+    groups = {f"h{i}": part_of(list(ZONES), f"{i}/2") for i in (1, 2)}
+    creds = init_keys(tmp_path / "keys", b, ZONES, hosts=[ns["router_ip"]], zone_hosts=groups)
+    hosts = {n: _host_keys(creds.directory, n, tmp_path / f"host-{n}") for n in node_names(ZONES, groups)}
+    run = _Hosts(tmp_path)
+    out = tmp_path / "out"
+    ok = False
+    try:
+        run.start(
+            ns["router"], "router", "orchestrator", "router", "--keys", str(hosts["router"]), "--listen", ep
+        )
+        watch = node_config([ep], None, None, connect_timeout_s=20)
+        secure_config(watch, creds, "orchestrator")
+        with open_session(watch) as watcher:
+            plant = run.start(
+                ns["plant"], "plant", "plant_sim", DEFAULT_SCENARIO, "--connect", ep,
+                "--keys", str(hosts["plant"]), "--out", str(out),
+            )  # fmt: skip
+            for h in groups:  # the scenario from the plant, the building from the credentials
+                i = h[1:]
+                run.start(
+                    ns[h], f"zones-{h}", "zone_controller.zones", "--part", f"{i}/2", "--host", h,
+                    "--connect", ep, "--keys", str(hosts[f"zones-{h}"]),
+                )  # fmt: skip
+            wait_for_liveliness(watcher, keys.all_alive(b), 7, timeout_s=60)
+            assert plant.wait(timeout=90) == 0
+        _assert_equals_simulate(out)
+        for h, g in groups.items():
+            assert f"ready: 3 zones ({' '.join(g)})" in (tmp_path / f"zones-{h}.log").read_text()
+        ok = True
+    finally:
+        run.stop(ok)
 
 
 def test_run_across_network_namespaces(netns: dict[str, str], tmp_path: Path) -> None:
