@@ -75,6 +75,7 @@ def _namespaces(roles: Sequence[str]) -> Iterator[dict[str, str]]:
             _ip("-n", ns, "link", "set", "eth0", "up")
             _ip("-n", ns, "link", "set", "lo", "up")
             out[role] = ns
+            out[f"{role}_ip"] = f"{net}.{10 + i}"
         yield out
     finally:
         subprocess.run(["ip", "link", "del", host_if], capture_output=True)
@@ -143,13 +144,16 @@ def _assert_equals_simulate(out: Path) -> None:
 @pytest.mark.timeout(240)
 def test_plant_and_two_zone_hosts_in_three_namespaces(netns_hosts: dict[str, str], tmp_path: Path) -> None:
     """The plant and two zone hosts (three zones each, `zonempc zones --part i/2 --host h<i>`), each in
-    a namespace of its own with only its own credentials, clients of a router in the hub: the run
+    a namespace of its own with only its own credentials: the plant and host 1 clients of the core
+    router (hub), host 2 a client of a floor router in its own namespace linked to the core
+    (`zonempc router --connect`), so host 1's plans reach host 2's zones over two routers. The run
     equals `simulate`, no step in failsafe."""
     ns = netns_hosts
     ep = f"tls/{ns['router_ip']}:7447"
+    floor_ep = f"tls/{ns['h2_ip']}:7447"
     b = "netnshosts"
     groups = {f"h{i}": part_of(list(ZONES), f"{i}/2") for i in (1, 2)}
-    creds = init_keys(tmp_path / "keys", b, ZONES, hosts=[ns["router_ip"]], zone_hosts=groups)
+    creds = init_keys(tmp_path / "keys", b, ZONES, hosts=[ns["router_ip"], ns["h2_ip"]], zone_hosts=groups)
     hosts = {n: _host_keys(creds.directory, n, tmp_path / f"host-{n}") for n in node_names(ZONES, groups)}
     run = _Hosts(tmp_path)
     out = tmp_path / "out"
@@ -158,6 +162,10 @@ def test_plant_and_two_zone_hosts_in_three_namespaces(netns_hosts: dict[str, str
         run.start(
             ns["router"], "router", "orchestrator", "router", "--keys", str(hosts["router"]), "--listen", ep
         )
+        run.start(
+            ns["h2"], "floor-router", "orchestrator", "router", "--keys", str(hosts["router"]),
+            "--listen", floor_ep, "--connect", ep,
+        )  # fmt: skip
         watch = node_config([ep], None, None, connect_timeout_s=20)
         secure_config(watch, creds, "orchestrator")
         with open_session(watch) as watcher:
@@ -165,11 +173,10 @@ def test_plant_and_two_zone_hosts_in_three_namespaces(netns_hosts: dict[str, str
                 ns["plant"], "plant", "plant_sim", DEFAULT_SCENARIO, "--connect", ep,
                 "--keys", str(hosts["plant"]), "--out", str(out),
             )  # fmt: skip
-            for h in groups:  # the scenario from the plant, the building from the credentials
-                i = h[1:]
+            for h, via in (("h1", ep), ("h2", floor_ep)):  # the scenario from the plant
                 run.start(
-                    ns[h], f"zones-{h}", "zone_controller.zones", "--part", f"{i}/2", "--host", h,
-                    "--connect", ep, "--keys", str(hosts[f"zones-{h}"]),
+                    ns[h], f"zones-{h}", "zone_controller.zones", "--part", f"{h[1:]}/2", "--host", h,
+                    "--connect", via, "--keys", str(hosts[f"zones-{h}"]),
                 )  # fmt: skip
             wait_for_liveliness(watcher, keys.all_alive(b), 7, timeout_s=60)
             assert plant.wait(timeout=90) == 0
