@@ -646,8 +646,9 @@ def plant_cmd(
             connect, listen, zenoh_config, default_mode="router", listen_mode="router", mode=mode
         )
         bus.apply_security(cfg, creds, "plant", b, insecure=insecure)
-        if not bus.use_node_runtime(cfg):  # before the session: Zenoh reads it when it starts
-            log.info("Zenoh thread pools: %s", os.environ.get(bus.ENV_RUNTIME) or "Zenoh's defaults (router)")
+        # before the session: Zenoh reads it when it starts
+        if not bus.use_node_runtime(cfg, long=len(scn.zones) > bus.PLANT_SINGLE_WORKER_MAX_ZONES):
+            log.info("Zenoh thread pools: %s", os.environ.get(bus.ENV_RUNTIME) or "Zenoh's defaults")
         opts = PlantOptions(b, out, deadline_s, realtime, speed, wait_zones_s, max_steps=max_steps)
         opts.history_steps = history_steps
         run_plant(scn, cfg, opts)

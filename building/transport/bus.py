@@ -77,6 +77,7 @@ __all__ = [
     "GONE",
     "NODE_RUNTIME",
     "NODE_STACK_BYTES",
+    "PLANT_SINGLE_WORKER_MAX_ZONES",
     "BusError",
     "LockedPublisher",
     "NodeLock",
@@ -413,7 +414,11 @@ def use_node_stack() -> bool:
     return True
 
 
-def use_node_runtime(cfg: zenoh.Config, *, bursts: bool = False) -> bool:
+PLANT_SINGLE_WORKER_MAX_ZONES: Final = 50
+"""Zones of a building above which its plant keeps Zenoh's thread pools (``use_node_runtime(long=True)``)."""
+
+
+def use_node_runtime(cfg: zenoh.Config, *, bursts: bool = False, long: bool = False) -> bool:
     """Default ``ZENOH_RUNTIME`` to ``NODE_RUNTIME`` in this process unless ``cfg`` is a router's;
     return whether it did. Call it before the first session (Zenoh reads the variable once, when
     its runtime starts). An explicit value is kept; an empty one (which would make Zenoh panic) is
@@ -424,9 +429,12 @@ def use_node_runtime(cfg: zenoh.Config, *, bursts: bool = False) -> bool:
     clients, missed every deadline and dropped its links). So does a node that publishes a burst
     from one callback (``bursts``: a zone host, several zones' plans per State): on one thread a put
     that finds its queue full waits for the very thread it blocks, and Zenoh closes the link after
-    5 s."""
+    5 s. And so does a node whose callbacks run long (``long``: the plant of a building of more than
+    ``PLANT_SINGLE_WORKER_MAX_ZONES`` zones): on one worker the secure campus-100 plant lost every
+    link at once at step 1 (its zones' tokens gone, failsafe, back a step later) in 4 of 10 runs on a
+    loaded machine, on Zenoh's pools in none of 9; campus-1000's lost them all the time."""
     use_node_stack()
-    if bursts or _cfg_get(cfg, "mode") == "router":
+    if bursts or long or _cfg_get(cfg, "mode") == "router":
         if os.environ.get(ENV_RUNTIME) in ("", NODE_RUNTIME):
             del os.environ[ENV_RUNTIME]
         return False

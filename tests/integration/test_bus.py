@@ -217,6 +217,8 @@ def test_node_runtime_is_for_nodes_that_do_not_route(monkeypatch: pytest.MonkeyP
     """One Zenoh worker thread for a client or peer node; a router keeps Zenoh's pools (an empty
     value, which would make Zenoh panic, is removed); an explicit value is kept."""
     monkeypatch.setenv(ENV_RUNTIME, "")  # recorded now, so the variable is restored at the end
+    monkeypatch.setenv("RUST_MIN_STACK", "1")  # (use_node_runtime sets it: restored at the end too)
+    monkeypatch.delenv("RUST_MIN_STACK")
     for mode, env, want_env, want_ret in (
         ("client", None, NODE_RUNTIME, True),
         ("peer", "", NODE_RUNTIME, True),
@@ -239,7 +241,11 @@ def test_node_runtime_is_for_nodes_that_do_not_route(monkeypatch: pytest.MonkeyP
     cfg.insert_json5("access_control", json.dumps(access_control("b", [f"z{i}" for i in range(1000)])))
     assert use_node_runtime(cfg) is True
     assert os.environ.get(ENV_RUNTIME) == NODE_RUNTIME
-    # a zone host (a burst of plans from one callback) keeps Zenoh's pools, even where a zone set the worker
+    # a plant of many zones (long callbacks) keeps Zenoh's pools, as does a zone host (a burst of plans
+    # from one callback), even where a zone set the worker
+    monkeypatch.delenv(ENV_RUNTIME, raising=False)
+    assert use_node_runtime(make_config(mode="peer", listen=["tcp/127.0.0.1:0"]), long=True) is False
+    assert os.environ.get(ENV_RUNTIME) is None
     monkeypatch.setenv(ENV_RUNTIME, NODE_RUNTIME)
     assert use_node_runtime(make_config(mode="peer", listen=["tcp/127.0.0.1:0"]), bursts=True) is False
     assert os.environ.get(ENV_RUNTIME) is None
