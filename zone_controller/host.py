@@ -136,7 +136,8 @@ class ZoneHost:
         for node in self._nodes:
             node.declare(shared=True)
         self.bus.watch(keys.all_alive(self.b, "zone"), self.on_zone)
-        self.bus.subscribe(keys.plant_state(self.b), self.on_state)
+        # every zone's step and its plan and command: on the host's main thread, not Zenoh's
+        self.bus.subscribe(keys.plant_state(self.b), self.on_state, main=True)
 
     def announce(self) -> None:
         """Each zone's liveliness token (after ``declare``)."""

@@ -99,8 +99,12 @@ class Bus(Protocol):
         plans to each other itself)."""
         ...
 
-    def subscribe(self, key: str, fn: Callable[[str, bytes], None]) -> Declared:
-        """``fn(key, payload)`` for every sample published on a key matching ``key``."""
+    def subscribe(self, key: str, fn: Callable[[str, bytes], None], *, main: bool = False) -> Declared:
+        """``fn(key, payload)`` for every sample published on a key matching ``key``. ``main``: ``fn``
+        is heavy or publishes a burst (a zone host's State: every zone's step, plan and command), so it
+        runs on the node's main thread, not on the bus's delivery thread (Zenoh: handed over through
+        the node's event queue; what it publishes goes out from the main thread, never blocking one of
+        Zenoh's own threads on a full queue). In memory there is one thread: the same as without."""
         ...
 
     def declare_token(self, key: str) -> Declared:

@@ -388,7 +388,7 @@ class MemoryBus:
             raise ValueError(f"unknown priority {priority!r}")
         return _MemoryPublisher(self, key, remote_only)
 
-    def subscribe(self, key: str, fn: Callable[[str, bytes], None]) -> _Decl:
+    def subscribe(self, key: str, fn: Callable[[str, bytes], None], *, main: bool = False) -> _Decl:
         d = self._declare("sub", key, fn)
         self.net._subs.append(d)
         self.net._match.clear()

@@ -6,6 +6,9 @@ Per method, the helper of ``building.transport.bus`` it rests on and the thread 
 * ``subscribe`` — ``bus.subscribe_callback`` (``indirect=False``, ``keep_thread_state``): Zenoh's own
   worker thread, under the node lock (``NodeLock.guard``); what the callback publishes goes out at
   once. This is the lockstep's hot path: one frame of Python around the state machine's handler.
+  ``subscribe(main=True)``: the callback only puts the sample on the node's event queue, and the
+  main thread runs the handler under ``locked()`` (a zone host's State: the steps of all its zones,
+  and hundreds of puts, which on one of Zenoh's threads could wait on a full queue for that thread).
 * ``watch`` — ``bus.subscribe_liveliness``; ``serve`` — a queryable; ``query`` — ``session.get``
   with a callback handler (it returns at once; it is fine inside a worker callback): their callbacks
   run on Zenoh's callback threads, under ``NodeLock.locked()``, so what they publish (or reply) goes
@@ -113,8 +116,18 @@ class ZenohBus:
         self._decls.append(pub)
         return self.node.publisher(pub)
 
-    def subscribe(self, key: str, fn: Callable[[str, bytes], None]) -> zenoh.Subscriber[None]:
-        sub = zbus.subscribe_callback(self.session, key, self.node.guard(fn))
+    def subscribe(
+        self, key: str, fn: Callable[[str, bytes], None], *, main: bool = False
+    ) -> zenoh.Subscriber[None]:
+        if main:  # to the main thread (serve_until), which runs it under locked()
+            events = self.events
+
+            def hand_over(k: str, payload: bytes) -> None:
+                events.put(("call", (fn, k, payload)))
+
+            sub = zbus.subscribe_callback(self.session, key, hand_over)
+        else:
+            sub = zbus.subscribe_callback(self.session, key, self.node.guard(fn))
         self._decls.append(sub)
         return sub
 
@@ -209,6 +222,15 @@ class ZenohBus:
             else:
                 if tag == "error":
                     raise NodeCrash(f"{self.name}: a callback failed: {item!r}") from item
+                if tag == "call":  # a subscriber's sample handed to this thread (subscribe(main=True))
+                    fn, key, payload = item
+                    try:
+                        with self.node.locked():
+                            if not self.node.stopped:
+                                fn(key, payload)
+                    except Exception as exc:  # a bug in the handler: never taken for a user error
+                        self.node.stopped = True
+                        raise NodeCrash(f"{self.name}: a callback failed: {exc!r}") from exc
             try:
                 with self.node.locked():
                     if not self.node.stopped:
