@@ -5,6 +5,8 @@ host's zones run on, and a restarted host resyncs its zones."""
 
 from __future__ import annotations
 
+import json
+import os
 import re
 import signal
 import subprocess
@@ -16,7 +18,7 @@ import pytest
 import zenoh
 from integration_helpers import wait_for_state
 
-from building.scenario import load_scenario
+from building.scenario import builtin_text, load_scenario, parse_scenario
 from building.transport.bus import wait_for_liveliness
 from building.wire import keys
 from orchestrator.launch import stop_group
@@ -81,9 +83,8 @@ def test_a_killed_host_leaves_its_zones_to_failsafe_and_a_restarted_one_resyncs(
 
 def test_campus_100_in_four_secure_zone_hosts_equals_simulate(tmp_path: Path) -> None:
     """100 generated offices in 4 zone hosts, secure (the default): every step commanded, equal to
-    simulate. Secure, on Zenoh's single-worker runtime, the plant once crashed here (SIGSEGV in
-    OpenBLAS on the worker thread, most likely its stack): nodes with access control this large keep
-    Zenoh's pools (bus.use_node_runtime)."""
+    simulate. The plant once crashed here (SIGSEGV in OpenBLAS on Zenoh's thread, its 2 MiB stack
+    overflowed): Zenoh's threads now get the nodes' stack (bus.use_node_stack)."""
     out = tmp_path / "out"
     argv = [sys.executable, "-m", "orchestrator", "run", "campus-100", "--zones-per-process", "25"]
     r = subprocess.run(
@@ -96,3 +97,30 @@ def test_campus_100_in_four_secure_zone_hosts_equals_simulate(tmp_path: Path) ->
     assert not num["failsafe"].any()
     for f in ("t_room_c", "t_supply_c"):
         np.testing.assert_allclose(num[f], ref.num[f], rtol=0, atol=1e-9, err_msg=f)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(1200)
+@pytest.mark.skipif(
+    os.environ.get("ZONEMPC_CAMPUS_1000") != "1", reason="minutes on two cores: set ZONEMPC_CAMPUS_1000=1"
+)
+def test_campus_1000_in_four_secure_zone_hosts_equals_simulate(tmp_path: Path) -> None:
+    """1,000 generated offices in 4 secure zone hosts of 250, three steps (the scenario's duration cut):
+    every step commanded, no plan stale, equal to simulate to 1e-9. A long deadline: a loaded
+    machine must measure the lockstep, not the failsafe (the steps close as soon as all are in)."""
+    text = re.sub(r"(?m)^duration_s\s*=.*$", "duration_s = 1800.0", builtin_text("campus-1000"), count=1)
+    scn_file = tmp_path / "campus-1000-3.toml"
+    scn_file.write_text(text)
+    out = tmp_path / "out"
+    argv = [sys.executable, "-m", "orchestrator", "run", str(scn_file), "--zones-per-process", "250"]
+    argv += ["--deadline-s", "120", "--out", str(out), "--no-report"]
+    r = subprocess.run(argv, capture_output=True, text=True, timeout=900, check=False)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    ref = simulate(parse_scenario(text, str(scn_file))).recorder
+    _, _, _, num, _ = read_csv(out / "timeseries.csv")
+    assert num["t_room_c"].shape == (3, 1000)
+    assert not num["failsafe"].any()
+    for f in ("t_room_c", "t_supply_c", "v"):
+        np.testing.assert_allclose(num[f], ref.num[f], rtol=0, atol=1e-9, err_msg=f)
+    stale = sum(json.loads(f.read_text())["stale_plans"] for f in (out / "logs").glob("zone-*.json"))
+    assert stale == 0
