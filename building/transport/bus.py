@@ -430,9 +430,10 @@ def use_node_runtime(cfg: zenoh.Config, *, bursts: bool = False, long: bool = Fa
     from one callback (``bursts``: a zone host, several zones' plans per State): on one thread a put
     that finds its queue full waits for the very thread it blocks, and Zenoh closes the link after
     5 s. And so does a node whose callbacks run long (``long``: the plant of a building of more than
-    ``PLANT_SINGLE_WORKER_MAX_ZONES`` zones): on one worker the secure campus-100 plant lost every
-    link at once at step 1 (its zones' tokens gone, failsafe, back a step later) in 4 of 10 runs on a
-    loaded machine, on Zenoh's pools in none of 9; campus-1000's lost them all the time."""
+    ``PLANT_SINGLE_WORKER_MAX_ZONES`` zones): on one worker the secure campus-100 plant saw every
+    zone's token go at once at step 1 (a step of failsafe, the tokens back a step later) in 10 of 20
+    runs on a loaded machine (load 14-20), on Zenoh's pools in none of 8. (With the former deny-rule
+    access control it did not in 9 runs on one worker: the cause is not known.)"""
     use_node_stack()
     if bursts or long or _cfg_get(cfg, "mode") == "router":
         if os.environ.get(ENV_RUNTIME) in ("", NODE_RUNTIME):
