@@ -647,8 +647,10 @@ def plant_cmd(
         )
         bus.apply_security(cfg, creds, "plant", b, insecure=insecure)
         # before the session: Zenoh reads it when it starts
-        if not bus.use_node_runtime(cfg, long=len(scn.zones) > bus.PLANT_SINGLE_WORKER_MAX_ZONES):
-            log.info("Zenoh thread pools: %s", os.environ.get(bus.ENV_RUNTIME) or "Zenoh's defaults")
+        many = len(scn.zones) > bus.PLANT_SINGLE_WORKER_MAX_ZONES
+        if not bus.use_node_runtime(cfg, long=many):
+            why = f"more than {bus.PLANT_SINGLE_WORKER_MAX_ZONES} zones" if many else "router"
+            log.info("Zenoh thread pools: %s", os.environ.get(bus.ENV_RUNTIME) or f"Zenoh's defaults ({why})")
         opts = PlantOptions(b, out, deadline_s, realtime, speed, wait_zones_s, max_steps=max_steps)
         opts.history_steps = history_steps
         run_plant(scn, cfg, opts)
