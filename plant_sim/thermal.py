@@ -12,6 +12,16 @@ with [Φ, Γ_u, Γ_e] read off the matrix exponential of the augmented system
 is cached per distinct facade vector, so a year with a few window openings computes a handful of
 exponentials. Without mass nodes x = T and this is the paper's eq. 2.
 
+A large building (``SPARSE_MIN_STATES`` states or more: a campus) is not discretised densely: Φ of a
+grid of offices is a full n × n matrix (8 MB and a dense product of ~1 ms per step at 1,000 zones,
+and an exponential of a 3n × 3n matrix, ~5 s, to begin with), while A has a handful of entries a row
+(the zone, its walls, its mass node). The sparse plant integrates the same ZOH step from A directly:
+with r = B_u Tu + e held, x(t + h) = x + Σ_{j≥1} hʲ/j! A^{j−1} (A x + r), the Taylor series of the
+exact solution, summed to a remainder below 1e-17 of the step's change (``_series_terms``: the number
+of terms from the bound ‖hA‖^J e^‖hA‖ / (J+1)!, in ``n_sub`` substeps of h = dt/n_sub so that
+‖hA‖∞ ≤ 2). Each term is one sparse product, O(nnz); no n × n matrix is formed. It agrees with the
+dense plant to round-off (tests/unit/test_sparse_plant.py: ≤ 1e-12 K over a day of a generated building).
+
 Timing convention (written once, used by plant and controllers alike): the outdoor temperature and the
 supply air held over [t_k, t_k+1) act on T(k+1).
 
@@ -20,12 +30,31 @@ Shapes: every per-zone signal is ``(n_zones,)``; the state ``(n_zones + n_mass,)
 
 from __future__ import annotations
 
+import math
+from typing import Final
+
 import numpy as np
+import scipy.sparse as sp
 from scipy.linalg import expm
 
 from building.scenario.thermal import ThermalNetwork
 
-__all__ = ["CoupledPlant", "discretise", "discretise_state"]
+__all__ = ["SPARSE_MIN_STATES", "CoupledPlant", "discretise", "discretise_state"]
+
+SPARSE_MIN_STATES: Final = 400
+"""From this many states (zones + mass nodes) on, ``CoupledPlant`` integrates sparsely (module docstring)."""
+
+_SERIES_TOL: Final = 1e-17  # the Taylor remainder, relative to the step's change
+_SERIES_NORM_MAX: Final = 2.0  # ‖hA‖∞ of one substep
+
+
+def _series_terms(nu: float) -> int:
+    """The smallest J with ν^J e^ν / (J+1)! ≤ _SERIES_TOL: the tail of Σ_j ν^(j−1)/j! after J terms."""
+    j, term = 1, nu / 2.0  # term = ν^j / (j+1)!
+    while term * math.exp(nu) > _SERIES_TOL:
+        j += 1
+        term *= nu / (j + 1)
+    return j
 
 
 def _zoh(a: np.ndarray, b_u: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -74,6 +103,9 @@ class CoupledPlant:
     t_init_c : (n_zones,) array_like
     t_mass_init_c : (n_mass,) array_like, optional
         Initial temperatures of the mass nodes (``net.mass_zones`` order); default: their zones' air.
+    sparse : bool, optional
+        Integrate with the sparse series (module docstring) instead of the dense ZOH matrices;
+        default: from ``SPARSE_MIN_STATES`` states on.
     """
 
     def __init__(
@@ -82,6 +114,8 @@ class CoupledPlant:
         dt_s: float,
         t_init_c: np.ndarray,
         t_mass_init_c: np.ndarray | None = None,
+        *,
+        sparse: bool | None = None,
     ) -> None:
         if not dt_s > 0:
             raise ValueError(f"dt_s must be positive, got {dt_s}")
@@ -94,6 +128,10 @@ class CoupledPlant:
         self.x = np.concatenate([t_air, t_mass])
         self._n = n
         self._cache: dict[bytes, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self.sparse = self.x.size >= SPARSE_MIN_STATES if sparse is None else bool(sparse)
+        self._b_u = net.g_flow_w_per_k / net.c_j_per_k  # B_u's diagonal (the air rows)
+        self._r = np.zeros(self.x.size)
+        self._sparse_cache: dict[bytes, tuple[sp.csr_array, int, int]] = {}
 
     @property
     def t_room_c(self) -> np.ndarray:
@@ -113,6 +151,37 @@ class CoupledPlant:
             self._cache[key] = mats
         return mats
 
+    def _sparse_system(self, g_fac: np.ndarray) -> tuple[sp.csr_array, int, int]:
+        """(h·A as CSR, substeps, series terms) for this facade vector (cached like the dense matrices)."""
+        key = g_fac.tobytes()
+        got = self._sparse_cache.get(key)
+        if got is None:
+            a, _ = self.net.state_space(g_fac)
+            nu = float(np.abs(a).sum(axis=1).max()) * self.dt_s  # ‖A dt‖∞
+            n_sub = max(1, math.ceil(nu / _SERIES_NORM_MAX))
+            h = self.dt_s / n_sub
+            got = (sp.csr_array(a * h), n_sub, _series_terms(nu / n_sub))
+            self._sparse_cache[key] = got
+        return got
+
+    def _step_sparse(self, t_supply_c: np.ndarray, e: np.ndarray, g_fac: np.ndarray) -> None:
+        ha, n_sub, n_terms = self._sparse_system(g_fac)
+        h = self.dt_s / n_sub
+        r = self._r  # h (B_u Tu + e), held over the step
+        r[:] = e
+        r[: self._n] += self._b_u * t_supply_c
+        r *= h
+        x = self.x
+        for _ in range(n_sub):
+            term = ha @ x + r  # h (A x + r): the first term of the series
+            acc = x + term
+            for j in range(2, n_terms + 1):
+                term = ha @ term
+                term /= j
+                acc += term
+            x = acc
+        self.x = x
+
     def step(
         self,
         t_supply_c: np.ndarray,
@@ -121,7 +190,10 @@ class CoupledPlant:
         g_facade_w_per_k: np.ndarray,
     ) -> np.ndarray:
         """Advance one step with every input held; return the new T (n_zones,) (a view of the state)."""
-        phi, gam_u, gam_e = self._matrices(g_facade_w_per_k)
         e = self.net.exogenous(gains_w, g_facade_w_per_k, t_out_c)
+        if self.sparse:
+            self._step_sparse(t_supply_c, e, g_facade_w_per_k)
+            return self.t_room_c
+        phi, gam_u, gam_e = self._matrices(g_facade_w_per_k)
         self.x = phi @ self.x + gam_u @ t_supply_c + gam_e @ e
         return self.t_room_c
