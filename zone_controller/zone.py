@@ -253,6 +253,10 @@ class ZoneLogic:
             self._step[dist_mode] = np.ascontiguousarray(np.vstack(rows).T)  # (n_z, n_out)
         self._s_du = slice(0, n_c)
         self._s_y = slice(n_c, n_c + n)
+        # the candidates' scores (_choose): |[Δu | ŷ] − ref| @ weights, buffers reused every step
+        self._score_ref = np.zeros(n_c + n)
+        self._score_w = np.full(n_c + n, self.settings.delta_u)
+        self._score_dev = np.zeros((self._shifts.size, n_c + n))
         self._s_t = slice(n_c + n, 2 * n_c + n)
         self._i_own0 = 2 * n_c + n
         self._s_dy = slice(2 * n_c + n + 1, 2 * n_c + 2 * n + 1)
@@ -377,20 +381,31 @@ class ZoneLogic:
         self._dy_pred = out[self._s_dy] if self._has_dy else None
 
     def _choose(self, out: np.ndarray, w: np.ndarray) -> int:
-        """Eq. 15: the candidate (row of ``out`` and ``w``) of least J, scored against the true setpoint."""
+        """Eq. 15: the candidate (row of ``out`` and ``w``) of least J, scored against the true setpoint.
+
+        J_s = δy Σ_j γ_j |ŷ_sj − w_j| + δy_unocc Σ_j (1 − γ_j) |ŷ_sj − w_j| + δu Σ_i |Δu_si|, as one
+        product |[Δu_s | ŷ_s] − [0 | w]| @ [δu | δy γ + δy_unocc (1 − γ)] (Δu and ŷ are adjacent in
+        ``out``; ``w`` is the unshifted reference, row 0)."""
         cs = self.settings
-        y_pred = out[:, self._s_y]  # (n_cand + n_delay, n_pred)
-        self.y_cand = y_pred.T  # the candidates' predictions (Fig. 5)
+        n_c = self._s_du.stop
+        self.y_cand = out[:, self._s_y].T  # the candidates' predictions (n_pred, n_cand + n_delay) (Fig. 5)
+        ref, wt, dev = self._score_ref, self._score_w, self._score_dev
+        ref[n_c:] = w[0]
         gam = self._occ_win[self._w1]
-        err = np.abs(y_pred - w[0])
-        cost = cs.delta_y * (err * gam).sum(axis=1)
+        np.multiply(gam, cs.delta_y, out=wt[n_c:])
         if cs.delta_y_unocc:
-            cost += cs.delta_y_unocc * (err * (1.0 - gam)).sum(axis=1)
-        cost += cs.delta_u * np.abs(out[:, self._s_du]).sum(axis=1)
+            wt[n_c:] += cs.delta_y_unocc * (1.0 - gam)
+        np.subtract(out[:, : self._s_y.stop], ref, out=dev)
+        np.abs(dev, out=dev)
+        cost = (dev @ wt).tolist()
         # ties go to the first candidate (the smaller shift), also when equal references rounded apart
         # (the rows of one matrix product need not round alike)
-        best = float(cost.min())
-        return int(np.argmax(cost <= best + 1e-12 * (1.0 + abs(best))))
+        best = min(cost)
+        tie = best + 1e-12 * (1.0 + abs(best))
+        for i, c in enumerate(cost):
+            if c <= tie:
+                return i
+        return 0  # not reached: best itself is within the tie
 
     def _y_c(self) -> np.ndarray | None:
         """y(k), ŷ(k+1 … k+n_pred) of the unconstrained moves, when the limits need them (else None)."""
@@ -411,6 +426,22 @@ class ZoneLogic:
         t_nb = self.t_nb_c
         traj[:, 0] = t_nb
         get = nb_plans.get if nb_plans is not None else None
+        if get is not None and self.neighbours:  # the common case in one copy: every plan of one step
+            ps = [get(z) for z in self.neighbours]
+            k_p = [p.k if p is not None else None for p in ps]
+            k0 = k_p[0]
+            if k0 is not None and k0 <= k and k_p.count(k0) == len(k_p):  # no None either
+                off = k - k0
+                try:
+                    preds = np.array([p.t_pred_c for p in ps if p is not None])  # (n_nb, n_pred)
+                except ValueError:  # horizons of different lengths: one by one below
+                    preds = np.zeros((0, 0))
+                if preds.ndim == 2 and preds.shape[1] > off:
+                    n_s = min(n_c, preds.shape[1] - off)
+                    traj[:, 1 : 1 + n_s] = preds[:, off : off + n_s]
+                    if n_s < n_c:  # shifted (or a shorter horizon): the last value held
+                        traj[:, 1 + n_s :] = preds[:, -1:]
+                    return len(ps) if off else 0
         for i, z in enumerate(self.neighbours):
             p = get(z) if get is not None else None
             if p is None:
@@ -420,7 +451,7 @@ class ZoneLogic:
             off = k - p.k
             pred = p.t_pred_c
             n_p = len(pred)
-            if off == 0 and n_p >= n_c:  # the common case: this step's plan
+            if off == 0 and n_p >= n_c:  # this step's plan
                 traj[i, 1:] = pred[:n_c]
                 continue
             seg = pred[off : off + n_c]  # an earlier plan (or a shorter horizon): shifted, last value held
