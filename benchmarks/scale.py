@@ -85,9 +85,7 @@ def distributed(scn: Scenario, ref: SimResult, per_process: int, secure: bool, r
     with tempfile.TemporaryDirectory(prefix="zonempc-scale-") as tmp:
         out = Path(tmp) / "run"
         hosts = zone_hosts(scn.zone_names, per_process)
-        creds = (
-            init_keys(Path(tmp) / "keys", "scale", scn.zone_names, zone_hosts=hosts) if secure else None
-        )
+        creds = init_keys(Path(tmp) / "keys", "scale", scn.zone_names, zone_hosts=hosts) if secure else None
         try:
             meta = run_distributed(
                 scn, out, building="scale", creds=creds, zones_per_process=per_process, log_level="WARNING"
@@ -108,18 +106,25 @@ def distributed(scn: Scenario, ref: SimResult, per_process: int, secure: bool, r
         cpu_hosts = 0.0
         rss = []
         groups = list(hosts.values()) if hosts else [[z] for z in scn.zone_names]
+        no_window = []
         for group in groups:
             st = zs.get(group[0])
-            if st is None or st["cpu_window"] is None:
+            if st is None:
                 row.note = f"no statistics of zone {group[0]}"
                 return
-            w = st["cpu_window"]
-            cpu_hosts += w["cpu_s"] / max(1, w["steps"])
             rss.append(st["peak_rss_mb"] / len(group))
+            w = st["cpu_window"]
+            if w is None or w["steps"] < 1:
+                no_window.append(group[0])
+                continue
+            cpu_hosts += w["cpu_s"] / w["steps"]
+        row.rss_per_zone_mb = max(rss)
         cpu_plant = p["cpu_run_s"] / n
         row.plant_us = 1e6 * cpu_plant / nz
-        row.dist_us = 1e6 * (cpu_plant + cpu_hosts) / nz
-        row.rss_per_zone_mb = max(rss)
+        if no_window:  # a node samples its CPU every 32 steps (zone_controller.node.USAGE_EVERY)
+            row.note = f"no CPU window of {len(no_window)} host(s): give --steps >= 70"
+        else:
+            row.dist_us = 1e6 * (cpu_plant + cpu_hosts) / nz
         rec = recorder_from_csv(out / "timeseries.csv", scn.dt_s)
         r = ref.recorder
         row.max_diff = max(
@@ -166,6 +171,13 @@ def main() -> None:
     ap.add_argument("--zones-per-process", type=int, default=100, help="zones per host (default 100)")
     ap.add_argument("--no-distributed", action="store_true", help="in-process only")
     ap.add_argument("--insecure", action="store_true", help="distributed without TLS/access control")
+    ap.add_argument(
+        "--insecure-from",
+        type=int,
+        default=1000,
+        help="run insecure from this many zones on (default 1000: building the access-control"
+        " configuration of 1,000 zones takes minutes today, see docs/performance.md)",
+    )
     ap.add_argument("--figure", type=Path, default=None, help="write the cost-vs-zones PNG here")
     args = ap.parse_args()
     sizes = [int(s) for s in args.sizes.split(",")]
@@ -178,17 +190,23 @@ def main() -> None:
         load = os.getloadavg()[0]
         ref, sim_steps_s, sim_us = in_process(scn)
         row = Row(nz, scn.n_steps, sim_steps_s, sim_us)
+        print(
+            f"{nz:5d} zones, {row.steps} steps (load {load:.1f}): in-process {row.sim_steps_s:7.1f} steps/s"
+            f" {row.sim_us:6.1f} us/zone-step",
+            flush=True,
+        )
         per = min(args.zones_per_process, nz)
+        secure = not args.insecure and nz < args.insecure_from
+        load = os.getloadavg()[0]
         if args.no_distributed:
             row.note = "distributed not run (--no-distributed)"
         else:
-            distributed(scn, ref, per, not args.insecure, row)
+            distributed(scn, ref, per, secure, row)
         rows.append(row)
         ratio = row.dist_steps_s / row.sim_steps_s if row.dist_steps_s is not None else None
         print(
-            f"{nz:5d} zones, {row.steps} steps (load {load:.1f}): in-process {row.sim_steps_s:7.1f} steps/s"
-            f" {row.sim_us:6.1f} us/zone-step | distributed ({per} zones/host,"
-            f" {'insecure' if args.insecure else 'secure'}) {_fmt(row.dist_steps_s, '7.1f')} steps/s,"
+            f"{nz:5d} zones, distributed (load {load:.1f}; {per} zones/host,"
+            f" {'secure' if secure else 'insecure'}) {_fmt(row.dist_steps_s, '7.1f')} steps/s,"
             f" ratio {_fmt(ratio, '.2f')}, {_fmt(row.dist_us, '6.1f')} us/zone-step"
             f" (plant {_fmt(row.plant_us, '.1f')}), msgs/step {_fmt(row.msgs_pub, '.0f')} published"
             f" {_fmt(row.msgs_recv, '.0f')} delivered, RSS/zone {_fmt(row.rss_per_zone_mb, '.2f')} MB,"

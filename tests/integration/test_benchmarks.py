@@ -27,6 +27,7 @@ CASES = [
     ("node_callbacks.py", ["--steps", "20", "--thrash-mb", "0"], r"MB .*?(\d+) us$"),
     ("distributed_step.py", ["--days", "0.2"], r"distributed lockstep:\s+(\d+) steps/s"),
     ("soak.py", ["--days", "8", "--every-days", "2"], r"^plant\s+([\d.]+)\s+[\d.]+"),
+    ("scale.py", ["--sizes", "6", "--steps", "20", "--figure", "scale.png"], r"secure\)\s+([\d.]+) steps/s"),
     ("qp_solvers.py", ["paper-constrained", "--max-qps", "200"], r"^clarabel / daqp: ([\d.]+)x"),
     (
         "zenoh_lockstep_floor.py",
