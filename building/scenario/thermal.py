@@ -187,8 +187,10 @@ def network_from_scenario(scn: Scenario) -> ThermalNetwork:
 def local_model(net: ThermalNetwork, zone: str) -> LocalModel:
     """Extract the view of one zone: own coefficients and wall conductances to its neighbours."""
     i = net.zones.index(zone)
-    nb = tuple(z for j, z in enumerate(net.zones) if j != i and net.g_wall_w_per_k[i, j] > 0.0)
-    g_nb = np.array([net.g_wall_w_per_k[i, net.zones.index(z)] for z in nb])
+    row = net.g_wall_w_per_k[i]
+    js = [j for j in np.flatnonzero(row > 0.0).tolist() if j != i]  # one pass over the row, not n
+    nb = tuple(net.zones[j] for j in js)
+    g_nb = np.array(row[js], dtype=float)
     g_loss = float(
         net.g_flow_w_per_k[i]
         + net.g_facade_w_per_k[i]
