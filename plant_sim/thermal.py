@@ -13,7 +13,7 @@ is cached per distinct facade vector, so a year with a few window openings compu
 exponentials. Without mass nodes x = T and this is the paper's eq. 2.
 
 A large building (``SPARSE_MIN_STATES`` states or more: a campus) is not discretised densely: Φ of a
-grid of offices is a full n × n matrix (8 MB and a dense product of ~1 ms per step at 1,000 zones,
+grid of offices is a full n × n matrix (at 1,000 zones three 8 MB matrices, ~7 ms a product loaded,
 and an exponential of a 3n × 3n matrix, ~5 s, to begin with), while A has a handful of entries a row
 (the zone, its walls, its mass node). The sparse plant integrates the same ZOH step from A directly:
 with r = B_u Tu + e held, x(t + h) = x + Σ_{j≥1} hʲ/j! A^{j−1} (A x + r), the Taylor series of the
