@@ -55,6 +55,7 @@ class Row:
     msgs_recv: float | None = None
     rss_per_zone_mb: float | None = None
     max_diff: float | None = None
+    failsafe_steps: int | None = None  # zone-steps the plant held a command (a zone late or gone)
     note: str = ""
 
 
@@ -80,7 +81,9 @@ def in_process(scn: Scenario) -> tuple[SimResult, float, float]:
     return res, (n1 - n0) / (w1 - w0), 1e6 * (c1 - c0) / (n1 - n0) / len(scn.zones)
 
 
-def distributed(scn: Scenario, ref: SimResult, per_process: int, secure: bool, row: Row) -> None:
+def distributed(
+    scn: Scenario, ref: SimResult, per_process: int, secure: bool, deadline_s: float, row: Row
+) -> None:
     nz = len(scn.zones)
     with tempfile.TemporaryDirectory(prefix="zonempc-scale-") as tmp:
         out = Path(tmp) / "run"
@@ -88,7 +91,13 @@ def distributed(scn: Scenario, ref: SimResult, per_process: int, secure: bool, r
         creds = init_keys(Path(tmp) / "keys", "scale", scn.zone_names, zone_hosts=hosts) if secure else None
         try:
             meta = run_distributed(
-                scn, out, building="scale", creds=creds, zones_per_process=per_process, log_level="WARNING"
+                scn,
+                out,
+                building="scale",
+                creds=creds,
+                zones_per_process=per_process,
+                deadline_s=deadline_s,
+                log_level="WARNING",
             )
         except RunError as exc:
             row.note = f"distributed failed: {str(exc).splitlines()[0]}"
@@ -100,6 +109,7 @@ def distributed(scn: Scenario, ref: SimResult, per_process: int, secure: bool, r
         zs = meta["zones"]
         n = p["steps_done"]
         row.dist_steps_s = p["steps_per_s"]
+        row.failsafe_steps = sum(p["failsafe_steps"].values())
         row.msgs_pub = (p["messages_out"] + sum(z["msgs_out"] for z in zs.values())) / n
         row.msgs_recv = (p["messages_in"] + sum(z["msgs_in"] for z in zs.values())) / n
         # a host's zones share its process: its CPU window and peak RSS are read from its first zone
@@ -169,6 +179,13 @@ def main() -> None:
     ap.add_argument("--sizes", default="6,100,1000", help="zone counts among 6, 100, 1000 (default all)")
     ap.add_argument("--steps", type=int, default=144, help="steps per run (default 144: one day)")
     ap.add_argument("--zones-per-process", type=int, default=100, help="zones per host (default 100)")
+    ap.add_argument(
+        "--deadline-s",
+        type=float,
+        default=30.0,
+        help="the plant's deadline per step (default 30 s: on a loaded machine a 1,000-zone step must"
+        " not go to failsafe, or the run measures the failsafe, not the lockstep)",
+    )
     ap.add_argument("--no-distributed", action="store_true", help="in-process only")
     ap.add_argument("--insecure", action="store_true", help="distributed without TLS/access control")
     ap.add_argument(
@@ -201,7 +218,7 @@ def main() -> None:
         if args.no_distributed:
             row.note = "distributed not run (--no-distributed)"
         else:
-            distributed(scn, ref, per, secure, row)
+            distributed(scn, ref, per, secure, args.deadline_s, row)
         rows.append(row)
         ratio = row.dist_steps_s / row.sim_steps_s if row.dist_steps_s is not None else None
         print(
@@ -210,7 +227,9 @@ def main() -> None:
             f" ratio {_fmt(ratio, '.2f')}, {_fmt(row.dist_us, '6.1f')} us/zone-step"
             f" (plant {_fmt(row.plant_us, '.1f')}), msgs/step {_fmt(row.msgs_pub, '.0f')} published"
             f" {_fmt(row.msgs_recv, '.0f')} delivered, RSS/zone {_fmt(row.rss_per_zone_mb, '.2f')} MB,"
-            f" max|dist - sim| {_fmt(row.max_diff, '.1e')} {row.note}",
+            f" max|dist - sim| {_fmt(row.max_diff, '.1e')}, failsafe"
+            f" zone-steps {_fmt(row.failsafe_steps, 'd')}"
+            f" {row.note}",
             flush=True,
         )
     if args.figure is not None:
