@@ -187,6 +187,11 @@ def main() -> None:
         " not go to failsafe, or the run measures the failsafe, not the lockstep)",
     )
     ap.add_argument("--no-distributed", action="store_true", help="in-process only")
+    ap.add_argument(
+        "--distributed-sizes",
+        default=None,
+        help="the sizes also run distributed (default: every size; see docs/performance.md for 1,000)",
+    )
     ap.add_argument("--insecure", action="store_true", help="distributed without TLS/access control")
     ap.add_argument(
         "--insecure-from",
@@ -201,6 +206,9 @@ def main() -> None:
     for s in sizes:
         if s not in GRIDS:
             ap.error(f"--sizes: {s} is not one of {sorted(GRIDS)}")
+    dist_sizes = (
+        sizes if args.distributed_sizes is None else [int(x) for x in args.distributed_sizes.split(",")]
+    )
     rows = []
     for nz in sizes:
         scn = scenario(nz, args.steps)
@@ -215,8 +223,8 @@ def main() -> None:
         per = min(args.zones_per_process, nz)
         secure = not args.insecure and nz < args.insecure_from
         load = os.getloadavg()[0]
-        if args.no_distributed:
-            row.note = "distributed not run (--no-distributed)"
+        if args.no_distributed or nz not in dist_sizes:
+            row.note = "distributed not run (--no-distributed / --distributed-sizes)"
         else:
             distributed(scn, ref, per, secure, args.deadline_s, row)
         rows.append(row)
