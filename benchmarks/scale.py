@@ -18,7 +18,7 @@ zones ≥ 150 steps/s; ≤ 5 MB RSS per zone in a host; CPU per zone-step flat w
 The machine is shared: the load average is printed with each size; compare by alternating runs.
 
     python benchmarks/scale.py [--sizes 6,100,1000] [--steps 144] [--zones-per-process 100]
-                               [--no-distributed] [--insecure] [--figure docs/figures/scale.png]
+                               [--no-distributed] [--insecure] [--figure docs/figures/bench/scale.png]
 """
 
 from __future__ import annotations
