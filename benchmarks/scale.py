@@ -18,7 +18,12 @@ zones ≥ 150 steps/s; ≤ 5 MB RSS per zone in a host; CPU per zone-step flat w
 The machine is shared: the load average is printed with each size; compare by alternating runs.
 
     python benchmarks/scale.py [--sizes 6,100,1000] [--steps 144] [--zones-per-process 100]
-                               [--no-distributed] [--insecure] [--figure docs/figures/bench/scale.png]
+                               [--distributed-sizes 6,100] [--no-distributed] [--insecure]
+                               [--insecure-from 1000] [--deadline-s 30]
+                               [--figure docs/figures/bench/scale.png]
+
+The run of docs/performance.md: ``--steps 144 --zones-per-process 50 --distributed-sizes 6,100
+--figure docs/figures/bench/scale.png`` (about 6 minutes on the loaded machine).
 """
 
 from __future__ import annotations
