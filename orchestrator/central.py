@@ -29,7 +29,7 @@ sample instants: Γu ff = −Γe q/C), when the zone's ``gains_feedforward`` is 
 The soft rows' slack σ_i (one per zone) costs ρ₁σ + ρ₂σ², ρ = 10⁵, as in the zones.
 
 **Limits (eq. 16–17), per zone, as the zones'.** Hard over the control horizon: Tu box, |ΔTu| ≤
-ΔTu_max, |Tu − T| ≤ max (``dt_supply_room_max_c``); soft over the prediction horizon: |ΔT| ≤ Δy_max
+ΔTu_max, lo ≤ Tu − T ≤ hi (``dt_supply_room_max_c``, ``hvac_mode``); soft over the prediction horizon: |ΔT| ≤ Δy_max
 (``dt_room_max_c``) and T_min ≤ T ≤ T_max (``t_room_min_c``, ``t_room_max_c``). The solver is skipped
 when the unconstrained optimum meets every row.
 
@@ -254,10 +254,15 @@ class CentralMpc:
             dm = (d_c @ self.tu_x)[m]
             hard += [dm, -dm]
             self._hard_parts += [("dtu+", rows[m]), ("dtu-", rows[m])]
-        m = np.array([css[z].dt_supply_room_max_c is not None for z in zone_c])
+        bounds = [css[z].supply_room_bounds() for z in zone_c]  # (lo, hi) of Tu − T per row
+        m = np.array([hi is not None for _, hi in bounds])
         if m.any():
-            hard += [tu_diff_x[m], -tu_diff_x[m]]
-            self._hard_parts += [("tur+", rows[m]), ("tur-", rows[m])]
+            hard.append(tu_diff_x[m])
+            self._hard_parts.append(("tur+", rows[m]))
+        m = np.array([lo is not None for lo, _ in bounds])
+        if m.any():
+            hard.append(-tu_diff_x[m])
+            self._hard_parts.append(("tur-", rows[m]))
         rows_p = np.arange(n_p * n)
         m = np.array([css[z].dt_room_max_c is not None for z in zone_p])
         if m.any():
@@ -300,10 +305,11 @@ class CentralMpc:
                 d[:n] -= self.tu_prev
                 lim = np.array([css[i].dt_supply_max_c for i in z], dtype=float)
                 b_h.append(lim - d[r] if kind == "dtu+" else lim + d[r])
-            else:  # |Tu − T|
+            else:  # lo <= Tu − T <= hi
                 d = tu_c - t_ext[: self.nx]
-                lim = np.array([css[i].dt_supply_room_max_c for i in z], dtype=float)
-                b_h.append(lim - d[r] if kind == "tur+" else lim + d[r])
+                side = 1 if kind == "tur+" else 0
+                lim = np.array([css[i].supply_room_bounds()[side] for i in z], dtype=float)
+                b_h.append(lim - d[r] if kind == "tur+" else d[r] - lim)
         b_s = []
         for kind, r in self._soft_parts:
             z = r % n
@@ -550,7 +556,11 @@ class CentralMpc:
         hi = np.array([c.t_supply_max_c for c in css])
         dtu = np.array([np.inf if c.dt_supply_max_c is None else c.dt_supply_max_c for c in css])
         tu = np.clip(tu, self.tu_prev - dtu, self.tu_prev + dtu)
-        tu = np.clip(tu, lo, hi)  # the box wins over the rate limit
+        bounds = [c.supply_room_bounds() for c in css]  # the air handler's Tu − T(k) limits, exactly
+        tr_lo = np.array([-np.inf if b[0] is None else b[0] for b in bounds])
+        tr_hi = np.array([np.inf if b[1] is None else b[1] for b in bounds])
+        tu = np.clip(tu, self.t_room_c + tr_lo, self.t_room_c + tr_hi)
+        tu = np.clip(tu, lo, hi)  # the box wins over the rate and room limits
         self.pred = (self._x0 + self.theta @ x).reshape(self.n_pred, self.n)
         self._close(tu)
         self.compute_s = time.perf_counter() - t0

@@ -31,8 +31,8 @@ def compare(
     controllers: Annotated[
         str,
         typer.Option(
-            help="Comma-separated: gpc, gpc-nodecoupling, gpc-nodist, gpc-noswitch, gpc-noshift, pid, "
-            "pid-ff, pid-os, central."
+            help="Comma-separated: gpc, gpc-physical, gpc-nodecoupling, gpc-nodist, gpc-noswitch, "
+            "gpc-noshift, pid, pid-ff, pid-os, central, thermostat (EnergyPlus's own)."
         ),
     ] = "gpc,gpc-nodecoupling,pid,pid-os,central",
     out: Annotated[Path | None, typer.Option("--out", help="Output directory.")] = None,
@@ -40,13 +40,14 @@ def compare(
     models: Annotated[
         Path | None,
         typer.Option(
-            "--models", help="Identified zone models for the GPC controllers (PID and central ignore them)."
+            "--models",
+            help="Identified zone models for the GPC controllers (gpc-physical, PID and central ignore them).",
         ),
     ] = None,
 ) -> None:
     """Run several controllers on the same scenario; write a comparison table (terminal and CSV) and plots."""
     from orchestrator.compare import compare as run_compare
-    from orchestrator.compare import gap_lines, parse_controllers
+    from orchestrator.compare import check_controllers, gap_lines, parse_controllers
     from orchestrator.kpi import compare_table
 
     try:
@@ -56,6 +57,7 @@ def compare(
             from orchestrator.identify import apply_models
 
             scn = apply_models(scn, models)
+        check_controllers(scn, names)
     except (ScenarioError, ValueError) as exc:
         raise fail(str(exc)) from None
     out = claim_out(out, scn, "compare")

@@ -2,7 +2,10 @@
 
 Controllers (names for ``--controllers``):
 
-- ``gpc``               the scenario's decoupled GPC (as configured: shift, constraints, eq. 11)
+- ``gpc``               the scenario's decoupled GPC (as configured: shift, constraints, eq. 11), on
+                        the scenario's ``[models]`` when it has them (``--models``)
+- ``gpc-physical``      the same GPC on the model the scenario's physics implies (eq. 2: first order
+                        for an air-only zone, the paper's), ``[models]`` ignored
 - ``gpc-nodecoupling``  the same GPC on each zone's own coupled model, decoupling off
 - ``gpc-nodist``        the same GPC without a disturbance model in its predictor (no D, no eq. 11
                         switch): the MPC of paper Fig. 3
@@ -13,6 +16,9 @@ Controllers (names for ``--controllers``):
 - ``pid-os``            the PID baseline with optimum start (a learned lead time on scheduled setpoint
                         rises, as building automation systems run PID); no feed-forward
 - ``central``           one centralised MPC on the full coupled model (orchestrator.central)
+- ``thermostat``        EnergyPlus only: no controller, the ideal loads on EnergyPlus's own dual-setpoint
+                        thermostat (the zones' lower comfort limit as heating setpoint, the model's
+                        ``CLGSETP_SCH`` as cooling setpoint): perfect tracking, the energy reference
 
 Every controller is the same in all zones, whatever ``kind`` the scenario gives them (a ``gpc*`` entry
 runs GPC in a scenario of PID zones, with the scenario's GPC settings); its name is the ``controller``
@@ -39,7 +45,15 @@ from building.scenario import Scenario
 from orchestrator.results import write_run
 from orchestrator.simulate import simulate
 
-__all__ = ["CONTROLLERS", "TOTAL_COLUMNS", "closed_loop_j", "compare", "parse_controllers"]
+__all__ = [
+    "CONTROLLERS",
+    "TOTAL_COLUMNS",
+    "check_controllers",
+    "closed_loop_j",
+    "compare",
+    "parse_controllers",
+    "thermostat_run",
+]
 
 CONTROLLERS: dict[str, dict[str, Any]] = {
     "gpc": {"kind": "gpc"},
@@ -51,7 +65,10 @@ CONTROLLERS: dict[str, dict[str, Any]] = {
     "pid-ff": {"kind": "pid", "pid_feedforward": True},
     "pid-os": {"kind": "pid", "pid_feedforward": False, "pid_optimum_start": True},
     "central": {},
+    "gpc-physical": {"kind": "gpc"},
+    "thermostat": {},
 }
+THERMOSTAT_COOLING = "CLGSETP_SCH"  # the DOE reference buildings' cooling setpoint schedule
 TOTAL_COLUMNS = (
     "discomfort_kh",
     "iae_occupied_kh",
@@ -59,6 +76,7 @@ TOTAL_COLUMNS = (
     "cooling_kwh",
     "actuator_travel_k",
     "peak_dev_k",
+    "start_dev_k",
     "compute_median_s",
     "compute_p99_s",
     "compute_ratio",
@@ -97,6 +115,15 @@ def parse_controllers(text: str) -> list[str]:
     return names
 
 
+def check_controllers(scn: Scenario, names: Sequence[str]) -> None:
+    """Raise ValueError (one line) when a controller of ``names`` cannot run on ``scn``."""
+    if "thermostat" in names and scn.plant_engine != "energyplus":
+        raise ValueError(
+            f"--controllers: 'thermostat' is EnergyPlus's own thermostat; {scn.name} runs engine "
+            f"{scn.plant_engine!r} (it needs [plant] engine = \"energyplus\")"
+        )
+
+
 def compare(
     scn: Scenario,
     controllers: Sequence[str],
@@ -110,8 +137,20 @@ def compare(
     for name in controllers:
         cb = (lambda n, _name=name: progress(_name, n)) if progress is not None else None
         t0 = time.perf_counter()
+        if name == "thermostat":
+            rec, engine = thermostat_run(scn)
+            if cb is not None:
+                cb(scn.n_steps)
+            wall = time.perf_counter() - t0
+            meta = {"command": "compare", "controller": name, "wall_s": wall, "interrupted": False}
+            results[name] = write_run(out / name, scn, rec, meta, None, engine)
+            results[name]["closed_loop_j"] = None
+            continue
         if name == "central":
             res = simulate(scn, central=True, progress=cb)
+        elif name == "gpc-physical":
+            settings = {z.name: dc.replace(z.controller, kind="gpc") for z in scn.zones}
+            res = simulate(dc.replace(scn, models=()), settings=settings, progress=cb)
         else:
             over = CONTROLLERS[name]
             settings = {z.name: dc.replace(z.controller, **over) for z in scn.zones}
@@ -130,6 +169,51 @@ def compare(
             tot = k["total"]
             wr.writerow([name, *("" if tot.get(c) is None else f"{tot[c]:.6g}" for c in TOTAL_COLUMNS)])
     return results
+
+
+def thermostat_run(scn: Scenario) -> tuple[Any, dict[str, Any]]:
+    """EnergyPlus's own ideal thermostat on ``scn`` (``[plant] engine = "energyplus"``): a recorder of
+    the run (rooms, the supply air the ideal loads reported, mode ``thermostat``) and the engine's
+    statistics (its heat). Raises ValueError for another engine, ``EngineError`` as a run does."""
+    import numpy as np
+
+    from building.wire.messages import NO_RUN, Command
+    from plant_sim.timeseries import Recorder
+
+    check_controllers(scn, ["thermostat"])
+    from plant_sim.energyplus.engine import from_scenario
+
+    n = scn.n_steps
+    eng = from_scenario(scn, n, 1, thermostat_cooling=THERMOSTAT_COOLING)
+    stats = eng.run_free()
+    rec = Recorder(scn.zone_names, n, scn.dt_s)
+    t = rec.t_s
+    sp = np.array([z.setpoint_c.sample(t) for z in scn.zones]).T
+    occ = np.array([z.occupancy.sample(t) for z in scn.zones]).T
+    # an idle ideal loads unit reports no supply temperature: the room's (no heat either way)
+    tu = np.where(np.isfinite(eng.t_supply_c), eng.t_supply_c, eng.t_room_c)
+    for k in range(n):
+        cmds = [
+            Command(
+                run=NO_RUN,
+                zone=z.name,
+                k=k,
+                t_supply_c=float(tu[k, i]),
+                v=float(tu[k, i]),
+                mode="thermostat",
+                shift=0,
+                qp_status="none",
+                v_min=float(z.controller.t_supply_min_c),
+                v_max=float(z.controller.t_supply_max_c),
+                active=0,
+                stale=0,
+                compute_s=0.0,
+            )
+            for i, z in enumerate(scn.zones)
+        ]
+        rec.record_step(k, float(eng.t_out_c[k]), eng.t_room_c[k], sp[k], occ[k], cmds, [False] * len(cmds))
+    rec.n_done = n
+    return rec, stats
 
 
 def gap_lines(results: dict[str, dict[str, Any]]) -> list[str]:

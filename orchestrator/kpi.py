@@ -11,9 +11,13 @@ sample weighted by ``dt_s``; the error is ``e(k) = T(k) − w(k)``.
 
 Definitions (per zone; ``occ`` is the occupancy in [0, 1], ``g = ρ c_p Q`` with ``Q`` in m³/s):
 
-- ``discomfort_kh`` = Σ_k occ(k)·max(0, |e(k)| − comfort_band_k)·dt_s/3600  [K·h]
-  (BOPTEST's ``tdis_tot`` with a symmetric band around the setpoint; BOPTEST averages over zones
-  in K·h/zone, the total here is the sum).
+- ``discomfort_kh`` = Σ_k occ(k)·[max(0, lo(k) − b − T(k)) + max(0, T(k) − hi(k) − b)]·dt_s/3600  [K·h],
+  b = comfort_band_k, [lo, hi] the zone's comfort range (``Trace.comfort_min_c``/``comfort_max_c``; by
+  default lo = hi = w: occ·max(0, |e| − b)) (BOPTEST's ``tdis_tot``, its comfort range widened by the
+  band; BOPTEST averages over zones in K·h/zone, the total here is the sum).
+- ``start_dev_k`` = the largest max(0, lo − T, T − hi) over the first hour (``start_window_s``) after
+  every occupancy start (occ(k−1) = 0 < occ(k), k ≥ 1), 0 without a start  [K]: how far from comfort
+  a room is when people arrive (NaN-free; no band).
 - ``iae_occupied_kh`` = Σ_k occ(k)·|e(k)|·dt_s/3600  [K·h].
 - ``heating_kwh`` = Σ_k max(0, g·(Tu(k) − T(k)))·dt_s/3.6e6,
   ``cooling_kwh`` = Σ_k max(0, g·(T(k) − Tu(k)))·dt_s/3.6e6  [kWh]: the heat the supply air
@@ -78,6 +82,8 @@ class Trace:
         Controller compute time per step (NaN where unknown).
     events_s : tuple of float
         Disturbance event times (outdoor-temperature steps, window openings), in ``t_s`` time.
+    comfort_min_c, comfort_max_c : (n, nz) ndarray or None
+        The comfort range (the discomfort's limits); None: the setpoint.
 
     Raises
     ------
@@ -98,6 +104,8 @@ class Trace:
     cp_j_per_kgk: float = 1005.0
     compute_s: np.ndarray | None = None
     events_s: tuple[float, ...] = ()
+    comfort_min_c: np.ndarray | None = None
+    comfort_max_c: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.dt_s) and self.dt_s > 0):
@@ -113,7 +121,9 @@ class Trace:
         if n > 1 and not np.allclose(np.diff(t_s), self.dt_s, rtol=1e-6, atol=1e-9 * self.dt_s):
             raise ValueError(f"t_s must be uniformly spaced by dt_s={self.dt_s}")
         object.__setattr__(self, "t_s", t_s)
-        for name in ("t_room_c", "setpoint_c", "occupancy", "t_supply_c"):
+        for name in ("t_room_c", "setpoint_c", "occupancy", "t_supply_c", "comfort_min_c", "comfort_max_c"):
+            if getattr(self, name) is None:
+                continue
             arr = _as_float(getattr(self, name), name, ndim=2)
             _check_shape(arr, (n, nz), name)
             object.__setattr__(self, name, arr)
@@ -209,6 +219,7 @@ def compute_kpis(
     comfort_band_k: float = 0.5,
     settle_band_k: float = 0.1,
     window_s: float | None = None,
+    start_window_s: float = 3600.0,
 ) -> dict[str, Any]:
     """Compute the KPIs of one run (definitions in the module docstring and ``docs/kpis.md``).
 
@@ -222,6 +233,8 @@ def compute_kpis(
         Half-width of the band for ``settling_s`` (> 0).
     window_s : float or None
         Length of the window after each event; ``None``: until the next event or the end of the trace.
+    start_window_s : float
+        Length of the window after each occupancy start for ``start_dev_k`` (> 0).
 
     Returns
     -------
@@ -242,12 +255,19 @@ def compute_kpis(
         raise ValueError(f"settle_band_k must be finite and > 0, got {settle_band_k!r}")
     if window_s is not None and not (math.isfinite(window_s) and window_s > 0):
         raise ValueError(f"window_s must be None or finite and > 0, got {window_s!r}")
+    if not (math.isfinite(start_window_s) and start_window_s > 0):
+        raise ValueError(f"start_window_s must be finite and > 0, got {start_window_s!r}")
 
     dt_h = tr.dt_s / _S_PER_H
     err = tr.t_room_c - tr.setpoint_c  # (n, nz)
     abs_err = np.abs(err)
     occ = tr.occupancy
-    discomfort = np.sum(occ * np.maximum(0.0, abs_err - comfort_band_k), axis=0) * dt_h
+    lo = tr.setpoint_c if tr.comfort_min_c is None else tr.comfort_min_c
+    hi = tr.setpoint_c if tr.comfort_max_c is None else tr.comfort_max_c
+    below, above = lo - tr.t_room_c, tr.t_room_c - hi  # (n, nz) outside the range when > 0
+    outside = np.maximum(0.0, below - comfort_band_k) + np.maximum(0.0, above - comfort_band_k)
+    discomfort = np.sum(occ * outside, axis=0) * dt_h
+    start_dev = _start_dev(occ, np.maximum(below, above), tr.dt_s, start_window_s)
     iae = np.sum(occ * abs_err, axis=0) * dt_h
     g_w_per_k = tr.rho_kg_per_m3 * tr.cp_j_per_kgk * tr.airflow_m3_per_h / _S_PER_H  # (nz,)
     q_w = g_w_per_k * (tr.t_supply_c - tr.t_room_c)  # (n, nz) heat delivered by the supply air
@@ -285,6 +305,7 @@ def compute_kpis(
             "actuator_travel_k": float(travel[j]),
             "peak_dev_k": _nan_max(peaks[j]),
             "settling_max_s": _nan_max(settles[j]),
+            "start_dev_k": float(start_dev[j]),
         }
         if tr.compute_s is not None:
             z.update(_quantiles(tr.compute_s[:, j], tr.dt_s))
@@ -298,6 +319,7 @@ def compute_kpis(
         "actuator_travel_k": float(np.sum(travel)),
         "peak_dev_k": _nan_max([z["peak_dev_k"] for z in zones_out.values()]),
         "settling_max_s": _nan_max([z["settling_max_s"] for z in zones_out.values()]),
+        "start_dev_k": float(np.max(start_dev)),
     }
     if tr.compute_s is not None:
         total.update(_quantiles(tr.compute_s.ravel(), tr.dt_s))
@@ -306,12 +328,26 @@ def compute_kpis(
         "comfort_band_k": comfort_band_k,
         "settle_band_k": settle_band_k,
         "window_s": window_s,
+        "start_window_s": start_window_s,
+        "comfort_range": tr.comfort_min_c is not None or tr.comfort_max_c is not None,
         "dt_s": tr.dt_s,
         "n_steps": int(tr.t_s.shape[0]),
         "rho_kg_per_m3": tr.rho_kg_per_m3,
         "cp_j_per_kgk": tr.cp_j_per_kgk,
     }
     out: dict[str, Any] = _clean({"zones": zones_out, "total": total, "events": events, "settings": settings})
+    return out
+
+
+def _start_dev(occ: np.ndarray, dev: np.ndarray, dt_s: float, window_s: float) -> np.ndarray:
+    """Per zone (nz,): max(0, dev) over the ``window_s`` after every occupancy start (occ (n, nz) rises
+    from 0), 0 when the zone has none. dev (n, nz): the signed distance outside the comfort range."""
+    n_win = max(1, math.ceil(window_s / dt_s - 1e-9))
+    out = np.zeros(occ.shape[1])
+    for j in range(occ.shape[1]):
+        starts = np.flatnonzero((occ[:-1, j] <= 0.0) & (occ[1:, j] > 0.0)) + 1
+        for k in starts:
+            out[j] = max(out[j], float(np.max(dev[k : k + n_win, j])))
     return out
 
 
@@ -325,6 +361,7 @@ _COLUMNS: tuple[tuple[str, str, str], ...] = (
     ("peak_dev_k", "peak dev K", "{:.3f}"),
 )
 _COMPARE_EXTRA: tuple[tuple[str, str, str], ...] = (
+    ("start_dev_k", "start dev K", "{:.3f}"),
     ("settling_max_s", "settle max s", "{:.0f}"),
     ("compute_ratio", "p99/Ts", "{:.2e}"),
 )

@@ -42,6 +42,7 @@ __all__ = [
     "kpis_of",
     "recorder_from_csv",
     "start_run",
+    "comfort_of",
     "trace_of",
     "write_run",
 ]
@@ -66,7 +67,19 @@ def trace_of(scn: Scenario, rec: Recorder) -> Trace:
         cp_j_per_kgk=scn.physics.cp_j_per_kgk,
         compute_s=rec.num["compute_s"][:n],
         events_s=events,
+        **comfort_of(scn, rec.t_s[:n]),
     )
+
+
+def comfort_of(scn: Scenario, t_s: np.ndarray) -> dict[str, np.ndarray]:
+    """The comfort range of the zones that give one (``comfort_min_c``, ``comfort_max_c``, (n, nz) each,
+    the setpoint in the zones that do not), as ``Trace`` keywords; {} when no zone gives one."""
+    if all(z.comfort_min_c is None and z.comfort_max_c is None for z in scn.zones):
+        return {}
+    t = np.asarray(t_s, dtype=float)
+    lo = np.array([z.comfort_range[0].sample(t) for z in scn.zones]).T.reshape(t.size, len(scn.zones))
+    hi = np.array([z.comfort_range[1].sample(t) for z in scn.zones]).T.reshape(t.size, len(scn.zones))
+    return {"comfort_min_c": lo, "comfort_max_c": hi}
 
 
 def controller_meta(scn: Scenario) -> dict[str, Any]:

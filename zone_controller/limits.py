@@ -13,7 +13,9 @@ x) and the neighbours' predictions — what the controllers exchange.
 
 Hard (input) rows: Tu_min ≤ Tu ≤ Tu_max, |Tu(k+j) − Tu(k+j−1)| ≤ ΔTu_max (Tu(k−1) = the last
 applied) and |Tu(k+j) − ŷ(k+j)| ≤ (Tu − T)_max (the paper's "maximal difference between room
-temperature and temperature of incoming air"; ŷ(k) = y(k)), j = 0 … n_c−1. Soft (output) rows:
+temperature and temperature of incoming air"; ŷ(k) = y(k)), j = 0 … n_c−1; the air handler's mode
+makes the last one-sided or tightens it: heating only Tu(k+j) − ŷ(k+j) ≥ 0 (the supply air never
+colder than the room: no cooling), cooling only ≤ 0. Soft (output) rows:
 |ŷ(k+j) − ŷ(k+j−1)| ≤ Δy_max + σ and T_min − σ ≤ ŷ(k+j) ≤ T_max + σ, j = 1 … n_pred (one slack σ).
 
 The matrices depend only on the zone's own model and are built once; each step builds the right-hand
@@ -77,6 +79,7 @@ class Limits:
     dt_supply_max_c : float or None  |ΔTu| per step
     dt_room_max_c : float or None    |Δy| per step (soft)
     dt_supply_room_max_c : float or None   |Tu − T| (hard)
+    hvac_mode : str                  "both"; "heating": Tu − T ≥ 0 (hard); "cooling": Tu − T ≤ 0
     t_room_min_c, t_room_max_c : float or None   output level bounds (soft)
     nb_map : (n_nb (n_c+1), n_c) ndarray, optional
         the neighbours' part of c as a map of their flattened trajectories, given directly (the
@@ -100,6 +103,7 @@ class Limits:
         t_room_max_c: float | None = None,
         *,
         nb_map: np.ndarray | None = None,
+        hvac_mode: str = "both",
     ) -> None:
         n_pred, n_c = g.shape
         self.n_c, self.n_pred = n_c, n_pred
@@ -109,7 +113,16 @@ class Limits:
         self.tu_min, self.tu_max = float(t_supply_min_c), float(t_supply_max_c)
         self.dtu = dt_supply_max_c
         self.dy = dt_room_max_c
-        self.dtr = dt_supply_room_max_c
+        # Tu − ŷ within [tr_lo, tr_hi] over the control horizon (None: no limit on that side)
+        self.tr_lo: float | None = None if dt_supply_room_max_c is None else -float(dt_supply_room_max_c)
+        self.tr_hi: float | None = None if dt_supply_room_max_c is None else float(dt_supply_room_max_c)
+        if hvac_mode == "heating":
+            self.tr_lo = 0.0
+        elif hvac_mode == "cooling":
+            self.tr_hi = 0.0
+        elif hvac_mode != "both":
+            raise ValueError(f"hvac_mode must be 'both', 'heating' or 'cooling', got {hvac_mode!r}")
+        self.dtr = self.tr_lo is not None or self.tr_hi is not None  # any row on Tu − ŷ
         self.y_min, self.y_max = t_room_min_c, t_room_max_c
         self.has_soft = self.dy is not None or self.y_min is not None or self.y_max is not None
         lower = np.tril(np.ones((n_c, n_c)))
@@ -122,8 +135,10 @@ class Limits:
         rows = [self.m, -self.m]
         if self.dtu is not None:
             rows += [self.dm, -self.dm]
-        if self.dtr is not None:
-            rows += [self.tr, -self.tr]
+        if self.tr_hi is not None:
+            rows.append(self.tr)
+        if self.tr_lo is not None:
+            rows.append(-self.tr)
         self.a_hard = np.vstack(rows)
         soft = []
         if self.dy is not None:
@@ -203,8 +218,8 @@ class Limits:
         return c
 
     def b_hard(self, r: LimitRhs) -> np.ndarray:
-        """Right-hand side of A_hard x ≤ b_hard (rows: Tu max, Tu min, ΔTu max, −ΔTu max, Tu − T max,
-        −(Tu − T) max)."""
+        """Right-hand side of A_hard x ≤ b_hard (rows: Tu max, Tu min, ΔTu max, −ΔTu max, Tu − T ≤ hi,
+        −(Tu − T) ≤ −lo)."""
         c = r.c
         parts = [self.tu_max - c, c - self.tu_min]
         if self.dtu is not None:
@@ -212,9 +227,12 @@ class Limits:
             d[0] = c[0] - r.t_supply_prev_c
             d[1:] = c[1:] - c[:-1]
             parts += [self.dtu - d, self.dtu + d]
-        if self.dtr is not None:
+        if self.dtr:
             d = c - self._y_ctrl(r)
-            parts += [self.dtr - d, self.dtr + d]
+            if self.tr_hi is not None:
+                parts.append(self.tr_hi - d)
+            if self.tr_lo is not None:
+                parts.append(d - self.tr_lo)
         return np.concatenate(parts)
 
     def _y_ctrl(self, r: LimitRhs) -> np.ndarray:
@@ -252,7 +270,7 @@ class Limits:
     @property
     def level(self) -> bool:
         """Rows on the output itself (|Tu − T|, T_min, T_max): the skip test needs ŷ."""
-        return self.dtr is not None or self.y_min is not None or self.y_max is not None
+        return self.dtr or self.y_min is not None or self.y_max is not None
 
     def outputs(self, x: np.ndarray, r: LimitRhs) -> np.ndarray:
         """y(k), ŷ(k+1 … k+n_pred) (n_pred+1,) for the moves x."""
@@ -289,8 +307,12 @@ class Limits:
                 return False
         if self.level:
             assert y_c is not None
-            if self.dtr is not None and np.abs(t_c - y_c[: self.n_c]).max() > self.dtr + _TOL:
-                return False
+            if self.dtr:
+                d = t_c - y_c[: self.n_c]
+                if self.tr_hi is not None and d.max() > self.tr_hi + _TOL:
+                    return False
+                if self.tr_lo is not None and d.min() < self.tr_lo - _TOL:
+                    return False
             if self.y_max is not None and y_c[1:].max() > self.y_max + _TOL:
                 return False
             if self.y_min is not None and y_c[1:].min() < self.y_min - _TOL:
@@ -330,7 +352,7 @@ class Limits:
         if (
             self.dtu is None
             and not self.has_soft
-            and self.dtr is None
+            and not self.dtr
             and t_lo > self.tu_min + tol
             and t_hi < self.tu_max - tol
         ):
@@ -347,8 +369,13 @@ class Limits:
             if bind[0]:
                 bits |= ACTIVE_RATE
             later = later or bool(bind[1:].any())
-        if self.dtr is not None and y_c is not None:
-            bind = self.dtr - np.abs(t_c - y_c[: self.n_c]) <= tol
+        if self.dtr and y_c is not None:
+            d = t_c - y_c[: self.n_c]
+            bind = np.zeros(self.n_c, dtype=bool)
+            if self.tr_hi is not None:
+                bind |= self.tr_hi - d <= tol
+            if self.tr_lo is not None:
+                bind |= d - self.tr_lo <= tol
             if bind[0]:
                 bits |= ACTIVE_TU_ROOM
             later = later or bool(bind[1:].any())

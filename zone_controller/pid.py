@@ -338,7 +338,15 @@ class PidController:
         self._d_prev = 0.0
         self._started = True
 
-    def step(self, y: float, w: float, t_out_c: float | None = None) -> float:
+    def step(
+        self,
+        y: float,
+        w: float,
+        t_out_c: float | None = None,
+        *,
+        u_lo: float | None = None,
+        u_hi: float | None = None,
+    ) -> float:
         """One control step.
 
         Parameters
@@ -350,11 +358,15 @@ class PidController:
         t_out_c : float or None
             Outdoor temperature at ``t_k`` (held over the step); ``None``: no feed-forward increment
             this step (the last known value is kept as reference).
+        u_lo, u_hi : float or None
+            Tighter limits of this step only (the air handler's mode: heating only ``u_lo = y``),
+            within ``[u_min, u_max]``; the output is clamped to them (velocity form: no wind-up).
 
         Returns
         -------
         float
-            Supply-air temperature ``u(k)`` [°C], in ``[u_min, u_max]``, to hold over ``[t_k, t_k+1)``.
+            Supply-air temperature ``u(k)`` [°C], in ``[u_min, u_max]`` (and ``[u_lo, u_hi]``), to hold
+            over ``[t_k, t_k+1)``.
 
         Raises
         ------
@@ -381,7 +393,9 @@ class PidController:
         du = du_p + du_i + du_d + du_ff
         if self._du_max is not None:
             du = min(max(du, -self._du_max), self._du_max)
-        u = min(max(self._u_prev + du, self._u_min), self._u_max)
+        lo = self._u_min if u_lo is None else min(max(u_lo, self._u_min), self._u_max)
+        hi = self._u_max if u_hi is None else max(min(u_hi, self._u_max), lo)
+        u = min(max(self._u_prev + du, lo), hi)
         self._u_prev, self._y_prev, self._w_prev, self._d_prev = u, y, w, d_now
         return u
 

@@ -138,13 +138,27 @@ class PidZone:
             g = self.local
             q_nb = float(np.asarray(g.g_neighbour_w_per_k) @ np.asarray(t_nb_c, dtype=float))
             q = g.g_loss_w_per_k * t_room_c - g.g_facade_w_per_k * self._t_out - g.q_boundary_w - q_nb
-            u0 = min(max(q / g.g_flow_w_per_k, self.settings.t_supply_min_c), self.settings.t_supply_max_c)
+            lo, hi = self._step_limits(t_room_c)
+            u0 = min(max(q / g.g_flow_w_per_k, lo), hi)
             self.pid.reset(t_room_c, w, u0, self._t_out)
             self._started = True
             self._u = u0
         else:
-            self._u = self.pid.step(t_room_c, w, self._t_out)
+            lo, hi = self._step_limits(t_room_c)
+            self._u = self.pid.step(t_room_c, w, self._t_out, u_lo=lo, u_hi=hi)
         self._busy_s = time.perf_counter() - t0
+
+    def _step_limits(self, t_room_c: float) -> tuple[float, float]:
+        """The supply-air range of this step: the box, narrowed by the air handler's mode (heating only:
+        Tu >= T, cooling only: Tu <= T; ``ControllerSettings.supply_room_bounds``)."""
+        cs = self.settings
+        lo, hi = cs.t_supply_min_c, cs.t_supply_max_c
+        d_lo, d_hi = cs.supply_room_bounds()
+        if d_lo is not None:
+            lo = min(max(lo, t_room_c + d_lo), hi)
+        if d_hi is not None:
+            hi = max(min(hi, t_room_c + d_hi), lo)
+        return lo, hi
 
     def replay(
         self,

@@ -164,6 +164,7 @@ class ZoneLogic:
             cs.t_room_min_c,
             cs.t_room_max_c,
             nb_map=self.arx.nb_map if self.arx is not None else None,
+            hvac_mode=cs.hvac_mode,
         )
         # the generalised decoupling's memory: δ(k−1 …) applied, the neighbours' y(k−1 …) measured
         a = self.arx
@@ -524,6 +525,10 @@ class ZoneLogic:
         if lim.dtu is not None:
             lo = max(lo, min(self.t_supply_prev_c - lim.dtu, hi))
             hi = min(hi, max(self.t_supply_prev_c + lim.dtu, lim.tu_min))
+        if lim.tr_lo is not None:  # the air handler's Tu − T(k) limits at the applied step, within the box
+            lo = max(lo, min(self.t_room_c + lim.tr_lo, hi))
+        if lim.tr_hi is not None:
+            hi = min(hi, max(self.t_room_c + lim.tr_hi, lo))
         if t_supply < lo or t_supply > hi:
             t_supply = min(max(t_supply, lo), hi)
             u = (t_supply - off0) / lim.e_v

@@ -68,6 +68,7 @@ ENERGYPLUS_MISSING = (
     "engine 'energyplus' needs EnergyPlus, which is not installed: pip install 'zonempc[energyplus]'"
 )
 CONTROLLER_KINDS = ("gpc", "pid")
+HVAC_MODES = ("both", "heating", "cooling")
 
 # Physical and size bounds (docs/scenario-format.md, "Bounds"): a scenario outside them is refused
 # when it is loaded, with a one-line ScenarioError naming the field.
@@ -114,6 +115,8 @@ def controller_problem(c: Mapping[str, Any]) -> tuple[tuple[str, ...], str] | No
     """
     if c["kind"] not in CONTROLLER_KINDS:
         return ("kind",), f"unknown controller kind {c['kind']!r} (kinds: {', '.join(CONTROLLER_KINDS)})"
+    if c["hvac_mode"] not in HVAC_MODES:
+        return ("hvac_mode",), f"unknown hvac_mode {c['hvac_mode']!r} (one of: {', '.join(HVAC_MODES)})"
     for name, value in c.items():
         if isinstance(value, float) and not math.isfinite(value):
             return (name,), f"must be finite, got {value!r}"
@@ -232,11 +235,27 @@ class ControllerSettings:
     pid_feedforward: bool = False  # PID baseline only: static outdoor feed-forward (cancels facade loss)
     # PID baseline only: optimum start, scheduled setpoint rises taken early by a learned lead time
     pid_optimum_start: bool = False
+    # what the air handler can do (every controller): "both" heats and cools; "heating" (a heating coil,
+    # the cooling plant off: Tu >= T) or "cooling" (Tu <= T) — a hard limit on Tu − T, like
+    # dt_supply_room_max_c, over the control horizon (GPC, central MPC) or at the step (PID)
+    hvac_mode: str = "both"
 
     def __post_init__(self) -> None:
         problem = controller_problem({f.name: getattr(self, f.name) for f in fields(self)})
         if problem is not None:
             raise ScenarioError(f"controller.{problem[0][0]}: {problem[1]}")
+
+    def supply_room_bounds(self) -> tuple[float | None, float | None]:
+        """The hard limits (lo, hi) on Tu − T [K] from ``dt_supply_room_max_c`` and ``hvac_mode``
+        (None: no limit on that side): lo = −dt_supply_room_max_c, raised to 0 when heating only;
+        hi = dt_supply_room_max_c, lowered to 0 when cooling only."""
+        d = self.dt_supply_room_max_c
+        lo, hi = (None, None) if d is None else (-d, d)
+        if self.hvac_mode == "heating":
+            lo = 0.0
+        elif self.hvac_mode == "cooling":
+            hi = 0.0
+        return lo, hi
 
 
 @dataclass(frozen=True, slots=True)
@@ -271,6 +290,17 @@ class Zone:
     occupancy: Profile = _DEFAULT_OCCUPANCY  # samples into [0, 1]
     controller: ControllerSettings = ControllerSettings()
     mass: Mass | None = None  # an envelope / furniture mass node (None: air only, the paper's eq. 2)
+    # the comfort range of the KPIs (docs/kpis.md): discomfort below comfort_min_c and above comfort_max_c
+    # (each widened by the comfort band); None: the setpoint (a symmetric band around w)
+    comfort_min_c: Profile | None = None
+    comfort_max_c: Profile | None = None
+
+    @property
+    def comfort_range(self) -> tuple[Profile, Profile]:
+        """(lower, upper) comfort limits, the setpoint where the zone gives none."""
+        lo = self.comfort_min_c if self.comfort_min_c is not None else self.setpoint_c
+        hi = self.comfort_max_c if self.comfort_max_c is not None else self.setpoint_c
+        return lo, hi
 
 
 @dataclass(frozen=True, slots=True)
@@ -571,6 +601,8 @@ _ZONE_KEYS = (
     "occupant_gain_w",
     "gains_w",
     "setpoint_c",
+    "comfort_min_c",
+    "comfort_max_c",
     "occupancy",
     "controller",
     "mass",
@@ -808,6 +840,8 @@ def _controller_values(t: _Table | None) -> tuple[dict[str, Any], dict[str, str]
     for key in t.data:
         if key == "kind":
             values[key] = t.string(key, choices=CONTROLLER_KINDS)
+        elif key == "hvac_mode":
+            values[key] = t.string(key, choices=HVAC_MODES)
         elif key in _CONTROLLER_INTS:
             values[key] = t.integer(key)
         elif key in _CONTROLLER_BOOLS:
@@ -904,7 +938,17 @@ def _zone(
         occupancy=occupancy,
         controller=ControllerSettings(**values),
         mass=_mass(t, t_init_c),
+        comfort_min_c=_comfort(t, "comfort_min_c", calendar),
+        comfort_max_c=_comfort(t, "comfort_max_c", calendar),
     )
+
+
+def _comfort(t: _Table, key: str, calendar: Calendar | None) -> Profile | None:
+    """A zone's optional comfort limit (a profile like ``setpoint_c``), None when absent."""
+    if key not in t.data:
+        return None
+    p = _with_calendar(_profile(t, key, _DEFAULT_SETPOINT), calendar)
+    return _profile_within(t, key, p, T_AIR_MIN_C, T_AIR_MAX_C, " °C", " (air)")
 
 
 def _mass(zt: _Table, t_init_c: float) -> Mass | None:

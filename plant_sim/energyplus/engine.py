@@ -494,7 +494,7 @@ def from_scenario(
     """The engine of scenario ``scn`` (``[plant] engine = "energyplus"``), not started.
 
     ``thermostat_cooling``: instead of the lockstep, the reference run (``run_free``): the zones'
-    heating setpoints (weekly profiles on weekdays) and the model's schedule of that name as the
+    heating setpoints (``comfort_min_c``, else ``setpoint_c``; weekly profiles on weekdays) and the model's schedule of that name as the
     cooling setpoint, on a dual-setpoint thermostat. Raises ``EngineError`` (subclasses).
     """
     if scn.calendar is None or scn.t_out_c.kind not in ("epw", "unread"):  # parse_scenario checks both
@@ -515,7 +515,7 @@ def from_scenario(
     if thermostat_cooling is not None:
         heating = []
         for z in scn.zones:
-            p = z.setpoint_c
+            p = z.comfort_range[0]  # the lower comfort limit (the setpoint where none is given)
             if p.kind == "constant":
                 heating.append(WeekdaySetpoint(0.0, 24.0, p.value, p.value))
             elif p.kind == "weekly" and tuple(p.days) == (0, 1, 2, 3, 4):

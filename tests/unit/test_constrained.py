@@ -23,6 +23,7 @@ from building.scenario.series import compile_series
 from orchestrator.simulate import horizon_extra, simulate
 from plant_sim.timeseries import Recorder
 from zone_controller.controller import NeighbourPlan
+from zone_controller.limits import Limits
 from zone_controller.zone import ZoneLogic
 
 
@@ -274,3 +275,66 @@ def test_supply_room_difference_and_output_level_limits(central: bool) -> None:
     north = t2[:, base.zone_index("north")]
     assert north.min() >= 20.0 - 1e-3
     assert north.min() <= 20.0 + 1e-3  # binding (the setpoint asks for 18)
+
+
+@pytest.mark.parametrize("controller", ["gpc", "central", "pid"])
+def test_hvac_mode_heating_or_cooling_only(controller: str) -> None:
+    """``hvac_mode``: a heating-only air handler never supplies air colder than the room (no cooling),
+    a cooling-only one never warmer, in the zones' QP, the centralised MPC and the PID. On
+    `paper-constrained` north's setpoint steps down from 21 to 18 °C at 12 h: with both, the controllers
+    cool it down (Tu < T by more than 0.3 K); heating only, north floats down at Tu = T (the limit binds)
+    and the other offices still heat; cooling only, every office falls (0 °C outside) at Tu <= T
+    until the box (Tu >= 15 °C) wins."""
+    base = load_scenario("paper-constrained")
+    north = base.zone_index("north")
+
+    kind = "pid" if controller == "pid" else "gpc"
+
+    def run(mode: str) -> tuple[np.ndarray, np.ndarray]:
+        zones = tuple(
+            dc.replace(z, controller=dc.replace(z.controller, hvac_mode=mode, kind=kind)) for z in base.zones
+        )
+        scn = dc.replace(base, duration_s=100 * base.dt_s, zones=zones)
+        rec = simulate(scn, central=controller == "central").recorder
+        return rec.num["t_room_c"], rec.num["t_supply_c"]
+
+    t0, tu0 = run("both")
+    assert (tu0 - t0)[:, north].min() < -0.3  # cools north after its step down
+    t1, tu1 = run("heating")
+    d = tu1 - t1
+    assert d.min() >= -1e-9
+    assert d[88:, north].min() <= 1e-8  # binding: north floats
+    assert np.delete(d, north, axis=1).max() > 1.0  # the others heat
+    assert t1[88:94, north].mean() > t0[88:94, north].mean() + 0.1  # north falls slower than when cooled
+    t2, tu2 = run("cooling")
+    assert (tu2 - np.maximum(t2, 15.0)).max() <= 1e-9  # Tu <= T, unless T is below the box (15 °C)
+    assert np.all(t2[-1] < 16.0)  # every office fell to the box's steady state (the central office the least)
+
+
+def test_hvac_mode_rows_are_one_half_of_the_symmetric_limit() -> None:
+    """Heating only is the lower half of |Tu − ŷ| <= 0 (the row −(Tu − ŷ) <= 0), cooling only the upper
+    half; a move sequence whose Tu dips below ŷ is infeasible heating only and feasible cooling only."""
+    rng = np.random.default_rng(3)
+    n_pred, n_c = 6, 4
+    g = np.tril(rng.uniform(0.05, 0.3, (n_pred, n_c)))
+    args = (g, 0.7, 0.4, np.zeros(0), np.zeros(0), 15.0, 35.0)
+    sym = Limits(*args, dt_supply_room_max_c=1e-12)
+    heat = Limits(*args, hvac_mode="heating")
+    cool = Limits(*args, hvac_mode="cooling")
+    assert (heat.tr_lo, heat.tr_hi, cool.tr_lo, cool.tr_hi) == (0.0, None, None, 0.0)
+    n_box = 2 * n_c
+    np.testing.assert_array_equal(heat.a_hard[n_box:], sym.a_hard[n_box + n_c :])
+    np.testing.assert_array_equal(cool.a_hard[n_box:], sym.a_hard[n_box : n_box + n_c])
+    base = np.linspace(20.0, 21.0, n_pred)
+    r_h = heat.rhs(u_prev=15.0, t_supply_prev_c=25.0, y=20.0, base=base, t_nb_traj_c=np.zeros((0, n_c + 1)))
+    r_c = cool.rhs(u_prev=15.0, t_supply_prev_c=25.0, y=20.0, base=base, t_nb_traj_c=np.zeros((0, n_c + 1)))
+    x = np.zeros(n_c)
+    tu = heat.trajectories(x, r_h)[0]
+    y = heat.outputs(x, r_h)[:n_c]
+    assert np.all(tu - y < 0)  # Tu = 0.7·15 + 0.4·ŷ, 18.5 … 18.9 °C: colder than the room …
+    assert np.all((tu > 15.0) & (tu < 35.0))  # … within the box
+    assert not heat.feasible(x, r_h)
+    assert cool.feasible(x, r_c)
+    assert np.all(heat.a_hard @ x <= heat.b_hard(r_h) + 1e-9) == heat.feasible(x, r_h)
+    with pytest.raises(ValueError, match="hvac_mode"):
+        Limits(*args, hvac_mode="auto")

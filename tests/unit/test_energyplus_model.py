@@ -241,9 +241,12 @@ def test_builtin_topology_and_schedule() -> None:
         ("eplus-small-office-year", "2006-01-02", 364, 20.4),
     ],
 )
-def test_the_other_periods_differ_only_in_period_and_ground(
+def test_the_other_periods_differ_only_in_period_ground_and_season(
     name: str, start: str, days: int, ground_c: float
 ) -> None:
+    """Besides the period and the ground: July tracks the cooling setpoints with cooling-only air
+    handlers (the heating setpoints its comfort range's bottom), January heats only, the year does both
+    with January's setpoints and comfort range."""
     jan = load_scenario("eplus-small-office", weather=False)
     other = load_scenario(name, weather=False)
     assert other.calendar is not None
@@ -258,15 +261,37 @@ def test_the_other_periods_differ_only_in_period_and_ground(
         assert getattr(other, f) == getattr(jan, f), f
 
     def undated(z: Zone) -> Zone:  # a weekly profile keeps the calendar (its dates differ)
+        profiles = ("setpoint_c", "occupancy", "gains_w", "comfort_min_c", "comfort_max_c")
         return dataclasses.replace(
             z,
-            **{
-                p: dataclasses.replace(getattr(z, p), calendar=None)
-                for p in ("setpoint_c", "occupancy", "gains_w")
-            },
+            **{p: dataclasses.replace(getattr(z, p), calendar=None) for p in profiles if getattr(z, p)},
+            controller=dataclasses.replace(z.controller, hvac_mode="both"),
         )
 
-    assert [undated(z) for z in other.zones] == [undated(z) for z in jan.zones]
+    t = np.arange(0, 7 * 86400, 600.0)
+    for z in jan.zones:
+        assert z.controller.hvac_mode == "heating"
+        assert z.comfort_min_c is None
+        assert z.comfort_max_c is not None
+        np.testing.assert_array_equal(
+            z.comfort_max_c.sample(t), np.where(z.occupancy.sample(t) > 0, 24.0, 26.7)
+        )
+    if name.endswith("july"):
+        for z, zj in zip(other.zones, jan.zones, strict=True):
+            assert z.controller.hvac_mode == "cooling"
+            assert undated(zj).comfort_max_c == undated(z).setpoint_c  # the cooling setpoints
+            assert undated(z).comfort_min_c == undated(zj).setpoint_c  # the heating setpoints
+            assert z.comfort_max_c is None
+        same = [
+            dataclasses.replace(undated(z), setpoint_c=zj.setpoint_c, comfort_min_c=None, comfort_max_c=None)
+            for z, zj in zip(other.zones, jan.zones, strict=True)
+        ]
+        assert same == [
+            dataclasses.replace(undated(zj), setpoint_c=zj.setpoint_c, comfort_max_c=None) for zj in jan.zones
+        ]
+    else:
+        assert {z.controller.hvac_mode for z in other.zones} == {"both"}
+        assert [undated(z) for z in other.zones] == [undated(z) for z in jan.zones]
     m, d = int(start[5:7]), int(start[8:10])
     assert f"start_month = {m}, start_day = {d} }}" in other.text
 
