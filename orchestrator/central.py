@@ -29,9 +29,9 @@ sample instants: Γu ff = −Γe q/C), when the zone's ``gains_feedforward`` is 
 The soft rows' slack σ_i (one per zone) costs ρ₁σ + ρ₂σ², ρ = 10⁵, as in the zones.
 
 **Limits (eq. 16–17), per zone, as the zones'.** Hard over the control horizon: Tu box, |ΔTu| ≤
-ΔTu_max, lo ≤ Tu − T ≤ hi (``dt_supply_room_max_c``, ``hvac_mode``); soft over the prediction horizon: |ΔT| ≤ Δy_max
-(``dt_room_max_c``) and T_min ≤ T ≤ T_max (``t_room_min_c``, ``t_room_max_c``). The solver is skipped
-when the unconstrained optimum meets every row.
+ΔTu_max, lo ≤ Tu − T ≤ hi (``dt_supply_room_max_c``, ``hvac_mode``); soft over the prediction
+horizon: |ΔT| ≤ Δy_max (``dt_room_max_c``) and T_min ≤ T ≤ T_max (``t_room_min_c``,
+``t_room_max_c``). The solver is skipped when the unconstrained optimum meets every row.
 
 So the decoupled zones' combined plan (their Δv moves) is one point of this QP's feasible set whenever
 it meets the limits in the coupled prediction; the QP's optimum is at most its cost

@@ -41,13 +41,14 @@ def compare(
         Path | None,
         typer.Option(
             "--models",
-            help="Identified zone models for the GPC controllers (gpc-physical, PID and central ignore them).",
+            help="Identified zone models for the GPC controllers (gpc-physical, PID and central ignore "
+            "them).",
         ),
     ] = None,
 ) -> None:
     """Run several controllers on the same scenario; write a comparison table (terminal and CSV) and plots."""
-    from orchestrator.compare import compare as run_compare
     from orchestrator.compare import check_controllers, gap_lines, parse_controllers
+    from orchestrator.compare import compare as run_compare
     from orchestrator.kpi import compare_table
 
     try:

@@ -17,8 +17,9 @@ Controllers (names for ``--controllers``):
                         rises, as building automation systems run PID); no feed-forward
 - ``central``           one centralised MPC on the full coupled model (orchestrator.central)
 - ``thermostat``        EnergyPlus only: no controller, the ideal loads on EnergyPlus's own dual-setpoint
-                        thermostat (the zones' lower comfort limit as heating setpoint, the model's
-                        ``CLGSETP_SCH`` as cooling setpoint): perfect tracking, the energy reference
+                        thermostat, the zones' comfort range as its heating and cooling setpoints (the
+                        model's ``CLGSETP_SCH`` for cooling when the zones give no range): perfect
+                        tracking, the energy reference
 
 Every controller is the same in all zones, whatever ``kind`` the scenario gives them (a ``gpc*`` entry
 runs GPC in a scenario of PID zones, with the scenario's GPC settings); its name is the ``controller``
@@ -120,7 +121,7 @@ def check_controllers(scn: Scenario, names: Sequence[str]) -> None:
     if "thermostat" in names and scn.plant_engine != "energyplus":
         raise ValueError(
             f"--controllers: 'thermostat' is EnergyPlus's own thermostat; {scn.name} runs engine "
-            f"{scn.plant_engine!r} (it needs [plant] engine = \"energyplus\")"
+            f'{scn.plant_engine!r} (it needs [plant] engine = "energyplus")'
         )
 
 
@@ -181,10 +182,11 @@ def thermostat_run(scn: Scenario) -> tuple[Any, dict[str, Any]]:
     from plant_sim.timeseries import Recorder
 
     check_controllers(scn, ["thermostat"])
-    from plant_sim.energyplus.engine import from_scenario
+    from plant_sim.energyplus.engine import COMFORT, from_scenario
 
     n = scn.n_steps
-    eng = from_scenario(scn, n, 1, thermostat_cooling=THERMOSTAT_COOLING)
+    ranged = any(z.comfort_min_c is not None or z.comfort_max_c is not None for z in scn.zones)
+    eng = from_scenario(scn, n, 1, thermostat_cooling=COMFORT if ranged else THERMOSTAT_COOLING)
     stats = eng.run_free()
     rec = Recorder(scn.zone_names, n, scn.dt_s)
     t = rec.t_s

@@ -36,13 +36,13 @@ from plant_sim.timeseries import Recorder, read_csv
 
 __all__ = [
     "EVENT_WINDOW_S",
+    "comfort_of",
     "controller_meta",
     "engine_kpis",
     "finish_run",
     "kpis_of",
     "recorder_from_csv",
     "start_run",
-    "comfort_of",
     "trace_of",
     "write_run",
 ]

@@ -198,7 +198,7 @@ class EnergyPlusEngine:
         work: Path | None = None,
         edit: Callable[[dict[str, Any]], None] | None = None,
         fault: dict[str, Any] | None = None,
-        thermostat: tuple[Sequence[WeekdaySetpoint], str] | None = None,
+        thermostat: tuple[Sequence[WeekdaySetpoint], str | Sequence[WeekdaySetpoint]] | None = None,
     ) -> None:
         require_energyplus()
         self.cfg = cfg
@@ -488,14 +488,31 @@ def _tail(path: Path, n: int = 5) -> str:
     return ("\n--- " + str(path) + " ---\n" + "\n".join(lines)) if lines else ""
 
 
+COMFORT = "comfort range"  # from_scenario's thermostat_cooling: each zone's upper comfort limit
+
+
+def _weekday(scn: Scenario, zone: str, p: Any, what: str) -> WeekdaySetpoint:
+    """A constant or Monday–Friday weekly profile as the thermostat's schedule; EnergyPlusError else."""
+    if p.kind == "constant":
+        return WeekdaySetpoint(0.0, 24.0, p.value, p.value)
+    if p.kind == "weekly" and tuple(p.days) == (0, 1, 2, 3, 4):
+        return WeekdaySetpoint(p.start_h, p.end_h, p.value_in, p.value_out)
+    raise EnergyPlusError(
+        f"{scn.source}: zone {zone}: the ideal thermostat's {what} takes a constant or a Monday-Friday"
+        f" weekly profile, not kind {p.kind!r} on days {p.days}"
+    )
+
+
 def from_scenario(
     scn: Scenario, n_steps: int, n_forecast: int, *, thermostat_cooling: str | None = None
 ) -> EnergyPlusEngine:
     """The engine of scenario ``scn`` (``[plant] engine = "energyplus"``), not started.
 
-    ``thermostat_cooling``: instead of the lockstep, the reference run (``run_free``): the zones'
-    heating setpoints (``comfort_min_c``, else ``setpoint_c``; weekly profiles on weekdays) and the model's schedule of that name as the
-    cooling setpoint, on a dual-setpoint thermostat. Raises ``EngineError`` (subclasses).
+    ``thermostat_cooling``: instead of the lockstep, the reference run (``run_free``) on a
+    dual-setpoint thermostat: the zones' heating setpoints (their lower comfort limit,
+    ``Zone.comfort_range``: ``comfort_min_c``, else ``setpoint_c``), and as the cooling setpoint the
+    model's schedule of that name, or with ``COMFORT`` each zone's upper comfort limit (weekly profiles
+    on weekdays). Raises ``EngineError`` (subclasses).
     """
     if scn.calendar is None or scn.t_out_c.kind not in ("epw", "unread"):  # parse_scenario checks both
         raise EnergyPlusError(f"{scn.source}: engine 'energyplus' needs [calendar] and an 'epw' [weather]")
@@ -511,21 +528,13 @@ def from_scenario(
         t_supply_max_c=np.array([z.controller.t_supply_max_c for z in scn.zones]),
         t_init_c=np.array([z.t_init_c for z in scn.zones]),
     )
-    thermostat = None
+    thermostat: tuple[Sequence[WeekdaySetpoint], str | Sequence[WeekdaySetpoint]] | None = None
     if thermostat_cooling is not None:
-        heating = []
-        for z in scn.zones:
-            p = z.comfort_range[0]  # the lower comfort limit (the setpoint where none is given)
-            if p.kind == "constant":
-                heating.append(WeekdaySetpoint(0.0, 24.0, p.value, p.value))
-            elif p.kind == "weekly" and tuple(p.days) == (0, 1, 2, 3, 4):
-                heating.append(WeekdaySetpoint(p.start_h, p.end_h, p.value_in, p.value_out))
-            else:
-                raise EnergyPlusError(
-                    f"{scn.source}: zone {z.name}: the ideal thermostat takes a constant or a Monday-Friday"
-                    f" weekly setpoint, not kind {p.kind!r} on days {p.days}"
-                )
-        thermostat = (heating, thermostat_cooling)
+        heating = [_weekday(scn, z.name, z.comfort_range[0], "heating setpoint") for z in scn.zones]
+        cooling: str | list[WeekdaySetpoint] = thermostat_cooling
+        if thermostat_cooling == COMFORT:
+            cooling = [_weekday(scn, z.name, z.comfort_range[1], "cooling setpoint") for z in scn.zones]
+        thermostat = (heating, cooling)
     try:
         return EnergyPlusEngine(
             cfg,

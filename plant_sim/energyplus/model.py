@@ -330,19 +330,37 @@ def _until(h: float) -> str:
     return f"Until: {hh:02d}:{mm:02d}"
 
 
+def _weekday_schedule(sp: WeekdaySetpoint) -> dict[str, Any]:
+    """A ``Schedule:Compact`` of ``sp``."""
+    fields: list[Any] = ["Through: 12/31", "For: Weekdays"]
+    if sp.start_h > 0:
+        fields += [_until(sp.start_h), sp.out_c]
+    fields += [_until(sp.end_h), sp.in_c]
+    if sp.end_h < 24:
+        fields += ["Until: 24:00", sp.out_c]
+    fields += ["For: AllOtherDays", "Until: 24:00", sp.out_c]
+    return {"data": [{"field": f} for f in fields]}
+
+
 def add_ideal_thermostat(
-    model: dict[str, Any], zones: Sequence[str], heating: Sequence[WeekdaySetpoint], cooling_schedule: str
+    model: dict[str, Any],
+    zones: Sequence[str],
+    heating: Sequence[WeekdaySetpoint],
+    cooling_schedule: str | Sequence[WeekdaySetpoint],
 ) -> None:
     """Give each zone's ideal loads (``edit_model``'s) a dual-setpoint thermostat, in place: the
     reference the controllers are compared with (perfect tracking at the least energy: EnergyPlus's
     own "ideal thermostat"). ``heating[i]``: zone i's heating setpoint (a ``Schedule:Compact`` is made
     of it); ``cooling_schedule``: the name of a schedule of the model for every zone's cooling setpoint
-    (the reference buildings' ``CLGSETP_SCH``).
+    (the reference buildings' ``CLGSETP_SCH``), or each zone's cooling setpoint as ``heating``.
 
     Raises ModelError if the cooling schedule is not in the model.
     """
     scheds = model.setdefault("Schedule:Compact", {})
-    if cooling_schedule not in scheds:
+    cooling = None if isinstance(cooling_schedule, str) else list(cooling_schedule)
+    if cooling is not None and len(cooling) != len(zones):
+        raise ModelError(f"{len(cooling)} cooling setpoints for {len(zones)} zones")
+    if cooling is None and cooling_schedule not in scheds:
         raise ModelError(f"no schedule {cooling_schedule!r} for the cooling setpoint in the model")
     scheds["zonempc dual setpoint control"] = {
         "data": [
@@ -354,19 +372,15 @@ def add_ideal_thermostat(
     }
     thermostats: dict[str, Any] = {}
     duals: dict[str, Any] = {}
-    for z, sp in zip(zones, heating, strict=True):
+    for i, (z, sp) in enumerate(zip(zones, heating, strict=True)):
         z = _zone_key(model, z)
-        fields: list[Any] = ["Through: 12/31", "For: Weekdays"]
-        if sp.start_h > 0:
-            fields += [_until(sp.start_h), sp.out_c]
-        fields += [_until(sp.end_h), sp.in_c]
-        if sp.end_h < 24:
-            fields += ["Until: 24:00", sp.out_c]
-        fields += ["For: AllOtherDays", "Until: 24:00", sp.out_c]
-        scheds[f"{z} zonempc heating setpoint"] = {"data": [{"field": f} for f in fields]}
+        scheds[f"{z} zonempc heating setpoint"] = _weekday_schedule(sp)
+        cool_name = cooling_schedule if isinstance(cooling_schedule, str) else f"{z} zonempc cooling setpoint"
+        if cooling is not None:
+            scheds[cool_name] = _weekday_schedule(cooling[i])
         duals[f"{z} zonempc dual setpoint"] = {
             "heating_setpoint_temperature_schedule_name": f"{z} zonempc heating setpoint",
-            "cooling_setpoint_temperature_schedule_name": cooling_schedule,
+            "cooling_setpoint_temperature_schedule_name": cool_name,
         }
         thermostats[f"{z} zonempc thermostat"] = {
             "zone_or_zonelist_name": z,

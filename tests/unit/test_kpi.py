@@ -61,6 +61,73 @@ def test_discomfort_and_iae_by_hand() -> None:
     assert k0["zones"]["a"]["discomfort_kh"] == pytest.approx(0.55)
 
 
+def test_discomfort_against_a_comfort_range_by_hand() -> None:
+    """With a comfort range [lo, hi] the discomfort is the distance below lo − band or above hi + band.
+    Four steps of 0.25 h, range [21, 24], band 0.5 K, rooms 20.0, 23.0, 25.0, 20.7 °C, all occupied:
+    (0.5 + 0 + 0.5 + 0)·0.25 = 0.25 K·h; without the range (setpoint 21) the 23 and 25 °C count too:
+    (0.5 + 1.5 + 3.5 + 0)·0.25 = 1.375 K·h."""
+    t_room = np.array([[20.0], [23.0], [25.0], [20.7]])
+    base = _trace(t_room[:, 0] - W_C)
+    ranged = Trace(
+        **{f: getattr(base, f) for f in ("dt_s", "t_s", "zones", "t_room_c", "setpoint_c", "occupancy")},
+        t_supply_c=base.t_supply_c,
+        airflow_m3_per_h=base.airflow_m3_per_h,
+        comfort_min_c=np.full((4, 1), 21.0),
+        comfort_max_c=np.full((4, 1), 24.0),
+    )
+    assert compute_kpis(ranged)["total"]["discomfort_kh"] == pytest.approx(0.25)
+    assert compute_kpis(base)["total"]["discomfort_kh"] == pytest.approx(1.375)
+    # the default range is the setpoint itself: the same KPIs as without one
+    same = Trace(
+        **{f: getattr(base, f) for f in ("dt_s", "t_s", "zones", "t_room_c", "setpoint_c", "occupancy")},
+        t_supply_c=base.t_supply_c,
+        airflow_m3_per_h=base.airflow_m3_per_h,
+        comfort_min_c=base.setpoint_c,
+        comfort_max_c=base.setpoint_c,
+    )
+    k1, k2 = compute_kpis(same), compute_kpis(base)
+    assert k1["total"] == k2["total"]
+    assert k1["settings"]["comfort_range"]
+    assert not k2["settings"]["comfort_range"]
+    with pytest.raises(ValueError, match="comfort_max_c"):
+        Trace(
+            **{f: getattr(base, f) for f in ("dt_s", "t_s", "zones", "t_room_c", "setpoint_c", "occupancy")},
+            t_supply_c=base.t_supply_c,
+            airflow_m3_per_h=base.airflow_m3_per_h,
+            comfort_max_c=np.full((3, 1), 24.0),
+        )
+
+
+def test_start_deviation_by_hand() -> None:
+    """``start_dev_k``: the largest distance outside the comfort range in the hour after each occupancy
+    start (10-min steps: 6 samples), brute-forced here over a day with two starts; a zone never occupied
+    gives 0."""
+    dt_s, n = 600.0, 144
+    rng = np.random.default_rng(5)
+    dev = rng.uniform(-3.0, 3.0, (n, 2))
+    occ = np.zeros((n, 2))
+    occ[48:60, 0] = 1.0  # 08:00-10:00
+    occ[84:108, 0] = 1.0  # 14:00-18:00
+    k = compute_kpis(_trace(dev, dt_s=dt_s, occupancy=occ))
+    expect = max(np.abs(dev[48:54, 0]).max(), np.abs(dev[84:90, 0]).max())
+    assert k["zones"]["a"]["start_dev_k"] == pytest.approx(expect)
+    assert k["zones"]["b"]["start_dev_k"] == 0.0
+    assert k["total"]["start_dev_k"] == pytest.approx(expect)
+    occ[0, 0] = 1.0  # occupied at k = 0 is no start (nothing before it)
+    occ[1:48, 0] = 1.0
+    k = compute_kpis(_trace(dev, dt_s=dt_s, occupancy=occ))
+    assert k["zones"]["a"]["start_dev_k"] == pytest.approx(np.abs(dev[84:90, 0]).max())
+    # below the range counts, inside it not: a room 1 K warm of w against [w, w + 2] is comfortable
+    ranged = _trace(np.full(n, 1.0), dt_s=dt_s, occupancy=occ[:, :1])
+    ranged = Trace(
+        **{f: getattr(ranged, f) for f in ("dt_s", "t_s", "zones", "t_room_c", "setpoint_c", "occupancy")},
+        t_supply_c=ranged.t_supply_c,
+        airflow_m3_per_h=ranged.airflow_m3_per_h,
+        comfort_max_c=ranged.setpoint_c + 2.0,
+    )
+    assert compute_kpis(ranged)["total"]["start_dev_k"] == 0.0
+
+
 def test_heating_one_hour_by_hand() -> None:
     # Tu − T = +2 K for 4 × 900 s = 1 h at Q = 100 m³/h:
     # 1.2·1005·(100/3600)·2·3600 J / 3.6e6 = 241200/3.6e6 = 0.0670 kWh
