@@ -7,6 +7,7 @@ import re
 import tomllib
 from pathlib import Path
 
+import numpy as np
 import pytest
 import typer
 from typer.testing import CliRunner
@@ -351,6 +352,36 @@ def test_new_controller_options_parse_from_toml() -> None:
     assert (c.dt_supply_room_max_c, c.t_room_min_c, c.t_room_max_c) == (4.0, 18.0, 26.0)
     with pytest.raises(ScenarioError, match=r"^x\.toml: .*pid_optimum_start.*boolean"):
         parse_scenario(text.replace("pid_optimum_start = true", "pid_optimum_start = 1"), "x.toml")
+
+
+def test_hvac_mode_and_comfort_range_parse_from_toml() -> None:
+    """hvac_mode (file-wide and per zone) and the comfort range profiles; bad values end with one line
+    naming the field."""
+    text = builtin_text("paper-six-offices").replace("kc = 1.0\n", 'kc = 1.0\nhvac_mode = "heating"\n', 1)
+    text = text.replace(
+        "setpoint_c = 21.0\n",
+        'setpoint_c = 21.0\ncomfort_max_c = { kind = "weekly", start_h = 8.0, end_h = 18.0, '
+        "value_in = 24.0, value_out = 26.0 }\n",
+        1,
+    )
+    scn = parse_scenario(text, "x.toml")
+    z0 = scn.zones[scn.zone_index("east")]  # the first zone with `setpoint_c = 21.0`
+    assert {z.controller.hvac_mode for z in scn.zones} == {"heating"}
+    assert z0.controller.supply_room_bounds() == (0.0, None)
+    assert z0.comfort_min_c is None
+    assert z0.comfort_max_c is not None
+    lo, hi = z0.comfort_range
+    assert lo == z0.setpoint_c
+    t = np.array([7.0, 9.0]) * 3600.0
+    np.testing.assert_array_equal(hi.sample(t), [26.0, 24.0])
+    z1 = scn.zones[scn.zone_index("north")]
+    assert z1.comfort_range == (z1.setpoint_c, z1.setpoint_c)
+    cooling = ControllerSettings(hvac_mode="cooling", dt_supply_room_max_c=3.0)
+    assert cooling.supply_room_bounds() == (-3.0, 0.0)
+    with pytest.raises(ScenarioError, match=r"^x\.toml: controller\.hvac_mode: unknown value 'heat' .*heat"):
+        parse_scenario(text.replace('hvac_mode = "heating"', 'hvac_mode = "heat"'), "x.toml")
+    with pytest.raises(ScenarioError, match=r"^x\.toml: zones\[2\]\.comfort_max_c.*within \[-60, 80\]"):
+        parse_scenario(text.replace("value_in = 24.0", "value_in = 124.0"), "x.toml")
 
 
 # ----------------------------------------------------------------------------------------------- CLI
