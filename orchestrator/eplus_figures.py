@@ -9,8 +9,9 @@ workflow, each step the one command a user types (run here as subprocesses, in p
 Per controller (totals over the five zones): the discomfort of docs/kpis.md against the zones' comfort
 range, split into its part below the range (cold) and above it (warm), heat and cold the ideal loads
 reported [kWh], and ``start_dev_k`` (the worst distance outside the range in the first hour of
-occupancy) [K]. ``compute`` returns them as plain numbers (``docs/figures/eplus/numbers.json``),
-``render_block`` the Markdown block of docs/figures.md, ``make_pngs`` the plots.
+occupancy) [K], and the steps whose QP fell back (``qp_fallbacks``). ``compute`` returns them as
+plain numbers (``docs/figures/eplus/numbers.json``), ``render_block`` the Markdown block of
+docs/figures.md, ``make_pngs`` the plots.
 """
 
 from __future__ import annotations
@@ -50,7 +51,7 @@ LABELS = {
 IDENTIFY_DAYS = 14
 PNGS = tuple(f"eplus_{w}_{kind}.png" for w in WEEKS for kind in ("kpis", "rooms"))
 BEGIN, END = "<!-- BEGIN eplus (docs/make_eplus_figures.py) -->", "<!-- END eplus -->"
-_PLOT_ZONE = "Perimeter_ZN_1"  # the north (largest perimeter) zone in the time-series plots
+_PLOT_ZONE = "Perimeter_ZN_1"  # a long-side perimeter zone (windows: solar gains) in the time-series plots
 
 
 def _zonempc(*args: str) -> str:
