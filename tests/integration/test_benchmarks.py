@@ -46,8 +46,8 @@ CASES = [
     ),
     pytest.param(
         "eplus_compare.py",
-        ["--days", "0.5", "--controllers", "gpc"],
-        r"^ideal thermostat\s+[\d.]+\s+[\d.]+\s+([\d.]+)",
+        ["--days", "0.5", "--controllers", "thermostat,gpc"],
+        r"^thermostat(?:\s+[\d.]+){4}\s+([\d.]+)$",  # its wall time
         marks=pytest.mark.skipif(
             importlib.util.find_spec("pyenergyplus") is None, reason="zonempc[energyplus]"
         ),
