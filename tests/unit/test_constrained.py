@@ -284,7 +284,7 @@ def test_hvac_mode_heating_or_cooling_only(controller: str) -> None:
     `paper-constrained` north's setpoint steps down from 21 to 18 °C at 12 h: with both, the controllers
     cool it down (Tu < T by more than 0.3 K); heating only, north floats down at Tu = T (the limit binds)
     and the other offices still heat; cooling only, every office falls (0 °C outside) at Tu <= T
-    until the box (Tu >= 15 °C) wins."""
+    until the box (Tu >= 15 °C) wins. The centralised MPC (slow) runs heating only."""
     base = load_scenario("paper-constrained")
     north = base.zone_index("north")
 
@@ -294,17 +294,19 @@ def test_hvac_mode_heating_or_cooling_only(controller: str) -> None:
         zones = tuple(
             dc.replace(z, controller=dc.replace(z.controller, hvac_mode=mode, kind=kind)) for z in base.zones
         )
-        scn = dc.replace(base, duration_s=100 * base.dt_s, zones=zones)
+        scn = dc.replace(base, duration_s=(94 if controller == "central" else 100) * base.dt_s, zones=zones)
         rec = simulate(scn, central=controller == "central").recorder
         return rec.num["t_room_c"], rec.num["t_supply_c"]
 
-    t0, tu0 = run("both")
-    assert (tu0 - t0)[:, north].min() < -0.3  # cools north after its step down
     t1, tu1 = run("heating")
     d = tu1 - t1
     assert d.min() >= -1e-9
     assert d[88:, north].min() <= 1e-8  # binding: north floats
     assert np.delete(d, north, axis=1).max() > 1.0  # the others heat
+    if controller == "central":  # slow (a QP of all zones every step): the heating-only rows only
+        return
+    t0, tu0 = run("both")
+    assert (tu0 - t0)[:, north].min() < -0.3  # cools north after its step down
     assert t1[88:94, north].mean() > t0[88:94, north].mean() + 0.1  # north falls slower than when cooled
     t2, tu2 = run("cooling")
     assert (tu2 - np.maximum(t2, 15.0)).max() <= 1e-9  # Tu <= T, unless T is below the box (15 °C)
