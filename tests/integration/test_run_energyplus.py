@@ -71,11 +71,13 @@ def test_distributed_equals_in_process(tmp_path: Path) -> None:
     for f in ("t_room_c", "t_supply_c", "v"):
         np.testing.assert_allclose(num[f], ref.recorder.num[f], atol=1e-6, err_msg=f)
     assert text["mode"] == ref.recorder.text["mode"]
-    # the closed loop did its job in the real building: occupied steps near 21 °C, none below 17 - 0.5
+    # the closed loop did its job in the real building: occupied steps not below 21 °C, none below 17 - 0.5
     occ = num["setpoint_c"] == 21.0
     settled = occ[12:] & occ[:-12]  # occupied now and two hours earlier (the working day's 8-18 h)
     assert settled.sum() == DAYS * 8 * 6 * len(zones)  # Monday and Tuesday, 10-18 h
-    assert np.abs(num["t_room_c"][12:][settled] - 21.0).mean() < 0.3
+    # heating only (hvac_mode): the sunny afternoons float above 21 °C; below it the rooms stay close
+    assert np.maximum(0.0, 21.0 - num["t_room_c"][12:][settled]).mean() < 0.3
+    assert np.min(num["t_supply_c"] - num["t_room_c"]) >= -1e-9  # never cooled
     assert num["t_room_c"].min() > 16.5
     # the KPIs' heat is the ideal loads' own (the same as in-process); the supply-air estimate is kept
     kpis = json.loads((out / "kpis.json").read_text())
