@@ -9,10 +9,10 @@ Prints (never asserts; the machine is shared and noisy):
   the plant's peak memory;
 * ``simulate`` (one process, the same engine): wall time and steps/s;
 * the largest difference between the two trajectories (EnergyPlus is deterministic);
-* against EnergyPlus's own ideal thermostat (the ideal loads on a dual-setpoint thermostat: the
-  zones' heating setpoints, the IDF's cooling schedule; the energy reference): the heat and cold the
-  ideal loads reported [kWh], the discomfort of docs/kpis.md (symmetric: |T − w| beyond 0.5 K while
-  occupied) and its one-sided part (below the setpoint only) [K·h].
+* against EnergyPlus's own ideal thermostat (``zonempc compare``'s ``thermostat``: the ideal loads on
+  a dual-setpoint thermostat, the zones' comfort range as its setpoints; the energy reference): the
+  heat and cold the ideal loads reported [kWh], the discomfort of docs/kpis.md against the comfort
+  range [K·h] and the worst deviation in the first hour of occupancy [K].
 
 Usage: ``python benchmarks/eplus_week.py [--days 7] [--start 2006-01-09]`` (``--start`` a Monday;
 ``--days 364 --start 2006-01-02`` is the year). Targets (issue 12): the January week distributed
@@ -31,10 +31,10 @@ from pathlib import Path
 import numpy as np
 
 from building.scenario import builtin_text, parse_scenario
+from orchestrator.compare import thermostat_run
 from orchestrator.launch import RunError, run_distributed
-from orchestrator.results import recorder_from_csv
+from orchestrator.results import engine_kpis, kpis_of, recorder_from_csv
 from orchestrator.simulate import simulate
-from plant_sim.energyplus.engine import from_scenario
 
 
 def scenario_text(days: float, start: dt.date) -> str:
@@ -105,25 +105,19 @@ def main() -> None:
         )
         print(f"max |distributed - simulate|: {diff:.2e} K (CSV has 12 significant digits)")
 
-        ideal = from_scenario(scn, scn.n_steps, 1, thermostat_cooling="CLGSETP_SCH")
         t0 = time.perf_counter()
-        ref_stats = ideal.run_free()
+        th_rec, th_stats = thermostat_run(scn)
         print(f"ideal thermostat (EnergyPlus alone, free-running): {time.perf_counter() - t0:.2f} s wall")
-        n = rec.n_done
-        sp, occ = rec.num["setpoint_c"][:n], rec.num["occupancy"][:n]
-        h = scn.dt_s / 3600.0
-        print(f"{'':24s} {'heat kWh':>9s} {'cool kWh':>9s} {'discomfort K·h':>15s} {'below w K·h':>12s}")
-        gpc = ref.engine or {}
-        for name, t_room, stats in (
-            ("decoupled GPC (zones)", rec.num["t_room_c"][:n], gpc),
-            ("ideal thermostat", ideal.t_room_c[:n], ref_stats),
+        print(f"{'':24s} {'heat kWh':>9s} {'cool kWh':>9s} {'discomfort K·h':>15s} {'start dev K':>12s}")
+        for name, rr, stats in (
+            ("decoupled GPC (zones)", rec, ref.engine),
+            ("ideal thermostat", th_rec, th_stats),
         ):
-            e = t_room - sp
-            dis = float(np.sum(occ * np.maximum(0.0, np.abs(e) - 0.5)) * h)
-            below = float(np.sum(occ * np.maximum(0.0, -e - 0.5)) * h)
-            heat = sum(stats["ideal_loads_heating_kwh"].values())
-            cool = sum(stats["ideal_loads_cooling_kwh"].values())
-            print(f"{name:24s} {heat:9.1f} {cool:9.1f} {dis:15.2f} {below:12.2f}")
+            k = engine_kpis(kpis_of(scn, rr), stats)["total"]
+            print(
+                f"{name:24s} {k['heating_kwh']:9.1f} {k['cooling_kwh']:9.1f} {k['discomfort_kh']:15.2f}"
+                f" {k['start_dev_k']:12.2f}"
+            )
 
 
 if __name__ == "__main__":
