@@ -115,6 +115,12 @@ def identify_cmd(
         float | None,
         typer.Option("--validate-days", help="Days held out to choose the order (default: a quarter)."),
     ] = None,
+    order: Annotated[
+        int | None,
+        typer.Option(
+            "--order", min=1, max=3, help="Write this order (1-3) for every zone instead of the chosen one."
+        ),
+    ] = None,
     in_process: Annotated[
         bool, typer.Option("--in-process", help="Run the experiment in one process (simulate's lockstep).")
     ] = False,
@@ -136,6 +142,7 @@ def identify_cmd(
         identify,
         models_file_text,
         trend_from_csv,
+        with_order,
         with_scheduled_gains,
     )
     from orchestrator.identify_report import write_fit_report
@@ -182,6 +189,8 @@ def identify_cmd(
             trend = _experiment_trend(exp, rdir / "experiment", in_process, list(connect or ()))
         t_fit = time.perf_counter()
         res = identify(scn, trend, validate_days=validate_days)
+        if order is not None:  # the fit of that order, whatever the validation chose
+            res = with_order(res, order)
         fit_s = time.perf_counter() - t_fit
     except ScenarioError as exc:
         raise fail(str(exc)) from None
@@ -195,7 +204,8 @@ def identify_cmd(
         typer.echo(f"\ninterrupted: nothing identified; the experiment's steps are in {rdir}", err=True)
         raise typer.Exit(code=130) from None
     comments = {
-        s.zone: f"{s.zone}: order {s.chosen.order} of {', '.join(str(f.order) for f in s.fits)};"
+        s.zone: f"{s.zone}: order {s.chosen.order} {'given' if order else 'chosen'} of"
+        f" {', '.join(str(f.order) for f in s.fits)};"
         f" validation RMSE 1 step {s.chosen.rmse_1:.4f} K, {s.n_pred} steps {s.chosen.rmse_n:.4f} K"
         for s in res.selections
     }

@@ -4,7 +4,9 @@ For the January and the July week (``eplus-small-office``, ``eplus-small-office-
 workflow, each step the one command a user types (run here as subprocesses, in process, no Zenoh):
 
 1. ``zonempc identify WEEK --days 14 --in-process --out models.toml --no-report``;
-2. ``zonempc compare WEEK --models models.toml --controllers thermostat,pid-os,gpc-physical,gpc,central``.
+2. ``zonempc compare WEEK --models models.toml --controllers thermostat,pid-os,gpc-physical,gpc,central``;
+3. the same experiment's first-order fits (``identify … --order 1 --out models1.toml``) and
+   ``zonempc compare WEEK --models models1.toml --controllers gpc``: the row ``gpc-id1``.
 
 Per controller (totals over the five zones): the discomfort of docs/kpis.md against the zones' comfort
 range, split into its part below the range (cold) and above it (warm), heat and cold the ideal loads
@@ -36,15 +38,17 @@ __all__ = [
     "make_pngs",
     "render_block",
     "render_doc",
+    "run_dir",
     "stale",
 ]
 
 WEEKS = {"january": "eplus-small-office", "july": "eplus-small-office-july"}
-CONTROLLERS = ("thermostat", "pid-os", "gpc-physical", "gpc", "central")
+CONTROLLERS = ("thermostat", "pid-os", "gpc-physical", "gpc-id1", "gpc", "central")  # the rows
 LABELS = {
     "thermostat": "EnergyPlus ideal thermostat (energy reference)",
     "pid-os": "PID with optimum start",
-    "gpc-physical": "decoupled GPC, first-order models (the paper's)",
+    "gpc-physical": "decoupled GPC, geometric first-order models (the paper's)",
+    "gpc-id1": "decoupled GPC, identified first-order models",
     "gpc": "decoupled GPC, identified models (chosen order)",
     "central": "centralised MPC (first-order physical model)",
 }
@@ -71,30 +75,43 @@ def compute_week(builtin: str, work: Path) -> dict[str, Any]:
     from orchestrator.results import comfort_of, recorder_from_csv
 
     work.mkdir(parents=True, exist_ok=True)
-    models = work / "models.toml"
+    models, models1 = work / "models.toml", work / "models1.toml"
     cmp_dir = work / "compare"
-    _zonempc(
-        "identify", builtin, "--days", str(IDENTIFY_DAYS), "--in-process", "--out", str(models), "--no-report"
-    )
+    for path, extra in ((models, ()), (models1, ("--order", "1"))):
+        days = ("--days", str(IDENTIFY_DAYS))
+        _zonempc("identify", builtin, *days, "--in-process", "--out", str(path), "--no-report", *extra)
+    main = ",".join(c for c in CONTROLLERS if c != "gpc-id1")
     _zonempc(
         "compare",
         builtin,
         "--models",
         str(models),
         "--controllers",
-        ",".join(CONTROLLERS),
+        main,
         "--out",
         str(cmp_dir),
         "--no-report",
     )
+    _zonempc(
+        "compare",
+        builtin,
+        "--models",
+        str(models1),
+        "--controllers",
+        "gpc",
+        "--out",
+        str(work / "compare1"),
+        "--no-report",
+    )
     scn = apply_models(load_scenario(builtin), models)
     kpis = json.loads((cmp_dir / "comparison.json").read_text())
+    kpis["gpc-id1"] = json.loads((work / "compare1" / "comparison.json").read_text())["gpc"]
     orders = {m.zone: m.na for m in scn.models}
     out: dict[str, Any] = {"orders": orders, "n_steps": scn.n_steps}
     h = scn.dt_s / 3600.0
     band = 0.5
     for c in CONTROLLERS:
-        rec = recorder_from_csv(cmp_dir / c / "timeseries.csv", scn.dt_s)
+        rec = recorder_from_csv(run_dir(work, c) / "timeseries.csv", scn.dt_s)
         t, occ = rec.num["t_room_c"], rec.num["occupancy"]
         rng = comfort_of(scn, rec.t_s)
         lo = rng.get("comfort_min_c", rec.num["setpoint_c"])
@@ -111,6 +128,11 @@ def compute_week(builtin: str, work: Path) -> dict[str, Any]:
             "qp_fallbacks": sum(m.startswith("fallback") for m in modes),
         }
     return out
+
+
+def run_dir(work: Path, row: str) -> Path:
+    """The run directory of table row ``row`` in a week's work directory."""
+    return work / "compare1" / "gpc" if row == "gpc-id1" else work / "compare" / row
 
 
 def compute(work: Path) -> dict[str, Any]:
@@ -171,8 +193,8 @@ def make_pngs(numbers: dict[str, Any], work: Path, out: Path) -> None:
     from orchestrator.results import recorder_from_csv
 
     out.mkdir(parents=True, exist_ok=True)
-    short = {"thermostat": "thermostat", "pid-os": "PID-OS", "gpc-physical": "GPC 1st", "gpc": "GPC id"}
-    short["central"] = "central"
+    short = {"thermostat": "thermostat", "pid-os": "PID-OS", "gpc-physical": "GPC geo 1", "gpc": "GPC id"}
+    short.update({"gpc-id1": "GPC id 1", "central": "central"})
     for week in WEEKS:
         n = numbers[week]
         x = np.arange(len(CONTROLLERS))
@@ -200,7 +222,7 @@ def make_pngs(numbers: dict[str, Any], work: Path, out: Path) -> None:
         fig, ax = plt.subplots(figsize=(11, 3.8))
         sp = None
         for c in CONTROLLERS:
-            rec = recorder_from_csv(work / week / "compare" / c / "timeseries.csv", 600.0)
+            rec = recorder_from_csv(run_dir(work / week, c) / "timeseries.csv", 600.0)
             j = rec.zones.index(_PLOT_ZONE)
             k = slice(0, 2 * 144)  # Monday and Tuesday
             ax.plot(rec.t_s[k] / 3600.0, rec.num["t_room_c"][k, j], label=short[c], lw=1.2)

@@ -49,6 +49,7 @@ __all__ = [
     "trend_from_csv",
     "trend_from_recorder",
     "with_models",
+    "with_order",
     "with_scheduled_gains",
 ]
 
@@ -487,6 +488,17 @@ def identify_in_process(
         exp.zone_names, exp.dt_s, rec.t_out_c, rec.num["t_room_c"], rec.num["t_supply_c"], gains
     )
     return identify(scn, trend, validate_days=validate_days)
+
+
+def with_order(res: IdentResult, order: int) -> IdentResult:
+    """``res`` with every zone's fit of ``order`` as the chosen one (``identify --order``)."""
+    sels = []
+    for s in res.selections:
+        fit = next((f for f in s.fits if f.order == order), None)
+        if fit is None:
+            raise DataError(f"--order {order}: zone {s.zone} has no fit of that order")
+        sels.append(dataclasses.replace(s, chosen=fit))
+    return dataclasses.replace(res, selections=tuple(sels))
 
 
 def with_models(scn: Scenario, models: Sequence[ZoneModel]) -> Scenario:

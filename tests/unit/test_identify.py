@@ -86,6 +86,22 @@ def _write(path: Path, rows: list[list[str]]) -> None:
         csv.writer(fh).writerows(rows)
 
 
+def test_order_option_writes_that_order(ident: Path, tmp_path: Path) -> None:
+    """``--order 1`` writes every zone's first-order fit (the fit report's order-1 coefficients'
+    model), not the chosen second order; the rest of the file is the same."""
+    data = tmp_path / "trend.csv"
+    _trend_csv(ident, data, None)
+    out = tmp_path / "o1.toml"
+    args = ["identify", "--from-csv", str(data), "--scenario", MASS, "--out", str(out), "--no-report"]
+    r = CliRunner().invoke(app, [*args, "--order", "1"])
+    assert r.exit_code == 0, r.output
+    got = load_scenario(str(out)).models
+    assert [len(m.a) - 1 for m in got] == [1] * 6
+    assert "order 1 given of 1, 2, 3" in out.read_text()
+    r = CliRunner().invoke(app, [*args, "--order", "4"])
+    assert r.exit_code != 0
+
+
 def test_from_csv_gives_the_same_models(ident: Path, tmp_path: Path) -> None:
     want = load_scenario(str(ident / "m.toml")).models
     for drop, tol in ((None, 1e-6), (slice(200, 230), 2e-3)):
