@@ -267,7 +267,8 @@ class PlantNode:
             # pause matters — a zone's token at the plant does not mean its neighbours know its
             # subscribers yet (declarations propagate asynchronously, zenoh-notes §7.9): starting at
             # once lost a neighbour's Plan(0) now and then (central stale at step 0, in about 1 of
-            # 5 runs of benchmarks/distributed_step.py on a loaded machine)
+            # 5 runs of benchmarks/distributed_step.py on a loaded machine); zones now also re-send
+            # a plan when a neighbour's token comes after it (ZoneNode._resend_plan), the pause stays
             if len(self.alive) == self.nz:
                 self.zones_up = True
             return
@@ -650,8 +651,11 @@ def plant_cmd(
             connect, listen, zenoh_config, default_mode="router", listen_mode="router", mode=mode
         )
         bus.apply_security(cfg, creds, "plant", b, insecure=insecure)
-        if not bus.use_node_runtime(cfg):  # before the session: Zenoh reads it when it starts
-            log.info("Zenoh thread pools: %s", os.environ.get(bus.ENV_RUNTIME) or "Zenoh's defaults (router)")
+        # before the session: Zenoh reads it when it starts
+        many = len(scn.zones) > bus.PLANT_SINGLE_WORKER_MAX_ZONES
+        if not bus.use_node_runtime(cfg, long=many):
+            why = f"more than {bus.PLANT_SINGLE_WORKER_MAX_ZONES} zones" if many else "router"
+            log.info("Zenoh thread pools: %s", os.environ.get(bus.ENV_RUNTIME) or f"Zenoh's defaults ({why})")
         opts = PlantOptions(b, out, deadline_s, realtime, speed, wait_zones_s, max_steps=max_steps)
         opts.history_steps = history_steps
         run_plant(scn, cfg, opts)

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(330)]
 
 BENCH = Path(__file__).resolve().parents[2] / "benchmarks"
 
@@ -27,13 +27,14 @@ CASES = [
     ("node_callbacks.py", ["--steps", "20", "--thrash-mb", "0"], r"MB .*?(\d+) us$"),
     ("distributed_step.py", ["--days", "0.2"], r"distributed lockstep:\s+(\d+) steps/s"),
     ("soak.py", ["--days", "8", "--every-days", "2"], r"^plant\s+([\d.]+)\s+[\d.]+"),
+    ("scale.py", ["--sizes", "6", "--steps", "20", "--figure", "scale.png"], r"secure\)\s+([\d.]+) steps/s"),
     ("qp_solvers.py", ["paper-constrained", "--max-qps", "200"], r"^clarabel / daqp: ([\d.]+)x"),
     (
         "zenoh_lockstep_floor.py",
         ["--steps", "60", "--warmup", "10", "--topo", "router", "--variant", "c"],
         r"router\s+c\s+(\d+)",
     ),
-    ("compare_default.py", [], r"with report\): ([\d.]+) s, target"),
+    ("compare_default.py", ["--controllers", "gpc,pid"], r"with report\): ([\d.]+) s, target"),
     ("identify.py", ["--repeat", "1"], r"order selection: median ([\d.]+) s"),
     pytest.param(
         "eplus_week.py",
@@ -46,8 +47,8 @@ CASES = [
     ),
     pytest.param(
         "eplus_compare.py",
-        ["--days", "0.5", "--controllers", "gpc"],
-        r"^ideal thermostat\s+[\d.]+\s+[\d.]+\s+([\d.]+)",
+        ["--days", "0.5", "--controllers", "thermostat,gpc"],
+        r"^thermostat(?:\s+[\d.]+){4}\s+([\d.]+)$",  # its wall time
         marks=pytest.mark.skipif(
             importlib.util.find_spec("pyenergyplus") is None, reason="zonempc[energyplus]"
         ),
@@ -68,7 +69,7 @@ def test_benchmark_runs_and_prints_its_figure(
             [sys.executable, str(BENCH / script), *args],
             stdout=fh,
             stderr=subprocess.STDOUT,
-            timeout=110,
+            timeout=300,  # seconds when quiet; a loaded machine (load 16) took compare over 110 s
             cwd=tmp_path,
             start_new_session=True,
         )

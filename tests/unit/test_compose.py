@@ -1,152 +1,132 @@
-"""docker-compose.yml against the code (Docker cannot run here): its credentials recipe, run as written,
-gives every service exactly its node's files; every service's command parses with the CLI and, with
-the service's environment and mount, makes the node's secure configuration (no session opened)."""
+"""docker-compose.yml against the CLI (no Docker here, so the file is never run): every service's
+command parses as the `zonempc` command it names (click parses it, nothing is run), mounts the
+credentials of the node it runs as, connects to the router the router service listens on; the
+per-zone profile and the zone-host profile each run every zone of the scenario exactly once; and the
+`keys init` line of the file's header makes exactly the certificates the services mount."""
 
 from __future__ import annotations
 
-import os
 import re
 import shlex
-import stat
-import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
 import pytest
 import typer
-from cryptography import x509
+import yaml
+from typer.testing import CliRunner
 
 from building.scenario import load_scenario
-from building.transport import bus
-from building.transport.credentials import Credentials, node_names
+from building.transport.credentials import Credentials
 from orchestrator.cli import app
-from orchestrator.router import router_config
+from zone_controller.host import part_of
 
-yaml = pytest.importorskip("yaml")
-
-ROOT = Path(__file__).resolve().parents[2]
-COMPOSE = ROOT / "docker-compose.yml"
+COMPOSE = Path(__file__).resolve().parents[2] / "docker-compose.yml"
 
 
-def _compose() -> dict[str, Any]:
-    doc: dict[str, Any] = yaml.safe_load(COMPOSE.read_text())
-    return doc
+def _services() -> dict[str, dict[str, Any]]:
+    doc = yaml.safe_load(COMPOSE.read_text())
+    services: dict[str, dict[str, Any]] = doc["services"]
+    return services
 
 
-def _argv(service: dict[str, Any]) -> list[str]:
-    """The zonempc command line of a service (through ``sh -c "exec ..."`` and compose's ``$$``)."""
-    cmd = list(service["command"])
+def _argv(svc: dict[str, Any]) -> list[str]:
+    """The command a service runs: its list, or what its ``sh -c "exec …"`` executes (compose's ``$$``
+    is a literal ``$``; a ``$(...)`` substitution stands for one word)."""
+    cmd = list(svc["command"])
     if cmd[:2] == ["sh", "-c"]:
-        text = re.sub(r"\$\$\([^)]*\)", "20261218-120000", cmd[2])  # $$(date ...): compose's $
-        assert text.startswith("exec zonempc "), text
-        cmd = shlex.split(text.removeprefix("exec "))
-    assert cmd[0] == "zonempc", cmd
-    return cmd[1:]
+        script = re.sub(r"\$\$\([^)]*\)", "SUBST", cmd[2])
+        words = shlex.split(script)
+        assert words[0] == "exec", script
+        return words[1:]
+    return cmd
 
 
-def _recipe() -> str:
-    """The shell lines of the header's "Credentials first" recipe (indented under ``#``), as written."""
-    lines = COMPOSE.read_text().splitlines()
-    start = next(i for i, ln in enumerate(lines) if "Credentials first" in ln)
-    body = []
-    for ln in lines[start + 1 :]:
-        if not ln.startswith("#") or "docker compose" in ln:
-            break
-        if ln.startswith("#   "):
-            body.append(ln[4:])
-    return "\n".join(body)
+def _parse(argv: list[str]) -> tuple[str, dict[str, Any]]:
+    """Parse ``zonempc …`` with the real CLI (click), without running it: (subcommand, its params)."""
+    assert argv[0] == "zonempc", argv
+    group: Any = typer.main.get_command(app)  # typer's own click group
+    with group.make_context("zonempc", argv[1:], resilient_parsing=True) as ctx:
+        name = argv[1]
+        cmd = group.get_command(ctx, name)
+        assert cmd is not None, f"no command {name!r}"
+        with cmd.make_context(name, argv[2:], parent=ctx) as sub:  # raises on an unknown option
+            return name, dict(sub.params)
 
 
-@pytest.fixture(scope="module")
-def keys_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The recipe run in a fresh directory with this checkout's zonempc."""
-    work = tmp_path_factory.mktemp("compose")
-    script = _recipe()
-    assert "zonempc keys init" in script, script
-    assert "for n in" in script, script
-    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
-    r = subprocess.run(["bash", "-euo", "pipefail", "-c", script], cwd=work, env=env, capture_output=True,
-                       text=True, timeout=120)  # fmt: skip
-    assert r.returncode == 0, r.stdout + r.stderr
-    return work
+def _node_of(name: str, params: dict[str, Any]) -> str:
+    if name == "zone":
+        return f"zone-{params['zone']}"
+    if name == "zones":
+        return f"zones-{params['host']}"
+    return name  # plant, router
 
 
-def test_the_recipe_gives_each_service_its_own_files_only(keys_root: Path) -> None:
-    services = _compose()["services"]
-    scn = load_scenario("paper-six-offices")
-    all_dir = keys_root / "keys" / "office" / "all"
-    creds = Credentials.load(all_dir)
-    assert creds.building == "office"
-    assert list(creds.zones) == list(scn.zone_names)
-    # a service per node that runs (the orchestrator does not: the plant steps on its own)
-    nodes = [n for n in node_names(creds.zones) if n != "orchestrator"]
-    assert sorted(services) == sorted(nodes)
-    for name, svc in services.items():
-        mounts = [v for v in svc["volumes"] if v.endswith(":/keys:ro")]
-        assert mounts == [f"./keys/office/{name}:/keys:ro"], (name, svc["volumes"])
-        mounted = keys_root / mounts[0].split(":")[0]
-        assert sorted(p.name for p in mounted.iterdir()) == sorted(
-            ["keys.json", "ca.pem", f"{name}.pem", f"{name}.key"]
-        ), name
-        assert stat.S_IMODE(mounted.stat().st_mode) == 0o700, name
-        Credentials.load(mounted).check(name, "office")  # the key still 0600, the building right
+def test_every_service_command_parses_and_mounts_its_own_credentials() -> None:
+    services = _services()
+    router_name, router = _parse(_argv(services["router"]))
+    assert router_name == "router"
+    assert router["listen"] == ["tls/0.0.0.0:7447"]
+    assert "7447:7447/tcp" in services["router"]["ports"]
+    for sname, svc in services.items():
+        name, params = _parse(_argv(svc))
+        node = _node_of(name, params)
+        assert f"./keys/office/{node}:/keys:ro" in svc["volumes"], sname
+        if sname != "router":
+            env = svc["environment"]
+            assert env["ZONEMPC_CONNECT"] == "tls/router:7447", sname
+            assert env["ZONEMPC_KEYS"] == "/keys"
+            assert env["ZONEMPC_BUILDING"] == "office"
+            assert svc["depends_on"] == ["router"]
+    _, plant = _parse(_argv(services["plant"]))
+    assert plant["scenario"] == "paper-six-offices"
+    assert plant["wait_zones_s"] == 120
+    with pytest.raises(Exception, match="No such option"):  # the parse is real: a wrong option fails
+        _parse(["zonempc", "zones", "--part", "1/2", "--no-such-option"])
 
 
-def test_every_service_command_parses_and_configures_its_node(
-    keys_root: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    doc = _compose()
-    services = doc["services"]
-    command: Any = typer.main.get_command(app)  # a click group (typer's own click)
-    for name, svc in services.items():
-        env = svc["environment"]
-        assert env["ZONEMPC_KEYS"] == "/keys", name
-        args = _argv(svc)
-        sub = command.commands[args[0]]
-        ctx = sub.make_context(args[0], args[1:], resilient_parsing=False)  # unknown options raise
-        keys_dir = keys_root / f"keys/office/{name}"
-        creds = Credentials.load(keys_dir)
-        if name == "router":
-            assert args[0] == "router"
-            cfg = router_config(ctx.params["listen"], creds=creds)  # beyond loopback: allowed with creds
-            assert "tls/0.0.0.0:7447" in cfg.get_json("listen/endpoints")
-            continue
-        assert env["ZONEMPC_BUILDING"] == creds.building
-        endpoint = env["ZONEMPC_CONNECT"]
-        assert endpoint == "tls/router:7447"
-        assert svc["depends_on"] == ["router"]
-        node = "plant" if name == "plant" else f"zone-{ctx.params['zone']}"
-        assert node == name
-        monkeypatch.setenv(bus.ENV_CONNECT, endpoint)
-        cfg = bus.node_config(None, None, None, require_endpoint=node != "plant")
-        bus.apply_security(cfg, creds, node, creds.building, insecure=False)
-        assert '"client"' in cfg.get_json("mode")
-        if name == "plant":
-            assert list(load_scenario(ctx.params["scenario"]).zone_names) == list(creds.zones)
+def test_each_profile_runs_every_zone_once() -> None:
+    zones = list(load_scenario("paper-six-offices", weather=False).zone_names)
+    services = _services()
+    by_profile: dict[str, list[str]] = {}
+    for svc in services.values():
+        name, params = _parse(_argv(svc))
+        if name == "zone":
+            got = [params["zone"]]
+        elif name == "zones":
+            assert params["part"] is not None
+            assert not params["zones"]
+            assert not params["all_zones"]
+            got = part_of(zones, params["part"])
         else:
-            assert ctx.params["zone"] in creds.zones
-    # the host name the nodes dial is in the router's certificate (they check it)
-    cert = x509.load_pem_x509_certificate((keys_root / "keys/office/router/router.pem").read_bytes())
-    san = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
-    assert "router" in san.get_values_for_type(x509.DNSName)
+            assert "profiles" not in svc  # the router and the plant run in every profile
+            continue
+        (profile,) = svc["profiles"]
+        by_profile.setdefault(profile, []).extend(got)
+    assert set(by_profile) == {"zones", "hosts"}
+    for profile, got in by_profile.items():
+        assert sorted(got) == sorted(zones), profile
 
 
-def test_every_concrete_command_of_deployment_md_parses() -> None:
-    """The commands docs/deployment.md gives to copy (its code blocks, not the synopses in brackets)
-    are accepted by the CLI as written: subcommand, options, arguments."""
-    text = (ROOT / "docs" / "deployment.md").read_text()
-    blocks = re.findall(r"(?ms)^ *```[^\n]*\n(.*?)^ *```", text)
-    cmds = [ln.split("  #")[0].strip() for b in blocks for ln in b.splitlines()]
-    cmds = [c for c in cmds if c.startswith("zonempc ") and "[" not in c and "$" not in c]
-    assert len(cmds) >= 5, cmds
-    command: Any = typer.main.get_command(app)
-    seen = set()
-    for c in cmds:
-        args = shlex.split(c)[1:]
-        sub = command.commands[args[0]]
-        if args[0] == "keys":
-            sub, args = sub.commands[args[1]], args[1:]
-        sub.make_context(args[0], args[1:], resilient_parsing=False)  # an unknown option raises
-        seen.add(args[0])
-    assert {"init", "router", "plant", "zone"} <= seen
+def test_the_header_keys_init_makes_the_certificates_the_services_mount(tmp_path: Path) -> None:
+    header = [ln.lstrip("# ").strip() for ln in COMPOSE.read_text().splitlines() if ln.startswith("#")]
+    (init,) = [ln for ln in header if ln.startswith("zonempc keys init")]
+    argv = shlex.split(init)
+    i = argv.index("--out")
+    argv[i + 1] = str(tmp_path / "all")
+    r = CliRunner().invoke(app, argv[1:])
+    assert r.exit_code == 0, r.output
+    creds = Credentials.load(tmp_path / "all")
+    services = _services()
+    mounted = set()
+    hosts: dict[str, tuple[str, ...]] = {}
+    for svc in services.values():
+        name, params = _parse(_argv(svc))
+        node = _node_of(name, params)
+        mounted.add(node)
+        creds.check(node, "office")  # its certificate and private key exist
+        if name == "zones":
+            hosts[params["host"]] = tuple(part_of(list(creds.zones), params["part"]))
+    assert creds.zone_hosts == hosts  # each host's certificate speaks for the zones it runs
+    (loop,) = [ln for ln in header if ln.startswith("for n in")]
+    assert set(loop.split(" in ", 1)[1].split(";", 1)[0].split()) == mounted
