@@ -243,6 +243,7 @@ class ZoneNode:
         self.local_plan: Callable[[str, bytes], None] | None = None  # set by a zone host
         self._sent: tuple[int, int, bytes] | None = None  # (run, k, payload) of the last plan published
         self.plans_resent = 0
+        self.plans_again = 0  # copies of a plan already held (a neighbour's re-send), not drops
         self.steps = 0
         self.msgs_in = 0
         self.msgs_out = 0
@@ -397,7 +398,11 @@ class ZoneNode:
         elif k > self.k_cur + PLAN_AHEAD:
             self.drops.drop("future", f"plan of {z} for step {k} (now {self.k_cur})")
         elif k in book:
-            self.drops.drop("duplicate", f"second plan of {z} for step {k}")
+            old = book[k]
+            if old.t_room_c == p.t_room_c and tuple(old.t_pred_c) == tuple(p.t_pred_c):
+                self.plans_again += 1  # the same plan re-sent (``_resend_plan``): nothing new
+            else:
+                self.drops.drop("duplicate", f"second plan of {z} for step {k}")
         else:
             book[k] = NeighbourPlan(k, p.t_room_c, p.t_pred_c)  # a tuple of floats: see NeighbourPlan
             if k == self.waiting_k:
@@ -422,7 +427,7 @@ class ZoneNode:
         Its token was declared after its subscriptions and comes on the same links, so until now this
         session may not have known that ``z`` listens: a plan published before could have missed it
         (zenoh-notes §7.9; the plant's token wait does not cover zone-to-zone paths). A copy ``z``
-        already has is dropped there as a duplicate.
+        already has is counted there as ``plans_again``, not as a drop.
         """
         sent = self._sent
         if sent is not None and sent[0] == self.run and sent[1] == self.k_cur:
@@ -705,6 +710,7 @@ class ZoneNode:
             "steps": self.steps,
             "stale_plans": self.stale_plans,
             "plans_resent": self.plans_resent,
+            "plans_again": self.plans_again,
             "resynced_at": self.resynced_at,
             "msgs_in": self.msgs_in,
             "msgs_out": self.msgs_out,

@@ -165,6 +165,25 @@ def test_a_plan_that_missed_a_neighbour_not_yet_known_is_resent_when_its_token_c
     assert_equals_simulate(p.rec, _reference())
 
 
+def test_a_resent_plan_that_had_arrived_is_no_drop() -> None:
+    """The same with west's Plan(0) delivered after all (a router knew central's subscriber): the
+    re-sent copy is counted as ``plans_again`` at central, not as a dropped duplicate."""
+
+    def faults(net: MemoryNetwork, z: str) -> None:
+        if z == "central":
+            net.hold(keys.alive(B, "zone", "central"), to="west")
+
+    bld = Building(order=("west", "central", "east", "north", "above", "below"), before_zone=faults)
+    p = bld.new_plant()
+    bld.net.pump()
+    assert bld.net.release() == 1
+    bld.settle()
+    central, west = bld.zones["central"], bld.zones["west"]
+    assert (west.plans_resent, central.plans_again) == (1, 1)
+    assert not any(bld.drops().values())
+    assert_equals_simulate(p.rec, _reference())
+
+
 def test_normal_run_equals_simulate() -> None:
     bld = Building()
     p = bld.new_plant()
@@ -221,10 +240,9 @@ def test_late_and_duplicated_messages_are_dropped_and_change_nothing() -> None:
     bld.settle()
     assert_equals_simulate(p.rec, _reference())
     for z, n in bld.zones.items():
-        want = {"duplicate": 1, "late": 1}
-        if z != "central":
-            want["duplicate"] += 1  # central's plan twice: every other zone is its neighbour
-        assert n.drops.counts() == want, z
+        assert n.drops.counts() == {"duplicate": 1, "late": 1}, z  # State(5) twice, State(3) late
+        # central's plan twice, the same plan: every other zone is its neighbour and holds it once
+        assert n.plans_again == int(z != "central"), z
     assert p.drops.counts() == {"duplicate": 1}
     rej = p.rec.num["rejected"][:STEPS]
     assert rej.sum() == 1
