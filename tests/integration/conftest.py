@@ -28,7 +28,9 @@ ZONES = ("central", "west", "east", "north", "above", "below")
 # seen, never hidden. Every flake found so far was a test's or the code's bug, fixed where it was
 # (a forged State, a signal taken twice, a benchmark's sample after the run); the rerun is for a
 # machine stall past a real-time period, which no test can rule out. ZONEMPC_RERUNS=0 turns it off
-# (to hunt flakes).
+# (to hunt flakes). A rerun does not repeat a module-scoped run that returned (test_run.py,
+# test_results_survive.py, test_identify_run.py share one): it re-checks the same results, so for
+# those files the rerun only helps when the fixture itself raised.
 INTEGRATION_RERUNS = int(os.environ.get("ZONEMPC_RERUNS", "1"))
 
 

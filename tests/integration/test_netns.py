@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -39,6 +40,21 @@ def _ip(*args: str) -> None:
     subprocess.run(["ip", *args], check=True, capture_output=True, text=True)
 
 
+def _remove_stale(own_tag: str) -> None:
+    """Remove the namespaces and root-side veth of earlier runs killed before their clean-up: those
+    of this tag (another process had this pid) or of a tag whose process is gone (tag = pid when the
+    pid is below 100000, as here)."""
+    lines = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout.splitlines()
+    names = [ln.split()[0] for ln in lines if ln.strip()]
+    hubs = [m.group(1) for n in names if (m := re.fullmatch(r"zmh(\d+)", n))]
+    stale = [t for t in hubs if t == own_tag or not os.path.exists(f"/proc/{t}")]
+    for t in stale:
+        subprocess.run(["ip", "link", "del", f"zmv{t}h"], capture_output=True)
+        for n in names:
+            if n == f"zmh{t}" or re.fullmatch(rf"zmn{t}\d", n):
+                subprocess.run(["ip", "netns", "del", n], capture_output=True)
+
+
 @contextlib.contextmanager
 def _namespaces(roles: Sequence[str]) -> Iterator[dict[str, str]]:
     """Namespaces hub and one per role; yields {role: namespace} plus the router's address."""
@@ -49,11 +65,9 @@ def _namespaces(roles: Sequence[str]) -> Iterator[dict[str, str]]:
     hub = f"zmh{tag}"
     made: list[str] = []
     host_if = f"zmv{tag}h"
+    _remove_stale(tag)
     try:
-        try:
-            _ip("netns", "add", hub)
-        except subprocess.CalledProcessError as exc:
-            pytest.skip(f"`ip netns add` failed: {exc.stderr.strip()}")
+        _ip("netns", "add", hub)  # fails the test (not a skip) when it cannot
         made.append(hub)
         _ip("-n", hub, "link", "add", "br0", "type", "bridge")
         _ip("-n", hub, "addr", "add", f"{net}.1/24", "dev", "br0")
