@@ -26,6 +26,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, NoReturn
 
+import numpy as np
+
 from building.errors import ScenarioError
 from building.scenario.experiment import Excitation, parse_excitation
 from building.scenario.profiles import Calendar, Profile, calendar_problem, profile_problem
@@ -909,7 +911,7 @@ def _zone(
             )
 
     t_init_c = _air(t, "t_init_c", t.number("t_init_c", 21.0))
-    return Zone(
+    zone = Zone(
         name=name,
         volume_m3=volume_m3,
         airflow_m3_per_h=airflow,
@@ -941,6 +943,8 @@ def _zone(
         comfort_min_c=_comfort(t, "comfort_min_c", calendar),
         comfort_max_c=_comfort(t, "comfort_max_c", calendar),
     )
+    _comfort_ordered(t, zone)
+    return zone
 
 
 def _comfort(t: _Table, key: str, calendar: Calendar | None) -> Profile | None:
@@ -949,6 +953,36 @@ def _comfort(t: _Table, key: str, calendar: Calendar | None) -> Profile | None:
         return None
     p = _with_calendar(_profile(t, key, _DEFAULT_SETPOINT), calendar)
     return _profile_within(t, key, p, T_AIR_MIN_C, T_AIR_MAX_C, " °C", " (air)")
+
+
+def _breakpoints_s(p: Profile) -> list[float]:
+    """The times of a week (and a steps profile's own times) where ``p`` may change slope or value."""
+    week = [d * 86400.0 for d in range(7)]
+    if p.kind == "steps":
+        return list(p.times_s)
+    if p.kind == "daily":
+        return [d + h * 3600.0 for d in week for h in p.hours]
+    if p.kind == "weekly":
+        return [d + h * 3600.0 for d in week for h in (p.start_h, p.end_h)]
+    return []
+
+
+def _comfort_ordered(t: _Table, zone: Zone) -> None:
+    """Fail unless the zone's comfort range (``Zone.comfort_range``: a missing end is the setpoint) has
+    its bottom below its top everywhere: checked at the profiles' breakpoints, on each side of a step,
+    and every 5 min of a week."""
+    if zone.comfort_min_c is None and zone.comfort_max_c is None:
+        return
+    lo, hi = zone.comfort_range
+    pts = np.array([*_breakpoints_s(lo), *_breakpoints_s(hi)])
+    t_s = np.unique(np.concatenate([np.arange(0.0, 7 * 86400.0, 300.0), pts, pts - 1e-3]))
+    gap = lo.sample(t_s) - hi.sample(t_s)
+    i = int(np.argmax(gap))
+    if gap[i] > 0.0:
+        key = "comfort_min_c" if zone.comfort_min_c is not None else "comfort_max_c"
+        what = "comfort_min_c" if zone.comfort_min_c is not None else "setpoint_c"
+        other = "comfort_max_c" if zone.comfort_max_c is not None else "setpoint_c"
+        t.fail(key, f"inverted comfort range: {what} exceeds {other} by {gap[i]:g} K at t = {t_s[i]:g} s")
 
 
 def _mass(zt: _Table, t_init_c: float) -> Mass | None:

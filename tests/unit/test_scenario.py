@@ -617,3 +617,28 @@ def test_bounds_admit_the_largest_allowed_sizes() -> None:
     text = text.replace("t_out_c = 5.0", "t_out_c = 70.0").replace("delta_c = -10.0", "delta_c = -130.0")
     scn = parse_scenario(text, "ok.toml")
     assert scn.zones[0].controller.n_pred == 200
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (
+            "comfort_min_c = 24.0\ncomfort_max_c = 20.0\n",
+            r"comfort_min_c: inverted comfort range: comfort_min_c exceeds comfort_max_c by 4 K",
+        ),
+        (  # the top below the bottom only at night (a weekly top, the bottom constant)
+            'comfort_min_c = 21.0\ncomfort_max_c = { kind = "weekly", start_h = 8.0, end_h = 18.0, '
+            "value_in = 24.0, value_out = 20.5 }\n",
+            r"comfort_min_c: inverted comfort range: comfort_min_c exceeds comfort_max_c by 0.5 K at t = 0 s",
+        ),
+        (
+            "comfort_max_c = 20.0\n",
+            r"comfort_max_c: inverted comfort range: setpoint_c exceeds comfort_max_c by 1 K",
+        ),
+    ],
+    ids=["constant", "weekly-night", "setpoint-above-top"],
+)
+def test_an_inverted_comfort_range_is_refused(extra: str, message: str) -> None:
+    text = builtin_text("paper-six-offices").replace("setpoint_c = 21.0\n", f"setpoint_c = 21.0\n{extra}", 1)
+    with pytest.raises(ScenarioError, match=message):
+        parse_scenario(text, "x.toml")
