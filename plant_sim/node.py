@@ -650,6 +650,13 @@ def plant_cmd(
         cfg = bus.node_config(
             connect, listen, zenoh_config, default_mode="router", listen_mode="router", mode=mode
         )
+        if creds is not None and bus.config_mode(cfg) == "router":
+            # each node's access control judges a relayed message by the relay's certificate, so
+            # zones that are the plant's clients would drop each other's plans relayed by it
+            raise PlantError(
+                "a secure plant cannot be its zones' router (--listen, or no --connect): run "
+                "`zonempc router --keys DIR` and give the plant and the zones --connect to it"
+            )
         bus.apply_security(cfg, creds, "plant", b, insecure=insecure)
         # before the session: Zenoh reads it when it starts
         many = len(scn.zones) > bus.PLANT_SINGLE_WORKER_MAX_ZONES

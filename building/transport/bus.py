@@ -420,6 +420,12 @@ PLANT_SINGLE_WORKER_MAX_ZONES: Final = 50
 """Zones of a building above which its plant keeps Zenoh's thread pools (``use_node_runtime(long=True)``)."""
 
 
+def config_mode(cfg: zenoh.Config) -> str | None:
+    """The Zenoh mode ``cfg`` sets ("client", "peer", "router"), or None."""
+    mode = _cfg_get(cfg, "mode")
+    return mode if isinstance(mode, str) else None
+
+
 def use_node_runtime(cfg: zenoh.Config, *, bursts: bool = False, long: bool = False) -> bool:
     """Default ``ZENOH_RUNTIME`` to ``NODE_RUNTIME`` in this process unless ``cfg`` is a router's;
     return whether it did. Call it before the first session (Zenoh reads the variable once, when

@@ -74,3 +74,10 @@ def test_no_listening_beyond_loopback_without_credentials(tmp_path: Path) -> Non
     r = run_cli("orchestrator", "router", "--keys", str(creds.directory), "--listen", "tcp/127.0.0.1:1")
     assert r.returncode == 1
     assert "tls/" in r.stdout + r.stderr  # secure mode: TLS endpoints only
+    # a secure plant as its zones' router would drop their relayed plans: refused, pointing at the router
+    for extra in (["--listen", "tls/127.0.0.1:1"], []):
+        r = run_cli("plant_sim", "paper-six-offices", "--keys", str(creds.directory), *extra)
+        text = r.stdout + r.stderr
+        assert r.returncode == 1, text
+        assert "zonempc router" in text
+        assert "Traceback" not in text
