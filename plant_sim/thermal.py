@@ -17,7 +17,8 @@ grid of offices is a full n × n matrix (at 1,000 zones three 8 MB matrices, ~7 
 and an exponential of a 3n × 3n matrix, ~5 s, to begin with), while A has a handful of entries a row
 (the zone, its walls, its mass node). The sparse plant integrates the same ZOH step from A directly:
 with r = B_u Tu + e held, x(t + h) = x + Σ_{j≥1} hʲ/j! A^{j−1} (A x + r), the Taylor series of the
-exact solution, summed to a remainder below 1e-17 of the step's change (``_series_terms``: the number
+exact solution, summed to a remainder below 1e-17 of the series' first term ‖h(Ax + r)‖∞ (round-off
+dominates at that level; ``_series_terms``: the number
 of terms from the bound ‖hA‖^J e^‖hA‖ / (J+1)!, in ``n_sub`` substeps of h = dt/n_sub so that
 ‖hA‖∞ ≤ 2). Each term is one sparse product, O(nnz); no n × n matrix is formed. It agrees with the
 dense plant to round-off (tests/unit/test_sparse_plant.py: ≤ 1e-12 K over a day of a generated building).
@@ -44,7 +45,7 @@ __all__ = ["SPARSE_MIN_STATES", "CoupledPlant", "discretise", "discretise_state"
 SPARSE_MIN_STATES: Final = 400
 """From this many states (zones + mass nodes) on, ``CoupledPlant`` integrates sparsely (module docstring)."""
 
-_SERIES_TOL: Final = 1e-17  # the Taylor remainder, relative to the step's change
+_SERIES_TOL: Final = 1e-17  # the Taylor remainder, relative to the first term ‖h(Ax + r)‖∞
 _SERIES_NORM_MAX: Final = 2.0  # ‖hA‖∞ of one substep
 
 

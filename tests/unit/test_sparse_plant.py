@@ -51,6 +51,25 @@ def test_sparse_equals_dense(name: str) -> None:
     assert len(sparse._sparse_cache) == 2  # one system per facade vector
 
 
+@pytest.mark.parametrize("dt_s", [3600.0, 86400.0])
+def test_sparse_equals_dense_over_long_steps(dt_s: float) -> None:
+    """Steps of many substeps (‖dt A‖ ≫ 2): round-off grows with the substeps, the agreement holds."""
+    scn = parse_scenario(generate_building(2, 3, 4, seed=3), "generated")
+    net = network_from_scenario(scn)
+    t0 = np.array([z.t_init_c for z in scn.zones])
+    dense = CoupledPlant(net, dt_s, t0, sparse=False)
+    sparse = CoupledPlant(net, dt_s, t0, sparse=True)
+    rng = np.random.default_rng(11)
+    n = net.n_zones
+    for _ in range(30):
+        tu = rng.uniform(15.0, 35.0, n)
+        gains = rng.uniform(0.0, 400.0, n)
+        t_out = float(rng.uniform(-15.0, 15.0))
+        a = dense.step(tu, t_out, gains, net.g_facade_w_per_k).copy()
+        b = sparse.step(tu, t_out, gains, net.g_facade_w_per_k).copy()
+        np.testing.assert_allclose(b, a, rtol=0, atol=1e-10)
+
+
 def test_default_is_sparse_from_the_threshold() -> None:
     scn = load_scenario("campus-100")
     net = network_from_scenario(scn)
