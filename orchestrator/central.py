@@ -57,6 +57,7 @@ from building.wire.messages import NO_RUN, Command
 from plant_sim.thermal import discretise
 from zone_controller.controller import NeighbourPlan
 from zone_controller.decoupling import make_decoupler
+from zone_controller.limits import clamp_supply
 
 __all__ = ["CentralMpc", "CentralZone", "Problem", "make_central_zones"]
 
@@ -552,15 +553,19 @@ class CentralMpc:
         tu = self._tu_c[: self.n] + self.tu_x[: self.n] @ x
         css = self.css
         assert self.tu_prev is not None
-        lo = np.array([c.t_supply_min_c for c in css])
-        hi = np.array([c.t_supply_max_c for c in css])
-        dtu = np.array([np.inf if c.dt_supply_max_c is None else c.dt_supply_max_c for c in css])
-        tu = np.clip(tu, self.tu_prev - dtu, self.tu_prev + dtu)
-        bounds = [c.supply_room_bounds() for c in css]  # the air handler's Tu − T(k) limits, exactly
-        tr_lo = np.array([-np.inf if b[0] is None else b[0] for b in bounds])
-        tr_hi = np.array([np.inf if b[1] is None else b[1] for b in bounds])
-        tu = np.clip(tu, self.t_room_c + tr_lo, self.t_room_c + tr_hi)
-        tu = np.clip(tu, lo, hi)  # the box wins over the rate and room limits
+        tu = np.array(  # the hard limits exactly, with the zones' precedence (box, room, rate)
+            [
+                clamp_supply(
+                    float(tu[i]),
+                    (c.t_supply_min_c, c.t_supply_max_c),
+                    float(self.t_room_c[i]),
+                    c.supply_room_bounds(),
+                    float(self.tu_prev[i]),
+                    c.dt_supply_max_c,
+                )
+                for i, c in enumerate(css)
+            ]
+        )
         self.pred = (self._x0 + self.theta @ x).reshape(self.n_pred, self.n)
         self._close(tu)
         self.compute_s = time.perf_counter() - t0

@@ -36,7 +36,34 @@ __all__ = [
     "ACTIVE_TU_ROOM",
     "LimitRhs",
     "Limits",
+    "clamp_supply",
 ]
+
+INF = float("inf")
+
+
+def clamp_supply(
+    t_supply_c: float,
+    box_c: tuple[float, float],
+    t_room_c: float,
+    room_k: tuple[float | None, float | None],
+    t_supply_prev_c: float,
+    dtu_c: float | None,
+) -> float:
+    """The applied supply temperature within the hard limits, exactly (a solver's tolerance must not
+    reach the actuator). Should they conflict: the box ``[Tu_min, Tu_max]`` wins over the air handler's
+    ``Tu − T(k)`` limits ``room_k`` (a heating-only unit cannot blow air colder than the room), and both
+    over the rate limit ``|Tu − Tu_prev| <= dtu_c``. Shared by the zones' GPC and the centralised MPC."""
+    lo, hi = box_c
+    if room_k[0] is not None:
+        lo = max(lo, min(t_room_c + room_k[0], hi))
+    if room_k[1] is not None:
+        hi = min(hi, max(t_room_c + room_k[1], lo))
+    if dtu_c is not None:
+        lo = max(lo, min(t_supply_prev_c - dtu_c, hi))
+        hi = min(hi, max(t_supply_prev_c + dtu_c, lo))
+    return min(max(t_supply_c, lo), hi)
+
 
 ACTIVE_TU_MIN = 1  # supply air at its minimum at the applied step
 ACTIVE_TU_MAX = 2  # supply air at its maximum at the applied step

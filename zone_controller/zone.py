@@ -38,7 +38,7 @@ from zone_controller.decoupling import (
     make_decoupler,
 )
 from zone_controller.gpc import Gpc, GpcTuning
-from zone_controller.limits import LimitRhs, Limits
+from zone_controller.limits import LimitRhs, Limits, clamp_supply
 from zone_controller.qp import QpSolver
 
 __all__ = ["ZoneLogic"]
@@ -550,18 +550,12 @@ class ZoneLogic:
         u = float(g.u_prev + x[0])
         v_min, v_max = lim.v_limits_at(off0, self.t_supply_prev_c)
         t_supply = lim.e_v * u + off0
-        # the hard limits hold exactly (a solver tolerance must not leak into the actuator); the box wins
-        # over the rate limit should the two ever conflict
-        lo, hi = lim.tu_min, lim.tu_max
-        if lim.dtu is not None:
-            lo = max(lo, min(self.t_supply_prev_c - lim.dtu, hi))
-            hi = min(hi, max(self.t_supply_prev_c + lim.dtu, lim.tu_min))
-        if lim.tr_lo is not None:  # the air handler's Tu − T(k) limits at the applied step, within the box
-            lo = max(lo, min(self.t_room_c + lim.tr_lo, hi))
-        if lim.tr_hi is not None:
-            hi = min(hi, max(self.t_room_c + lim.tr_hi, lo))
-        if t_supply < lo or t_supply > hi:
-            t_supply = min(max(t_supply, lo), hi)
+        clamped = clamp_supply(
+            t_supply, (lim.tu_min, lim.tu_max), self.t_room_c, (lim.tr_lo, lim.tr_hi),
+            self.t_supply_prev_c, lim.dtu,
+        )  # fmt: skip
+        if clamped != t_supply:
+            t_supply = clamped
             u = (t_supply - off0) / lim.e_v
         active = lim.active(t, self.t_supply_prev_c, dy, slack, y_c)
         g.commit(u)
