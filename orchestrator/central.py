@@ -52,8 +52,9 @@ import scipy.sparse as sp
 from scipy.linalg import cho_factor, cho_solve, solve_triangular
 
 from building.scenario import ControllerSettings, Scenario
-from building.scenario.thermal import local_model, network_from_scenario
+from building.scenario.thermal import ThermalNetwork, local_model, network_from_scenario
 from building.wire.messages import NO_RUN, Command
+from orchestrator.central_arx import ArxHistory, JointArx, physical_arx
 from plant_sim.thermal import discretise
 from zone_controller.controller import NeighbourPlan
 from zone_controller.decoupling import make_decoupler
@@ -166,6 +167,10 @@ class CentralMpc:
             + np.kron(i_c, p_t) @ theta_ext[:nx]
             + np.kron(i_c, fm) @ theta_ext[n : nx + n]
         )  # (nx, nx): Tu = tu_x x + tu_c
+        self.arx: JointArx | None = None
+        if scn.models:  # the identified models: the joint ARX predictor replaces the physics
+            self.arx, theta_ext = self._arx_setup(scn, css, net)
+            self.theta = theta_ext[n:]
         self.theta_ext = theta_ext
         self._kron_pt = np.kron(i_c, p_t)
         self._kron_fm = np.kron(i_c, fm)
@@ -177,7 +182,7 @@ class CentralMpc:
         self._cache: dict[tuple[bool, ...], tuple[tuple[np.ndarray, bool], np.ndarray, np.ndarray]] = {}
         self._linv: dict[tuple[bool, ...], np.ndarray] = {}
         # eq. 11 per zone, as GPC detects it: zones with a facade (a measured disturbance) only
-        self.has_v = net.g_facade_w_per_k > 0
+        self.has_v = net.g_facade_w_per_k > 0 if self.arx is None else self.arx.has_t_out
         self.dist_comp = np.array([c.disturbance_comp for c in css])
         self.dist_threshold = np.array([c.dist_threshold_c for c in css])
         self.hold_steps = np.zeros(n, dtype=int)
@@ -203,6 +208,12 @@ class CentralMpc:
         gain_w = np.array([z.occupant_gain_w for z in scn.zones])
         known = np.array([c.gains_feedforward for c in css]) & (gain_w > 0) & (occupancy is not None)
         self._ff_gain = np.where(known, -gain_w / net.g_flow_w_per_k, 0.0)  # Tu_ff = γ · this
+        if self.arx is not None:  # as the zone's GPC: −q D_g(1)/B(1), if the model has a D for gains
+            for i, m in enumerate(self._models):
+                d_g = m.d_of("gains_w")
+                self._ff_gain[i] = (
+                    -gain_w[i] * float(d_g.sum() / np.sum(m.b)) if known[i] and d_g.any() else 0.0
+                )
         self.t_room_c = np.zeros(n)
         self.t_out_fc = np.zeros(n_pred)
         self.k_solved = -1
@@ -226,6 +237,42 @@ class CentralMpc:
         self._ff0 = np.zeros(n)
         self.replay_k = -1  # the step the zones are replaying (CentralZone.replay) …
         self.replay_tu = np.zeros(n)  # … and the supply air they applied then (NaN: not yet in)
+        self._hist: ArxHistory | None = None  # the identified models' past (self.arx)
+        self._arx_closed = False  # a step closed since the last measurement came in
+        self._t0_k = 0.0
+
+    def _arx_setup(
+        self, scn: Scenario, css: Sequence[ControllerSettings], net: ThermalNetwork
+    ) -> tuple[JointArx, np.ndarray]:
+        """The joint predictor of the scenario's models (a zone without one: its physics as a first-order
+        ARX, ``central_arx.physical_arx``), with the moves' maps T(k … k+n_pred) = [0; Θ] x and
+        Tu = tu_x x from impulses of the recursion: (predictor, [0; Θ])."""
+        names = list(net.zones)
+        models = [scn.model_of(z) or physical_arx(local_model(net, z), scn.dt_s) for z in names]
+        self._models = models
+        arx = JointArx(
+            models,
+            names,
+            [c.decoupling for c in css],
+            self.n_ctrl,
+            [c.tc_s for c in css],
+            [c.kc for c in css],
+        )
+        n, n_pred, nx = self.n, self.n_pred, self.n_ctrl * self.n
+        h = arx.h
+        zero = ArxHistory(np.zeros((n, h)), np.zeros((n, h)), np.zeros((n, h)), np.zeros(h))
+        t0 = np.zeros(n_pred)
+        r = np.zeros(n)
+        y_base, u_base, _ = arx.rollout(zero, np.zeros((n_pred, n)), t0, r)
+        theta = np.zeros((n_pred * n, nx))
+        tu_x = np.zeros((nx, nx))
+        for m_ in range(nx):
+            y, u, _ = arx.rollout(zero, self.lblk[:, m_].reshape(n_pred, n), t0, r)
+            theta[:, m_] = (y - y_base).ravel()
+            tu_x[:, m_] = (u - u_base)[: self.n_ctrl].ravel()
+        self.tu_x = tu_x
+        self.ev = arx.ev.copy()
+        return arx, np.vstack([np.zeros((n, nx)), theta])
 
     @property
     def mode(self) -> str:
@@ -361,6 +408,9 @@ class CentralMpc:
     def _advance(self) -> None:
         """What solving and replaying step ``self.k`` share: the disturbance estimate from the last step,
         the eq. 11 modes, the known inputs and the constant parts of the prediction."""
+        if self.arx is not None:
+            self._advance_arx()
+            return
         n_pred, n, k = self.n_pred, self.n, self.k
         t = self.t_room_c
         e_fc = self._e_known(self.t_out_fc[:n_pred])  # (n_pred, n)
@@ -373,15 +423,7 @@ class CentralMpc:
             t1, tu1, e1 = self._last
             resid = t - (self.phi @ t1 + self.gam_u @ tu1 + self.gam_e @ e1)
             self.d_hat = np.linalg.solve(self.gam_e, resid)
-        # eq. 11 per zone: an outdoor increment in the forecast, and N2 steps after the last one seen
-        fc = self.t_out_fc[:n_pred]
-        prev = fc[0] if self._t_out_prev is None else self._t_out_prev
-        dv = np.diff(np.concatenate([[prev], fc]))
-        hi, lo = float(dv.max()), float(dv.min())
-        seen = self.has_v & ((hi > self.dist_threshold) | (lo < -self.dist_threshold))
-        self.dist = self.dist_comp & (seen | (self.hold_steps > 0))
-        self.hold_steps = np.where(seen, n_pred, np.maximum(0, self.hold_steps - 1))
-        self._t_out_prev = float(fc[0])
+        self._eq11()
         e_tilde = e_fc + self.d_hat
         self._e0 = e_fc[0]
         self._e_tilde0 = e_tilde[0]
@@ -397,6 +439,42 @@ class CentralMpc:
             + self._kron_fm @ t_ext[n : nx + n]
             + ff
         )
+
+    def _advance_arx(self) -> None:
+        """``_advance`` on the identified models: the residual of the last step's one-step prediction
+        (held over the horizon, d_hat), the free response of the joint recursion with v held."""
+        arx = self.arx
+        assert arx is not None
+        n, k = self.n, self.k
+        t = self.t_room_c.copy()
+        fc = self.t_out_fc[: self.n_pred]
+        if self._hist is None:  # bumpless start: the steady past at the current temperatures
+            self._hist, self.v_prev = arx.initial(t, float(fc[0]))
+            self.tu_prev = self._hist.u[:, -1].copy()
+            self.d_hat = np.zeros(n)
+        elif self._arx_closed:
+            self.d_hat = arx.residual(self._hist, t)
+            self._hist.add_y(t)
+            self._arx_closed = False
+        self._eq11()
+        self._t0_k = float(fc[0])
+        y, u, _ = arx.rollout(self._hist, np.tile(self.v_prev, (self.n_pred, 1)), fc, self.d_hat)
+        self._x0 = y.ravel()
+        ff = self._ff(k, self.n_ctrl)
+        self._ff0 = ff[0].copy()
+        self._tu_c = (u[: self.n_ctrl] + ff).ravel()
+
+    def _eq11(self) -> None:
+        """Eq. 11 per zone: an outdoor increment in the forecast, and N2 steps after the last one seen."""
+        n_pred = self.n_pred
+        fc = self.t_out_fc[:n_pred]
+        prev = fc[0] if self._t_out_prev is None else self._t_out_prev
+        dv = np.diff(np.concatenate([[prev], fc]))
+        hi, lo = float(dv.max()), float(dv.min())
+        seen = self.has_v & ((hi > self.dist_threshold) | (lo < -self.dist_threshold))
+        self.dist = self.dist_comp & (seen | (self.hold_steps > 0))
+        self.hold_steps = np.where(seen, n_pred, np.maximum(0, self.hold_steps - 1))
+        self._t_out_prev = float(fc[0])
 
     def problem_of(self, shifts: Sequence[int] | np.ndarray | None = None) -> Problem:
         """The QP of step ``self.k`` (after ``_advance``): the reference of ``shifts`` (per zone), or of
@@ -569,7 +647,14 @@ class CentralMpc:
         """Step ``self.k`` is done with the supply air ``tu`` (n,) applied; v(k) is the zones' input that
         gives it in the model (``v`` given: those values)."""
         t = self.t_room_c
-        if v is None:  # Tu − ff = E_v v + P_t T + F (Ā T + B̄ v + Ē ẽ), solved for v
+        if self.arx is not None:
+            assert self._hist is not None
+            u_k = np.asarray(tu, dtype=float) - self._ff0
+            v_m, delta, _ = self.arx.close(self._hist, u_k, self._t0_k, self.d_hat)
+            self._hist.add_step(u_k, delta, self._t0_k)
+            self._arx_closed = True
+            v = v_m if v is None else v
+        elif v is None:  # Tu − ff = E_v v + P_t T + F (Ā T + B̄ v + Ē ẽ), solved for v
             rhs = (
                 tu - self._ff0 - (self.p_t + self.fm @ self.a_bar) @ t - self.fm @ self.e_bar @ self._e_tilde0
             )
