@@ -8,7 +8,7 @@ import dataclasses as dc
 
 import numpy as np
 
-from building.scenario import load_scenario
+from building.scenario import Scenario, load_scenario
 from building.scenario.series import compile_series, horizon_extra
 from building.scenario.thermal import local_model, network_from_scenario
 from building.scenario.zone_model import ZoneModel, model_from_arrays
@@ -136,7 +136,8 @@ def test_joint_predictor_matches_the_arx_equations() -> None:
     models = _models(600.0)
     dec = [True, True, False]
     arx = JointArx(models, ZONES, dec, 4, [None, None, None], [1.0, 1.0, 1.0])
-    assert not arx.dec[2] and arx.h >= 4
+    assert not arx.dec[2]
+    assert arx.h >= 4
     rng = np.random.default_rng(3)
     n, h, n_steps = 3, arx.h, 12
     hist = ArxHistory(
@@ -157,13 +158,15 @@ def test_joint_predictor_matches_the_arx_equations() -> None:
         for g, w in zip(got, want, strict=True):
             assert np.max(np.abs(g - w)) < 1e-12 * max(1.0, float(np.max(np.abs(w))))
     step = arx.rollout(hist, v_step, t0_fc, r)[0] - arx.rollout(hist, v_free, t0_fc, r)[0]
-    assert np.all(step[:3] == 0.0) and abs(step[3, 0]) > 0.05  # causal, and the step shows
+    assert np.all(step[:3] == 0.0)
+    assert abs(step[3, 0]) > 0.05
     assert abs(step[-1, 2]) > 1e-3  # through the coupling into z2 (not decoupled) …
     assert np.max(np.abs(step[:, 1])) < 1e-12  # … but not into z1: its decoupling cancels it
     # the one-step close with the input u(k) given: the rollout's first step back
     y1, u1, d1 = arx.rollout(hist, v_step[:1], t0_fc[:1], r)
     v0, d0, yk1 = arx.close(hist, u1[0], float(t0_fc[0]), r)
-    assert np.allclose(v0, v_step[0], atol=1e-12) and np.allclose(yk1, y1[0], atol=1e-12)
+    assert np.allclose(v0, v_step[0], atol=1e-12)
+    assert np.allclose(yk1, y1[0], atol=1e-12)
     assert np.allclose(d0, d1[0], atol=1e-12)
 
 
@@ -204,7 +207,8 @@ def test_central_prediction_maps_match_the_arx_equations() -> None:
     arx = c.arx
     zones = tuple(scn.zone_names)
     dec = [bool(x) for x in arx.dec]
-    assert dec[2] is False and dec[0]
+    assert dec[2] is False
+    assert dec[0]
     v_free = np.tile(c.v_prev, (c.n_pred, 1))
     args = (hist.y, hist.u, hist.delta, hist.t0)
     y_f, u_f, _ = _brute(zones, all_models, dec, arx.ev, arx.ey, *args, v_free, c.t_out_fc, c.d_hat)
@@ -219,23 +223,27 @@ def test_central_prediction_maps_match_the_arx_equations() -> None:
     assert np.max(np.abs(c._tu_c + c.tu_x @ x - tu_m)) < 1e-11
 
 
-def _uncoupled(name: str):  # type: ignore[no-untyped-def]
-    scn = load_scenario(name)
-    return dc.replace(scn, walls=())
+def _physics_as_models(scn: Scenario) -> Scenario:
+    net = network_from_scenario(scn)
+    return dc.replace(scn, models=tuple(physical_arx(local_model(net, z), scn.dt_s) for z in scn.zone_names))
 
 
 def test_central_on_the_physics_arx_equals_central_on_physics() -> None:
     """Zones without walls between them: the exact sampled physics is the first-order ARX of
     ``physical_arx`` (no cross terms), so the central MPC on those models is the central MPC on the
-    physics, limits, eq. 11 modes, shifts and gains feed-forward included."""
-    scn = _uncoupled("paper-constrained")
-    scn = dc.replace(
-        scn, zones=tuple(dc.replace(z, controller=dc.replace(z.controller, tc_s=1500.0)) for z in scn.zones)
-    )
-    net = network_from_scenario(scn)
-    models = tuple(physical_arx(local_model(net, z), scn.dt_s) for z in scn.zone_names)
+    physics, limits (the QP is active at most steps), eq. 11 modes, shifts and gains feed-forward
+    included. With walls the models' neighbour-linear-in-a-step coupling differs from the exact
+    coupled discretisation by O(dt²) cross terms: close, not equal."""
+    scn = load_scenario("paper-constrained")
+    scn = dc.replace(scn, walls=(), duration_s=120 * scn.dt_s)
     phys = simulate(scn, central=True).recorder
-    ident = simulate(dc.replace(scn, models=models), central=True).recorder
+    ident = simulate(_physics_as_models(scn), central=True).recorder
     for col in ("t_room_c", "t_supply_c"):
         assert np.max(np.abs(phys.num[col] - ident.num[col])) < 1e-9
     assert float(np.ptp(phys.num["t_supply_c"])) > 1.0  # the run does something
+    assert sum(s != "skipped" for row in phys.text["qp_status"] for s in row) > 100  # with its limits
+    coupled = load_scenario("paper-decoupling")
+    phys = simulate(coupled, central=True).recorder
+    ident = simulate(_physics_as_models(coupled), central=True).recorder
+    gap = np.max(np.abs(phys.num["t_supply_c"] - ident.num["t_supply_c"]))
+    assert 1e-6 < gap < 5e-3  # measured 2.1e-3 K
