@@ -50,7 +50,7 @@ LABELS = {
     "gpc-physical": "decoupled GPC, geometric first-order models (the paper's)",
     "gpc-id1": "decoupled GPC, identified first-order models",
     "gpc": "decoupled GPC, identified models (chosen order)",
-    "central": "centralised MPC (first-order physical model)",
+    "central": "centralised MPC, identified models (chosen order)",
 }
 IDENTIFY_DAYS = 14
 PNGS = tuple(f"eplus_{w}_{kind}.png" for w in WEEKS for kind in ("kpis", "rooms"))

@@ -6,9 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from building.scenario import load_scenario
+from building.scenario import Scenario, load_scenario
 from building.scenario.series import compile_series, forecast_window, horizon_extra
-from building.scenario.thermal import network_from_scenario
+from building.scenario.thermal import local_model, network_from_scenario
+from building.scenario.zone_model import ZoneModel
 from orchestrator.central import make_central_zones
 from orchestrator.simulate import simulate
 from plant_sim.thermal import CoupledPlant
@@ -48,11 +49,37 @@ def test_central_holds_the_supply_limits() -> None:
     assert {m for row in rec.text["mode"] for m in row} <= {"central", "central-dist"}
 
 
-def _bound_run(name: str, n_steps: int) -> dict[str, float]:
+def _second_order_models(scn: Scenario) -> tuple[ZoneModel, ...]:
+    """The zones' physics as first-order ARX models (``central_arx.physical_arx``) times (1 − 0.5 q⁻¹)
+    in every polynomial: the same dynamics, written as valid second-order models (B's zero at 0.5)."""
+    from building.scenario.zone_model import model_from_arrays
+    from orchestrator.central_arx import physical_arx
+
+    net = network_from_scenario(scn)
+    out = []
+    f = np.array([1.0, -0.5])
+    for z in scn.zone_names:
+        m = physical_arx(local_model(net, z), scn.dt_s)
+        out.append(
+            model_from_arrays(
+                z,
+                m.dt_s,
+                np.convolve(m.a, f),
+                np.convolve(m.b, f),
+                d={n: np.convolve(c, f) for n, c in m.d},
+                coupling={n: np.convolve(c, f) for n, c in m.coupling},
+                offset_c=0.5 * m.offset_c,
+            )
+        )
+    return tuple(out)
+
+
+def _bound_run(name: str, n_steps: int, models: bool = False) -> dict[str, float]:
     """Run the scenario's decoupled GPC zones with a centralised MPC in the shadow (same states, same
     forecast, closed with the zones' supply air and inputs): at every step the central QP's optimum
     against the cost of the zones' combined plan (their moves) in the same problem, with the central
-    eq. 15 choice of references and with the zones' own shifts imposed."""
+    eq. 15 choice of references and with the zones' own shifts imposed. ``models``: both on the
+    zones' identified-model path (``_second_order_models``)."""
     import dataclasses as dc
 
     from building.scenario import builtin_text, parse_scenario
@@ -62,6 +89,8 @@ def _bound_run(name: str, n_steps: int) -> dict[str, float]:
     from zone_controller.zone import ZoneLogic
 
     scn = parse_scenario(builtin_text(name), name)
+    if models:
+        scn = dc.replace(scn, models=_second_order_models(scn))
     series = compile_series(scn, horizon_extra(scn))
     zones = make_zones(scn)
     assert all(isinstance(z, ZoneLogic) for z in zones)
@@ -153,6 +182,19 @@ def test_central_optimum_bounds_the_decoupled_plan(name: str) -> None:
         assert out["shifted"] > 0
     if name == "paper-constrained":
         assert out["qp"] > 0
+
+
+@pytest.mark.parametrize("name", ["paper-constrained", "winter-week"])
+def test_central_on_models_bounds_the_decoupled_plan(name: str) -> None:
+    """The bound on the identified-model path: the zones' GPC with second-order models and the
+    generalised decoupling, the central MPC on the same models' joint predictor (40 steps each)."""
+    out = _bound_run(name, 40, models=True)
+    assert out["steps"] == 40
+    assert out["worst_violation_k"] < 0.1
+    if name == "paper-constrained":
+        assert out["qp"] > 0
+    else:
+        assert out["shifted"] > 0
 
 
 def test_every_builtin_is_in_the_bound_test() -> None:
