@@ -37,6 +37,13 @@ So the decoupled zones' combined plan (their Δv moves) is one point of this QP'
 it meets the limits in the coupled prediction; the QP's optimum is at most its cost
 (:meth:`CentralMpc.cost_of`; tests/unit/test_central.py checks it at every step of every built-in).
 
+**Identified models.** With a scenario's ``[models]`` the prediction is the joint ARX predictor of
+``orchestrator.central_arx`` (the zones' models coupled through their outputs, any order, delays, the
+outdoor D terms), the parametrisation the zones' generalised decoupling (``ArxDecoupler``: Tu = e_v v +
+e_y y + δ + ff) and the disturbance estimate the last one-step residual of each zone's equation; Θ
+and the Tu map come from impulses of the recursion, the free response from the recursion itself
+(``_advance_arx``). Objective, modes, shifts and limits are unchanged.
+
 Shapes: stacked trajectories are time-major, (n_pred·n_zones,) with zone index fastest.
 """
 

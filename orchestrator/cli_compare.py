@@ -41,8 +41,8 @@ def compare(
         Path | None,
         typer.Option(
             "--models",
-            help="Identified zone models for the GPC controllers (gpc-physical, PID and central ignore "
-            "them).",
+            help="Identified zone models for the GPC controllers and the centralised MPC (gpc-physical "
+            "and PID ignore them).",
         ),
     ] = None,
 ) -> None:

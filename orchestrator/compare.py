@@ -15,7 +15,8 @@ Controllers (names for ``--controllers``):
 - ``pid-ff``            the PID baseline with the static outdoor feed-forward
 - ``pid-os``            the PID baseline with optimum start (a learned lead time on scheduled setpoint
                         rises, as building automation systems run PID); no feed-forward
-- ``central``           one centralised MPC on the full coupled model (orchestrator.central)
+- ``central``           one centralised MPC on the full coupled model (orchestrator.central), on the
+                        identified models when the scenario has them (orchestrator.central_arx)
 - ``thermostat``        EnergyPlus only: no controller, the ideal loads on EnergyPlus's own dual-setpoint
                         thermostat, the zones' comfort range as its heating and cooling setpoints (the
                         model's ``CLGSETP_SCH`` for cooling when the zones give no range): perfect
