@@ -207,20 +207,8 @@ def test_run_across_network_namespaces(netns: dict[str, str], tmp_path: Path) ->
     b = "netns"
     creds = init_keys(tmp_path / "keys", b, ZONES, hosts=[netns["router_ip"]])
     hosts = {n: _host_keys(creds.directory, n, tmp_path / f"host-{n}") for n in node_names(ZONES)}
-    procs: list[tuple[subprocess.Popen[bytes], Path]] = []
-
-    def start(ns: str, name: str, *argv: str) -> subprocess.Popen[bytes]:
-        log = tmp_path / f"{name}.log"
-        with log.open("wb") as fh:
-            p = subprocess.Popen(
-                ["ip", "netns", "exec", ns, sys.executable, "-m", *argv],
-                stdout=fh,
-                stderr=subprocess.STDOUT,
-                start_new_session=True,
-            )
-        procs.append((p, log))
-        return p
-
+    run = _Hosts(tmp_path)
+    start = run.start
     out = tmp_path / "out"
     ok = False
     try:
@@ -262,7 +250,4 @@ def test_run_across_network_namespaces(netns: dict[str, str], tmp_path: Path) ->
         assert txt["mode"] == ref.text["mode"]
         ok = True
     finally:
-        for p, _ in procs:
-            stop_group(p, first=signal.SIGINT, grace_s=5.0)
-        if not ok:
-            print_logs([log for _, log in procs])
+        run.stop(ok)
