@@ -99,9 +99,7 @@ def router_cmd(
     signal.signal(signal.SIGTERM, on_term)
     signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
-        creds = bus.load_credentials(keys_dir, insecure)
-        if creds is not None:
-            acl_audit.install()  # count what the access control refuses here (logged at exit)
+        creds = bus.load_credentials(keys_dir, insecure, count_refusals=True)  # logged at exit
         default = "tls/127.0.0.1:7447" if creds else "tcp/127.0.0.1:7447"
         eps = list(listen or ()) or list(bus.endpoints_from_env(bus.ENV_LISTEN)) or [default]
         serve_router(router_config(eps, zenoh_config, creds=creds, insecure=insecure, connect=connect))

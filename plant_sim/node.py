@@ -634,9 +634,7 @@ def plant_cmd(
     signals_to_interrupt()
     try:
         scn = load_scenario(scenario)
-        creds = bus.load_credentials(keys_dir, insecure)
-        if creds is not None:
-            acl_audit.install()  # count what the access control refuses here (plant.json)
+        creds = bus.load_credentials(keys_dir, insecure, count_refusals=True)  # in plant.json
         b = keys.check_name(building or (creds.building if creds else scn.name), "building")
         if speed <= 0 or deadline_s <= 0:
             raise PlantError("--speed and --deadline-s must be > 0")

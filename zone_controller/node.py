@@ -882,9 +882,7 @@ def zone_cmd(
     if nice:
         log.info("CPU priority lowered by %d (nice)", nice)
     try:
-        creds = bus.load_credentials(keys_dir, insecure)
-        if creds is not None:
-            acl_audit.install()  # count what the access control refuses here (--stats)
+        creds = bus.load_credentials(keys_dir, insecure, count_refusals=True)  # in --stats
         if creds is not None and building is None:
             building = creds.building
         cfg = bus.node_config(connect, listen, zenoh_config, require_endpoint=True)

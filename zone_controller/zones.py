@@ -18,7 +18,7 @@ from typing import Annotated
 import typer
 
 from building.errors import ScenarioError
-from building.transport import acl_audit, bus
+from building.transport import bus
 from building.transport.credentials import host_node
 from building.transport.proc import setup_logging, signals_to_interrupt
 from zone_controller.host import run_zones
@@ -76,11 +76,9 @@ def zones_cmd(
         if sum((bool(zones), all_zones, part is not None)) != 1:
             raise ZoneError("give the zones: names, --all or --part i/n (one of them)")
         name = host or (part.replace("/", "-of-") if part is not None else "all")
-        creds = bus.load_credentials(keys_dir, insecure)
-        if creds is not None:
-            acl_audit.install()  # count what the access control refuses here (--stats-dir)
-            if building is None:
-                building = creds.building
+        creds = bus.load_credentials(keys_dir, insecure, count_refusals=True)  # in --stats-dir
+        if creds is not None and building is None:
+            building = creds.building
             if name not in creds.zone_hosts:
                 raise ZoneError(
                     f"{creds.directory}: no zone host {name!r} in the credentials"

@@ -352,9 +352,12 @@ def check_listen_secure(cfg: zenoh.Config, secure: bool) -> None:
         )
 
 
-def load_credentials(keys_dir: Path | None, insecure: bool) -> Credentials | None:
+def load_credentials(
+    keys_dir: Path | None, insecure: bool, *, count_refusals: bool = False
+) -> Credentials | None:
     """The credentials a node runs with: ``keys_dir`` (else ``$ZONEMPC_KEYS``), or None with
-    ``insecure`` or when neither is given.
+    ``insecure`` or when neither is given. ``count_refusals``: a node that runs secure counts what its
+    access control refuses (``acl_audit.install``, before its session opens).
 
     Raises
     ------
@@ -371,9 +374,12 @@ def load_credentials(keys_dir: Path | None, insecure: bool) -> Credentials | Non
     if path is None:
         return None
     try:
-        return Credentials.load(path)
+        creds = Credentials.load(path)
     except CredentialsError as exc:
         raise BusError(str(exc)) from None
+    if count_refusals:
+        acl_audit.install()
+    return creds
 
 
 def apply_security(
