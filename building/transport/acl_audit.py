@@ -266,14 +266,15 @@ class Audit:
         os.dup2(w, 1)
         os.close(w)
         self._r = r
-        # Python's own output goes where it went (line-buffered as before), not through the pipe
+        # Python's own output goes where it went (line-buffered as before), not through the pipe; a
+        # line in one write (write_through would make print's text and its newline two), so that the
+        # reader's pass-through of Zenoh's lines to the same fd cannot land in the middle of it
         self._stdout = sys.stdout
         sys.stdout = io.TextIOWrapper(
             io.FileIO(self._orig, "w", closefd=False),
             encoding=getattr(sys.stdout, "encoding", None) or "utf-8",
             errors="replace",
             line_buffering=True,
-            write_through=True,
         )
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="acl-audit", daemon=True)
