@@ -36,8 +36,9 @@ class _TimedBus(MemoryBus):
         super().__init__(net, name)
         self.meter = meter
 
-    def subscribe(self, key: str, fn: Callable[[str, bytes], None], *, main: bool = False):  # type: ignore[no-untyped-def]
-        return super().subscribe(key, self.meter.timed(_KINDS[key.rsplit("/", 1)[1]], fn), main=main)
+    def subscribe(self, key: str, fn: Callable[[str, bytes], None], *, main: bool = False, expected=()):  # type: ignore[no-untyped-def]
+        timed = self.meter.timed(_KINDS[key.rsplit("/", 1)[1]], fn)
+        return super().subscribe(key, timed, main=main, expected=expected)
 
 
 class _Meter:

@@ -204,7 +204,9 @@ class PlantNode:
         bus.serve(keys.scenario(b), self.on_scenario_query)
         bus.serve(keys.plant_history(b), self.on_history_query)
         bus.watch(keys.all_alive(b, "zone"), self.on_zone)
-        bus.subscribe(keys.all_commands(b), self.on_command)
+        # every zone's command key declared: each is routed on a cached route (Bus.subscribe)
+        cmd_keys = [keys.zone_command(b, z) for z in self.names]
+        bus.subscribe(keys.all_commands(b), self.on_command, expected=cmd_keys)
 
     def announce(self) -> None:
         """Declare the liveliness token: "ready" (after ``declare``)."""

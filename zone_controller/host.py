@@ -8,9 +8,13 @@ dies), its own resync and drop counters. What the zones share:
   (``ZoneNode.on_state_msg``; each zone still checks its own forecast length);
 * one watch of the zones' liveliness tokens, handed to the zones that have the token's zone as a
   neighbour;
-* the session: a plan published by a zone is handed to its neighbours on the same host directly (its
-  publisher is ``remote_only``: Zenoh's local delivery would run their callback inside the
-  publisher's, under the node lock it holds) and still goes out to the others;
+* the session: a plan published by a zone is handed to its neighbours on the same host directly, as
+  the ``Plan`` it built (its publisher is ``remote_only``: Zenoh's local delivery would run their
+  callback inside the publisher's, under the node lock it holds, and decode it once per neighbour)
+  and still goes out to the others;
+* one subscriber per plan of a zone on another host that a zone here has as a neighbour (none for the
+  zones of this host), decoded once and handed to every zone here that reads it
+  (``ZoneNode.on_plan_msg``);
 * the main loop: ``next_deadline()`` is the earliest of the zones', ``tick()`` ticks each.
 
 ``ZoneHost`` is written against ``building.transport.base.Bus`` like ``ZoneNode`` (the unit tests run
@@ -28,6 +32,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import msgspec
 import zenoh
 
 from building.scenario import Scenario, load_scenario
@@ -35,10 +40,12 @@ from building.transport import acl_audit, bus
 from building.transport.base import Bus, Clock
 from building.transport.zenohbus import ZenohBus
 from building.wire import keys
-from building.wire.messages import MessageError, State, decode
+from building.wire.messages import MessageError, Plan, State, decode
 from zone_controller.node import ZoneError, ZoneNode, fetch_scenario
 
 __all__ = ["ZoneHost", "part_of", "run_zones"]
+
+_replace = msgspec.structs.replace
 
 
 def part_of(names: Sequence[str], part: str) -> list[str]:
@@ -97,6 +104,7 @@ class ZoneHost:
             )
         self.bus = bus
         self.b = building
+        self.names = scn.zone_names  # one tuple for every zone here (ZoneNode._layout: compared by identity)
         self.nodes = {
             z: ZoneNode(
                 bus,
@@ -111,31 +119,37 @@ class ZoneHost:
             for z in zones
         }
         self._nodes = list(self.nodes.values())
-        # a zone's token matters to the zones that have it as a neighbour
+        for node in self._nodes:
+            node.names = self.names
+        # a zone's token and its plans matter to the zones that have it as a neighbour
         self._watchers: dict[str, list[ZoneNode]] = {}
         for node in self._nodes:
             for n in node.neighbours:
                 self._watchers.setdefault(n, []).append(node)
+        # the plan length each zone's readers expect (the zone's own horizon, from the scenario)
+        self._n_pred = {z: scn.zones[scn.zone_index(z)].controller.n_pred for z in self._watchers}
         # a zone's plan reaches its neighbours on this host directly, the others over the bus
         for z, node in self.nodes.items():
-            local = [n for n in self._watchers.get(z, ()) if n.zone in self.nodes]
-            if local:
-                node.local_plan = self._hand_over(local)
+            if z in self._watchers:
+                node.local_plan = self._hand_over
         self.states_in = 0
+        self.plans_in = 0  # plans of zones on other hosts, as delivered by the bus (once per host)
+        self.plans_handed = 0  # plans handed from a zone here to its neighbours here (no bus)
 
-    @staticmethod
-    def _hand_over(local: list[ZoneNode]) -> Any:
-        def hand_over(key: str, payload: bytes) -> None:
-            for n in local:
-                n.on_plan(key, payload)
-
-        return hand_over
+    def _hand_over(self, z: str, plan: Plan) -> None:
+        """Zone ``z`` (of this host) published ``plan``: its neighbours here take it as built."""
+        self.plans_handed += 1
+        for n in self._watchers[z]:
+            n.on_plan_msg(z, plan)
 
     def declare(self) -> None:
-        """Each zone's publishers and plan subscribers; the host's State subscriber and watch."""
+        """Each zone's publishers; the host's State subscriber, zones' watch and subscribers to the
+        plans of the neighbours on other hosts."""
         for node in self._nodes:
             node.declare(shared=True)
         self.bus.watch(keys.all_alive(self.b, "zone"), self.on_zone)
+        for z in sorted(set(self._watchers) - set(self.nodes)):
+            self.bus.subscribe(keys.zone_plan(self.b, z), self.on_plan)
         # every zone's step and its plan and command: on the host's main thread, not Zenoh's
         self.bus.subscribe(keys.plant_state(self.b), self.on_state, main=True)
 
@@ -147,12 +161,29 @@ class ZoneHost:
     def on_state(self, key: str, payload: bytes) -> None:
         """A State: decoded once, taken by every zone (or dropped by each, as it would alone)."""
         self.states_in += 1
+        st: State | MessageError
         try:
-            st: State | MessageError = decode(State, payload)
+            msg = decode(State, payload)
         except MessageError as exc:
             st = exc
+        else:  # the host's own tuple of names, compared here once instead of once per zone
+            st = _replace(msg, zones=self.names) if msg.zones == self.names else msg
         for node in self._nodes:
             node.on_state_msg(st)
+
+    def on_plan(self, key: str, payload: bytes) -> None:
+        """A plan of a zone on another host: decoded once, taken by each of its neighbours here."""
+        self.plans_in += 1
+        z = keys.zone_of(key)
+        readers = self._watchers.get(z) if z is not None else None
+        if z is None or readers is None:  # not subscribed to (a bus delivering what it should not)
+            return
+        try:
+            p: Plan | MessageError = decode(Plan, payload, n_pred=self._n_pred[z])
+        except MessageError as exc:
+            p = exc
+        for node in readers:
+            node.on_plan_msg(z, p)
 
     def on_zone(self, key: str, state: bytes) -> None:
         for node in self._watchers.get(keys.zone_of(key) or "", ()):
@@ -166,8 +197,16 @@ class ZoneHost:
             node.tick()
 
     def stats(self) -> dict[str, dict[str, Any]]:
-        """Each zone's statistics (``ZoneNode.stats``), by zone."""
-        return {z: node.stats() for z, node in self.nodes.items()}
+        """Each zone's statistics (``ZoneNode.stats``), by zone, each with the host's own under
+        ``"host"`` (messages the bus delivered to the host: States, plans of other hosts' zones; plans
+        handed between its zones)."""
+        host = {
+            "zones": len(self.nodes),
+            "states_in": self.states_in,
+            "plans_in": self.plans_in,
+            "plans_handed": self.plans_handed,
+        }
+        return {z: {**node.stats(), "host": host} for z, node in self.nodes.items()}
 
 
 def _never() -> bool:

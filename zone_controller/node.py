@@ -240,7 +240,7 @@ class ZoneNode:
         self.deadline = float("inf")  # clock time when waiting_k is commanded regardless
         self._resync: _Resync | None = None
         self._resync_gen = 0
-        self.local_plan: Callable[[str, bytes], None] | None = None  # set by a zone host
+        self.local_plan: Callable[[str, Plan], None] | None = None  # set by a zone host
         self._sent: tuple[int, int, bytes] | None = None  # (run, k, payload) of the last plan published
         self.plans_resent = 0
         self.plans_again = 0  # copies of a plan already held (a neighbour's re-send), not drops
@@ -261,7 +261,9 @@ class ZoneNode:
     def _layout(self, zones: tuple[str, ...]) -> tuple[int, list[int]] | None:
         """Where this zone and its neighbours are in a message's ``zones`` (any order, other zones
         ignored): ``(own index, neighbours' indices)``, or None if one of them is missing."""
-        if zones == self.names:
+        # a zone host hands its zones one State whose zones are its own tuple of names: no compare of
+        # a thousand names per zone
+        if zones is self.names or zones == self.names:
             return self.i, self.nb_list
         if zones in self._layouts:
             return self._layouts[zones]
@@ -278,19 +280,21 @@ class ZoneNode:
     def declare(self, *, shared: bool = False) -> None:
         """Declare the publishers and subscribers (the token comes last: ``announce``).
 
-        ``shared``: the State subscriber and the zones' liveliness watch are a zone host's, shared by
-        its zones (``zone_controller.host``); it hands them on (``on_state_msg``, ``on_zone``)."""
+        ``shared``: the subscribers are a zone host's, shared by its zones (``zone_controller.host``):
+        the State's, the zones' liveliness watch and the plans of the neighbours on other hosts, which
+        it hands on decoded (``on_state_msg``, ``on_zone``, ``on_plan_msg``), with the plans of the
+        neighbours on the same host."""
         bus, b = self.bus, self.b
         self.plan_key = keys.zone_plan(b, self.zone)
         self.plan_pub = bus.publisher(self.plan_key, remote_only=shared)
         self.cmd_pub = bus.publisher(keys.zone_command(b, self.zone), priority="real_time")
         self.tel_pub = bus.publisher(keys.zone_telemetry(b, self.zone), priority="data_low", block=False)
-        if not shared:
-            bus.watch(keys.all_alive(b, "zone"), self.on_zone)
+        if shared:
+            return
+        bus.watch(keys.all_alive(b, "zone"), self.on_zone)
         for n in self.neighbours:
             bus.subscribe(keys.zone_plan(b, n), self.on_plan)
-        if not shared:
-            bus.subscribe(keys.plant_state(b), self.on_state)
+        bus.subscribe(keys.plant_state(b), self.on_state)
 
     def announce(self) -> None:
         """Declare the liveliness token: "ready" (after ``declare``)."""
@@ -371,17 +375,29 @@ class ZoneNode:
         """A neighbour's plan: store it; the last one awaited commands the step."""
         self.msgs_in += 1
         z = keys.zone_of(key)
-        book = self.plans.get(z)  # type: ignore[arg-type]
-        if book is None:
+        book = self.plans.get(z) if z is not None else None
+        if z is None or book is None:
             self.drops.drop("foreign", f"plan on unexpected key {key}")
             return
         try:
-            p = decode(Plan, payload, n_pred=self.nb_npred[z])  # type: ignore[index]
+            p = decode(Plan, payload, n_pred=self.nb_npred[z])
         except MessageError as exc:
             self.drops.drop("bad plan", str(exc))
             return
+        self._take_plan(z, book, p)
+
+    def on_plan_msg(self, z: str, p: Plan | MessageError) -> None:
+        """A plan of neighbour ``z`` decoded (and length-checked) once for a zone host's zones, or
+        handed over by a zone of the same host, or why it could not be decoded: as ``on_plan``."""
+        self.msgs_in += 1
+        if isinstance(p, MessageError):
+            self.drops.drop("bad plan", str(p))
+            return
+        self._take_plan(z, self.plans[z], p)
+
+    def _take_plan(self, z: str, book: dict[int, NeighbourPlan], p: Plan) -> None:
         if p.zone != z:
-            self.drops.drop("foreign", f"plan of zone {p.zone!r} on key {key}")
+            self.drops.drop("foreign", f"plan of zone {p.zone!r} on key {keys.zone_plan(self.b, z)}")
             return
         if not _plausible(p.t_room_c) or not (
             min(p.t_pred_c) >= T_AIR_MIN_C and max(p.t_pred_c) <= T_AIR_MAX_C
@@ -625,7 +641,7 @@ class ZoneNode:
         self._sent = (self.run, k, data)
         self.msgs_out += 1
         if self.local_plan is not None:  # a zone host's neighbours of this zone: handed over directly
-            self.local_plan(self.plan_key, data)
+            self.local_plan(self.zone, plan)
         self.waiting_k = k
         self.deadline = self.clock() + self.deadline_s
         self._try_finish()

@@ -22,7 +22,7 @@ Payloads are bytes (msgpack messages of ``building.wire.messages``); keys are Ze
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Final, Literal, Protocol
 
 __all__ = [
@@ -99,12 +99,25 @@ class Bus(Protocol):
         plans to each other itself)."""
         ...
 
-    def subscribe(self, key: str, fn: Callable[[str, bytes], None], *, main: bool = False) -> Declared:
+    def subscribe(
+        self,
+        key: str,
+        fn: Callable[[str, bytes], None],
+        *,
+        main: bool = False,
+        expected: Sequence[str] = (),
+    ) -> Declared:
         """``fn(key, payload)`` for every sample published on a key matching ``key``. ``main``: ``fn``
         is heavy or publishes a burst (a zone host's State: every zone's step, plan and command), so it
         runs on the node's main thread, not on the bus's delivery thread (Zenoh: handed over through
         the node's event queue; what it publishes goes out from the main thread, never blocking one of
-        Zenoh's own threads on a full queue). In memory there is one thread: the same as without."""
+        Zenoh's own threads on a full queue). In memory there is one thread: the same as without.
+
+        ``expected``: the concrete keys a wildcard ``key`` is there for (the plant's: every zone's
+        command key). Zenoh routes a sample on a key it has never seen declared by matching it against
+        every key expression it knows, for each sample (with a thousand zones, most of the plant's
+        CPU); a key declared once gets its route computed once (``declare_keyexpr``). Samples on
+        other keys that match ``key`` are delivered all the same. In memory: nothing to do."""
         ...
 
     def declare_token(self, key: str) -> Declared:

@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import functools
 from collections import Counter, deque
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -388,7 +388,16 @@ class MemoryBus:
             raise ValueError(f"unknown priority {priority!r}")
         return _MemoryPublisher(self, key, remote_only)
 
-    def subscribe(self, key: str, fn: Callable[[str, bytes], None], *, main: bool = False) -> _Decl:
+    def subscribe(
+        self,
+        key: str,
+        fn: Callable[[str, bytes], None],
+        *,
+        main: bool = False,
+        expected: Sequence[str] = (),
+    ) -> _Decl:
+        for k in expected:
+            check_key_expr(k)
         d = self._declare("sub", key, fn)
         self.net._subs.append(d)
         self.net._match.clear()

@@ -27,7 +27,7 @@ from __future__ import annotations
 import contextlib
 import queue
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import zenoh
@@ -117,8 +117,15 @@ class ZenohBus:
         return self.node.publisher(pub)
 
     def subscribe(
-        self, key: str, fn: Callable[[str, bytes], None], *, main: bool = False
+        self,
+        key: str,
+        fn: Callable[[str, bytes], None],
+        *,
+        main: bool = False,
+        expected: Sequence[str] = (),
     ) -> zenoh.Subscriber[None]:
+        # a key declared in this session's tables has its route cached (see Bus.subscribe)
+        self._decls.extend(self.session.declare_keyexpr(k) for k in expected)
         if main:  # to the main thread (serve_until), which runs it under locked()
             events = self.events
 
