@@ -286,8 +286,11 @@ class ZoneNode:
         neighbours on the same host."""
         bus, b = self.bus, self.b
         self.plan_key = keys.zone_plan(b, self.zone)
-        self.plan_pub = bus.publisher(self.plan_key, remote_only=shared)
-        self.cmd_pub = bus.publisher(keys.zone_command(b, self.zone), priority="real_time")
+        # a host's zones publish in bursts (every zone's plan, then commands): batched, not express
+        self.plan_pub = bus.publisher(self.plan_key, remote_only=shared, express=not shared)
+        self.cmd_pub = bus.publisher(
+            keys.zone_command(b, self.zone), priority="real_time", express=not shared
+        )
         self.tel_pub = bus.publisher(keys.zone_telemetry(b, self.zone), priority="data_low", block=False)
         if shared:
             return

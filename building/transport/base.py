@@ -91,12 +91,20 @@ class Bus(Protocol):
     """What a node's state machine may do on the bus (see the module docstring for the callbacks)."""
 
     def publisher(
-        self, key: str, *, priority: Priority = "data", block: bool = True, remote_only: bool = False
+        self,
+        key: str,
+        *,
+        priority: Priority = "data",
+        block: bool = True,
+        remote_only: bool = False,
+        express: bool = True,
     ) -> Publisher:
         """Declare a publisher on ``key``: express, congestion control BLOCK (``block=False``: DROP,
         for best-effort streams only), at ``priority`` (docs/protocol.md, "Why this QoS").
         ``remote_only``: not delivered to this bus's own subscribers (a zone host hands its zones'
-        plans to each other itself)."""
+        plans to each other itself). ``express=False``: Zenoh may send it in one batch with the
+        messages published right before and after it (a zone host's burst of plans and commands: one
+        write for many messages instead of one each; a message alone still goes at once)."""
         ...
 
     def subscribe(

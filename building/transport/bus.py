@@ -517,6 +517,7 @@ def declare_pub(
     priority: Literal["data", "real_time", "data_low"] = "data",
     block: bool = True,
     remote_only: bool = False,
+    express: bool = True,
 ) -> zenoh.Publisher:
     """Declare a publisher with congestion control BLOCK and ``express=True``.
 
@@ -538,6 +539,11 @@ def declare_pub(
         Not delivered to the session's own subscribers (``Locality.REMOTE``): a zone host, whose
         zones share one session, hands their plans to each other itself (a local delivery would run
         the subscriber's callback inside the publisher's, under the node lock it holds).
+    express : bool
+        ``False`` lets Zenoh batch the message with those published around it: for a burst (a zone
+        host's plans and commands: an express put cost its sender ~26 µs and its receiver ~27 µs of
+        CPU, one write and one wake-up each; batched ~3 and ~14, `zenoh-notes`-style probe of 500-put
+        bursts on two cores); a message alone is still sent at once (its round trip measured the same).
     """
     if priority not in _PRIORITIES:
         raise ValueError(f"priority must be one of {', '.join(_PRIORITIES)}, got {priority!r}")
@@ -545,7 +551,7 @@ def declare_pub(
         key,
         congestion_control=zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP,
         priority=_PRIORITIES[priority],
-        express=True,
+        express=express,
         allowed_destination=zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY,
     )
 

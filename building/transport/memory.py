@@ -381,7 +381,13 @@ class MemoryBus:
 
     # -- Bus --------------------------------------------------------------------------------
     def publisher(
-        self, key: str, *, priority: Priority = "data", block: bool = True, remote_only: bool = False
+        self,
+        key: str,
+        *,
+        priority: Priority = "data",
+        block: bool = True,
+        remote_only: bool = False,
+        express: bool = True,
     ) -> _MemoryPublisher:
         check_key_expr(key)
         if priority not in ("data", "real_time", "data_low"):

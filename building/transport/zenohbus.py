@@ -13,7 +13,7 @@ Per method, the helper of ``building.transport.bus`` it rests on and the thread 
   with a callback handler (it returns at once; it is fine inside a worker callback): their callbacks
   run on Zenoh's callback threads, under ``NodeLock.locked()``, so what they publish (or reply) goes
   out after the lock is released (``NodeLock.deferred``).
-* ``publisher`` — ``bus.declare_pub`` (BLOCK, express), wrapped so that a ``put`` inside
+* ``publisher`` — ``bus.declare_pub`` (BLOCK, express unless asked not to), wrapped so that a ``put`` inside
   ``locked()`` waits for the lock's release (``bus.LockedPublisher``).
 
 The main thread runs ``serve_until(machine, until)``: it sleeps on the node's event queue until the
@@ -110,9 +110,17 @@ class ZenohBus:
 
     # -- Bus --------------------------------------------------------------------------------
     def publisher(
-        self, key: str, *, priority: Priority = "data", block: bool = True, remote_only: bool = False
+        self,
+        key: str,
+        *,
+        priority: Priority = "data",
+        block: bool = True,
+        remote_only: bool = False,
+        express: bool = True,
     ) -> zbus.LockedPublisher:
-        pub = zbus.declare_pub(self.session, key, priority=priority, block=block, remote_only=remote_only)
+        pub = zbus.declare_pub(
+            self.session, key, priority=priority, block=block, remote_only=remote_only, express=express
+        )
         self._decls.append(pub)
         return self.node.publisher(pub)
 
