@@ -13,8 +13,8 @@ dies), its own resync and drop counters. What the zones share:
   callback inside the publisher's, under the node lock it holds, and decode it once per neighbour)
   and still goes out to the others;
 * one subscriber per plan of a zone on another host that a zone here has as a neighbour (none for the
-  zones of this host), decoded once and handed to every zone here that reads it
-  (``ZoneNode.on_plan_msg``);
+  zones of this host), decoded and checked once and handed to every zone here that reads it
+  (``ZoneNode.take_plan``, ``plan_dropped``);
 * the main loop: ``next_deadline()`` is the earliest of the zones', ``tick()`` ticks each.
 
 ``ZoneHost`` is written against ``building.transport.base.Bus`` like ``ZoneNode`` (the unit tests run
@@ -41,7 +41,8 @@ from building.transport.base import Bus, Clock
 from building.transport.zenohbus import ZenohBus
 from building.wire import keys
 from building.wire.messages import MessageError, Plan, State, decode
-from zone_controller.node import ZoneError, ZoneNode, fetch_scenario
+from zone_controller.controller import NeighbourPlan
+from zone_controller.node import ZoneError, ZoneNode, fetch_scenario, plan_problem
 
 __all__ = ["ZoneHost", "part_of", "run_zones"]
 
@@ -139,8 +140,24 @@ class ZoneHost:
     def _hand_over(self, z: str, plan: Plan) -> None:
         """Zone ``z`` (of this host) published ``plan``: its neighbours here take it as built."""
         self.plans_handed += 1
-        for n in self._watchers[z]:
-            n.on_plan_msg(z, plan)
+        self._deliver(z, plan)
+
+    def _deliver(self, z: str, p: Plan | MessageError) -> None:
+        """A plan of ``z`` (or why it could not be decoded) to each zone here that reads it: checked
+        once (``plan_problem``), one ``NeighbourPlan`` for all of them."""
+        readers = self._watchers[z]
+        if isinstance(p, MessageError):
+            for node in readers:
+                node.plan_dropped("bad plan", str(p))
+            return
+        problem = plan_problem(self.b, z, p)
+        if problem is not None:
+            for node in readers:
+                node.plan_dropped(*problem)
+            return
+        nb_plan = NeighbourPlan(p.k, p.t_room_c, p.t_pred_c)
+        for node in readers:
+            node.take_plan(z, p, nb_plan)
 
     def declare(self) -> None:
         """Each zone's publishers; the host's State subscriber, zones' watch and subscribers to the
@@ -175,15 +192,13 @@ class ZoneHost:
         """A plan of a zone on another host: decoded once, taken by each of its neighbours here."""
         self.plans_in += 1
         z = keys.zone_of(key)
-        readers = self._watchers.get(z) if z is not None else None
-        if z is None or readers is None:  # not subscribed to (a bus delivering what it should not)
+        if z is None or z not in self._watchers:  # not subscribed to (a bus delivering what it should not)
             return
         try:
             p: Plan | MessageError = decode(Plan, payload, n_pred=self._n_pred[z])
         except MessageError as exc:
             p = exc
-        for node in readers:
-            node.on_plan_msg(z, p)
+        self._deliver(z, p)
 
     def on_zone(self, key: str, state: bytes) -> None:
         for node in self._watchers.get(keys.zone_of(key) or "", ()):

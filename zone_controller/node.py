@@ -85,7 +85,7 @@ from building.wire.messages import (
 from zone_controller.controller import NeighbourPlan
 from zone_controller.factory import ZoneController, make_zone_controller
 
-__all__ = ["ZoneError", "ZoneNode", "fetch_scenario", "zone_cmd"]
+__all__ = ["ZoneError", "ZoneNode", "fetch_scenario", "plan_problem", "zone_cmd"]
 
 _replace = msgspec.structs.replace
 
@@ -237,6 +237,7 @@ class ZoneNode:
         self.last_k = -1  # the last step commanded
         self.k_cur = -1  # the newest step of the run taken on (begun, or the target of a resync)
         self.waiting_k: int | None = None  # the step whose neighbour plans are awaited
+        self._blocking: set[str] = set()  # neighbours whose plan of waiting_k was missing (_try_finish)
         self.deadline = float("inf")  # clock time when waiting_k is commanded regardless
         self._resync: _Resync | None = None
         self._resync_gen = 0
@@ -282,7 +283,7 @@ class ZoneNode:
 
         ``shared``: the subscribers are a zone host's, shared by its zones (``zone_controller.host``):
         the State's, the zones' liveliness watch and the plans of the neighbours on other hosts, which
-        it hands on decoded (``on_state_msg``, ``on_zone``, ``on_plan_msg``), with the plans of the
+        it hands on decoded (``on_state_msg``, ``on_zone``, ``take_plan``), with the plans of the
         neighbours on the same host."""
         bus, b = self.bus, self.b
         self.plan_key = keys.zone_plan(b, self.zone)
@@ -387,28 +388,27 @@ class ZoneNode:
         except MessageError as exc:
             self.drops.drop("bad plan", str(exc))
             return
-        self._take_plan(z, book, p)
+        problem = plan_problem(self.b, z, p)
+        if problem is not None:
+            self.drops.drop(*problem)
+            return
+        self._take_plan(z, book, p, None)
 
-    def on_plan_msg(self, z: str, p: Plan | MessageError) -> None:
-        """A plan of neighbour ``z`` decoded (and length-checked) once for a zone host's zones, or
-        handed over by a zone of the same host, or why it could not be decoded: as ``on_plan``."""
+    # a zone host's path: each plan decoded and checked once for all its readers (zone_controller.host)
+    def plan_dropped(self, reason: str, detail: str) -> None:
+        """A neighbour's plan the zone host dropped for this zone (``plan_problem``, or undecodable)."""
         self.msgs_in += 1
-        if isinstance(p, MessageError):
-            self.drops.drop("bad plan", str(p))
-            return
-        self._take_plan(z, self.plans[z], p)
+        self.drops.drop(reason, detail)
 
-    def _take_plan(self, z: str, book: dict[int, NeighbourPlan], p: Plan) -> None:
-        if p.zone != z:
-            self.drops.drop("foreign", f"plan of zone {p.zone!r} on key {keys.zone_plan(self.b, z)}")
-            return
-        if not _plausible(p.t_room_c) or not (
-            min(p.t_pred_c) >= T_AIR_MIN_C and max(p.t_pred_c) <= T_AIR_MAX_C
-        ):
-            self.drops.drop(
-                "implausible", f"plan of {z} for step {p.k} with a temperature outside the air range"
-            )
-            return
+    def take_plan(self, z: str, p: Plan, nb_plan: NeighbourPlan) -> None:
+        """A plan of neighbour ``z`` that passed ``plan_problem``, and ``nb_plan`` of it (shared by
+        the zone host's readers of ``z``: treated as immutable): as ``on_plan``."""
+        self.msgs_in += 1
+        self._take_plan(z, self.plans[z], p, nb_plan)
+
+    def _take_plan(
+        self, z: str, book: dict[int, NeighbourPlan], p: Plan, nb_plan: NeighbourPlan | None
+    ) -> None:
         k = p.k
         if p.run != self.run:
             self._plan_of_other_run(z, p)
@@ -423,9 +423,13 @@ class ZoneNode:
             else:
                 self.drops.drop("duplicate", f"second plan of {z} for step {k}")
         else:
-            book[k] = NeighbourPlan(k, p.t_room_c, p.t_pred_c)  # a tuple of floats: see NeighbourPlan
+            # t_pred_c a tuple of floats: see NeighbourPlan
+            book[k] = nb_plan if nb_plan is not None else NeighbourPlan(k, p.t_room_c, p.t_pred_c)
             if k == self.waiting_k:
-                self._try_finish()
+                blocking = self._blocking
+                blocking.discard(z)
+                if not blocking:  # the last one it waited for (the check itself: _try_finish)
+                    self._try_finish()
 
     def on_zone(self, key: str, state: bytes) -> None:
         """A zone's token came or went: a neighbour gone is no longer waited for."""
@@ -650,14 +654,16 @@ class ZoneNode:
         self._try_finish()
 
     def _try_finish(self) -> None:
-        """Command the awaited step once every alive neighbour's plan of it is in."""
+        """Command the awaited step once every alive neighbour's plan of it is in (else keep the
+        neighbours it waits for in ``_blocking``: a plan of one of them comes back here when it was
+        the last)."""
         k = self.waiting_k
         if k is None:
             return
-        for n in self.neighbours:
-            if k not in self.plans[n] and (n in self.alive_nb or n not in self.seen_nb):
-                return
-        self._finish_step()
+        plans, alive, seen = self.plans, self.alive_nb, self.seen_nb
+        self._blocking = {n for n in self.neighbours if k not in plans[n] and (n in alive or n not in seen)}
+        if not self._blocking:
+            self._finish_step()
 
     def _finish_step(self) -> None:
         """Command the awaited step with the plans at hand (a missing one: its previous plan, stale)."""
@@ -749,6 +755,16 @@ class ZoneNode:
 
 def _nothing() -> None:
     pass
+
+
+def plan_problem(building: str, z: str, p: Plan) -> tuple[str, str] | None:
+    """Why a decoded plan arriving on neighbour ``z``'s key is dropped whatever the receiver's state
+    (``(reason, detail)``: another zone's plan, a temperature outside the air range), or None."""
+    if p.zone != z:
+        return "foreign", f"plan of zone {p.zone!r} on key {keys.zone_plan(building, z)}"
+    if not _plausible(p.t_room_c) or not (min(p.t_pred_c) >= T_AIR_MIN_C and max(p.t_pred_c) <= T_AIR_MAX_C):
+        return "implausible", f"plan of {z} for step {p.k} with a temperature outside the air range"
+    return None
 
 
 def _plausible(t_c: float) -> bool:
