@@ -19,7 +19,7 @@ The machine is shared: the load average is printed with each size; compare by al
 
     python benchmarks/scale.py [--sizes 6,100,1000] [--steps 144] [--zones-per-process 100]
                                [--distributed-sizes 6,100] [--no-distributed] [--insecure]
-                               [--insecure-from 1000] [--deadline-s 30]
+                               [--insecure-from N] [--deadline-s 30]
                                [--figure docs/figures/bench/scale.png]
 
 The run of docs/performance.md: ``--steps 144 --zones-per-process 50 --distributed-sizes 6,100
@@ -57,7 +57,8 @@ class Row:
     dist_us: float | None = None  # CPU per zone-step distributed, plant + hosts [µs]
     plant_us: float | None = None  # the plant's part of dist_us [µs per zone-step]
     msgs_pub: float | None = None
-    msgs_recv: float | None = None
+    msgs_recv: float | None = None  # delivered by the bus (to the plant and the hosts, once per host)
+    msgs_handed: float | None = None  # plans handed between the zones of one host (no bus)
     rss_per_zone_mb: float | None = None
     max_diff: float | None = None
     failsafe_steps: int | None = None  # zone-steps the plant held a command (a zone late or gone)
@@ -116,7 +117,13 @@ def distributed(
         row.dist_steps_s = p["steps_per_s"]
         row.failsafe_steps = sum(p["failsafe_steps"].values())
         row.msgs_pub = (p["messages_out"] + sum(z["msgs_out"] for z in zs.values())) / n
-        row.msgs_recv = (p["messages_in"] + sum(z["msgs_in"] for z in zs.values())) / n
+        groups0 = list(hosts.values()) if hosts else [[z] for z in scn.zone_names]
+        host_st = [zs[g[0]].get("host") for g in groups0 if g[0] in zs]
+        if host_st and all(h is not None for h in host_st):  # a host counts what its bus delivered
+            row.msgs_recv = (p["messages_in"] + sum(h["states_in"] + h["plans_in"] for h in host_st)) / n
+            row.msgs_handed = sum(h["plans_handed"] for h in host_st) / n
+        else:  # one process per zone (or a host that does not count): each zone's own
+            row.msgs_recv = (p["messages_in"] + sum(z["msgs_in"] for z in zs.values())) / n
         # a host's zones share its process: its CPU window and peak RSS are read from its first zone
         cpu_hosts = 0.0
         rss = []
@@ -201,9 +208,8 @@ def main() -> None:
     ap.add_argument(
         "--insecure-from",
         type=int,
-        default=1000,
-        help="run insecure from this many zones on (default 1000: building the access-control"
-        " configuration of 1,000 zones takes minutes today, see docs/performance.md)",
+        default=None,
+        help="run insecure from this many zones on (default: every size secure)",
     )
     ap.add_argument("--figure", type=Path, default=None, help="write the cost-vs-zones PNG here")
     args = ap.parse_args()
@@ -226,7 +232,7 @@ def main() -> None:
             flush=True,
         )
         per = min(args.zones_per_process, nz)
-        secure = not args.insecure and nz < args.insecure_from
+        secure = not args.insecure and (args.insecure_from is None or nz < args.insecure_from)
         load = os.getloadavg()[0]
         if args.no_distributed or nz not in dist_sizes:
             row.note = "distributed not run (--no-distributed / --distributed-sizes)"
@@ -239,7 +245,9 @@ def main() -> None:
             f" {'secure' if secure else 'insecure'}) {_fmt(row.dist_steps_s, '7.1f')} steps/s,"
             f" ratio {_fmt(ratio, '.2f')}, {_fmt(row.dist_us, '6.1f')} us/zone-step"
             f" (plant {_fmt(row.plant_us, '.1f')}), msgs/step {_fmt(row.msgs_pub, '.0f')} published"
-            f" {_fmt(row.msgs_recv, '.0f')} delivered, RSS/zone {_fmt(row.rss_per_zone_mb, '.2f')} MB,"
+            f" {_fmt(row.msgs_recv, '.0f')} delivered"
+            + ("" if row.msgs_handed is None else f" (+{row.msgs_handed:.0f} handed over in hosts)")
+            + f", RSS/zone {_fmt(row.rss_per_zone_mb, '.2f')} MB,"
             f" max|dist - sim| {_fmt(row.max_diff, '.1e')}, failsafe"
             f" zone-steps {_fmt(row.failsafe_steps, 'd')}"
             f" {row.note}",
