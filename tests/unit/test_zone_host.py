@@ -1,8 +1,9 @@
 """Zone hosts on the in-memory bus: one session running several zones (``ZoneHost``) is, for the plant
 and for every other zone, the same as one node per zone: a host of all six zones, and a host of three
-beside three single nodes, equal ``simulate`` to 1e-9; the host decodes each State once; a host that
-dies leaves each of its zones to its own failsafe while the rest of the building runs on; ``--part``
-splits the zones into contiguous, near-equal slices."""
+beside three single nodes, equal ``simulate`` to 1e-9; the host decodes each State once, and each plan
+of another host's zone once (subscribed to once; none of its own zones' plans, which it hands over),
+dropping a bad one for each reader; a host that dies leaves each of its zones to its own failsafe while
+the rest of the building runs on; ``--part`` splits the zones into contiguous, near-equal slices."""
 
 from __future__ import annotations
 
@@ -21,7 +22,8 @@ from test_node_machines import (
 )
 
 from building.transport.memory import ManualClock, MemoryNetwork
-from building.wire.messages import State
+from building.wire import keys
+from building.wire.messages import Plan, State
 from plant_sim.node import PlantNode, PlantOptions
 from zone_controller.host import ZoneHost, part_of
 from zone_controller.node import ZoneError, ZoneNode
@@ -139,3 +141,46 @@ def test_a_host_refuses_unknown_and_repeated_zones() -> None:
         ZoneHost(net.session("h"), _scenario(), ["central", "nope"], B)
     with pytest.raises(ZoneError, match="listed twice"):
         ZoneHost(net.session("h"), _scenario(), ["central", "central"], B)
+
+
+def _plan_subscriptions(c: Campus, host: ZoneHost) -> list[str]:
+    return [d.key for d in c.net._subs if d.bus is host.bus and d.key.endswith("/plan")]
+
+
+def test_a_host_subscribes_once_to_each_plan_of_another_hosts_zone_and_hands_its_own_over() -> None:
+    groups = [["west", "north"], ["central", "above"], ["east", "below"]]
+    c = Campus(groups)
+    for h, g in zip(c.hosts, groups, strict=True):
+        remote = {n for z in g for n in h.nodes[z].neighbours} - set(g)
+        subs = _plan_subscriptions(c, h)
+        assert sorted(subs) == sorted(keys.zone_plan(B, n) for n in remote)  # each once, none of its own
+    c.plant.start()
+    c.settle()
+    assert c.plant.finished
+    assert_equals_simulate(c.plant.rec, _reference())
+    h0, h1, h2 = c.hosts
+    # west and north read central's plan: one delivery a step for both; nothing of theirs is read here
+    assert (h0.plans_in, h0.plans_handed) == (STEPS, 0)
+    # central reads west, east, north, below from elsewhere; central and above read each other here
+    assert (h1.plans_in, h1.plans_handed) == (4 * STEPS, 2 * STEPS)
+    assert (h2.plans_in, h2.plans_handed) == (STEPS, 0)
+    for h in c.hosts:
+        for z, node in h.nodes.items():
+            assert node.stale_plans == 0, z
+            assert node.msgs_in == STEPS * (1 + len(node.neighbours)), z  # a State and each plan, once
+
+
+def test_a_bad_plan_from_another_host_is_dropped_by_each_of_its_readers() -> None:
+    c = Campus([["west", "north"], ["central", "above"], ["east", "below"]])
+    h0 = c.hosts[0]
+    n_pred = c.scn.zones[c.scn.zone_index("central")].controller.n_pred
+    central = keys.zone_plan(B, "central")
+    c.net.inject(central, b"\x93garbage")
+    c.net.inject(central, Plan(1, "east", 0, 21.0, (21.0,) * n_pred).to_bytes())  # east's on central's key
+    c.net.inject(central, Plan(1, "central", 0, 21.0, (99.0,) * n_pred).to_bytes())  # beyond the air range
+    c.net.inject(central, Plan(1, "central", 0, 21.0, (21.0,) * (n_pred + 1)).to_bytes())  # too long
+    c.net.pump()
+    assert h0.plans_in == 4  # each delivered once to the host
+    for z in ("west", "north"):
+        assert h0.nodes[z].drops.counts() == {"bad plan": 2, "foreign": 1, "implausible": 1}, z
+        assert h0.nodes[z].msgs_in == 4, z
