@@ -34,6 +34,7 @@ from building.transport.bus import (
     use_node_runtime,
     wait_for_liveliness,
 )
+from building.transport.zenohbus import ZenohBus
 from building.wire import keys
 from building.wire.messages import History, HistoryRow, State
 
@@ -92,6 +93,35 @@ def test_command_client_to_router_real_time(router: zenoh.Session, client: zenoh
     pub.put(b"\x01payload")
     tag, key, payload = q.get(timeout=10)
     assert (tag, keys.zone_of(key), payload) == ("cmd", "west", b"\x01payload")
+
+
+def test_expected_keys_of_a_wildcard_subscriber_and_batched_puts_arrive(
+    router: zenoh.Session, client: zenoh.Session
+) -> None:
+    """``ZenohBus.subscribe(expected=...)`` declares the keys (Zenoh's cached routes) and still
+    delivers what else matches; batched (non-express) puts arrive, each once."""
+    got: queue.Queue[tuple[str, bytes]] = queue.Queue()
+    zb = ZenohBus(router, "plant")
+    zb.subscribe(keys.all_commands(B), lambda k, p: got.put((k, p)), expected=[keys.zone_command(B, "west")])
+    token = declare_alive(router, B, "plant", "sim")  # after the subscriber: "ready"
+    wait_for_liveliness(client, keys.all_alive(B, "plant"), 1, timeout_s=10)
+    west = declare_pub(client, keys.zone_command(B, "west"), priority="real_time", express=False)
+    ghost = declare_pub(client, keys.zone_command(B, "ghost"), priority="real_time", express=False)
+    for pub in (west, ghost):  # the client may learn of the subscriber after the token
+        if not pub.matching_status.matching:
+            listener_q: queue.Queue[bool] = queue.Queue()
+            listener = pub.declare_matching_listener(lambda st, q=listener_q: q.put(st.matching))
+            if not pub.matching_status.matching:
+                assert listener_q.get(timeout=10)
+            listener.undeclare()
+    for i in range(50):
+        (west if i % 2 == 0 else ghost).put(bytes([i]))
+    seen = sorted((keys.zone_of(k), p[0]) for k, p in (got.get(timeout=10) for _ in range(50)))
+    assert seen == sorted(("west" if i % 2 == 0 else "ghost", i) for i in range(50))
+    with pytest.raises(queue.Empty):
+        got.get(timeout=0.2)
+    zb.stop()
+    token.undeclare()
 
 
 def test_wait_for_liveliness_sees_and_times_out(router: zenoh.Session, client: zenoh.Session) -> None:
