@@ -17,7 +17,7 @@ Targets (issue 16, this 2-core machine): 1,000 zones distributed ≥ 20 steps/s 
 zones ≥ 150 steps/s; ≤ 5 MB RSS per zone in a host; CPU per zone-step flat within 2× from 6 to 1,000.
 The machine is shared: the load average is printed with each size; compare by alternating runs.
 
-    python benchmarks/scale.py [--sizes 6,100,1000] [--steps 144] [--zones-per-process 100]
+    python benchmarks/scale.py [--sizes 6,100,1000] [--steps 144] [--zones-per-process 100] [--max-hosts 4]
                                [--distributed-sizes 6,100] [--no-distributed] [--insecure]
                                [--insecure-from N] [--deadline-s 30]
                                [--figure docs/figures/bench/scale.png]
@@ -192,6 +192,13 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=144, help="steps per run (default 144: one day)")
     ap.add_argument("--zones-per-process", type=int, default=100, help="zones per host (default 100)")
     ap.add_argument(
+        "--max-hosts",
+        type=int,
+        default=None,
+        help="at most this many zone hosts: more zones per host where needed (campus-1000 on 2 cores:"
+        " 4 hosts of 250 rather than 20 of 50)",
+    )
+    ap.add_argument(
         "--deadline-s",
         type=float,
         default=30.0,
@@ -232,6 +239,8 @@ def main() -> None:
             flush=True,
         )
         per = min(args.zones_per_process, nz)
+        if args.max_hosts is not None:
+            per = max(per, -(-nz // args.max_hosts))
         secure = not args.insecure and (args.insecure_from is None or nz < args.insecure_from)
         load = os.getloadavg()[0]
         if args.no_distributed or nz not in dist_sizes:
