@@ -22,6 +22,7 @@ from building.scenario.series import Series, compile_series, forecast_window, ho
 from building.scenario.thermal import network_from_scenario
 from plant_sim.lockstep import Lockstep
 from plant_sim.timeseries import Recorder
+from zone_controller.batch import BatchStepper
 from zone_controller.controller import NeighbourPlan
 from zone_controller.factory import ZoneController, make_zone_controller
 
@@ -66,10 +67,13 @@ def simulate(
     central: bool = False,
     progress: Callable[[int], None] | None = None,
     progress_every: int = 500,
+    batch: bool = True,
 ) -> SimResult:
     """Run ``scn`` in-process; ``progress(n)`` is called with the number of steps done every few steps.
 
     ``central=True`` replaces the zone controllers by one centralised MPC (orchestrator.central).
+    ``batch``: step the GPC zones of one shape as batches (``zone_controller.batch``; the same
+    results, bit for bit); False steps every zone alone, as the zone nodes do.
     """
     series = compile_series(scn, horizon_extra(scn, (settings or {}).values()))
     names = scn.zone_names
@@ -81,6 +85,7 @@ def simulate(
         zones = make_zones(scn, settings)
     idx = {z: i for i, z in enumerate(names)}
     nb_idx = [np.array([idx[n] for n in zl.neighbours], dtype=int) for zl in zones]
+    stepper = BatchStepper(zones, names) if batch and not central else None
     lock = Lockstep(scn, series=series, n_forecast=max(zl.n_pred for zl in zones))
     plans_prev: Mapping[str, NeighbourPlan | None] = dict.fromkeys(names)
     want = set(plan_steps(scn, series))
@@ -94,15 +99,20 @@ def simulate(
         while not lock.done:
             k, t_room, fc = lock.open()
             t_s = k * scn.dt_s  # what the plant node sends as State.t_s
-            for zi, zl in enumerate(zones):
-                zl.begin(k, t_s, t_room[zi], t_room[nb_idx[zi]], fc)
-            plans = {zl.zone: zl.plan(plans_prev) for zl in zones}  # plans of k−1 are used shifted by one
-            commands = {zl.zone: zl.command(plans) for zl in zones}
+            if stepper is not None:
+                stepper.begin(k, t_s, t_room, fc)
+                plans = stepper.plan(plans_prev)
+                commands = stepper.command(plans)
+            else:
+                for zi, zl in enumerate(zones):
+                    zl.begin(k, t_s, t_room[zi], t_room[nb_idx[zi]], fc)
+                plans = {zl.zone: zl.plan(plans_prev) for zl in zones}  # plans of k−1 are used shifted by one
+                commands = {zl.zone: zl.command(plans) for zl in zones}
             lock.close(commands)
             lock.record()
             if k in want:
                 for zl in zones:
-                    cand = getattr(zl, "y_cand", None)
+                    cand = stepper.y_cand(zl.zone) if stepper is not None else getattr(zl, "y_cand", None)
                     pred = np.array(plans[zl.zone].t_pred_c, dtype=float)  # (n_pred,)
                     cap_k.append(k)
                     cap_zone.append(zl.zone)
