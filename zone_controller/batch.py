@@ -222,6 +222,7 @@ class ZoneBatch:
             nb_all = np.array([nb_index[i] for i in rows], dtype=int).reshape(len(rows), m)
             maps = [zones[i].limits.nb_map for i in rows] if on else []
             self.groups.append(_NbGroup(r, nb_all, on, maps, n_c))
+        self._pos = {int(i): (gr, j) for gr in self.groups for j, i in enumerate(gr.rows)}  # row: group, index
         self.nb_on = np.array([zl._nb_on for zl in zones])
         self.nb0 = np.zeros(nz)
         # the step's unconstrained solution
@@ -238,25 +239,33 @@ class ZoneBatch:
         self._busy_s = 0.0
 
     # -- state exchange with the zones' own objects ---------------------------------------------
-    def _push(self, i: int) -> ZoneLogic:
-        """Write the batch's state of zone i into its ZoneLogic (before it steps alone)."""
+    def _push_qp(self, i: int) -> ZoneLogic:
+        """Write what ``ZoneLogic.qp_for(ZoneLogic._rhs())`` reads of zone i into its ZoneLogic."""
         zl = self.zones[i]
         g = zl.gpc
         g.base = self.base[i]
-        g.dv_fut = self.dv[i]
         g.u_prev = float(self.u_prev[i])
-        g.v_prev = float(self.v_prev[i])
-        g._v_now = float(self.v_now[i])
-        g.hold = int(self.hold[i])
-        g.dist_seen = bool(self.dist_seen[i])
         g.dist_mode = bool(self.dist_mode[i])
-        zl.k = self.k
         zl.t_room_c = float(self.t_room_c[i])
-        zl._sp_win, zl._occ_win = self.sp_win[i], self.occ_win[i]
         zl._tu_ff = self.tu_ff[i] if self.ff else None
         zl.t_supply_prev_c = float(self.t_supply_prev_c[i])
         zl._w_sel = self.w_sel[i]
         zl._du = self.du[i]
+        gr, j = self._pos[i]
+        zl._nb_traj[:] = gr.traj[j]
+        return zl
+
+    def _push(self, i: int) -> ZoneLogic:
+        """Write the batch's state of zone i into its ZoneLogic (before it steps alone)."""
+        zl = self._push_qp(i)
+        g = zl.gpc
+        g.dv_fut = self.dv[i]
+        g.v_prev = float(self.v_prev[i])
+        g._v_now = float(self.v_now[i])
+        g.hold = int(self.hold[i])
+        g.dist_seen = bool(self.dist_seen[i])
+        zl.k = self.k
+        zl._sp_win, zl._occ_win = self.sp_win[i], self.occ_win[i]
         zl._y_pred = self.y_pred[i]
         zl._t_own = self.t_own[i]
         zl._own0 = float(self.own0[i])
@@ -266,11 +275,8 @@ class ZoneBatch:
         zl.moves = self.moves[i].copy()
         if self.search:
             zl.y_cand = self.out[i][:, self.s_y].T
-        for gr in self.groups:
-            j = np.flatnonzero(gr.rows == i)
-            if j.size:
-                zl.t_nb_c = gr.t_nb_c[j[0]].copy()
-                zl._nb_traj[:] = gr.traj[j[0]]
+        gr, j = self._pos[i]
+        zl.t_nb_c = gr.t_nb_c[j].copy()
         return zl
 
     def _pull_started(self, i: int) -> None:
@@ -471,7 +477,7 @@ class ZoneBatch:
         busy = time.perf_counter() - t0
         for i in np.flatnonzero(~ok).tolist():  # the QP, in the zone's own object
             t1 = time.perf_counter()
-            zl = self._push(i)
+            zl = self._push_qp(i)
             x, _, _ = zl.qp_for(zl._rhs())
             y_plan[i] = zl.gpc.pred.g @ x + zl.gpc.base
             self.fallbacks += 1

@@ -164,7 +164,9 @@ class QpSolver:
         t0 = time.perf_counter()
         # daqp reads |b| >= 1e30 as "no bound" and a non-finite entry poisons its workspace for the
         # next solves: such data (absurd inputs) never reach it
-        if not (np.all(np.abs(q) < _DAQP_BIG) and np.all(np.abs(b) < _DAQP_BIG)):
+        q_abs = float(np.abs(q).max()) if q.size else 0.0  # one reduction each (NaN: not < BIG)
+        b_abs = float(np.abs(b).max()) if b.size else 0.0
+        if not (q_abs < _DAQP_BIG and b_abs < _DAQP_BIG):
             return self._failed("BadData", t0)
         m = self._models.get(mode)
         if m is None:
@@ -178,9 +180,9 @@ class QpSolver:
             m.update(f=q, bupper=b)
         x_, _, flag, info = m.solve()
         x = np.asarray(x_, dtype=float)
-        ok = flag in (1, 2) and bool(np.all(np.isfinite(x)))
-        if ok:  # the solution meets the rows it was given (daqp's primal tolerance is 1e-6)
-            ok = float(np.max(self.a @ x - b, initial=0.0)) <= _FEAS_TOL * (1.0 + float(np.max(np.abs(b))))
+        ok = flag in (1, 2) and bool(np.isfinite(x).all())
+        if ok and b.size:  # the solution meets the rows it was given (daqp's primal tolerance is 1e-6)
+            ok = max(float((self.a @ x - b).max()), 0.0) <= _FEAS_TOL * (1.0 + b_abs)
         if not ok:
             del self._models[mode]  # set up afresh next time: no state of a failed solve is kept
         slack = float(x[self.n]) if self.soft and ok else 0.0
