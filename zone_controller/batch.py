@@ -71,10 +71,12 @@ class PlanTable:
 
 def signature(zl: ZoneController) -> tuple[object, ...] | None:
     """The shape a zone's batch must share (None: the zone is not batchable: not a ZoneLogic, an
-    identified model, already started)."""
+    identified model, a model with past moves in its history, already started)."""
     if not isinstance(zl, ZoneLogic) or zl.arx is not None or zl.ident is not None or zl._started:
         return None
     g = zl.gpc
+    if g.du_hist.size or g.dv_hist.size:  # a model that remembers past moves (not a physical zone's)
+        return None
     return (
         zl.n_pred,
         zl.limits.n_c,
@@ -112,15 +114,16 @@ class ZoneBatch:
     ----------
     zones : sequence of ZoneLogic
         Not started yet, one signature. The batch takes their state over: their histories become
-        views of the batch's, the rest is written into a zone only when it steps alone (``sync``
-        writes all of it back).
+        views of the batch's, the rest is written into a zone only when it steps alone.
     index : (Z,) ints
         Each zone's row in the building's order (``t_room_all_c``, plan tables).
     nb_index : sequence of (n_nb,) ints
         Each zone's neighbours' rows, in its ``neighbours`` order.
     """
 
-    def __init__(self, zones: Sequence[ZoneLogic], index: Sequence[int], nb_index: Sequence[np.ndarray]) -> None:
+    def __init__(
+        self, zones: Sequence[ZoneLogic], index: Sequence[int], nb_index: Sequence[np.ndarray]
+    ) -> None:
         if not zones:
             raise ValueError("a zone batch needs at least one zone")
         sigs = {signature(z) for z in zones}
@@ -208,7 +211,9 @@ class ZoneBatch:
         self.has_ylim = np.array([lim.y_min is not None or lim.y_max is not None for lim in lims])
         self.level = np.array([lim.level for lim in lims])
         self.mode_names = [
-            ("gpc-dist" if d else "gpc") + ("" if zl.decoupled else "-nodec") for zl in zones for d in (False, True)
+            ("gpc-dist" if d else "gpc") + ("" if zl.decoupled else "-nodec")
+            for zl in zones
+            for d in (False, True)
         ]
         # neighbour groups: one per (n_nb, nb_on)
         keyed: dict[tuple[int, bool], list[int]] = {}
@@ -222,7 +227,9 @@ class ZoneBatch:
             nb_all = np.array([nb_index[i] for i in rows], dtype=int).reshape(len(rows), m)
             maps = [zones[i].limits.nb_map for i in rows] if on else []
             self.groups.append(_NbGroup(r, nb_all, on, maps, n_c))
-        self._pos = {int(i): (gr, j) for gr in self.groups for j, i in enumerate(gr.rows)}  # row: group, index
+        self._pos = {
+            int(i): (gr, j) for gr in self.groups for j, i in enumerate(gr.rows)
+        }  # row: group, index
         self.nb_on = np.array([zl._nb_on for zl in zones])
         self.nb0 = np.zeros(nz)
         # the step's unconstrained solution
@@ -297,11 +304,6 @@ class ZoneBatch:
         self.t_supply_prev_c[i] = zl.t_supply_prev_c
         self.moves[i] = zl.moves
         self.nb0[i] = zl._nb0
-
-    def sync(self) -> None:
-        """Write the whole batch state into every zone's ZoneLogic (its ``y_cand``, ``moves``, …)."""
-        for i in range(self.nz):
-            self._push(i)
 
     # -- begin -----------------------------------------------------------------------------------
     def _windows(self, t_s: float) -> None:
@@ -431,7 +433,8 @@ class ZoneBatch:
             bad |= (d.max(axis=1) > self.tr_hi + _TOL) | (d.min(axis=1) < self.tr_lo - _TOL)
             y1 = y_c[:, 1:]
             bad |= (y1.max(axis=1) > self.y_max + _TOL) | (y1.min(axis=1) < self.y_min - _TOL)
-        return ~bad
+        ok: np.ndarray = ~bad
+        return ok
 
     # -- plan ------------------------------------------------------------------------------------
     def plan(self, plans: PlanTable | Mapping[str, NeighbourPlan | None] | None) -> np.ndarray:
@@ -502,7 +505,8 @@ class ZoneBatch:
         cost = (dev @ wt[:, :, None])[:, :, 0]  # (Z, S)
         best = cost.min(axis=1)
         tie = best + 1e-12 * (1.0 + np.abs(best))
-        return np.argmax(cost <= tie[:, None], axis=1)
+        first: np.ndarray = np.argmax(cost <= tie[:, None], axis=1)  # ties: the smaller shift
+        return first
 
     def y_cand(self, i: int) -> np.ndarray | None:
         """Zone i's candidates' predictions (n, S) of the last plan (``ZoneLogic.y_cand``)."""
@@ -552,17 +556,7 @@ class ZoneBatch:
         u = np.where(moved, (t_supply - off0) / e_v, u)
         active = self._active(t)
         # the commit (Gpc.commit) of the zones that did not step alone
-        du0 = u - u_prev
-        ny, nu, h = self.n_y, self.n_u, self.hist
-        if nu:
-            if nu > 1:
-                h[a, ny + 1 : ny + nu] = h[a, ny : ny + nu - 1]
-            h[a, ny] = du0[a]
-        if self.n_v:
-            j = ny + nu
-            if self.n_v > 1:
-                h[a, j + 1 :] = h[a, j:-1]
-            h[a, j] = self.dv[a, 0]
+        # (the batch's models keep no past moves, :func:`signature`: only y_hist, shifted in begin)
         hold = np.where(self.dist_seen, self.n, np.where(self.hold > 0, self.hold - 1, self.hold))
         self.hold[a] = hold[a]
         self.u_prev[a] = u[a]
@@ -596,7 +590,8 @@ class ZoneBatch:
         tsp = self.t_supply_prev_c
         lo = np.where(self.has_dtu, np.maximum(lo, np.minimum(tsp - self.dtu, hi)), lo)
         hi = np.where(self.has_dtu, np.minimum(hi, np.maximum(tsp + self.dtu, lo)), hi)
-        return np.minimum(np.maximum(t_supply, lo), hi)
+        out: np.ndarray = np.minimum(np.maximum(t_supply, lo), hi)
+        return out
 
     def _active(self, t: np.ndarray) -> np.ndarray:
         """``Limits.active`` by row (Z,) ints, for the unconstrained moves (σ = 0)."""
@@ -657,11 +652,15 @@ class BatchStepper:
             zs = [zones[i] for i in members]
             assert all(isinstance(z, ZoneLogic) for z in zs)
             self.batches.append(
-                ZoneBatch([z for z in zs if isinstance(z, ZoneLogic)], members, [self.nb_idx[i] for i in members])
+                ZoneBatch(
+                    [z for z in zs if isinstance(z, ZoneLogic)], members, [self.nb_idx[i] for i in members]
+                )
             )
         self.solo.sort()
         self.n_pred = {zl.n_pred for zl in zones}
-        self._of: dict[str, tuple[ZoneBatch, int]] = {b.names[i]: (b, i) for b in self.batches for i in range(b.nz)}
+        self._of: dict[str, tuple[ZoneBatch, int]] = {
+            b.names[i]: (b, i) for b in self.batches for i in range(b.nz)
+        }
         self._table: PlanTable | None = None  # the plans last handed out, as a table …
         self._last: dict[str, NeighbourPlan] | None = None  # … and as the dict plan() returned
         self._t_room: np.ndarray = np.zeros(len(self.names))
@@ -674,9 +673,9 @@ class BatchStepper:
         for i in self.solo:
             self.zones[i].begin(k, t_s, t_room[i], t_room[self.nb_idx[i]], t_out_forecast_c)
 
-    def _plans(self, k: int, out: dict[int, np.ndarray], solo: dict[str, NeighbourPlan]) -> tuple[
-        dict[str, NeighbourPlan], PlanTable | None
-    ]:
+    def _plans(
+        self, k: int, out: dict[int, np.ndarray], solo: dict[str, NeighbourPlan]
+    ) -> tuple[dict[str, NeighbourPlan], PlanTable | None]:
         plans: dict[str, NeighbourPlan] = {}
         t_room = self._t_room.tolist()
         for bi, b in enumerate(self.batches):

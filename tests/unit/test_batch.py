@@ -124,7 +124,8 @@ def test_fallback_is_per_zone_and_exact() -> None:
     others = {z.name: dc.replace(z.controller, t_supply_max_c=80.0, t_supply_min_c=-50.0) for z in scn.zones}
     others.update(settings)
     worst, inexact, stepper, oracle = closed_loop(scn, others)
-    assert worst <= TOL and inexact == 0
+    assert worst <= TOL
+    assert inexact == 0
     (batch,) = stepper.batches
     qp = {zl.zone: zl.qp_calls for zl in batch.zones}
     assert all(qp[z] > 0 for z in tight)
@@ -136,10 +137,12 @@ def test_fallback_is_per_zone_and_exact() -> None:
 def test_mapping_path_mixed_plans_and_off_grid_times() -> None:
     scn = _load("paper-six-offices", 80)
     worst, inexact, stepper, _ = closed_loop(scn, copy_plans=True, t_offset_s=0.25)
-    assert worst <= TOL and inexact == 0
+    assert worst <= TOL
+    assert inexact == 0
     victim = scn.zone_names[1]
     worst, inexact, stepper, _ = closed_loop(scn, drop=(victim, 3))
-    assert worst <= TOL and inexact == 0
+    assert worst <= TOL
+    assert inexact == 0
     assert stepper.batches[0].fallbacks > 0  # the mixed plans went through each zone's own fill
 
 
@@ -147,12 +150,15 @@ def test_pid_zones_stay_alone_and_simulate_is_unchanged() -> None:
     scn = _load("paper-six-offices", 100)
     pid = {z: dc.replace(scn.zones[scn.zone_index(z)].controller, kind="pid") for z in scn.zone_names[:2]}
     worst, inexact, stepper, _ = closed_loop(scn, pid)
-    assert worst <= TOL and inexact == 0
-    assert sorted(stepper.solo) == [0, 1] and [b.nz for b in stepper.batches] == [4]
+    assert worst <= TOL
+    assert inexact == 0
+    assert sorted(stepper.solo) == [0, 1]
+    assert [b.nz for b in stepper.batches] == [4]
     a, b = simulate(scn, settings=pid, batch=False), simulate(scn, settings=pid)
     for f in ("t_room_c", "t_supply_c", "v"):
         assert np.array_equal(a.recorder.num[f], b.recorder.num[f])
-    assert a.plans is not None and b.plans is not None
+    assert a.plans is not None
+    assert b.plans is not None
     assert all(np.array_equal(a.plans[key], b.plans[key]) for key in a.plans)
 
 
@@ -166,3 +172,41 @@ def test_batch_refuses_mixed_or_started_zones() -> None:
         ZoneBatch([other, zones[1]], [0, 1], [np.zeros(0, int), np.zeros(0, int)])
     zones[0]._started = True
     assert signature(zones[0]) is None
+
+
+def test_every_limit_kind_mixed_in_one_batch() -> None:
+    """Per zone: output-rate and level limits (soft), |Tu − T| and the air handler's heating-only and
+    cooling-only modes, the rate limit, none: one batch (the absent limits as ±inf), equal to the
+    oracle, the QP solved where the skip test fails."""
+    scn = _load("campus-100", 24)
+    kinds: list[dict[str, object]] = [
+        {"dt_room_max_c": 0.05, "dt_supply_max_c": 2.0},
+        {"dt_room_max_c": 0.3, "t_room_min_c": 20.5, "t_room_max_c": 23.0},
+        {"dt_room_max_c": 0.2, "dt_supply_room_max_c": 6.0, "hvac_mode": "heating"},
+        {"dt_room_max_c": 0.2, "dt_supply_room_max_c": 4.0, "hvac_mode": "cooling", "t_room_max_c": 21.0},
+        {"dt_room_max_c": 1.0, "dt_supply_max_c": None, "hvac_mode": "both", "dt_supply_room_max_c": 10.0},
+    ]
+    settings = {z.name: dc.replace(z.controller, **kinds[i % len(kinds)]) for i, z in enumerate(scn.zones)}
+    worst, inexact, stepper, oracle = closed_loop(scn, settings)
+    assert worst <= TOL
+    assert inexact == 0
+    assert [b.nz for b in stepper.batches] == [100]
+    (batch,) = stepper.batches
+    assert batch.level.all() or batch.has_ylim.any()
+    solved = [zl.qp_calls for zl in oracle]
+    assert sum(solved) > 0
+    assert min(solved) == 0
+    assert [zl.qp_calls for zl in batch.zones] == solved
+
+
+def test_generated_grid_of_facade_offices() -> None:
+    """A 1 × 2 × 3 grid: every office has a facade (every zone's forecast moves at once)."""
+    from building.scenario import parse_scenario
+    from building.scenario.generate import generate_building
+
+    text = generate_building(1, 2, 3, name="grid-6", dt_s=600.0, days=1.0)
+    scn = parse_scenario(text, "test:grid-6")
+    worst, inexact, stepper, _ = closed_loop(scn)
+    assert worst <= TOL
+    assert inexact == 0
+    assert [b.nz for b in stepper.batches] == [6]
