@@ -19,9 +19,10 @@ Stacked ``matmul`` runs the same BLAS kernel per zone as the zone's own product 
 strides), so the results are the per-zone ones bit for bit (``tests/unit/test_batch.py`` checks every
 built-in scenario in closed loop); the element-wise steps repeat the per-zone operations in the same
 order. What is rare stays per zone, on the zone's own :class:`ZoneLogic`: a zone whose unconstrained
-moves fail the skip test solves its QP (plan: ``ZoneLogic.qp_for``; command: ``ZoneLogic.command``
-itself, its state written in first and read back after), plans of mixed steps are filled by the
-zone's ``_neighbour_traj``, the first step (the bumpless start) is each zone's ``begin``. Zones that
+moves fail the skip test solves its QP there (``ZoneLogic.qp_for`` with the batch's state of the zone
+written in; in the command phase its moves, trajectories and slack then rejoin the batch), plans of
+mixed steps are filled by the zone's ``_neighbour_traj``, the first step (the bumpless start) is each
+zone's ``begin``. Zones that
 do not fit a batch (PID, identified models, a shape of their own) are stepped by :class:`BatchStepper`
 one by one as before.
 
@@ -262,30 +263,6 @@ class ZoneBatch:
         zl._nb_traj[:] = gr.traj[j]
         return zl
 
-    def _push(self, i: int) -> ZoneLogic:
-        """Write the batch's state of zone i into its ZoneLogic (before it steps alone)."""
-        zl = self._push_qp(i)
-        g = zl.gpc
-        g.dv_fut = self.dv[i]
-        g.v_prev = float(self.v_prev[i])
-        g._v_now = float(self.v_now[i])
-        g.hold = int(self.hold[i])
-        g.dist_seen = bool(self.dist_seen[i])
-        zl.k = self.k
-        zl._sp_win, zl._occ_win = self.sp_win[i], self.occ_win[i]
-        zl._y_pred = self.y_pred[i]
-        zl._t_own = self.t_own[i]
-        zl._own0 = float(self.own0[i])
-        zl._dy_pred = self.dy_pred[i] if self.has_dy else None
-        zl._nb0 = float(self.nb0[i])
-        zl._shift = int(self.shift[i])
-        zl.moves = self.moves[i].copy()
-        if self.search:
-            zl.y_cand = self.out[i][:, self.s_y].T
-        gr, j = self._pos[i]
-        zl.t_nb_c = gr.t_nb_c[j].copy()
-        return zl
-
     def _pull_started(self, i: int) -> None:
         """Read zone i's state after its own ``begin`` (the first step)."""
         zl = self.zones[i]
@@ -295,15 +272,6 @@ class ZoneBatch:
         self.base[i] = g.base
         self.dv[i] = g.dv_fut
         self.t_supply_prev_c[i] = zl.t_supply_prev_c
-
-    def _pull_committed(self, i: int) -> None:
-        """Read zone i's state after its own ``command``."""
-        zl = self.zones[i]
-        g = zl.gpc
-        self.u_prev[i], self.v_prev[i], self.hold[i] = g.u_prev, g.v_prev, g.hold
-        self.t_supply_prev_c[i] = zl.t_supply_prev_c
-        self.moves[i] = zl.moves
-        self.nb0[i] = zl._nb0
 
     # -- begin -----------------------------------------------------------------------------------
     def _windows(self, t_s: float) -> None:
@@ -513,37 +481,40 @@ class ZoneBatch:
         return self.out[i][:, self.s_y].T if self.search else None
 
     # -- command ---------------------------------------------------------------------------------
-    def command(
-        self,
-        plans: PlanTable | Mapping[str, NeighbourPlan | None] | None,
-        plans_of: Mapping[str, NeighbourPlan | None] | None = None,
-    ) -> list[Command]:
+    def command(self, plans: PlanTable | Mapping[str, NeighbourPlan | None] | None) -> list[Command]:
         """Every zone's command of step k (``ZoneLogic.command``), from the neighbours' plans of k.
 
-        ``plans_of``: the plans as a mapping by zone, for the zones that step alone (required with a
-        ``PlanTable`` when a zone fails the skip test)."""
+        A zone whose unconstrained moves fail the skip test solves its QP in its own object
+        (``ZoneLogic.qp_for`` with its state written in); its moves, trajectories and slack then join
+        the others' for the supply air, the clamp, the active bits and the commit."""
         t0 = time.perf_counter()
         self._traj(plans)
         t = self._tu()
         ok = self._admits(t)
         nz = self.nz
-        alone: dict[int, Command] = {}
-        mapping = plans if not isinstance(plans, PlanTable) else plans_of
-        busy = time.perf_counter() - t0
-        share = busy / nz + self._busy_s / nz
-        for i in np.flatnonzero(~ok).tolist():  # the QP and the rest of the step, in the zone's object
-            t1 = time.perf_counter()
-            zl = self._push(i)
-            zl._busy_s = share
-            alone[i] = zl.command(mapping)
-            self._pull_committed(i)
-            self.fallbacks += 1
-            busy += time.perf_counter() - t1
-        t1 = time.perf_counter()
-        a = np.flatnonzero(ok)
         e_v, tsp, u_prev = self.e_v, self.t_supply_prev_c, self.u_prev
-        off0 = self.own0 + self.nb0 - e_v * u_prev
-        u = u_prev + self.du[:, 0]
+        off0 = self.own0 + self.nb0 - e_v * u_prev  # the skipped zones'; a QP zone's from its rhs
+        x = self.du
+        y_act = self.y_pred  # ŷ(k+1 …) (Z, n) of the moves applied (for the level bits)
+        dy_act = self.dy_pred
+        slack = np.zeros(nz)
+        status: dict[int, str] = {}
+        bad = np.flatnonzero(~ok).tolist()
+        if bad:
+            x, y_act, dy_act, t = x.copy(), y_act.copy(), dy_act.copy(), t.copy()
+        for i in bad:  # the QP, in the zone's own object (as ZoneLogic.command)
+            zl = self._push_qp(i)
+            lim = zl.limits
+            r = zl._rhs()
+            x_i, status[i], slack[i] = zl.qp_for(r)
+            t_i, dy_i = lim.trajectories(x_i, r)
+            x[i], t[i], off0[i] = x_i, t_i, r.off0
+            if dy_i is not None:
+                dy_act[i] = dy_i
+            if lim.level:
+                y_act[i] = lim.outputs(x_i, r)[1:]
+            self.fallbacks += 1
+        u = u_prev + x[:, 0]
         v_min = (self.tu_min - off0) / e_v
         v_max = (self.tu_max - off0) / e_v
         dt = self.has_dtu
@@ -554,32 +525,38 @@ class ZoneBatch:
         moved = clamped != t_supply
         t_supply = np.where(moved, clamped, t_supply)
         u = np.where(moved, (t_supply - off0) / e_v, u)
-        active = self._active(t)
-        # the commit (Gpc.commit) of the zones that did not step alone
-        # (the batch's models keep no past moves, :func:`signature`: only y_hist, shifted in begin)
-        hold = np.where(self.dist_seen, self.n, np.where(self.hold > 0, self.hold - 1, self.hold))
-        self.hold[a] = hold[a]
-        self.u_prev[a] = u[a]
-        self.v_prev[a] = self.v_now[a]
-        self.t_supply_prev_c[a] = t_supply[a]
-        self.moves[a] = self.du[a]
-        busy += time.perf_counter() - t1
+        active = self._active(t, dy_act, y_act, slack)
+        # the commit (Gpc.commit; the batch's models keep no past moves, :func:`signature`)
+        self.hold = np.where(self.dist_seen, self.n, np.where(self.hold > 0, self.hold - 1, self.hold))
+        self.u_prev = u
+        self.v_prev = self.v_now
+        self.t_supply_prev_c = t_supply
+        self.moves = x.copy()
+        busy = time.perf_counter() - t0
         share = self._busy_s / nz + busy / nz
         k = self.k
         names, modes = self.names, self.mode_names
         dm = self.dist_mode.tolist()
         tsl, ul, vl, vh = t_supply.tolist(), u.tolist(), v_min.tolist(), v_max.tolist()
         act, st, sh = active.tolist(), self.stale.tolist(), self.shift.tolist()
-        cmds: list[Command] = []
-        for i in range(nz):
-            c = alone.get(i)
-            if c is None:
-                c = Command(
-                    NO_RUN, names[i], k, tsl[i], ul[i], modes[2 * i + dm[i]], sh[i], "skipped",
-                    vl[i], vh[i], act[i], st[i], share,
-                )  # fmt: skip
-            cmds.append(c)
-        return cmds
+        return [
+            Command(
+                NO_RUN,
+                names[i],
+                k,
+                tsl[i],
+                ul[i],
+                modes[2 * i + dm[i]],
+                sh[i],
+                status.get(i, "skipped"),
+                vl[i],
+                vh[i],
+                act[i],
+                st[i],
+                share,
+            )
+            for i in range(nz)
+        ]
 
     def _clamp(self, t_supply: np.ndarray) -> np.ndarray:
         """``limits.clamp_supply`` by row (the ±inf of absent limits leave lo and hi as they are)."""
@@ -593,8 +570,9 @@ class ZoneBatch:
         out: np.ndarray = np.minimum(np.maximum(t_supply, lo), hi)
         return out
 
-    def _active(self, t: np.ndarray) -> np.ndarray:
-        """``Limits.active`` by row (Z,) ints, for the unconstrained moves (σ = 0)."""
+    def _active(self, t: np.ndarray, dy: np.ndarray, y1: np.ndarray, slack: np.ndarray) -> np.ndarray:
+        """``Limits.active`` by row (Z,) ints: Tu (Z, n_c), Δŷ (Z, n; with an output-rate limit), ŷ(k+1 …)
+        (Z, n) of the moves applied, the QP's σ (Z,; 0 where skipped)."""
         tol = 10 * _TOL
         lo = t - self.tu_min[:, None] <= tol
         hi = self.tu_max[:, None] - t <= tol
@@ -607,19 +585,24 @@ class ZoneBatch:
         bits |= np.where(bind[:, 0], ACTIVE_RATE, 0)
         later |= bind[:, 1:].any(axis=1)
         if self.dtr.any():
-            d = t - self._y_c()[:, : self.n_c]
+            y_c = np.concatenate((self.t_room_c[:, None], y1[:, : self.n_c - 1]), axis=1)
+            d = t - y_c
             bind = (self.tr_hi[:, None] - d <= tol) | (d - self.tr_lo[:, None] <= tol)
             bind &= self.dtr[:, None]
             bits |= np.where(bind[:, 0], ACTIVE_TU_ROOM, 0)
             later |= bind[:, 1:].any(axis=1)
         bits |= np.where(later, ACTIVE_LATER, 0)
+        relaxed = slack > _TOL
         if self.has_dy:
-            bits |= np.where(np.abs(self.dy_pred).max(axis=1) >= self.dy_max - tol, ACTIVE_OUTPUT_RATE, 0)
+            rate = relaxed | (np.abs(dy).max(axis=1) >= self.dy_max - tol)
+            bits |= np.where(rate, ACTIVE_OUTPUT_RATE, 0)
         if self.has_ylim.any():
-            y1 = self.y_pred
             lvl = (y1.max(axis=1) >= self.y_max - tol) | (y1.min(axis=1) <= self.y_min + tol)
+            if not self.has_dy:
+                lvl |= relaxed
             bits |= np.where(self.has_ylim & lvl, ACTIVE_OUTPUT_LEVEL, 0)
-        return bits
+        out: np.ndarray = bits
+        return out
 
 
 class BatchStepper:
@@ -717,7 +700,7 @@ class BatchStepper:
             arg = self._table
         cmds: dict[str, Command] = {}
         for b in self.batches:
-            for c in b.command(arg, plans):
+            for c in b.command(arg):
                 cmds[c.zone] = c
         for i in self.solo:
             zl = self.zones[i]
