@@ -4,7 +4,10 @@ For generated office grids (``building.scenario.generate``, the generator of ``c
 ``campus-1000``; 6 zones: 1 floor of 2 × 3) of ``--steps`` steps each, one run per size:
 
 * in-process (``orchestrator.simulate.simulate``): steps/s and CPU per zone-step (process CPU, all
-  threads), both from the end of the first step to the end of the run (set-up excluded);
+  threads), both from the end of the first step to the end of the run (set-up excluded); the zones
+  stepped as batches (``zone_controller.batch``, simulate's default) and, paired with it
+  (``--pairs N`` alternating runs, medians), one by one as the zone nodes step them (``--no-batch``:
+  one by one only);
 * distributed (``orchestrator.launch.run_distributed``: the plant and zone hosts of
   ``--zones-per-process`` zones over loopback TCP, secure with credentials made for the run unless
   ``--insecure``): steps/s as the plant counts them (from State(0), start-up excluded), the
@@ -18,6 +21,7 @@ zones ≥ 150 steps/s; ≤ 5 MB RSS per zone in a host; CPU per zone-step flat w
 The machine is shared: the load average is printed with each size; compare by alternating runs.
 
     python benchmarks/scale.py [--sizes 6,100,1000] [--steps 144] [--zones-per-process 100]
+                               [--pairs 1] [--no-batch]
                                [--distributed-sizes 6,100] [--no-distributed] [--insecure]
                                [--insecure-from 1000] [--deadline-s 30]
                                [--figure docs/figures/bench/scale.png]
@@ -52,7 +56,9 @@ class Row:
     zones: int
     steps: int
     sim_steps_s: float
-    sim_us: float  # CPU per zone-step in-process [µs]
+    sim_us: float  # CPU per zone-step in-process [µs] (batched unless --no-batch)
+    zones_us: float | None = None  # the same, the zones stepped one by one (paired with sim_us)
+    zones_steps_s: float | None = None
     dist_steps_s: float | None = None
     dist_us: float | None = None  # CPU per zone-step distributed, plant + hosts [µs]
     plant_us: float | None = None  # the plant's part of dist_us [µs per zone-step]
@@ -74,14 +80,14 @@ def scenario(n_zones: int, steps: int) -> Scenario:
     return scn
 
 
-def in_process(scn: Scenario) -> tuple[SimResult, float, float]:
+def in_process(scn: Scenario, batch: bool = True) -> tuple[SimResult, float, float]:
     """(result, steps/s, CPU µs per zone-step), both from the end of step 1 to the end of the run."""
     marks: list[tuple[int, float, float]] = []
 
     def progress(n: int) -> None:
         marks.append((n, time.perf_counter(), time.process_time()))
 
-    res = simulate(scn, progress=progress, progress_every=1)
+    res = simulate(scn, progress=progress, progress_every=1, batch=batch)
     (n0, w0, c0), (n1, w1, c1) = marks[0], marks[-1]
     return res, (n1 - n0) / (w1 - w0), 1e6 * (c1 - c0) / (n1 - n0) / len(scn.zones)
 
@@ -159,7 +165,10 @@ def figure(rows: list[Row], path: Path) -> None:
 
     zs = [r.zones for r in rows]
     fig, ax = plt.subplots(figsize=(6.0, 3.8))
-    ax.plot(zs, [r.sim_us for r in rows], "o-", label="in-process (simulate)")
+    ax.plot(zs, [r.sim_us for r in rows], "o-", label="in-process (simulate, zones batched)")
+    one = [(r.zones, r.zones_us) for r in rows if r.zones_us is not None]
+    if one:
+        ax.plot(*zip(*one, strict=True), "o:", label="in-process, zones one by one")
     dist = [(r.zones, r.dist_us) for r in rows if r.dist_us is not None]
     if dist:
         ax.plot(*zip(*dist, strict=True), "s-", label="distributed: plant + zone hosts")
@@ -193,6 +202,13 @@ def main() -> None:
     )
     ap.add_argument("--no-distributed", action="store_true", help="in-process only")
     ap.add_argument(
+        "--pairs",
+        type=int,
+        default=1,
+        help="in-process runs of each kind (batched, one by one), alternating; medians (default 1)",
+    )
+    ap.add_argument("--no-batch", action="store_true", help="in-process: the zones one by one only")
+    ap.add_argument(
         "--distributed-sizes",
         default=None,
         help="the sizes also run distributed (default: every size; see docs/performance.md for 1,000)",
@@ -218,11 +234,47 @@ def main() -> None:
     for nz in sizes:
         scn = scenario(nz, args.steps)
         load = os.getloadavg()[0]
-        ref, sim_steps_s, sim_us = in_process(scn)
-        row = Row(nz, scn.n_steps, sim_steps_s, sim_us)
+        batched: list[tuple[float, float]] = []
+        alone: list[tuple[float, float]] = []
+        ref: SimResult | None = None
+        same = True
+        for _ in range(max(1, args.pairs)):
+            if not args.no_batch:
+                res_b, steps_s, us = in_process(scn, batch=True)
+                batched.append((steps_s, us))
+                ref = ref or res_b
+            res_z, steps_s, us = in_process(scn, batch=False)
+            alone.append((steps_s, us))
+            if ref is None:
+                ref = res_z
+            else:
+                same = same and all(
+                    np.array_equal(ref.recorder.num[f], res_z.recorder.num[f])
+                    for f in ("t_room_c", "t_supply_c", "v")
+                )
+        assert ref is not None
+        med_z = (float(np.median([a for a, _ in alone])), float(np.median([b for _, b in alone])))
+        med = (
+            med_z
+            if args.no_batch
+            else (float(np.median([a for a, _ in batched])), float(np.median([b for _, b in batched])))
+        )
+        row = Row(nz, scn.n_steps, med[0], med[1])
+        if not args.no_batch:
+            row.zones_steps_s, row.zones_us = med_z
+        one = (
+            ""
+            if args.no_batch
+            else (
+                f"; one by one {med_z[0]:7.1f} steps/s {med_z[1]:6.1f} us/zone-step"
+                f" (batched ÷ one by one CPU {med[1] / med_z[1]:.2f}, pairs"
+                f" {', '.join(f'{b[1]:.0f}/{a[1]:.0f}' for b, a in zip(batched, alone, strict=True))};"
+                f" trajectories {'bit-identical' if same else 'DIFFER'})"
+            )
+        )
         print(
             f"{nz:5d} zones, {row.steps} steps (load {load:.1f}): in-process {row.sim_steps_s:7.1f} steps/s"
-            f" {row.sim_us:6.1f} us/zone-step",
+            f" {row.sim_us:6.1f} us/zone-step{one}",
             flush=True,
         )
         per = min(args.zones_per_process, nz)

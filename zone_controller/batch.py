@@ -70,10 +70,15 @@ class PlanTable:
     t_pred_c: np.ndarray
 
 
-def signature(zl: ZoneController) -> tuple[object, ...] | None:
+_Plans = PlanTable | Mapping[str, NeighbourPlan | None] | list[Mapping[str, NeighbourPlan | None]] | None
+
+
+def signature(zl: ZoneController, started_ok: bool = False) -> tuple[object, ...] | None:
     """The shape a zone's batch must share (None: the zone is not batchable: not a ZoneLogic, an
-    identified model, a model with past moves in its history, already started)."""
-    if not isinstance(zl, ZoneLogic) or zl.arx is not None or zl.ident is not None or zl._started:
+    identified model, a model with past moves in its history, already started unless ``started_ok``)."""
+    if not isinstance(zl, ZoneLogic) or zl.arx is not None or zl.ident is not None:
+        return None
+    if zl._started and not started_ok:
         return None
     g = zl.gpc
     if g.du_hist.size or g.dv_hist.size:  # a model that remembers past moves (not a physical zone's)
@@ -120,14 +125,22 @@ class ZoneBatch:
         Each zone's row in the building's order (``t_room_all_c``, plan tables).
     nb_index : sequence of (n_nb,) ints
         Each zone's neighbours' rows, in its ``neighbours`` order.
+    own_state : bool
+        False: the zones keep their state (a zone host's nodes); the batch only plans them
+        (:meth:`plan_zones`, their state read before and written back after).
     """
 
     def __init__(
-        self, zones: Sequence[ZoneLogic], index: Sequence[int], nb_index: Sequence[np.ndarray]
+        self,
+        zones: Sequence[ZoneLogic],
+        index: Sequence[int],
+        nb_index: Sequence[np.ndarray],
+        *,
+        own_state: bool = True,
     ) -> None:
         if not zones:
             raise ValueError("a zone batch needs at least one zone")
-        sigs = {signature(z) for z in zones}
+        sigs = {signature(z, started_ok=not own_state) for z in zones}
         if len(sigs) != 1 or None in sigs:
             raise ValueError("a zone batch needs zones of one signature (zone_controller.batch.signature)")
         self.zones = list(zones)
@@ -141,7 +154,7 @@ class ZoneBatch:
         self.n_y, self.n_u, self.n_v = g0.y_hist.size, g0.du_hist.size, g0.dv_hist.size
         # the histories: one (Z, n_hist) array, each zone's Gpc views its row
         self.hist = np.zeros((nz, g0._hist.size))
-        for i, zl in enumerate(zones):
+        for i, zl in enumerate(zones if own_state else ()):
             g = zl.gpc
             self.hist[i] = g._hist
             g._hist = self.hist[i]
@@ -338,8 +351,9 @@ class ZoneBatch:
         self._busy_s = time.perf_counter() - t0
 
     # -- the neighbours' trajectories and Tu -------------------------------------------------------
-    def _traj(self, plans: PlanTable | Mapping[str, NeighbourPlan | None] | None) -> None:
-        """Fill every group's T(k), T̂(k+1 … k+n_c) and the stale counts (``ZoneLogic._neighbour_traj``)."""
+    def _traj(self, plans: _Plans) -> None:
+        """Fill every group's T(k), T̂(k+1 … k+n_c) and the stale counts (``ZoneLogic._neighbour_traj``);
+        ``plans`` a table, one mapping for all zones, or one mapping per zone (a list)."""
         n_c, k = self.n_c, self.k
         table = plans if isinstance(plans, PlanTable) else None
         if plans is None or (table is not None and table.k is None):
@@ -361,13 +375,13 @@ class ZoneBatch:
                     self.stale[gr.rows] = gr.n_nb if off else 0
                 return
             raise ValueError(f"plan table of step {table.k} for step {k}")
-        assert isinstance(plans, Mapping)
+        assert isinstance(plans, (Mapping, list))
         for gr in self.groups:  # plans of mixed steps: each zone's own
             for j, i in enumerate(gr.rows):
                 zl = self.zones[i]
                 zl.k = k
                 zl.t_nb_c = gr.t_nb_c[j].copy()
-                self.stale[i] = zl._neighbour_traj(plans)
+                self.stale[i] = zl._neighbour_traj(plans[i] if isinstance(plans, list) else plans)
                 gr.traj[j] = zl._nb_traj
                 self.fallbacks += 1
 
@@ -405,7 +419,7 @@ class ZoneBatch:
         return ok
 
     # -- plan ------------------------------------------------------------------------------------
-    def plan(self, plans: PlanTable | Mapping[str, NeighbourPlan | None] | None) -> np.ndarray:
+    def plan(self, plans: _Plans) -> np.ndarray:
         """Every zone's plan of step k (Z, n), from the neighbours' plans of k−1 (``ZoneLogic.plan``).
 
         A fresh array each step (the plans handed out are its rows)."""
@@ -480,8 +494,57 @@ class ZoneBatch:
         """Zone i's candidates' predictions (n, S) of the last plan (``ZoneLogic.y_cand``)."""
         return self.out[i][:, self.s_y].T if self.search else None
 
+    def plan_zones(
+        self, zones: Sequence[ZoneLogic], nb_plans: list[Mapping[str, NeighbourPlan | None]]
+    ) -> list[NeighbourPlan]:
+        """``ZoneLogic.plan`` of zones that keep their own state (``own_state=False``; each begun
+        already): their step's state read, the batch's plan, the unconstrained solution written back
+        as each zone's own ``plan`` leaves it (its ``command`` follows as if it had planned alone).
+
+        ``zones``: the zones of the batch in its order (the same zones, possibly new objects);
+        ``nb_plans``: each one's neighbour plans."""
+        t0 = time.perf_counter()
+        self.zones = list(zones)
+        self.k = zones[0].k
+        self.t_room_c = np.array([zl.t_room_c for zl in zones])
+        self.base = np.stack([zl.gpc.base for zl in zones])
+        self.u_prev = np.array([zl.gpc.u_prev for zl in zones])
+        self.dist_mode = np.array([zl.gpc.dist_mode for zl in zones])
+        self.t_supply_prev_c = np.array([zl.t_supply_prev_c for zl in zones])
+        self.sp_win = np.stack([zl._sp_win for zl in zones])
+        self.occ_win = np.stack([zl._occ_win for zl in zones])
+        if self.ff:
+            self.tu_ff = np.stack([zl._tu_ff for zl in zones if zl._tu_ff is not None])
+        for gr in self.groups:
+            gr.t_nb_c = np.array([zones[i].t_nb_c for i in gr.rows], dtype=float).reshape(
+                gr.rows.size, gr.n_nb
+            )
+        self._busy_s = 0.0
+        y_plan = self.plan(nb_plans)
+        share = (time.perf_counter() - t0) / self.nz
+        t_room = self.t_room_c.tolist()
+        own0, shift, nb0 = self.own0.tolist(), self.shift.tolist(), self.nb0.tolist()
+        out: list[NeighbourPlan] = []
+        for i, zl in enumerate(zones):
+            zl._w_sel = self.w_sel[i]
+            zl._du = self.du[i]
+            zl._y_pred = self.y_pred[i]
+            zl._t_own = self.t_own[i]
+            zl._own0 = own0[i]
+            zl._dy_pred = self.dy_pred[i] if self.has_dy else None
+            zl._shift = shift[i]
+            if self.search:
+                zl.y_cand = self.out[i][:, self.s_y].T
+            if zl._nb_on:
+                zl._nb0 = nb0[i]
+            gr, j = self._pos[i]
+            zl._nb_traj[:] = gr.traj[j]
+            zl._busy_s += share
+            out.append(NeighbourPlan(self.k, t_room[i], y_plan[i]))
+        return out
+
     # -- command ---------------------------------------------------------------------------------
-    def command(self, plans: PlanTable | Mapping[str, NeighbourPlan | None] | None) -> list[Command]:
+    def command(self, plans: _Plans) -> list[Command]:
         """Every zone's command of step k (``ZoneLogic.command``), from the neighbours' plans of k.
 
         A zone whose unconstrained moves fail the skip test solves its QP in its own object

@@ -11,7 +11,10 @@ dies), its own resync and drop counters. What the zones share:
 * the session: a plan published by a zone is handed to its neighbours on the same host directly (its
   publisher is ``remote_only``: Zenoh's local delivery would run their callback inside the
   publisher's, under the node lock it holds) and still goes out to the others;
-* the main loop: ``next_deadline()`` is the earliest of the zones', ``tick()`` ticks each.
+* the main loop: ``next_deadline()`` is the earliest of the zones', ``tick()`` ticks each;
+* the plan phase (``batch=True``): the zones that begin a step on a State are begun one by one and
+  planned as one batch per shape (``zone_controller.batch.ZoneBatch.plan_zones``, equal to each
+  zone's own ``plan``), then each publishes its plan as before; the command phase stays per zone.
 
 ``ZoneHost`` is written against ``building.transport.base.Bus`` like ``ZoneNode`` (the unit tests run
 it on the in-memory bus); ``run_zones`` runs it on Zenoh, ``zones_cmd`` is ``zonempc zones``.
@@ -28,6 +31,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import zenoh
 
 from building.scenario import Scenario, load_scenario
@@ -36,7 +40,10 @@ from building.transport.base import Bus, Clock
 from building.transport.zenohbus import ZenohBus
 from building.wire import keys
 from building.wire.messages import MessageError, State, decode
+from zone_controller.batch import ZoneBatch, signature
+from zone_controller.controller import NeighbourPlan
 from zone_controller.node import ZoneError, ZoneNode, fetch_scenario
+from zone_controller.zone import ZoneLogic
 
 __all__ = ["ZoneHost", "part_of", "run_zones"]
 
@@ -73,6 +80,8 @@ class ZoneHost:
         Zones of ``scn``, at least one, no repeats.
     building : str
     deadline_s, clock, wake : as for ``ZoneNode``.
+    batch : bool
+        Plan the zones of a State as batches (default); False: each zone alone.
     """
 
     def __init__(
@@ -85,6 +94,7 @@ class ZoneHost:
         deadline_s: float = 2.0,
         clock: Clock = time.perf_counter,
         wake: Any = None,
+        batch: bool = True,
     ) -> None:
         if not zones:
             raise ZoneError("a zone host needs at least one zone")
@@ -122,6 +132,13 @@ class ZoneHost:
             if local:
                 node.local_plan = self._hand_over(local)
         self.states_in = 0
+        # the plan phase as batches: the zones deferred during on_state, and a batch per set of zones
+        self._pending: list[tuple[ZoneNode, tuple[Any, ...], dict[str, NeighbourPlan | None]]] | None = None
+        self._batches: dict[tuple[str, ...], ZoneBatch] = {}
+        self.batched_plans = 0
+        if batch and len(self._nodes) > 1:
+            for node in self._nodes:
+                node.plan_hook = self._defer
 
     @staticmethod
     def _hand_over(local: list[ZoneNode]) -> Any:
@@ -151,8 +168,58 @@ class ZoneHost:
             st: State | MessageError = decode(State, payload)
         except MessageError as exc:
             st = exc
-        for node in self._nodes:
-            node.on_state_msg(st)
+        self._pending = [] if isinstance(st, State) else None
+        try:
+            for node in self._nodes:
+                node.on_state_msg(st)
+        finally:
+            pending, self._pending = self._pending, None
+        if pending and isinstance(st, State):
+            self._plan_batch(st, pending)
+
+    def _defer(
+        self,
+        node: ZoneNode,
+        st: State,
+        begin_args: tuple[Any, ...],
+        nb_plans: dict[str, NeighbourPlan | None],
+    ) -> bool:
+        """ZoneNode.plan_hook: while a State is handed out, the zones that begin it wait for the batch."""
+        if self._pending is None:
+            return False
+        self._pending.append((node, begin_args, nb_plans))
+        return True
+
+    def _plan_batch(
+        self, st: State, pending: list[tuple[ZoneNode, tuple[Any, ...], dict[str, NeighbourPlan | None]]]
+    ) -> None:
+        """Begin each deferred zone, plan them by batches of one shape, let each publish its plan."""
+        by_sig: dict[tuple[object, ...] | None, list[int]] = {}
+        for j, (node, args, _) in enumerate(pending):
+            node.logic.begin(*args)
+            by_sig.setdefault(signature(node.logic, started_ok=True), []).append(j)
+        plans: dict[int, NeighbourPlan] = {}
+        for sig, members in by_sig.items():
+            logics = [pending[j][0].logic for j in members]
+            zls = [z for z in logics if isinstance(z, ZoneLogic)]
+            if sig is None or len(members) < 2 or len(zls) != len(members):
+                for j in members:
+                    plans[j] = pending[j][0].logic.plan(pending[j][2])
+                continue
+            names = tuple(z.zone for z in zls)
+            b = self._batches.get(names)
+            if b is None:
+                if len(self._batches) > 16:  # the sets of zones beginning together vary: keep a few
+                    self._batches.clear()
+                nb_index = [np.arange(len(z.neighbours)) for z in zls]  # rows unused: plans by mapping
+                b = ZoneBatch(zls, list(range(len(zls))), nb_index, own_state=False)
+                self._batches[names] = b
+            for j, p in zip(members, b.plan_zones(zls, [pending[j][2] for j in members]), strict=True):
+                plans[j] = p
+            self.batched_plans += len(members)
+        for j, (node, args, _) in enumerate(pending):
+            node.planned[args[0]] = plans[j]
+            node._start_step(st)
 
     def on_zone(self, key: str, state: bytes) -> None:
         for node in self._watchers.get(keys.zone_of(key) or "", ()):

@@ -241,6 +241,12 @@ class ZoneNode:
         self._resync: _Resync | None = None
         self._resync_gen = 0
         self.local_plan: Callable[[str, bytes], None] | None = None  # set by a zone host
+        # a zone host's batch (ZoneHost): plan_hook(node, state, begin_args, nb_plans) True = deferred: the
+        # host begins and plans the zone with its others and calls _start_step again with planned[k]
+        self.plan_hook: (
+            Callable[[ZoneNode, State, tuple[Any, ...], dict[str, NeighbourPlan | None]], bool] | None
+        ) = None
+        self.planned: dict[int, NeighbourPlan] = {}
         self._sent: tuple[int, int, bytes] | None = None  # (run, k, payload) of the last plan published
         self.plans_resent = 0
         self.plans_again = 0  # copies of a plan already held (a neighbour's re-send), not drops
@@ -617,8 +623,16 @@ class ZoneNode:
         i, nb = at
         tr = st.t_room_c  # a tuple of floats, in the order of st.zones
         t_nb = np.array([tr[j] for j in nb], dtype=float)
-        logic.begin(k, st.t_s, tr[i], t_nb, np.array(st.t_out_forecast_c))
-        mine = logic.plan({n: self._newest_before(n, k) for n in self.neighbours})
+        pre = self.planned.pop(k, None) if self.planned else None
+        if pre is not None:  # begun and planned by the zone host's batch
+            mine = pre
+        else:
+            begin_args = (k, st.t_s, tr[i], t_nb, np.array(st.t_out_forecast_c))
+            nb_plans = {n: self._newest_before(n, k) for n in self.neighbours}
+            if self.plan_hook is not None and self.plan_hook(self, st, begin_args, nb_plans):
+                return
+            logic.begin(*begin_args)
+            mine = logic.plan(nb_plans)
         plan = Plan(self.run, self.zone, k, mine.t_room_c, tuple(np.asarray(mine.t_pred_c).tolist()))
         data = plan.to_bytes()
         self.plan_pub.put(data)

@@ -5,7 +5,8 @@ set; the plant is driven by the batch's commands and both sets get its state. At
 plans and every field of the commands must agree to 1e-12 (on this machine they agree bit for bit:
 the stacked products run the per-zone BLAS kernels), on every built-in scenario that loads without
 EnergyPlus, on zones forced to their QP (per zone, not the batch), with plans of mixed steps, off the
-schedules' grid, and with PID zones mixed in.
+schedules' grid, and with PID zones mixed in; zone hosts planning their zones as batches
+(``ZoneHost(batch=True)``) give the plant the record of every zone alone.
 """
 
 from __future__ import annotations
@@ -20,11 +21,15 @@ from building.errors import ScenarioError
 from building.scenario import ControllerSettings, Scenario, load_scenario
 from building.scenario.series import compile_series
 from building.scenario.spec import builtin_names
+from building.transport.memory import ManualClock, MemoryNetwork
 from building.wire.messages import Command
 from orchestrator.simulate import horizon_extra, make_zones, simulate
 from plant_sim.lockstep import Lockstep
+from plant_sim.node import PlantNode, PlantOptions
+from plant_sim.timeseries import Recorder
 from zone_controller.batch import BatchStepper, ZoneBatch, signature
 from zone_controller.controller import NeighbourPlan
+from zone_controller.host import ZoneHost
 from zone_controller.zone import ZoneLogic
 
 TOL = 1e-12
@@ -210,3 +215,49 @@ def test_generated_grid_of_facade_offices() -> None:
     assert worst <= TOL
     assert inexact == 0
     assert [b.nz for b in stepper.batches] == [6]
+
+
+def _hosts_run(scn: Scenario, groups: list[list[str]], batch: bool) -> tuple[Recorder, list[ZoneHost]]:
+    """Zone hosts of ``groups`` and the plant on the in-memory bus, to the end: (recorder, hosts)."""
+    clock = ManualClock()
+    net = MemoryNetwork(clock)
+    hosts = []
+    for i, g in enumerate(groups):
+        h = ZoneHost(net.session(f"host{i}"), scn, g, "b", deadline_s=1e6, clock=clock, batch=batch)
+        h.declare()
+        h.announce()
+        hosts.append(h)
+    plant = PlantNode(net.session("plant"), scn, PlantOptions("b", deadline_s=1e6), clock=clock)
+    plant.declare()
+    plant.announce()
+    net.pump()
+    plant.start()
+    net.settle([plant, *hosts], until=lambda: plant.finished)
+    assert plant.finished
+    return plant.rec, hosts
+
+
+@pytest.mark.parametrize(
+    ("name", "steps", "split", "pid"),
+    [("paper-six-offices", 60, 1, 0), ("paper-six-offices", 40, 1, 2), ("campus-100", 12, 2, 0)],
+    ids=["six-one-host", "six-with-pid", "campus-two-hosts"],
+)
+def test_host_batch_plans_equal_zones_alone(name: str, steps: int, split: int, pid: int) -> None:
+    """Zone hosts planning their zones as batches: the plant's record equals simulate with every zone
+    alone, bit for bit, and the batch planned every GPC zone-step."""
+    scn = _load(name, steps)
+    if pid:
+        zs = [
+            dc.replace(z, controller=dc.replace(z.controller, kind="pid")) if i < pid else z
+            for i, z in enumerate(scn.zones)
+        ]
+        scn = dc.replace(scn, zones=tuple(zs))
+    names = list(scn.zone_names)
+    groups = [names[i::split] for i in range(split)]
+    rec, hosts = _hosts_run(scn, groups, batch=True)
+    ref = simulate(scn, batch=False).recorder
+    for f in ("t_room_c", "t_supply_c", "v", "v_min", "v_max", "shift", "active", "stale"):
+        assert np.array_equal(rec.num[f][: ref.n_done], ref.num[f]), f
+    for f, rows in ref.text.items():
+        assert rec.text[f][: ref.n_done] == rows, f
+    assert sum(h.batched_plans for h in hosts) == (len(names) - pid) * ref.n_done
