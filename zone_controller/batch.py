@@ -543,6 +543,57 @@ class ZoneBatch:
             out.append(NeighbourPlan(self.k, t_room[i], y_plan[i]))
         return out
 
+    def command_zones(
+        self, zones: Sequence[ZoneLogic], nb_plans: list[Mapping[str, NeighbourPlan | None]]
+    ) -> list[Command]:
+        """``ZoneLogic.command`` of zones that keep their own state (``own_state=False``; each planned
+        already): their step's state read, the batch's command, the commit written back as each
+        zone's own ``command`` leaves it. ``zones`` and ``nb_plans`` as for :meth:`plan_zones`."""
+        self.zones = list(zones)
+        gs = [zl.gpc for zl in zones]
+        self.k = zones[0].k
+        self.t_room_c = np.array([zl.t_room_c for zl in zones])
+        self.base = np.stack([g.base for g in gs])
+        self.u_prev = np.array([g.u_prev for g in gs])
+        self.v_now = np.array([g._v_now for g in gs])
+        self.hold = np.array([g.hold for g in gs])
+        self.dist_seen = np.array([g.dist_seen for g in gs])
+        self.dist_mode = np.array([g.dist_mode for g in gs])
+        self.t_supply_prev_c = np.array([zl.t_supply_prev_c for zl in zones])
+        self.du = np.stack([zl._du for zl in zones])
+        self.w_sel = np.stack([zl._w_sel for zl in zones])
+        self.y_pred = np.stack([zl._y_pred for zl in zones])
+        self.t_own = np.stack([zl._t_own for zl in zones])
+        self.own0 = np.array([zl._own0 for zl in zones])
+        if self.has_dy:
+            self.dy_pred = np.stack([zl._dy_pred for zl in zones if zl._dy_pred is not None])
+        self.shift = np.array([zl._shift for zl in zones])
+        self.nb0 = np.array([zl._nb0 for zl in zones])
+        if self.ff:
+            self.tu_ff = np.stack([zl._tu_ff for zl in zones if zl._tu_ff is not None])
+        for gr in self.groups:
+            gr.t_nb_c = np.array([zones[i].t_nb_c for i in gr.rows], dtype=float).reshape(
+                gr.rows.size, gr.n_nb
+            )
+        self._busy_s = float(sum(zl._busy_s for zl in zones))
+        cmds = self.command(nb_plans)
+        u, hold, tsp, nb0 = (
+            self.u_prev.tolist(),
+            self.hold.tolist(),
+            self.t_supply_prev_c.tolist(),
+            self.nb0.tolist(),
+        )
+        for i, zl in enumerate(zones):  # Gpc.commit and the rest of ZoneLogic.command's state
+            g = zl.gpc
+            g.u_prev = u[i]
+            g.v_prev = g._v_now
+            g.hold = hold[i]
+            zl.t_supply_prev_c = tsp[i]
+            zl.moves = self.moves[i]
+            if zl._nb_on:
+                zl._nb0 = nb0[i]
+        return cmds
+
     # -- command ---------------------------------------------------------------------------------
     def command(self, plans: _Plans) -> list[Command]:
         """Every zone's command of step k (``ZoneLogic.command``), from the neighbours' plans of k.

@@ -14,7 +14,9 @@ dies), its own resync and drop counters. What the zones share:
 * the main loop: ``next_deadline()`` is the earliest of the zones', ``tick()`` ticks each;
 * the plan phase (``batch=True``): the zones that begin a step on a State are begun one by one and
   planned as one batch per shape (``zone_controller.batch.ZoneBatch.plan_zones``, equal to each
-  zone's own ``plan``), then each publishes its plan as before; the command phase stays per zone.
+  zone's own ``plan``), then each publishes its plan as before; the zones whose neighbours' plans
+  are then all in are commanded as batches too (``ZoneBatch.command_zones``), the others one by one
+  as their last neighbour's plan arrives.
 
 ``ZoneHost`` is written against ``building.transport.base.Bus`` like ``ZoneNode`` (the unit tests run
 it on the in-memory bus); ``run_zones`` runs it on Zenoh, ``zones_cmd`` is ``zonempc zones``.
@@ -27,7 +29,7 @@ import json
 import logging
 import signal
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -135,10 +137,13 @@ class ZoneHost:
         # the plan phase as batches: the zones deferred during on_state, and a batch per set of zones
         self._pending: list[tuple[ZoneNode, tuple[Any, ...], dict[str, NeighbourPlan | None]]] | None = None
         self._batches: dict[tuple[str, ...], ZoneBatch] = {}
+        self._ready: list[ZoneNode] | None = None  # the zones ready to command as the batch's plans go out
         self.batched_plans = 0
+        self.batched_commands = 0
         if batch and len(self._nodes) > 1:
             for node in self._nodes:
                 node.plan_hook = self._defer
+                node.finish_hook = self._defer_finish
 
     @staticmethod
     def _hand_over(local: list[ZoneNode]) -> Any:
@@ -206,20 +211,61 @@ class ZoneHost:
                 for j in members:
                     plans[j] = pending[j][0].logic.plan(pending[j][2])
                 continue
-            names = tuple(z.zone for z in zls)
-            b = self._batches.get(names)
-            if b is None:
-                if len(self._batches) > 16:  # the sets of zones beginning together vary: keep a few
-                    self._batches.clear()
-                nb_index = [np.arange(len(z.neighbours)) for z in zls]  # rows unused: plans by mapping
-                b = ZoneBatch(zls, list(range(len(zls))), nb_index, own_state=False)
-                self._batches[names] = b
+            b = self._batch(zls)
             for j, p in zip(members, b.plan_zones(zls, [pending[j][2] for j in members]), strict=True):
                 plans[j] = p
             self.batched_plans += len(members)
-        for j, (node, args, _) in enumerate(pending):
-            node.planned[args[0]] = plans[j]
-            node._start_step(st)
+        self._ready = []
+        try:
+            for j, (node, args, _) in enumerate(pending):
+                node.planned[args[0]] = plans[j]
+                node._start_step(st)
+        finally:
+            ready, self._ready = self._ready, None
+        if ready:
+            self._command_batch(ready)
+
+    def _defer_finish(self, node: ZoneNode) -> bool:
+        """ZoneNode.finish_hook: while the batch's plans go out, the zones they complete wait."""
+        if self._ready is None:
+            return False
+        self._ready.append(node)
+        return True
+
+    def _command_batch(self, ready: list[ZoneNode]) -> None:
+        """Command the zones whose neighbours' plans all came in with the batch's, by batches of one
+        shape (``ZoneBatch.command_zones``, equal to each zone's own ``command``); each publishes."""
+        by_sig: dict[tuple[object, ...] | None, list[ZoneNode]] = {}
+        for node in ready:
+            by_sig.setdefault(signature(node.logic, started_ok=True), []).append(node)
+        for sig, nodes in by_sig.items():
+            zls = [n.logic for n in nodes if isinstance(n.logic, ZoneLogic)]
+            if sig is not None and len(nodes) > 1 and len(zls) == len(nodes):
+                # the plans each node's _finish_step will hand its controller (without counting stale)
+                plans: list[Mapping[str, NeighbourPlan | None]] = []
+                for n in nodes:
+                    k = n.waiting_k
+                    assert k is not None
+                    got = {z: n.plans[z].get(k) for z in n.neighbours}
+                    plans.append({z: n._newest_before(z, k) if p is None else p for z, p in got.items()})
+                b = self._batch(zls)
+                for n, c in zip(nodes, b.command_zones(zls, plans), strict=True):
+                    n.commanded[c.k] = c
+                self.batched_commands += len(nodes)
+            for n in nodes:
+                n._finish_step()
+
+    def _batch(self, zls: list[ZoneLogic]) -> ZoneBatch:
+        """The batch of these zones (built once per set of zones; a few sets kept)."""
+        names = tuple(z.zone for z in zls)
+        b = self._batches.get(names)
+        if b is None:
+            if len(self._batches) > 16:  # the sets of zones stepping together vary: keep a few
+                self._batches.clear()
+            nb_index = [np.arange(len(z.neighbours)) for z in zls]  # rows unused: plans by mapping
+            b = ZoneBatch(zls, list(range(len(zls))), nb_index, own_state=False)
+            self._batches[names] = b
+        return b
 
     def on_zone(self, key: str, state: bytes) -> None:
         for node in self._watchers.get(keys.zone_of(key) or "", ()):

@@ -74,6 +74,7 @@ from building.wire import keys
 from building.wire.drops import DropCounter
 from building.wire.messages import (
     NO_RUN,
+    Command,
     History,
     MessageError,
     Plan,
@@ -247,6 +248,10 @@ class ZoneNode:
             Callable[[ZoneNode, State, tuple[Any, ...], dict[str, NeighbourPlan | None]], bool] | None
         ) = None
         self.planned: dict[int, NeighbourPlan] = {}
+        # and the command phase: finish_hook(node) True = deferred, the host calls _finish_step with
+        # commanded[k] (the zones whose neighbours' plans are all in when the host's plans are out)
+        self.finish_hook: Callable[[ZoneNode], bool] | None = None
+        self.commanded: dict[int, Command] = {}
         self._sent: tuple[int, int, bytes] | None = None  # (run, k, payload) of the last plan published
         self.plans_resent = 0
         self.plans_again = 0  # copies of a plan already held (a neighbour's re-send), not drops
@@ -652,6 +657,8 @@ class ZoneNode:
         for n in self.neighbours:
             if k not in self.plans[n] and (n in self.alive_nb or n not in self.seen_nb):
                 return
+        if self.finish_hook is not None and self.finish_hook(self):
+            return  # deferred: the zone host commands it with others, then calls _finish_step
         self._finish_step()
 
     def _finish_step(self) -> None:
@@ -667,7 +674,9 @@ class ZoneNode:
                 p = self._newest_before(n, k)
                 self.stale_plans += 1
             plans[n] = p
-        c = self.logic.command(plans)
+        c = self.commanded.pop(k, None) if self.commanded else None  # commanded by a zone host's batch
+        if c is None:
+            c = self.logic.command(plans)
         self.cmd_pub.put(_replace(c, run=self.run).to_bytes())
         self.msgs_out += 1
         for book in self.plans.values():  # forget what is no longer needed (usually: step k−1) …

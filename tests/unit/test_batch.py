@@ -29,7 +29,7 @@ from plant_sim.node import PlantNode, PlantOptions
 from plant_sim.timeseries import Recorder
 from zone_controller.batch import BatchStepper, ZoneBatch, signature
 from zone_controller.controller import NeighbourPlan
-from zone_controller.host import ZoneHost
+from zone_controller.host import ZoneHost, part_of
 from zone_controller.zone import ZoneLogic
 
 TOL = 1e-12
@@ -253,7 +253,7 @@ def test_host_batch_plans_equal_zones_alone(name: str, steps: int, split: int, p
         ]
         scn = dc.replace(scn, zones=tuple(zs))
     names = list(scn.zone_names)
-    groups = [names[i::split] for i in range(split)]
+    groups = [part_of(names, f"{i + 1}/{split}") for i in range(split)]
     rec, hosts = _hosts_run(scn, groups, batch=True)
     ref = simulate(scn, batch=False).recorder
     for f in ("t_room_c", "t_supply_c", "v", "v_min", "v_max", "shift", "active", "stale"):
@@ -261,3 +261,4 @@ def test_host_batch_plans_equal_zones_alone(name: str, steps: int, split: int, p
     for f, rows in ref.text.items():
         assert rec.text[f][: ref.n_done] == rows, f
     assert sum(h.batched_plans for h in hosts) == (len(names) - pid) * ref.n_done
+    assert sum(h.batched_commands for h in hosts) > 0
