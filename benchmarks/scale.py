@@ -27,7 +27,8 @@ The machine is shared: the load average is printed with each size; compare by al
                                [--figure docs/figures/bench/scale.png]
 
 The run of docs/performance.md: ``--steps 144 --zones-per-process 50 --distributed-sizes 6,100
---figure docs/figures/bench/scale.png`` (about 6 minutes on the loaded machine).
+--pairs 2 --figure docs/figures/bench/scale.png`` (about 4 minutes on the loaded machine). For an A/B
+against another checkout, run its copy of this script and this one in turn (``--no-distributed``).
 """
 
 from __future__ import annotations
