@@ -168,6 +168,9 @@ class ZoneBatch:
         self.dcomp = np.array([zl.gpc.tuning.disturbance_comp for zl in zones])
         self.step_n = np.stack([zl._step[False] for zl in zones])  # (Z, n_z, n_out)
         self.step_d = np.stack([zl._step[True] for zl in zones])
+        if own_state:  # the zones' own products become views of the stacks (one copy in memory)
+            for i, zl in enumerate(zones):
+                zl._step = {False: self.step_n[i], True: self.step_d[i]}
         self.u_prev = np.zeros(nz)
         self.v_prev = np.zeros(nz)
         self.v_now = np.zeros(nz)

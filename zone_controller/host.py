@@ -260,7 +260,7 @@ class ZoneHost:
         names = tuple(z.zone for z in zls)
         b = self._batches.get(names)
         if b is None:
-            if len(self._batches) > 16:  # the sets of zones stepping together vary: keep a few
+            if len(self._batches) >= 4:  # usually two sets (all zones; those commanded at once)
                 self._batches.clear()
             nb_index = [np.arange(len(z.neighbours)) for z in zls]  # rows unused: plans by mapping
             b = ZoneBatch(zls, list(range(len(zls))), nb_index, own_state=False)
