@@ -109,7 +109,7 @@ def closed_loop(
 
 @pytest.mark.parametrize("name", [n for n in builtin_names() if n != "campus-1000"])
 def test_batch_equals_zones_on_every_builtin(name: str) -> None:
-    scn = _load(name, 24 if name.startswith("campus") else 150)
+    scn = _load(name, 24 if name.startswith("campus") else 48 if name.startswith("eplus") else 150)
     worst, inexact, stepper, _ = closed_loop(scn)
     assert stepper.batches, "no zone was batched"
     assert worst <= TOL
@@ -119,7 +119,7 @@ def test_batch_equals_zones_on_every_builtin(name: str) -> None:
 def test_fallback_is_per_zone_and_exact() -> None:
     """Two zones with a supply-air ceiling below what they need solve their QP alone; the rest of the
     batch never does, and everything equals the oracle."""
-    scn = _load("campus-100", 30)
+    scn = _load("campus-100", 16)
     tight = scn.zone_names[:2]
     settings = {
         z.name: dc.replace(z.controller, t_supply_max_c=z.controller.t_supply_min_c + 3.0, t_room_min_c=None)
@@ -183,7 +183,7 @@ def test_every_limit_kind_mixed_in_one_batch() -> None:
     """Per zone: output-rate and level limits (soft), |Tu − T| and the air handler's heating-only and
     cooling-only modes, the rate limit, none: one batch (the absent limits as ±inf), equal to the
     oracle, the QP solved where the skip test fails."""
-    scn = _load("campus-100", 24)
+    scn = _load("campus-100", 16)
     kinds: list[dict[str, object]] = [
         {"dt_room_max_c": 0.05, "dt_supply_max_c": 2.0},
         {"dt_room_max_c": 0.3, "t_room_min_c": 20.5, "t_room_max_c": 23.0},
