@@ -229,7 +229,8 @@ class ZoneHost:
         """ZoneNode.finish_hook: while the batch's plans go out, the zones they complete wait."""
         if self._ready is None:
             return False
-        self._ready.append(node)
+        if node not in self._ready:  # a plan sent again may complete it a second time
+            self._ready.append(node)
         return True
 
     def _command_batch(self, ready: list[ZoneNode]) -> None:
@@ -237,6 +238,8 @@ class ZoneHost:
         shape (``ZoneBatch.command_zones``, equal to each zone's own ``command``); each publishes."""
         by_sig: dict[tuple[object, ...] | None, list[ZoneNode]] = {}
         for node in ready:
+            if node.waiting_k is None:  # commanded meanwhile (not expected: nothing runs in between)
+                continue
             by_sig.setdefault(signature(node.logic, started_ok=True), []).append(node)
         for sig, nodes in by_sig.items():
             zls = [n.logic for n in nodes if isinstance(n.logic, ZoneLogic)]
