@@ -22,9 +22,14 @@ order. What is rare stays per zone, on the zone's own :class:`ZoneLogic`: a zone
 moves fail the skip test solves its QP there (``ZoneLogic.qp_for`` with the batch's state of the zone
 written in; in the command phase its moves, trajectories and slack then rejoin the batch), plans of
 mixed steps are filled by the zone's ``_neighbour_traj``, the first step (the bumpless start) is each
-zone's ``begin``. Zones that
-do not fit a batch (PID, identified models, a shape of their own) are stepped by :class:`BatchStepper`
-one by one as before.
+zone's ``begin``. Zones that do not fit a batch (PID, identified models, a shape of their own) are
+stepped by :class:`BatchStepper` one by one as before. A zone host's zones keep their own state:
+``ZoneBatch(own_state=False)`` reads it from each ZoneLogic, plans or commands them
+(:meth:`ZoneBatch.plan_zones`, :meth:`ZoneBatch.command_zones`) and writes it back.
+
+Bit-identity rests on OpenBLAS computing each zone's product the same way stacked or alone, which
+holds for the numpy and OpenBLAS of this project (tested); elsewhere the batch is still equal to
+rounding (the tests ask ≤ 1e-12 and count inexact steps separately).
 
 Shapes: Z zones of the batch, n = n_pred, n_c = n_ctrl, S = n_cand + n_delay candidates, n_all zones of
 the building (the rows of ``t_room_all_c`` and of a plan table).
@@ -126,8 +131,9 @@ class ZoneBatch:
     nb_index : sequence of (n_nb,) ints
         Each zone's neighbours' rows, in its ``neighbours`` order.
     own_state : bool
-        False: the zones keep their state (a zone host's nodes); the batch only plans them
-        (:meth:`plan_zones`, their state read before and written back after).
+        False: the zones keep their state (a zone host's nodes; started zones allowed); the batch
+        only plans and commands them (:meth:`plan_zones`, :meth:`command_zones`: their state read
+        before and written back after), ``index`` and ``nb_index`` then only give the shapes.
     """
 
     def __init__(
