@@ -28,8 +28,9 @@ stepped by :class:`BatchStepper` one by one as before. A zone host's zones keep 
 (:meth:`ZoneBatch.plan_zones`, :meth:`ZoneBatch.command_zones`) and writes it back.
 
 Bit-identity rests on OpenBLAS computing each zone's product the same way stacked or alone, which
-holds for the numpy and OpenBLAS of this project (tested); elsewhere the batch is still equal to
-rounding (the tests ask ≤ 1e-12 and count inexact steps separately).
+holds for this machine's numpy 2.4 and OpenBLAS 0.3.31 (the tests assert it, besides ≤ 1e-12); a BLAS
+that rounds a stacked product differently would still agree to rounding, until a discrete choice
+(a tie of candidates, a skip test at its tolerance) flips.
 
 Shapes: Z zones of the batch, n = n_pred, n_c = n_ctrl, S = n_cand + n_delay candidates, n_all zones of
 the building (the rows of ``t_room_all_c`` and of a plan table).
