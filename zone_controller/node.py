@@ -74,6 +74,7 @@ from building.wire import keys
 from building.wire.drops import DropCounter
 from building.wire.messages import (
     NO_RUN,
+    Command,
     History,
     MessageError,
     Plan,
@@ -241,6 +242,16 @@ class ZoneNode:
         self._resync: _Resync | None = None
         self._resync_gen = 0
         self.local_plan: Callable[[str, bytes], None] | None = None  # set by a zone host
+        # a zone host's batch (ZoneHost): plan_hook(node, state, begin_args, nb_plans) True = deferred: the
+        # host begins and plans the zone with its others and calls _start_step again with planned[k]
+        self.plan_hook: (
+            Callable[[ZoneNode, State, tuple[Any, ...], dict[str, NeighbourPlan | None]], bool] | None
+        ) = None
+        self.planned: dict[int, NeighbourPlan] = {}
+        # and the command phase: finish_hook(node) True = deferred, the host calls _finish_step with
+        # commanded[k] (the zones whose neighbours' plans are all in when the host's plans are out)
+        self.finish_hook: Callable[[ZoneNode], bool] | None = None
+        self.commanded: dict[int, Command] = {}
         self._sent: tuple[int, int, bytes] | None = None  # (run, k, payload) of the last plan published
         self.plans_resent = 0
         self.plans_again = 0  # copies of a plan already held (a neighbour's re-send), not drops
@@ -617,8 +628,16 @@ class ZoneNode:
         i, nb = at
         tr = st.t_room_c  # a tuple of floats, in the order of st.zones
         t_nb = np.array([tr[j] for j in nb], dtype=float)
-        logic.begin(k, st.t_s, tr[i], t_nb, np.array(st.t_out_forecast_c))
-        mine = logic.plan({n: self._newest_before(n, k) for n in self.neighbours})
+        pre = self.planned.pop(k, None) if self.planned else None
+        if pre is not None:  # begun and planned by the zone host's batch
+            mine = pre
+        else:
+            begin_args = (k, st.t_s, tr[i], t_nb, np.array(st.t_out_forecast_c))
+            nb_plans = {n: self._newest_before(n, k) for n in self.neighbours}
+            if self.plan_hook is not None and self.plan_hook(self, st, begin_args, nb_plans):
+                return
+            logic.begin(*begin_args)
+            mine = logic.plan(nb_plans)
         plan = Plan(self.run, self.zone, k, mine.t_room_c, tuple(np.asarray(mine.t_pred_c).tolist()))
         data = plan.to_bytes()
         self.plan_pub.put(data)
@@ -638,6 +657,8 @@ class ZoneNode:
         for n in self.neighbours:
             if k not in self.plans[n] and (n in self.alive_nb or n not in self.seen_nb):
                 return
+        if self.finish_hook is not None and self.finish_hook(self):
+            return  # deferred: the zone host commands it with others, then calls _finish_step
         self._finish_step()
 
     def _finish_step(self) -> None:
@@ -653,7 +674,9 @@ class ZoneNode:
                 p = self._newest_before(n, k)
                 self.stale_plans += 1
             plans[n] = p
-        c = self.logic.command(plans)
+        c = self.commanded.pop(k, None) if self.commanded else None  # commanded by a zone host's batch
+        if c is None:
+            c = self.logic.command(plans)
         self.cmd_pub.put(_replace(c, run=self.run).to_bytes())
         self.msgs_out += 1
         for book in self.plans.values():  # forget what is no longer needed (usually: step k−1) …
