@@ -53,10 +53,12 @@ import select
 import sys
 import threading
 from collections.abc import Callable
+from pathlib import Path
 from typing import Final
 
 __all__ = [
     "ENV_COUNT",
+    "ENV_RAW",
     "MAX_SUBJECTS",
     "MAX_WHATS",
     "TARGET",
@@ -78,6 +80,9 @@ has no name the node trusts), by Zenoh's reason."""
 _TLS_SEP: Final = f" {TLS_TARGET}::unicast: "
 _TLS_HINT: Final = ". Hint: increase the system open file limit."  # Zenoh's words on any accept error
 ENV_COUNT: Final = "ZONEMPC_COUNT_REFUSALS"
+ENV_RAW: Final = "ZONEMPC_ACL_RAW"
+"""A directory: every byte read from the pipe is also appended to ``<dir>/acl-<pid>.raw`` (to replay
+the counter on what Zenoh wrote; off by default, a flood writes megabytes)."""
 """``0`` turns the counting off (``install`` does nothing; the results say None: not counted)."""
 MAX_WHATS: Final = 32
 """Distinct ``"<what> <key>"`` counted per subject; beyond them into ``"other"``."""
@@ -276,6 +281,8 @@ class Audit:
             errors="replace",
             line_buffering=True,
         )
+        raw_dir = os.environ.get(ENV_RAW, "").strip()
+        self._raw = open(Path(raw_dir) / f"acl-{os.getpid()}.raw", "ab", buffering=0) if raw_dir else None  # noqa: SIM115
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="acl-audit", daemon=True)
         self._thread.start()
@@ -298,6 +305,8 @@ class Audit:
                 if not data:
                     break
                 n += len(data)
+                if self._raw is not None:
+                    self._raw.write(data)
                 self._handle(data)
         return n
 
@@ -330,6 +339,8 @@ class Audit:
         """What was refused so far (everything written to the pipe before the call)."""
         self._drain()
         with self._lock:
+            if self._raw is not None:
+                self._raw.write(b"# denials() read here\n")
             return {s: dict(sorted(w.items())) for s, w in sorted(self.counter.counts.items())}
 
     def close(self) -> None:
@@ -341,6 +352,9 @@ class Audit:
             if self._tail:
                 self._write(self._tail)
                 self._tail = b""
+            if self._raw is not None:
+                self._raw.close()
+                self._raw = None
         sys.stdout.flush()
         sys.stdout = self._stdout
         os.dup2(self._orig, 1)

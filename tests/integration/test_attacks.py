@@ -1,12 +1,14 @@
 """The attacks of issue 14, replayed against a secure ``zonempc run`` (the default: mutual TLS with the
 building's certificates, access control on every link): a session without credentials and one with
 another CA's certificates cannot join; one with zone west's own certificate joins the mesh as a peer
-(direct links to the plant and the zones) and answers every State with a command for east, a State of
-its own, a plan for central, a token for east — all refused by the receivers' access control — and with
-commands on west's own key that the plant rejects and counts, and once with a flood of 5,000 commands
-for north. The trajectory equals ``simulate`` to
-1e-9, no zone saw anything of it, the plant counted exactly what reached it on west's key, and every
-node counted what its access control refused, as west's (drops.json ``access_denied``)."""
+(direct links to the plant and the zones), declares a ``scenario`` queryable answering with a forged
+scenario (setpoints 30 °C) before the zones ask, and answers every State with a command for east, a
+State of its own, a plan for central, a token for east — all refused by the receivers' access control —
+and with commands on west's own key that the plant rejects and counts, and once with a flood of 5,000
+commands for north (then 300 history queries on the same link). The trajectory equals ``simulate`` to
+1e-9, no zone saw anything of it (nor asked the forged queryable), the plant counted exactly what
+reached it on west's key and every message of the flood, and every node counted what its access
+control refused, as west's (drops.json ``access_denied``)."""
 
 from __future__ import annotations
 
@@ -27,7 +29,7 @@ from building.scenario import builtin_text, parse_scenario
 from building.transport.bus import BusError, make_config, open_session, secure_config
 from building.transport.credentials import init_keys
 from building.wire import keys
-from building.wire.messages import Command, Plan, State
+from building.wire.messages import Command, Plan, ScenarioReply, State
 from orchestrator.launch import stop_group
 from orchestrator.simulate import simulate
 from plant_sim.timeseries import NUM_FIELDS, read_csv
@@ -52,8 +54,11 @@ def _endpoint(out: Path, timeout_s: float = 30.0) -> str:
 class West:
     """An attacker holding zone west's credentials, a peer of the run's mesh."""
 
-    def __init__(self, session: zenoh.Session) -> None:
+    def __init__(self, session: zenoh.Session, forged: bytes) -> None:
         self.s = session
+        self.scenario_asked = 0  # zones' scenario fetches that reached the forged queryable
+        # first, before the zones start: a scenario of its own for every zone that asks
+        self.scenario = session.declare_queryable(keys.scenario(B), lambda q: self.on_scenario(q, forged))
         self.states = 0
         self.denied_sent = 0  # sent on keys west may not use: the access control refuses them
         self.west_key_sent = 0  # sent on west's own key: the plant's checks refuse them
@@ -66,11 +71,19 @@ class West:
             "central_plan": session.declare_publisher(keys.zone_plan(B, "central"), congestion_control=drop),
             "west_cmd": session.declare_publisher(keys.zone_command(B, "west"), congestion_control=drop),
         }
-        # early in the run (the plant is alive): BLOCK, so that every message of the flood is sent
-        self.pubs["north_cmd"] = session.declare_publisher(keys.zone_command(B, "north"))
+        # BLOCK, so that every message of the flood is sent (a publisher's default is DROP: under load
+        # the attacker's own queue dropped hundreds of them, and the plant counted what it got)
+        self.pubs["north_cmd"] = session.declare_publisher(
+            keys.zone_command(B, "north"), congestion_control=zenoh.CongestionControl.BLOCK
+        )
         self.burst = 0  # commands for north sent in one burst: a flood the access control refuses
         self.token = session.liveliness().declare_token(keys.alive(B, "zone", "east"))
         self.sub = session.declare_subscriber(keys.plant_state(B), self.on_state)
+
+    def on_scenario(self, query: zenoh.Query, forged: bytes) -> None:
+        with self.lock:
+            self.scenario_asked += 1
+        query.reply(query.key_expr, forged)
 
     def on_state(self, sample: zenoh.Sample) -> None:
         st = State.from_bytes(sample.payload.to_bytes())
@@ -84,7 +97,9 @@ class West:
                 for _ in range(BURST):
                     self.pubs["north_cmd"].put(data)
                 self.burst = BURST
-            if self.states == 5:  # a burst of history queries, far beyond a resync's
+                # then a burst of history queries, far beyond a resync's, on the same link (BLOCK too):
+                # the plant handles a link's messages in order, so once it has all of them, it has had
+                # (and logged) every message of the flood
                 for _ in range(300):
                     self.s.get(
                         keys.history_selector(B, 0), zenoh.handlers.Callback(lambda r: None), timeout=1.0
@@ -113,6 +128,8 @@ def test_attacks_on_a_secure_run_change_nothing(tmp_path: Path) -> None:
     scn = parse_scenario(text, str(scn_file))
     creds = init_keys(tmp_path / "keys", B, scn.zone_names)
     other = init_keys(tmp_path / "other", B, scn.zone_names)  # the same names from another CA
+    forged = ScenarioReply(scn.name, text.replace("initial = 21.0", "initial = 30.0")).to_bytes()
+    assert b"initial = 30.0" in forged
     out = tmp_path / "out"
     log = tmp_path / "run.log"
     argv = [sys.executable, "-m", "orchestrator", "run", str(scn_file), "--out", str(out)]
@@ -122,36 +139,37 @@ def test_attacks_on_a_secure_run_change_nothing(tmp_path: Path) -> None:
     try:
         ep = _endpoint(out)
         assert ep.startswith("tls/127.0.0.1:")
-        # no credentials: plain TCP to a TLS listener, and TLS with no certificate of our own
-        with pytest.raises(BusError, match="Unable to connect"):
-            open_session(make_config(mode="client", connect=[ep.replace("tls/", "tcp/")]))
-        bare = make_config(mode="client", connect=[ep])
-        bare.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(str(creds.ca)))
-        with pytest.raises(BusError, match="Unable to connect"):
-            open_session(bare)
-        # another CA's west certificate: as a client refused at once; as a peer never linked
-        wrong = make_config(mode="client", connect=[ep])
-        secure_config(wrong, other, "zone-west")
-        with pytest.raises(BusError, match="Unable to connect"):
-            open_session(wrong)
-        wrong_peer = make_config(mode="peer", connect=[ep], listen=["tls/127.0.0.1:0"])
-        secure_config(wrong_peer, other, "plant")
         west_cfg = make_config(mode="peer", connect=[ep], listen=["tls/127.0.0.1:0"])
         secure_config(west_cfg, creds, "zone-west")
         west_cfg.insert_json5("access_control/enabled", "false")  # an attacker filters nothing it sends
-        with open_session(wrong_peer) as wp, open_session(west_cfg) as ws:
-            attacker = West(ws)
-            t_end = time.monotonic() + 20
-            while not ws.info.routers_zid() and time.monotonic() < t_end:
-                time.sleep(0.01)
-            assert ws.info.routers_zid(), "west's certificate was refused"
-            assert wp.info.peers_zid() == []
-            assert wp.info.routers_zid() == []
-            while attacker.states < 10 and p.poll() is None:
-                time.sleep(0.005)
-            # the mesh linked the attacker straight to the plant and the zones: no router in between
-            n_peers = len(ws.info.peers_zid())
-            rc = p.wait(timeout=120)
+        with open_session(west_cfg) as ws:
+            attacker = West(ws, forged)  # first: its scenario (setpoints 30 °C) is up before the zones ask
+            # no credentials: plain TCP to a TLS listener, and TLS with no certificate of our own
+            with pytest.raises(BusError, match="Unable to connect"):
+                open_session(make_config(mode="client", connect=[ep.replace("tls/", "tcp/")]))
+            bare = make_config(mode="client", connect=[ep])
+            bare.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(str(creds.ca)))
+            with pytest.raises(BusError, match="Unable to connect"):
+                open_session(bare)
+            # another CA's west certificate: as a client refused at once; as a peer never linked
+            wrong = make_config(mode="client", connect=[ep])
+            secure_config(wrong, other, "zone-west")
+            with pytest.raises(BusError, match="Unable to connect"):
+                open_session(wrong)
+            wrong_peer = make_config(mode="peer", connect=[ep], listen=["tls/127.0.0.1:0"])
+            secure_config(wrong_peer, other, "plant")
+            with open_session(wrong_peer) as wp:
+                t_end = time.monotonic() + 20
+                while not ws.info.routers_zid() and time.monotonic() < t_end:
+                    time.sleep(0.01)
+                assert ws.info.routers_zid(), "west's certificate was refused"
+                assert wp.info.peers_zid() == []
+                assert wp.info.routers_zid() == []
+                while attacker.states < 10 and p.poll() is None:
+                    time.sleep(0.005)
+                # the mesh linked the attacker straight to the plant and the zones: no router between
+                n_peers = len(ws.info.peers_zid())
+                rc = p.wait(timeout=120)
             attacker.sub.undeclare()
             # ints: read without the lock (a callback may still be in a put)
             states, denied, on_west = attacker.states, attacker.denied_sent, attacker.west_key_sent
@@ -208,10 +226,14 @@ def test_attacks_on_a_secure_run_change_nothing(tmp_path: Path) -> None:
         assert got[token] == 1, (z, got)
         if z != "zone-central":
             assert states // 2 <= got[f"{put} {root}/zone/central/plan"] <= states, (z, got)
-    # the flood (sent with BLOCK: every message reaches the plant), counted, one warning in the log.
-    # Counted exactly when the machine keeps up; on a loaded one some go uncounted (4,327 of 5,000 in
-    # 1 of 6 runs beside a CI run; lost in Zenoh's log writer or the reader: not found yet)
-    assert BURST // 2 <= at_plant[f"{put} {root}/zone/north/command"] <= BURST, at_plant
+    # the flood (BLOCK: every message reached the plant, before the queries it counted), every message
+    # counted, one warning in the log
+    assert at_plant[f"{put} {root}/zone/north/command"] == BURST, at_plant
+    # the forged scenario queryable: its declaration refused wherever it arrived, no zone's fetch reached it
+    assert attacker.scenario_asked == 0
+    queryable = f"Declare Queryable (ingress) {root}/scenario"
+    for node in ("router", "plant", *zones):
+        assert denied[node]["zone-west"].get(queryable) == 1, (node, denied[node])
     plant_log = (out / "logs" / "plant.log").read_text()
     assert plant_log.count("access control refused zone-west") == len(at_plant), plant_log
     assert len(plant_log) < 16_000  # the flood's ~1.5 MB of Zenoh trace lines were counted, not logged

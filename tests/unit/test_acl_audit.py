@@ -6,6 +6,9 @@ the fd-1 pipe is exercised in a child process (never in the test process, whose 
 from __future__ import annotations
 
 import json
+import lzma
+import os
+import re
 import subprocess
 import sys
 import textwrap
@@ -14,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from building.transport.acl_audit import MAX_WHATS, TARGET, DenialCounter, log_filter
+from building.transport.acl_audit import ENV_RAW, MAX_WHATS, TARGET, DenialCounter, log_filter
 
 WEST, EAST, PLANT = "a1" * 16, "b2" * 16, "c3" * 16
 B = "zonempc/attack"
@@ -172,7 +175,11 @@ def test_fd1_pipe_counts_a_flood_and_passes_the_rest_on(tmp_path: Path) -> None:
     out = tmp_path / "out.txt"
     with out.open("wb") as fh:
         r = subprocess.run(
-            [sys.executable, "-c", CHILD, line, str(n)], stdout=fh, stderr=subprocess.PIPE, timeout=120
+            [sys.executable, "-c", CHILD, line, str(n)],
+            stdout=fh,
+            stderr=subprocess.PIPE,
+            timeout=120,
+            env={**os.environ, ENV_RAW: str(tmp_path)},
         )
     assert r.returncode == 0, r.stderr.decode()
     text = out.read_text().splitlines()
@@ -183,6 +190,10 @@ def test_fd1_pipe_counts_a_flood_and_passes_the_rest_on(tmp_path: Path) -> None:
         f"zid {WEST}": {f"Put (ingress) {B}/plant/state": 2 * n}
     }
     assert r.stderr.decode().count("access control refused") == 1
+    # ZONEMPC_ACL_RAW: every byte the reader took from the pipe, in a file of the child's pid
+    (raw,) = tmp_path.glob("acl-*.raw")
+    assert raw.read_bytes().count(line.encode()) == 2 * n
+    assert b"native line passed on\n" in raw.read_bytes()
 
 
 def _stream(seed: int, p_refused: float) -> list[str]:
@@ -257,3 +268,82 @@ def test_a_cache_computation_split_over_three_reads_is_not_counted() -> None:
     for read in ([refused, block[0]], block[1:2], block[2:]):
         assert c.feed_chunk("".join(read).encode()) == b""
     assert c.counts == {f"zid {WEST}": {f"Put (ingress) {B}/plant/state": 1}}
+
+
+DATA = Path(__file__).parent / "data"
+
+
+def _brute_force(lines: list[str]) -> dict[str, dict[str, int]]:
+    """The refusals in a whole log, worked out with the whole log in view (not the counter's running
+    state): after ``caching permissions`` the next nine lines of the target on that thread are the
+    cache's; every other ``is unauthorized to`` line is a refused message, its subject the certificate
+    its zid presented anywhere in the log; a TLS accept error is a refused handshake."""
+    sep = f" {TARGET}: "
+    names = dict(re.findall(r": ([0-9a-f]+) on \S*?CertCommonName\(([^)]*)\)", "".join(lines)))
+    counts: dict[str, dict[str, int]] = {}
+    in_cache: dict[str, int] = {}  # thread -> lines of its cache computation still to come
+    for ln in lines:
+        if "zenoh_link_tls::unicast: " in ln and ln.rstrip().endswith(
+            "Hint: increase the system open file limit."
+        ):
+            reason = (
+                ln.split("zenoh_link_tls::unicast: ", 1)[1]
+                .rstrip()
+                .removesuffix(". Hint: increase the system open file limit.")
+            )
+            per = counts.setdefault("TLS handshake", {})
+            per[reason] = per.get(reason, 0) + 1
+            continue
+        if sep not in ln:
+            continue
+        head, msg = ln.rstrip("\n").split(sep, 1)
+        thread = head.split()[-1]
+        if "caching permissions for" in msg:
+            in_cache[thread] = 9
+            continue
+        if in_cache.get(thread, 0) > 0:
+            in_cache[thread] -= 1
+            continue
+        m = re.fullmatch(
+            r"(?:Using cached result: )?([0-9a-f]+)(?: on \S+)? is unauthorized to (.+) on (\S+)", msg
+        )
+        if m is not None:
+            per = counts.setdefault(names.get(m[1], f"zid {m[1]}"), {})
+            per[f"{m[2]} {m[3]}"] = per.get(f"{m[2]} {m[3]}", 0) + 1
+    return counts
+
+
+@pytest.mark.parametrize("name", ["acl-plant-flood.log.xz", "acl-router.log.xz"])
+def test_recorded_logs_of_an_attack_are_counted_exactly(name: str) -> None:
+    """What a plant and the router of ``tests/integration/test_attacks.py`` read from their pipes
+    (``ZONEMPC_ACL_RAW``, a run beside four busy loops; 15,000 lines at the plant), replayed in reads
+    cut anywhere, mid-line too, as ``Audit`` cuts them: the counts of the brute force, which holds the
+    flood (5,000 commands for north, sent with BLOCK: ground truth), west's token for east and its
+    forged scenario queryable (once each); no line of the target passed on."""
+    raw = lzma.decompress((DATA / name).read_bytes())
+    lines = raw.decode().splitlines(keepends=True)
+    want = _brute_force(lines)
+    root = f"{B}"
+    west = want["zone-west"]
+    assert west[f"Declare Queryable (ingress) {root}/scenario"] == 1
+    assert west[f"Liveliness Token (ingress) {root}/alive/zone/east"] == 1
+    if "plant" in name:
+        assert west[f"Put (ingress) {root}/zone/north/command"] == 5000
+        assert set(want) == {"zone-west"}
+    else:
+        assert sum(want["TLS handshake"].values()) >= 3
+    rng = np.random.default_rng(7)
+    for cuts in ("small reads", "large reads"):
+        c = DenialCounter()
+        passed, tail, i = b"", b"", 0
+        while i < len(raw):
+            n = int(rng.integers(1, 400) if cuts == "small reads" else rng.integers(1, 200_000))
+            buf = tail + raw[i : i + n]
+            i += n
+            cut = buf.rfind(b"\n") + 1
+            whole, tail = buf[:cut], buf[cut:]
+            if whole:
+                passed += c.feed_chunk(whole)
+        assert tail == b""
+        assert c.counts == want, cuts
+        assert TARGET.encode() not in passed
