@@ -36,7 +36,7 @@ class _TimedBus(MemoryBus):
         super().__init__(net, name)
         self.meter = meter
 
-    def subscribe(self, key: str, fn: Callable[[str, bytes], None], *, main: bool = False):  # type: ignore[no-untyped-def]
+    def subscribe(self, key: str, fn: Callable[[str, bytes], None], *, main: bool = False, exact=()):  # type: ignore[no-untyped-def]
         return super().subscribe(key, self.meter.timed(_KINDS[key.rsplit("/", 1)[1]], fn), main=main)
 
 

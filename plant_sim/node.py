@@ -204,7 +204,9 @@ class PlantNode:
         bus.serve(keys.scenario(b), self.on_scenario_query)
         bus.serve(keys.plant_history(b), self.on_history_query)
         bus.watch(keys.all_alive(b, "zone"), self.on_zone)
-        bus.subscribe(keys.all_commands(b), self.on_command)
+        # every zone's key declared on its own: the access control's verdict on a command is cached
+        exact = [keys.zone_command(b, z) for z in self.names]
+        bus.subscribe(keys.all_commands(b), self.on_command, exact=exact)
 
     def announce(self) -> None:
         """Declare the liveliness token: "ready" (after ``declare``)."""

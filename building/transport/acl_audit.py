@@ -108,6 +108,7 @@ _CN: Final = re.compile(r"CertCommonName\(([^)]*)\)")
 # the fast path of a batch without refusals (feed_chunk): the certificates zids present, and markers
 _ZID_NAME_B: Final = re.compile(rb": ([0-9a-f]+) on [^ ]*?(?:CertCommonName|Username)\(([^)]*)\)")
 _SEP_B: Final = _SEP.encode()
+_CACHING_B: Final = b"caching permissions"
 _SLOW_B: Final = (_UN.encode(), b" has an authorization error to ", b" WARN ", b" ERROR ", b"\x1b")
 _TAIL_LINES: Final = 64  # more than a cache computation (ten lines) interleaved with other threads
 _USER: Final = re.compile(r"Username\(([^)]*)\)")
@@ -148,22 +149,33 @@ class DenialCounter:
     def feed_chunk(self, whole: bytes) -> bytes:
         """Feed whole lines (``whole`` ends with a newline); return those to pass on (every line not
         consumed by ``feed``). A batch that holds only access-control lines and no refusal (the usual
-        one: a line per message let through) is read at C speed: the certificates its zids presented
-        are noted, and only the lines that end the cache computations left open before it and its last
-        lines (which may leave one open) are parsed."""
+        one: a line per message let through) is read at C speed: only a cache computation is parsed
+        (the certificates its zids presented are noted; a cached verdict names a zid only, always one
+        that a computation named before), and of the computations left open before the batch only the
+        lines of their own threads, until they end."""
         n = whole.count(b"\n")
         if n and whole.count(_SEP_B) == n and not any(m in whole for m in _SLOW_B):
-            for zid, name in _ZID_NAME_B.findall(whole):
-                self.subject_of.setdefault(zid.decode("utf-8", "replace"), name.decode("utf-8", "replace"))
+            caching = _CACHING_B in whole
+            if not (caching or self._block):
+                return b""  # the steady state: verdicts on cached keys, messages let through
             lines = whole.split(b"\n")[:-1]
-            k = 0
-            while self._block and k < len(lines):  # the cache computations left open: to their end
-                self.feed(lines[k].decode("utf-8", "replace"))
-                k += 1
-            tail = lines[max(k, len(lines) - _TAIL_LINES) :]
-            if any(b"caching permissions" in ln for ln in tail):  # and those the batch leaves open
-                for ln in tail:
-                    self.feed(ln.decode("utf-8", "replace"))
+            for thread in list(self._block):  # left open: that thread's lines, to the block's end
+                mark = f" {thread} ".encode()
+                if mark in whole:
+                    for ln in lines:
+                        if mark in ln:
+                            self.feed(ln.decode("utf-8", "replace"))
+                            if thread not in self._block:
+                                break
+            if caching:
+                for zid, name in _ZID_NAME_B.findall(whole):
+                    self.subject_of.setdefault(
+                        zid.decode("utf-8", "replace"), name.decode("utf-8", "replace")
+                    )
+                tail = lines[-_TAIL_LINES:]  # and the computations the batch leaves open
+                if any(_CACHING_B in ln for ln in tail):
+                    for ln in tail:
+                        self.feed(ln.decode("utf-8", "replace"))
             return b""
         lines = whole.split(b"\n")[:-1]
         return b"".join(ln + b"\n" for ln in lines if not self.feed(ln.decode("utf-8", "replace")))

@@ -22,7 +22,7 @@ Payloads are bytes (msgpack messages of ``building.wire.messages``); keys are Ze
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Final, Literal, Protocol
 
 __all__ = [
@@ -99,12 +99,24 @@ class Bus(Protocol):
         plans to each other itself)."""
         ...
 
-    def subscribe(self, key: str, fn: Callable[[str, bytes], None], *, main: bool = False) -> Declared:
+    def subscribe(
+        self,
+        key: str,
+        fn: Callable[[str, bytes], None],
+        *,
+        main: bool = False,
+        exact: Sequence[str] = (),
+    ) -> Declared:
         """``fn(key, payload)`` for every sample published on a key matching ``key``. ``main``: ``fn``
         is heavy or publishes a burst (a zone host's State: every zone's step, plan and command), so it
         runs on the node's main thread, not on the bus's delivery thread (Zenoh: handed over through
         the node's event queue; what it publishes goes out from the main thread, never blocking one of
-        Zenoh's own threads on a full queue). In memory there is one thread: the same as without."""
+        Zenoh's own threads on a full queue). In memory there is one thread: the same as without.
+        ``exact``: the keys matching ``key`` expected to carry the traffic (the plant's: each zone's
+        command key), each declared on its own so that senders name it by its declared id (Zenoh: a
+        subscriber without a callback on each; without it a key under a wildcard goes as the prefix's
+        id plus a suffix, for which Zenoh's access control looks its verdict up, and logs it, in full
+        for every message, not cached); ``fn`` still gets each sample once. The memory bus ignores it."""
         ...
 
     def declare_token(self, key: str) -> Declared:

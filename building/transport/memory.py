@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import functools
 from collections import Counter, deque
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -388,7 +388,9 @@ class MemoryBus:
             raise ValueError(f"unknown priority {priority!r}")
         return _MemoryPublisher(self, key, remote_only)
 
-    def subscribe(self, key: str, fn: Callable[[str, bytes], None], *, main: bool = False) -> _Decl:
+    def subscribe(
+        self, key: str, fn: Callable[[str, bytes], None], *, main: bool = False, exact: Sequence[str] = ()
+    ) -> _Decl:
         d = self._declare("sub", key, fn)
         self.net._subs.append(d)
         self.net._match.clear()

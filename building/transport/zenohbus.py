@@ -27,7 +27,7 @@ from __future__ import annotations
 import contextlib
 import queue
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import zenoh
@@ -117,8 +117,10 @@ class ZenohBus:
         return self.node.publisher(pub)
 
     def subscribe(
-        self, key: str, fn: Callable[[str, bytes], None], *, main: bool = False
+        self, key: str, fn: Callable[[str, bytes], None], *, main: bool = False, exact: Sequence[str] = ()
     ) -> zenoh.Subscriber[None]:
+        for k in exact:  # declarations only: the samples land in a ring of one in Rust, never read
+            self._decls.append(self.session.declare_subscriber(k, zenoh.handlers.RingChannel(1)))
         if main:  # to the main thread (serve_until), which runs it under locked()
             events = self.events
 
