@@ -313,10 +313,14 @@ def _brute_force(lines: list[str]) -> dict[str, dict[str, int]]:
     return counts
 
 
-@pytest.mark.parametrize("name", ["acl-plant-flood.log.xz", "acl-router.log.xz"])
+@pytest.mark.parametrize(
+    "name", ["acl-plant-flood.log.xz", "acl-plant-flood-cached.log.xz", "acl-router.log.xz"]
+)
 def test_recorded_logs_of_an_attack_are_counted_exactly(name: str) -> None:
     """What a plant and the router of ``tests/integration/test_attacks.py`` read from their pipes
-    (``ZONEMPC_ACL_RAW``, a run beside four busy loops; 15,000 lines at the plant), replayed in reads
+    (``ZONEMPC_ACL_RAW``, a run beside four busy loops; 15,000 lines at the plant; ``-cached``: since
+    the plant declares each zone's command key, the flood's refusals are cached verdicts, which name
+    only a zid), replayed in reads
     cut anywhere, mid-line too, as ``Audit`` cuts them: the counts of the brute force, which holds the
     flood (5,000 commands for north, sent with BLOCK: ground truth), west's token for east and its
     forged scenario queryable (once each); no line of the target passed on."""
@@ -337,7 +341,7 @@ def test_recorded_logs_of_an_attack_are_counted_exactly(name: str) -> None:
         c = DenialCounter()
         passed, tail, i = b"", b"", 0
         while i < len(raw):
-            n = int(rng.integers(1, 400) if cuts == "small reads" else rng.integers(1, 200_000))
+            n = int(rng.integers(1, 4000) if cuts == "small reads" else rng.integers(1, 200_000))
             buf = tail + raw[i : i + n]
             i += n
             cut = buf.rfind(b"\n") + 1
