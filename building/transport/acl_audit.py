@@ -3,8 +3,9 @@ handshakes its listeners refuse, by reason).
 
 Zenoh 1.10 drops a message its access control denies without telling the application; it says so
 only in its own log, at ``trace`` level, on the ``zenoh::net::routing::interceptor::access_control``
-target — in the same stream as a line for every message it *allows* (one per message received). So
-a node that counts its refusals (``install()``, in the node CLIs when they run secure):
+target — in the same stream as a line for every message it *allows*, one per message and link, in and
+out (a default of deny checks both ways). So a node that counts its refusals (``install()``, in the
+node CLIs when they run secure):
 
 * turns that one target up to ``trace`` (``log_filter``; ``bus.open_session`` applies it);
 * points its file descriptor 1, where Zenoh's Rust log goes, at a pipe (Python's own ``sys.stdout``
@@ -17,27 +18,37 @@ a node that counts its refusals (``install()``, in the node CLIs when they run s
 
 What the log says, and what is counted (``DenialCounter.feed``):
 
-* ``Using cached result: <zid> is unauthorized to <what> on <key>`` — a message on a declared key
-  refused (counted, the subject from the zid);
-* ``<zid> on <subject> is unauthorized to <what> on <key>`` — a message on an undeclared key refused
-  (counted); the same form, in a block of nine right after ``ACL (ingress): caching permissions for
-  `<key>` ...`` on the same thread, is Zenoh working out its cache for a newly declared key, not a
-  message (not counted; it also teaches the counter which certificate a zid presented);
+* ``Using cached result: <zid> is unauthorized to <what> on <key>`` — a message refused whose key
+  the sender named by a declared id (the key was declared on that link: a publisher's, or a
+  subscriber's without wildcards, so the plant declares each zone's command key); counted, the subject
+  the certificate that zid presented in the cache computation before;
+* ``<zid> on <subject> is unauthorized to <what> on <key>`` — a message refused whose key went as a
+  declared prefix plus a suffix, or in full (Zenoh looks the rules up for every such message: the
+  "uncached" form, longer and dearer); counted; the same form, in a block of nine right after ``ACL
+  (ingress): caching permissions for `<key>` ...`` on the same thread, is Zenoh working out its cache
+  for a newly declared key, not a message (not counted; it also teaches the counter which certificate
+  a zid presented);
 * ``<zid> on <subject> has an authorization error to <what> on <key>: ...`` (debug): refused, counted;
 * ``<reason>. Hint: increase the system open file limit.`` (``zenoh_link_tls``, warn): a TLS handshake
   the node's listener refused (no certificate, another CA's), counted under ``TLS handshake`` by reason
   (the peer has no name the node trusts).
 
 The format is Zenoh's, not an API: ``tests/unit/test_acl_audit.py`` holds lines recorded from
-Zenoh 1.10.2, and ``tests/integration/test_attacks.py`` checks that an attack is counted and a clean
-run counts nothing, so a change of format shows up as a failing test, not as silent zeros.
+Zenoh 1.10.2 (and replays whole recorded logs of an attacked plant and router), and
+``tests/integration/test_attacks.py`` checks that an attack is counted to the message and a clean run
+counts nothing, so a change of format shows up as a failing test, not as silent zeros.
+``ZONEMPC_ACL_RAW=DIR`` (``ENV_RAW``) also appends every byte read from the pipe to
+``DIR/acl-<pid>.raw``, to check or replay the counts.
 
-Cost: Zenoh formats and writes one line per message it receives (about 300 bytes), and the reader
-takes them in batches (every 50 ms unless the pipe is filling); a batch without a refusal is read at C
-speed (``DenialCounter.feed_chunk``). Measured with ``benchmarks/secure_runs.py --uncounted``: the plant
-and six zones use about 12 % more CPU per step than secure without counting, most of it Zenoh's
-formatting (docs/performance.md); ``ZONEMPC_COUNT_REFUSALS=0`` turns it off. No ``zenoh`` import here:
-``bus`` owns the sessions.
+Cost: Zenoh formats and writes a line per message and link (about 225 bytes cached, 330 not; in the
+default building's lockstep the plant writes 13 a step, central 12, each other zone 4, every one of them
+cached since the plant declares the command keys); the reader takes them in batches (every 50 ms
+unless the pipe is filling), and a batch without a refusal or a cache computation costs a few scans at
+C speed (``DenialCounter.feed_chunk``: 0.8 µs a line). Measured with ``benchmarks/secure_runs.py
+--uncounted`` (docs/performance.md, "Security's cost"): the plant and six zones use about 0.5 ms more
+CPU per step than secure without counting (4.0 against 3.4 ms; insecure 3.2), most of it Zenoh's
+formatting and writing; ``ZONEMPC_COUNT_REFUSALS=0`` turns it off. No ``zenoh`` import here: ``bus``
+owns the sessions.
 """
 
 from __future__ import annotations
