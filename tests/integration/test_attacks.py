@@ -72,7 +72,7 @@ class West:
             "west_cmd": session.declare_publisher(keys.zone_command(B, "west"), congestion_control=drop),
         }
         # BLOCK, so that every message of the flood is sent (a publisher's default is DROP: under load
-        # the attacker's own queue dropped hundreds of them, and the plant counted what it got)
+        # the attacker's own queue may drop some, which the plant then never gets nor counts)
         self.pubs["north_cmd"] = session.declare_publisher(
             keys.zone_command(B, "north"), congestion_control=zenoh.CongestionControl.BLOCK
         )
