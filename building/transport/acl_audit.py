@@ -154,7 +154,8 @@ class DenialCounter:
     def __init__(self, on_first: Callable[[str, str], None] | None = None) -> None:
         self.counts: dict[str, dict[str, int]] = {}
         self.subject_of: dict[str, str] = {}  # zid -> the certificate (or user) it presented
-        self._block: dict[str, tuple[str, str, int]] = {}  # thread -> (key, flow, position in the order)
+        # thread -> (key, flow, position in the order, the subject of its last line)
+        self._block: dict[str, tuple[str, str, int, str]] = {}
         self._on_first = on_first
 
     def feed_chunk(self, whole: bytes) -> bytes:
@@ -214,7 +215,7 @@ class DenialCounter:
         if msg.startswith("ACL ("):
             c = _CACHING.match(msg)
             if c is not None:
-                self._block[thread] = (c["key"], c["flow"], -1)
+                self._block[thread] = (c["key"], c["flow"], -1, "")
             return True
         left, un, tail = msg.partition(_UN)
         if not un:
@@ -224,7 +225,7 @@ class DenialCounter:
             if zid not in self.subject_of:
                 self.subject_of[zid] = self._subject(subject, zid)
             what, _, key = tail.rpartition(" on ")
-            if not self._in_block(thread, what, key) and un:
+            if not self._in_block(thread, what, key, subject) and un:
                 self._count(self.subject_of[zid], what, key)
             return True
         self._block.pop(thread, None)
@@ -247,17 +248,24 @@ class DenialCounter:
         cn = _CN.search(text) or _USER.search(text)
         return cn.group(1) if cn is not None else f"zid {zid}"
 
-    def _in_block(self, thread: str, what: str, key: str) -> bool:
-        """``what`` on ``key`` continues the cache computation under way on ``thread`` (the nine kinds
-        in order, each once per subject of the link); else that block is over."""
+    def _in_block(self, thread: str, what: str, key: str, subject: str) -> bool:
+        """``what`` on ``key`` by ``subject`` continues the cache computation under way on ``thread``:
+        the nine kinds in order, each once per subject of the link (Zenoh tries the next subject after
+        a refusal), so a kind repeats only with another subject; else that block is over. (A message
+        refused right after a computation of its key on its thread is a message, at most one line
+        taken for the computation's next kind, not a run of them.)"""
         blk = self._block.get(thread)
         if blk is None:
             return False
-        bkey, flow, pos = blk
+        bkey, flow, pos, last = blk
         if key == bkey:
             for j in (pos, pos + 1):
-                if 0 <= j < len(_CACHE_ORDER) and what == f"{_CACHE_ORDER[j]} ({flow})":
-                    self._block[thread] = (bkey, flow, j)
+                if (
+                    0 <= j < len(_CACHE_ORDER)
+                    and what == f"{_CACHE_ORDER[j]} ({flow})"
+                    and (j > pos or subject != last)
+                ):
+                    self._block[thread] = (bkey, flow, j, subject)
                     return True
         del self._block[thread]
         return False

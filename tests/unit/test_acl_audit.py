@@ -351,3 +351,27 @@ def test_recorded_logs_of_an_attack_are_counted_exactly(name: str) -> None:
         assert tail == b""
         assert c.counts == want, cuts
         assert TARGET.encode() not in passed
+
+
+def test_a_flood_right_after_a_cache_computation_of_its_key_is_counted() -> None:
+    """Refused messages on a key whose computation just reached their kind, on the same thread and with
+    the same certificate: a kind of the computation repeats only with another subject, so the flood is
+    counted (it used to be taken for the computation, line after line, until another line came)."""
+    key = f"{B}/zone/north/command"
+    block = _cache_block(WEST, "zone-west", key, {"Reply", "Put", "Delete"})
+    flood = [_action(WEST, "zone-west", "Put (ingress)", key, allowed=False)] * 100
+    for cut in (2, 3, 4):  # the block cut short after Query, Reply or Put: then the flood
+        c = DenialCounter()
+        for ln in [*block[:cut], *flood]:
+            c.feed(ln)
+        # after Reply, the first Put could be the computation's next kind: at most that one is not counted
+        assert c.counts["zone-west"][f"Put (ingress) {key}"] == (99 if cut == 3 else 100), cut
+    # a computation on a link with two subjects: each kind twice, the first refused, none counted
+    c = DenialCounter()
+    lines = [_line(f"ACL (ingress): caching permissions for `{key}` ...")]
+    for k in ("Query", "Reply", "Put"):
+        lines.append(_action(WEST, "zone-west", f"{k} (ingress)", key, allowed=False))
+        lines.append(_action(WEST, "other", f"{k} (ingress)", key, allowed=True))
+    for ln in lines:
+        c.feed(ln)
+    assert c.counts == {}
