@@ -8,7 +8,10 @@ the ``Command(k)`` of every alive zone up to a deadline, hold the last command o
 it (recorded as ``failsafe``), integrate the coupled model over [t_k, t_k+1) — all of it
 ``plant_sim.lockstep.Lockstep``, the same object ``orchestrator.simulate`` runs — record, go on. It
 also serves the scenario (``keys.scenario``) and the recorded history (``keys.plant_history``,
-``?since=k``) and watches the zones' liveliness tokens.
+``?since=k``) and watches the zones' liveliness tokens. It subscribes to ``zone/*/command`` (a
+command of a zone it does not know is rejected and counted) and declares each of its zones' command
+keys on its own (``Bus.subscribe(exact=...)``): secure, Zenoh's access control then takes its cached
+verdict on every command instead of looking the rules up (docs/performance.md, "Security's cost").
 
 Each ``PlantNode`` is one run, with its own run id (``new_run_id``) on every ``State`` and
 ``History``; a command of another run is dropped (``"other run"``).

@@ -9,6 +9,8 @@ Per method, the helper of ``building.transport.bus`` it rests on and the thread 
   ``subscribe(main=True)``: the callback only puts the sample on the node's event queue, and the
   main thread runs the handler under ``locked()`` (a zone host's State: the steps of all its zones,
   and hundreds of puts, which on one of Zenoh's threads could wait on a full queue for that thread).
+  ``subscribe(exact=keys)``: beside it, a subscriber on each of those keys with a ``RingChannel(1)``
+  (no Python callback, never read), only so that senders name those keys by their declared id.
 * ``watch`` — ``bus.subscribe_liveliness``; ``serve`` — a queryable; ``query`` — ``session.get``
   with a callback handler (it returns at once; it is fine inside a worker callback): their callbacks
   run on Zenoh's callback threads, under ``NodeLock.locked()``, so what they publish (or reply) goes
