@@ -116,12 +116,10 @@ _ERROR: Final = re.compile(
     r"^(?P<zid>\S+) on (?P<subject>\S+) has an authorization error to (?P<what>.+?) on (?P<key>\S+?): "
 )
 _CN: Final = re.compile(r"CertCommonName\(([^)]*)\)")
-# the fast path of a batch without refusals (feed_chunk): the certificates zids present, and markers
-_ZID_NAME_B: Final = re.compile(rb": ([0-9a-f]+) on [^ ]*?(?:CertCommonName|Username)\(([^)]*)\)")
+# the fast path of a batch without refusals (feed_chunk): markers of a batch to parse
 _SEP_B: Final = _SEP.encode()
 _CACHING_B: Final = b"caching permissions"
 _SLOW_B: Final = (_UN.encode(), b" has an authorization error to ", b" WARN ", b" ERROR ", b"\x1b")
-_TAIL_LINES: Final = 64  # more than a cache computation (ten lines) interleaved with other threads
 _USER: Final = re.compile(r"Username\(([^)]*)\)")
 # the order in which Zenoh works out a key's cache (compute_keyexpr_cache)
 _CACHE_ORDER: Final = (
@@ -160,34 +158,25 @@ class DenialCounter:
 
     def feed_chunk(self, whole: bytes) -> bytes:
         """Feed whole lines (``whole`` ends with a newline); return those to pass on (every line not
-        consumed by ``feed``). A batch that holds only access-control lines and no refusal (the usual
-        one: a line per message let through) is read at C speed: only a cache computation is parsed
-        (the certificates its zids presented are noted; a cached verdict names a zid only, always one
-        that a computation named before), and of the computations left open before the batch only the
-        lines of their own threads, until they end."""
+        consumed by ``feed``). A batch that holds only access-control lines, no refusal and no cache
+        computation (the usual one: a line per message let through) costs a few scans at C speed: of
+        the computations left open before it, only the lines of their own threads are parsed, until
+        they end. Any other batch is parsed line by line."""
         n = whole.count(b"\n")
-        if n and whole.count(_SEP_B) == n and not any(m in whole for m in _SLOW_B):
-            caching = _CACHING_B in whole
-            if not (caching or self._block):
-                return b""  # the steady state: verdicts on cached keys, messages let through
-            lines = whole.split(b"\n")[:-1]
+        if (
+            n
+            and whole.count(_SEP_B) == n
+            and _CACHING_B not in whole
+            and not any(m in whole for m in _SLOW_B)
+        ):
             for thread in list(self._block):  # left open: that thread's lines, to the block's end
                 mark = f" {thread} ".encode()
                 if mark in whole:
-                    for ln in lines:
+                    for ln in whole.split(b"\n"):
                         if mark in ln:
                             self.feed(ln.decode("utf-8", "replace"))
                             if thread not in self._block:
                                 break
-            if caching:
-                for zid, name in _ZID_NAME_B.findall(whole):
-                    self.subject_of.setdefault(
-                        zid.decode("utf-8", "replace"), name.decode("utf-8", "replace")
-                    )
-                tail = lines[-_TAIL_LINES:]  # and the computations the batch leaves open
-                if any(_CACHING_B in ln for ln in tail):
-                    for ln in tail:
-                        self.feed(ln.decode("utf-8", "replace"))
             return b""
         lines = whole.split(b"\n")[:-1]
         return b"".join(ln + b"\n" for ln in lines if not self.feed(ln.decode("utf-8", "replace")))
