@@ -46,7 +46,7 @@ cached since the plant declares the command keys); the reader takes them in batc
 unless the pipe is filling), and a batch without a refusal or a cache computation costs a few scans at
 C speed (``DenialCounter.feed_chunk``: 0.8 µs a line). Measured with ``benchmarks/secure_runs.py
 --uncounted`` (docs/performance.md, "Security's cost"): the plant and six zones use about 0.5 ms more
-CPU per step than secure without counting (4.0 against 3.4 ms; insecure 3.2), most of it Zenoh's
+CPU per step than secure without counting (3.9 against 3.4 ms; insecure 3.1), most of it Zenoh's
 formatting and writing; ``ZONEMPC_COUNT_REFUSALS=0`` turns it off. No ``zenoh`` import here: ``bus``
 owns the sessions.
 """
