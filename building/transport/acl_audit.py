@@ -24,8 +24,9 @@ What the log says, and what is counted (``DenialCounter.feed``):
   the certificate that zid presented in the cache computation before;
 * ``<zid> on <subject> is unauthorized to <what> on <key>`` — a message refused whose key went as a
   declared prefix plus a suffix, or in full (Zenoh looks the rules up for every such message: the
-  "uncached" form, longer and dearer); counted; the same form, in a block of nine right after ``ACL
-  (ingress): caching permissions for `<key>` ...`` on the same thread, is Zenoh working out its cache
+  "uncached" form, longer and dearer); counted; the same form, in a block right after ``ACL
+  (ingress): caching permissions for `<key>` ...`` on the same thread (nine kinds in order, each once
+  per subject of the link: a kind repeats only with another subject), is Zenoh working out its cache
   for a newly declared key, not a message (not counted; it also teaches the counter which certificate
   a zid presented);
 * ``<zid> on <subject> has an authorization error to <what> on <key>: ...`` (debug): refused, counted;
