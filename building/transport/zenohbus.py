@@ -9,6 +9,8 @@ Per method, the helper of ``building.transport.bus`` it rests on and the thread 
   ``subscribe(main=True)``: the callback only puts the sample on the node's event queue, and the
   main thread runs the handler under ``locked()`` (a zone host's State: the steps of all its zones,
   and hundreds of puts, which on one of Zenoh's threads could wait on a full queue for that thread).
+  ``subscribe(exact=keys)``: beside it, a subscriber on each of those keys with a ``RingChannel(1)``
+  (no Python callback, never read), only so that senders name those keys by their declared id.
 * ``watch`` — ``bus.subscribe_liveliness``; ``serve`` — a queryable; ``query`` — ``session.get``
   with a callback handler (it returns at once; it is fine inside a worker callback): their callbacks
   run on Zenoh's callback threads, under ``NodeLock.locked()``, so what they publish (or reply) goes
@@ -27,7 +29,7 @@ from __future__ import annotations
 import contextlib
 import queue
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import zenoh
@@ -117,8 +119,10 @@ class ZenohBus:
         return self.node.publisher(pub)
 
     def subscribe(
-        self, key: str, fn: Callable[[str, bytes], None], *, main: bool = False
+        self, key: str, fn: Callable[[str, bytes], None], *, main: bool = False, exact: Sequence[str] = ()
     ) -> zenoh.Subscriber[None]:
+        for k in exact:  # declarations only: the samples land in a ring of one in Rust, never read
+            self._decls.append(self.session.declare_subscriber(k, zenoh.handlers.RingChannel(1)))
         if main:  # to the main thread (serve_until), which runs it under locked()
             events = self.events
 
