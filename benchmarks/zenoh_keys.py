@@ -6,8 +6,10 @@ express puts in bursts. Two Python processes, peers over loopback TCP, zenoh-pyt
    declare them); a sender publishes on ``--keys`` command keys. Zenoh caches a route per key it
    knows (declared by someone); a sample on a key nobody declared is matched against every key
    expression it knows, each time. Variants: ``undeclared``, ``declared`` (the receiver declares
-   every command key with ``declare_keyexpr``: what ``plant_sim.node`` does), ``exact`` (one exact
-   subscriber per key instead of the wildcard). Printed: the receiver's CPU per message.
+   every command key with ``declare_keyexpr``), ``exact`` (one exact subscriber per key instead of
+   the wildcard; ``plant_sim.node`` keeps the wildcard and adds an exact subscriber without a
+   callback on each key, ``Bus.subscribe(exact=...)``: the same effect). Printed: the receiver's CPU
+   per message.
 2. **Bursts.** The sender publishes bursts of ``--keys`` puts on declared publishers, ``express``
    (each put its own write) or batched (``express=False``: what a zone host does). Printed: the
    sender's CPU per put, the receiver's per message, and the round trip of a message alone.

@@ -8,7 +8,10 @@ the ``Command(k)`` of every alive zone up to a deadline, hold the last command o
 it (recorded as ``failsafe``), integrate the coupled model over [t_k, t_k+1) — all of it
 ``plant_sim.lockstep.Lockstep``, the same object ``orchestrator.simulate`` runs — record, go on. It
 also serves the scenario (``keys.scenario``) and the recorded history (``keys.plant_history``,
-``?since=k``) and watches the zones' liveliness tokens.
+``?since=k``) and watches the zones' liveliness tokens. It subscribes to ``zone/*/command`` (a
+command of a zone it does not know is rejected and counted) and declares each of its zones' command
+keys on its own (``Bus.subscribe(exact=...)``): secure, Zenoh's access control then takes its cached
+verdict on every command instead of looking the rules up (docs/performance.md, "Security's cost").
 
 Each ``PlantNode`` is one run, with its own run id (``new_run_id``) on every ``State`` and
 ``History``; a command of another run is dropped (``"other run"``).
@@ -204,9 +207,9 @@ class PlantNode:
         bus.serve(keys.scenario(b), self.on_scenario_query)
         bus.serve(keys.plant_history(b), self.on_history_query)
         bus.watch(keys.all_alive(b, "zone"), self.on_zone)
-        # every zone's command key declared: each is routed on a cached route (Bus.subscribe)
-        cmd_keys = [keys.zone_command(b, z) for z in self.names]
-        bus.subscribe(keys.all_commands(b), self.on_command, expected=cmd_keys)
+        # every zone's key declared on its own: the access control's verdict on a command is cached
+        exact = [keys.zone_command(b, z) for z in self.names]
+        bus.subscribe(keys.all_commands(b), self.on_command, exact=exact)
 
     def announce(self) -> None:
         """Declare the liveliness token: "ready" (after ``declare``)."""

@@ -15,7 +15,12 @@ dies), its own resync and drop counters. What the zones share:
 * one subscriber per plan of a zone on another host that a zone here has as a neighbour (none for the
   zones of this host), decoded and checked once and handed to every zone here that reads it
   (``ZoneNode.take_plan``, ``plan_dropped``);
-* the main loop: ``next_deadline()`` is the earliest of the zones', ``tick()`` ticks each.
+* the main loop: ``next_deadline()`` is the earliest of the zones', ``tick()`` ticks each;
+* the plan phase (``batch=True``): the zones that begin a step on a State are begun one by one and
+  planned as one batch per shape (``zone_controller.batch.ZoneBatch.plan_zones``, equal to each
+  zone's own ``plan``), then each publishes its plan as before; the zones whose neighbours' plans
+  are then all in are commanded as batches too (``ZoneBatch.command_zones``), the others one by one
+  as their last neighbour's plan arrives.
 
 ``ZoneHost`` is written against ``building.transport.base.Bus`` like ``ZoneNode`` (the unit tests run
 it on the in-memory bus); ``run_zones`` runs it on Zenoh, ``zones_cmd`` is ``zonempc zones``.
@@ -28,11 +33,12 @@ import json
 import logging
 import signal
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import msgspec
+import numpy as np
 import zenoh
 
 from building.scenario import Scenario, load_scenario
@@ -41,8 +47,10 @@ from building.transport.base import Bus, Clock
 from building.transport.zenohbus import ZenohBus
 from building.wire import keys
 from building.wire.messages import MessageError, Plan, State, decode
+from zone_controller.batch import ZoneBatch, signature
 from zone_controller.controller import NeighbourPlan
 from zone_controller.node import ZoneError, ZoneNode, fetch_scenario, plan_problem
+from zone_controller.zone import ZoneLogic
 
 __all__ = ["ZoneHost", "part_of", "run_zones"]
 
@@ -81,6 +89,8 @@ class ZoneHost:
         Zones of ``scn``, at least one, no repeats.
     building : str
     deadline_s, clock, wake : as for ``ZoneNode``.
+    batch : bool
+        Plan the zones of a State as batches (default); False: each zone alone.
     """
 
     def __init__(
@@ -93,6 +103,7 @@ class ZoneHost:
         deadline_s: float = 2.0,
         clock: Clock = time.perf_counter,
         wake: Any = None,
+        batch: bool = True,
     ) -> None:
         if not zones:
             raise ZoneError("a zone host needs at least one zone")
@@ -136,6 +147,16 @@ class ZoneHost:
         self.states_in = 0
         self.plans_in = 0  # plans of zones on other hosts, as delivered by the bus (once per host)
         self.plans_handed = 0  # plans handed from a zone here to its neighbours here (no bus)
+        # the plan phase as batches: the zones deferred during on_state, and a batch per set of zones
+        self._pending: list[tuple[ZoneNode, tuple[Any, ...], dict[str, NeighbourPlan | None]]] | None = None
+        self._batches: dict[tuple[str, ...], ZoneBatch] = {}
+        self._ready: list[ZoneNode] | None = None  # the zones ready to command as the batch's plans go out
+        self.batched_plans = 0
+        self.batched_commands = 0
+        if batch and len(self._nodes) > 1:
+            for node in self._nodes:
+                node.plan_hook = self._defer
+                node.finish_hook = self._defer_finish
 
     def _hand_over(self, z: str, plan: Plan) -> None:
         """Zone ``z`` (of this host) published ``plan``: its neighbours here take it as built."""
@@ -185,8 +206,102 @@ class ZoneHost:
             st = exc
         else:  # the host's own tuple of names, compared here once instead of once per zone
             st = _replace(msg, zones=self.names) if msg.zones == self.names else msg
-        for node in self._nodes:
-            node.on_state_msg(st)
+        self._pending = [] if isinstance(st, State) else None
+        try:
+            for node in self._nodes:
+                node.on_state_msg(st)
+        finally:
+            pending, self._pending = self._pending, None
+        if pending and isinstance(st, State):
+            self._plan_batch(st, pending)
+
+    def _defer(
+        self,
+        node: ZoneNode,
+        st: State,
+        begin_args: tuple[Any, ...],
+        nb_plans: dict[str, NeighbourPlan | None],
+    ) -> bool:
+        """ZoneNode.plan_hook: while a State is handed out, the zones that begin it wait for the batch."""
+        if self._pending is None:
+            return False
+        self._pending.append((node, begin_args, nb_plans))
+        return True
+
+    def _plan_batch(
+        self, st: State, pending: list[tuple[ZoneNode, tuple[Any, ...], dict[str, NeighbourPlan | None]]]
+    ) -> None:
+        """Begin each deferred zone, plan them by batches of one shape, let each publish its plan."""
+        by_sig: dict[tuple[object, ...] | None, list[int]] = {}
+        for j, (node, args, _) in enumerate(pending):
+            node.logic.begin(*args)
+            by_sig.setdefault(signature(node.logic, started_ok=True), []).append(j)
+        plans: dict[int, NeighbourPlan] = {}
+        for sig, members in by_sig.items():
+            logics = [pending[j][0].logic for j in members]
+            zls = [z for z in logics if isinstance(z, ZoneLogic)]
+            if sig is None or len(members) < 2 or len(zls) != len(members):
+                for j in members:
+                    plans[j] = pending[j][0].logic.plan(pending[j][2])
+                continue
+            b = self._batch(zls)
+            for j, p in zip(members, b.plan_zones(zls, [pending[j][2] for j in members]), strict=True):
+                plans[j] = p
+            self.batched_plans += len(members)
+        self._ready = []
+        try:
+            for j, (node, args, _) in enumerate(pending):
+                node.planned[args[0]] = plans[j]
+                node._start_step(st)
+        finally:
+            ready, self._ready = self._ready, None
+        if ready:
+            self._command_batch(ready)
+
+    def _defer_finish(self, node: ZoneNode) -> bool:
+        """ZoneNode.finish_hook: while the batch's plans go out, the zones they complete wait."""
+        if self._ready is None:
+            return False
+        if node not in self._ready:  # a plan sent again may complete it a second time
+            self._ready.append(node)
+        return True
+
+    def _command_batch(self, ready: list[ZoneNode]) -> None:
+        """Command the zones whose neighbours' plans all came in with the batch's, by batches of one
+        shape (``ZoneBatch.command_zones``, equal to each zone's own ``command``); each publishes."""
+        by_sig: dict[tuple[object, ...] | None, list[ZoneNode]] = {}
+        for node in ready:
+            if node.waiting_k is None:  # commanded meanwhile (not expected: nothing runs in between)
+                continue
+            by_sig.setdefault(signature(node.logic, started_ok=True), []).append(node)
+        for sig, nodes in by_sig.items():
+            zls = [n.logic for n in nodes if isinstance(n.logic, ZoneLogic)]
+            if sig is not None and len(nodes) > 1 and len(zls) == len(nodes):
+                # the plans each node's _finish_step will hand its controller (without counting stale)
+                plans: list[Mapping[str, NeighbourPlan | None]] = []
+                for n in nodes:
+                    k = n.waiting_k
+                    assert k is not None
+                    got = {z: n.plans[z].get(k) for z in n.neighbours}
+                    plans.append({z: n._newest_before(z, k) if p is None else p for z, p in got.items()})
+                b = self._batch(zls)
+                for n, c in zip(nodes, b.command_zones(zls, plans), strict=True):
+                    n.commanded[c.k] = c
+                self.batched_commands += len(nodes)
+            for n in nodes:
+                n._finish_step()
+
+    def _batch(self, zls: list[ZoneLogic]) -> ZoneBatch:
+        """The batch of these zones (built once per set of zones; a few sets kept)."""
+        names = tuple(z.zone for z in zls)
+        b = self._batches.get(names)
+        if b is None:
+            if len(self._batches) >= 4:  # usually two sets (all zones; those commanded at once)
+                self._batches.clear()
+            nb_index = [np.arange(len(z.neighbours)) for z in zls]  # rows unused: plans by mapping
+            b = ZoneBatch(zls, list(range(len(zls))), nb_index, own_state=False)
+            self._batches[names] = b
+        return b
 
     def on_plan(self, key: str, payload: bytes) -> None:
         """A plan of a zone on another host: decoded once, taken by each of its neighbours here."""

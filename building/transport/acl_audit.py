@@ -3,8 +3,9 @@ handshakes its listeners refuse, by reason).
 
 Zenoh 1.10 drops a message its access control denies without telling the application; it says so
 only in its own log, at ``trace`` level, on the ``zenoh::net::routing::interceptor::access_control``
-target — in the same stream as a line for every message it *allows* (one per message received). So
-a node that counts its refusals (``install()``, in the node CLIs when they run secure):
+target — in the same stream as a line for every message it *allows*, one per message and link, in and
+out (a default of deny checks both ways). So a node that counts its refusals (``install()``, in the
+node CLIs when they run secure):
 
 * turns that one target up to ``trace`` (``log_filter``; ``bus.open_session`` applies it);
 * points its file descriptor 1, where Zenoh's Rust log goes, at a pipe (Python's own ``sys.stdout``
@@ -17,27 +18,38 @@ a node that counts its refusals (``install()``, in the node CLIs when they run s
 
 What the log says, and what is counted (``DenialCounter.feed``):
 
-* ``Using cached result: <zid> is unauthorized to <what> on <key>`` — a message on a declared key
-  refused (counted, the subject from the zid);
-* ``<zid> on <subject> is unauthorized to <what> on <key>`` — a message on an undeclared key refused
-  (counted); the same form, in a block of nine right after ``ACL (ingress): caching permissions for
-  `<key>` ...`` on the same thread, is Zenoh working out its cache for a newly declared key, not a
-  message (not counted; it also teaches the counter which certificate a zid presented);
+* ``Using cached result: <zid> is unauthorized to <what> on <key>`` — a message refused whose key
+  the sender named by a declared id (the key was declared on that link: a publisher's, or a
+  subscriber's without wildcards, so the plant declares each zone's command key); counted, the subject
+  the certificate that zid presented in the cache computation before;
+* ``<zid> on <subject> is unauthorized to <what> on <key>`` — a message refused whose key went as a
+  declared prefix plus a suffix, or in full (Zenoh looks the rules up for every such message: the
+  "uncached" form, longer and dearer); counted; the same form, in a block right after ``ACL
+  (ingress): caching permissions for `<key>` ...`` on the same thread (nine kinds in order, each once
+  per subject of the link: a kind repeats only with another subject), is Zenoh working out its cache
+  for a newly declared key, not a message (not counted; it also teaches the counter which certificate
+  a zid presented);
 * ``<zid> on <subject> has an authorization error to <what> on <key>: ...`` (debug): refused, counted;
 * ``<reason>. Hint: increase the system open file limit.`` (``zenoh_link_tls``, warn): a TLS handshake
   the node's listener refused (no certificate, another CA's), counted under ``TLS handshake`` by reason
   (the peer has no name the node trusts).
 
 The format is Zenoh's, not an API: ``tests/unit/test_acl_audit.py`` holds lines recorded from
-Zenoh 1.10.2, and ``tests/integration/test_attacks.py`` checks that an attack is counted and a clean
-run counts nothing, so a change of format shows up as a failing test, not as silent zeros.
+Zenoh 1.10.2 (and replays whole recorded logs of an attacked plant and router), and
+``tests/integration/test_attacks.py`` checks that an attack is counted to the message and a clean run
+counts nothing, so a change of format shows up as a failing test, not as silent zeros.
+``ZONEMPC_ACL_RAW=DIR`` (``ENV_RAW``) also appends every byte read from the pipe to
+``DIR/acl-<pid>.raw``, to check or replay the counts.
 
-Cost: Zenoh formats and writes one line per message it receives (about 300 bytes), and the reader
-takes them in batches (every 50 ms unless the pipe is filling); a batch without a refusal is read at C
-speed (``DenialCounter.feed_chunk``). Measured with ``benchmarks/secure_runs.py --uncounted``: the plant
-and six zones use about 12 % more CPU per step than secure without counting, most of it Zenoh's
-formatting (docs/performance.md); ``ZONEMPC_COUNT_REFUSALS=0`` turns it off. No ``zenoh`` import here:
-``bus`` owns the sessions.
+Cost: Zenoh formats and writes a line per message and link (about 225 bytes cached, 330 not; in the
+default building's lockstep the plant writes 13 a step, central 12, each other zone 4, every one of them
+cached since the plant declares the command keys); the reader takes them in batches (every 50 ms
+unless the pipe is filling), and a batch without a refusal or a cache computation costs a few scans at
+C speed (``DenialCounter.feed_chunk``: 0.8 µs a line). Measured with ``benchmarks/secure_runs.py
+--uncounted`` (docs/performance.md, "Security's cost"): the plant and six zones use about 0.5 ms more
+CPU per step than secure without counting (3.9 against 3.4 ms; insecure 3.1), most of it Zenoh's
+formatting and writing; ``ZONEMPC_COUNT_REFUSALS=0`` turns it off. No ``zenoh`` import here: ``bus``
+owns the sessions.
 """
 
 from __future__ import annotations
@@ -53,10 +65,12 @@ import select
 import sys
 import threading
 from collections.abc import Callable
+from pathlib import Path
 from typing import Final
 
 __all__ = [
     "ENV_COUNT",
+    "ENV_RAW",
     "MAX_SUBJECTS",
     "MAX_WHATS",
     "TARGET",
@@ -78,6 +92,9 @@ has no name the node trusts), by Zenoh's reason."""
 _TLS_SEP: Final = f" {TLS_TARGET}::unicast: "
 _TLS_HINT: Final = ". Hint: increase the system open file limit."  # Zenoh's words on any accept error
 ENV_COUNT: Final = "ZONEMPC_COUNT_REFUSALS"
+ENV_RAW: Final = "ZONEMPC_ACL_RAW"
+"""A directory: every byte read from the pipe is also appended to ``<dir>/acl-<pid>.raw`` (to replay
+the counter on what Zenoh wrote; off by default, a flood writes megabytes)."""
 """``0`` turns the counting off (``install`` does nothing; the results say None: not counted)."""
 MAX_WHATS: Final = 32
 """Distinct ``"<what> <key>"`` counted per subject; beyond them into ``"other"``."""
@@ -100,11 +117,10 @@ _ERROR: Final = re.compile(
     r"^(?P<zid>\S+) on (?P<subject>\S+) has an authorization error to (?P<what>.+?) on (?P<key>\S+?): "
 )
 _CN: Final = re.compile(r"CertCommonName\(([^)]*)\)")
-# the fast path of a batch without refusals (feed_chunk): the certificates zids present, and markers
-_ZID_NAME_B: Final = re.compile(rb": ([0-9a-f]+) on [^ ]*?(?:CertCommonName|Username)\(([^)]*)\)")
+# the fast path of a batch without refusals (feed_chunk): markers of a batch to parse
 _SEP_B: Final = _SEP.encode()
+_CACHING_B: Final = b"caching permissions"
 _SLOW_B: Final = (_UN.encode(), b" has an authorization error to ", b" WARN ", b" ERROR ", b"\x1b")
-_TAIL_LINES: Final = 64  # more than a cache computation (ten lines) interleaved with other threads
 _USER: Final = re.compile(r"Username\(([^)]*)\)")
 # the order in which Zenoh works out a key's cache (compute_keyexpr_cache)
 _CACHE_ORDER: Final = (
@@ -137,28 +153,31 @@ class DenialCounter:
     def __init__(self, on_first: Callable[[str, str], None] | None = None) -> None:
         self.counts: dict[str, dict[str, int]] = {}
         self.subject_of: dict[str, str] = {}  # zid -> the certificate (or user) it presented
-        self._block: dict[str, tuple[str, str, int]] = {}  # thread -> (key, flow, position in the order)
+        # thread -> (key, flow, position in the order, the subject of its last line)
+        self._block: dict[str, tuple[str, str, int, str]] = {}
         self._on_first = on_first
 
     def feed_chunk(self, whole: bytes) -> bytes:
         """Feed whole lines (``whole`` ends with a newline); return those to pass on (every line not
-        consumed by ``feed``). A batch that holds only access-control lines and no refusal (the usual
-        one: a line per message let through) is read at C speed: the certificates its zids presented
-        are noted, and only the lines that end the cache computations left open before it and its last
-        lines (which may leave one open) are parsed."""
+        consumed by ``feed``). A batch that holds only access-control lines, no refusal and no cache
+        computation (the usual one: a line per message let through) costs a few scans at C speed: of
+        the computations left open before it, only the lines of their own threads are parsed, until
+        they end. Any other batch is parsed line by line."""
         n = whole.count(b"\n")
-        if n and whole.count(_SEP_B) == n and not any(m in whole for m in _SLOW_B):
-            for zid, name in _ZID_NAME_B.findall(whole):
-                self.subject_of.setdefault(zid.decode("utf-8", "replace"), name.decode("utf-8", "replace"))
-            lines = whole.split(b"\n")[:-1]
-            k = 0
-            while self._block and k < len(lines):  # the cache computations left open: to their end
-                self.feed(lines[k].decode("utf-8", "replace"))
-                k += 1
-            tail = lines[max(k, len(lines) - _TAIL_LINES) :]
-            if any(b"caching permissions" in ln for ln in tail):  # and those the batch leaves open
-                for ln in tail:
-                    self.feed(ln.decode("utf-8", "replace"))
+        if (
+            n
+            and whole.count(_SEP_B) == n
+            and _CACHING_B not in whole
+            and not any(m in whole for m in _SLOW_B)
+        ):
+            for thread in list(self._block):  # left open: that thread's lines, to the block's end
+                mark = f" {thread} ".encode()
+                if mark in whole:
+                    for ln in whole.split(b"\n"):
+                        if mark in ln:
+                            self.feed(ln.decode("utf-8", "replace"))
+                            if thread not in self._block:
+                                break
             return b""
         lines = whole.split(b"\n")[:-1]
         return b"".join(ln + b"\n" for ln in lines if not self.feed(ln.decode("utf-8", "replace")))
@@ -186,7 +205,7 @@ class DenialCounter:
         if msg.startswith("ACL ("):
             c = _CACHING.match(msg)
             if c is not None:
-                self._block[thread] = (c["key"], c["flow"], -1)
+                self._block[thread] = (c["key"], c["flow"], -1, "")
             return True
         left, un, tail = msg.partition(_UN)
         if not un:
@@ -196,7 +215,7 @@ class DenialCounter:
             if zid not in self.subject_of:
                 self.subject_of[zid] = self._subject(subject, zid)
             what, _, key = tail.rpartition(" on ")
-            if not self._in_block(thread, what, key) and un:
+            if not self._in_block(thread, what, key, subject) and un:
                 self._count(self.subject_of[zid], what, key)
             return True
         self._block.pop(thread, None)
@@ -219,17 +238,24 @@ class DenialCounter:
         cn = _CN.search(text) or _USER.search(text)
         return cn.group(1) if cn is not None else f"zid {zid}"
 
-    def _in_block(self, thread: str, what: str, key: str) -> bool:
-        """``what`` on ``key`` continues the cache computation under way on ``thread`` (the nine kinds
-        in order, each once per subject of the link); else that block is over."""
+    def _in_block(self, thread: str, what: str, key: str, subject: str) -> bool:
+        """``what`` on ``key`` by ``subject`` continues the cache computation under way on ``thread``:
+        the nine kinds in order, each once per subject of the link (Zenoh tries the next subject after
+        a refusal), so a kind repeats only with another subject; else that block is over. (A message
+        refused right after a computation of its key on its thread is a message, at most one line
+        taken for the computation's next kind, not a run of them.)"""
         blk = self._block.get(thread)
         if blk is None:
             return False
-        bkey, flow, pos = blk
+        bkey, flow, pos, last = blk
         if key == bkey:
             for j in (pos, pos + 1):
-                if 0 <= j < len(_CACHE_ORDER) and what == f"{_CACHE_ORDER[j]} ({flow})":
-                    self._block[thread] = (bkey, flow, j)
+                if (
+                    0 <= j < len(_CACHE_ORDER)
+                    and what == f"{_CACHE_ORDER[j]} ({flow})"
+                    and (j > pos or subject != last)
+                ):
+                    self._block[thread] = (bkey, flow, j, subject)
                     return True
         del self._block[thread]
         return False
@@ -276,6 +302,8 @@ class Audit:
             errors="replace",
             line_buffering=True,
         )
+        raw_dir = os.environ.get(ENV_RAW, "").strip()
+        self._raw = open(Path(raw_dir) / f"acl-{os.getpid()}.raw", "ab", buffering=0) if raw_dir else None  # noqa: SIM115
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="acl-audit", daemon=True)
         self._thread.start()
@@ -298,6 +326,8 @@ class Audit:
                 if not data:
                     break
                 n += len(data)
+                if self._raw is not None:
+                    self._raw.write(data)
                 self._handle(data)
         return n
 
@@ -330,6 +360,8 @@ class Audit:
         """What was refused so far (everything written to the pipe before the call)."""
         self._drain()
         with self._lock:
+            if self._raw is not None:
+                self._raw.write(b"# denials() read here\n")
             return {s: dict(sorted(w.items())) for s, w in sorted(self.counter.counts.items())}
 
     def close(self) -> None:
@@ -341,6 +373,9 @@ class Audit:
             if self._tail:
                 self._write(self._tail)
                 self._tail = b""
+            if self._raw is not None:
+                self._raw.close()
+                self._raw = None
         sys.stdout.flush()
         sys.stdout = self._stdout
         os.dup2(self._orig, 1)

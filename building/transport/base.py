@@ -113,19 +113,21 @@ class Bus(Protocol):
         fn: Callable[[str, bytes], None],
         *,
         main: bool = False,
-        expected: Sequence[str] = (),
+        exact: Sequence[str] = (),
     ) -> Declared:
         """``fn(key, payload)`` for every sample published on a key matching ``key``. ``main``: ``fn``
         is heavy or publishes a burst (a zone host's State: every zone's step, plan and command), so it
         runs on the node's main thread, not on the bus's delivery thread (Zenoh: handed over through
         the node's event queue; what it publishes goes out from the main thread, never blocking one of
         Zenoh's own threads on a full queue). In memory there is one thread: the same as without.
-
-        ``expected``: the concrete keys a wildcard ``key`` is there for (the plant's: every zone's
-        command key). Zenoh routes a sample on a key it has never seen declared by matching it against
-        every key expression it knows, for each sample (with a thousand zones, most of the plant's
-        CPU); a key declared once gets its route computed once (``declare_keyexpr``). Samples on
-        other keys that match ``key`` are delivered all the same. In memory: nothing to do."""
+        ``exact``: the keys matching ``key`` expected to carry the traffic (the plant's: each zone's
+        command key), each declared on its own so that senders name it by its declared id (Zenoh: a
+        subscriber without a callback on each; without it a key under a wildcard goes as the prefix's
+        id plus a suffix, for which Zenoh's access control looks its verdict up, and logs it, in full
+        for every message, not cached; and a peer matches a sample on a key nobody declared against
+        every key expression it knows, each time: at 1,000 zones 83 % of the plant's CPU, while a
+        declared key's route is computed once); ``fn`` still gets each sample once. The memory bus
+        ignores it."""
         ...
 
     def declare_token(self, key: str) -> Declared:

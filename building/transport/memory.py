@@ -395,15 +395,8 @@ class MemoryBus:
         return _MemoryPublisher(self, key, remote_only)
 
     def subscribe(
-        self,
-        key: str,
-        fn: Callable[[str, bytes], None],
-        *,
-        main: bool = False,
-        expected: Sequence[str] = (),
+        self, key: str, fn: Callable[[str, bytes], None], *, main: bool = False, exact: Sequence[str] = ()
     ) -> _Decl:
-        for k in expected:
-            check_key_expr(k)
         d = self._declare("sub", key, fn)
         self.net._subs.append(d)
         self.net._match.clear()

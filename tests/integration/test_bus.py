@@ -95,14 +95,14 @@ def test_command_client_to_router_real_time(router: zenoh.Session, client: zenoh
     assert (tag, keys.zone_of(key), payload) == ("cmd", "west", b"\x01payload")
 
 
-def test_expected_keys_of_a_wildcard_subscriber_and_batched_puts_arrive(
+def test_exact_keys_of_a_wildcard_subscriber_and_batched_puts_arrive(
     router: zenoh.Session, client: zenoh.Session
 ) -> None:
-    """``ZenohBus.subscribe(expected=...)`` declares the keys (Zenoh's cached routes) and still
+    """``ZenohBus.subscribe(exact=...)`` declares the keys (Zenoh's cached routes) and still
     delivers what else matches; batched (non-express) puts arrive, each once."""
     got: queue.Queue[tuple[str, bytes]] = queue.Queue()
     zb = ZenohBus(router, "plant")
-    zb.subscribe(keys.all_commands(B), lambda k, p: got.put((k, p)), expected=[keys.zone_command(B, "west")])
+    zb.subscribe(keys.all_commands(B), lambda k, p: got.put((k, p)), exact=[keys.zone_command(B, "west")])
     token = declare_alive(router, B, "plant", "sim")  # after the subscriber: "ready"
     wait_for_liveliness(client, keys.all_alive(B, "plant"), 1, timeout_s=10)
     west = declare_pub(client, keys.zone_command(B, "west"), priority="real_time", express=False)
