@@ -86,7 +86,7 @@ from building.wire.messages import (
 from zone_controller.controller import NeighbourPlan
 from zone_controller.factory import ZoneController, make_zone_controller
 
-__all__ = ["ZoneError", "ZoneNode", "fetch_scenario", "zone_cmd"]
+__all__ = ["ZoneError", "ZoneNode", "fetch_scenario", "plan_problem", "zone_cmd"]
 
 _replace = msgspec.structs.replace
 
@@ -238,10 +238,11 @@ class ZoneNode:
         self.last_k = -1  # the last step commanded
         self.k_cur = -1  # the newest step of the run taken on (begun, or the target of a resync)
         self.waiting_k: int | None = None  # the step whose neighbour plans are awaited
+        self._blocking: set[str] = set()  # neighbours whose plan of waiting_k was missing (_try_finish)
         self.deadline = float("inf")  # clock time when waiting_k is commanded regardless
         self._resync: _Resync | None = None
         self._resync_gen = 0
-        self.local_plan: Callable[[str, bytes], None] | None = None  # set by a zone host
+        self.local_plan: Callable[[str, Plan], None] | None = None  # set by a zone host
         # a zone host's batch (ZoneHost): plan_hook(node, state, begin_args, nb_plans) True = deferred: the
         # host begins and plans the zone with its others and calls _start_step again with planned[k]
         self.plan_hook: (
@@ -272,7 +273,9 @@ class ZoneNode:
     def _layout(self, zones: tuple[str, ...]) -> tuple[int, list[int]] | None:
         """Where this zone and its neighbours are in a message's ``zones`` (any order, other zones
         ignored): ``(own index, neighbours' indices)``, or None if one of them is missing."""
-        if zones == self.names:
+        # a zone host hands its zones one State whose zones are its own tuple of names: no compare of
+        # a thousand names per zone
+        if zones is self.names or zones == self.names:
             return self.i, self.nb_list
         if zones in self._layouts:
             return self._layouts[zones]
@@ -289,19 +292,24 @@ class ZoneNode:
     def declare(self, *, shared: bool = False) -> None:
         """Declare the publishers and subscribers (the token comes last: ``announce``).
 
-        ``shared``: the State subscriber and the zones' liveliness watch are a zone host's, shared by
-        its zones (``zone_controller.host``); it hands them on (``on_state_msg``, ``on_zone``)."""
+        ``shared``: the subscribers are a zone host's, shared by its zones (``zone_controller.host``):
+        the State's, the zones' liveliness watch and the plans of the neighbours on other hosts, which
+        it hands on decoded (``on_state_msg``, ``on_zone``, ``take_plan``), with the plans of the
+        neighbours on the same host."""
         bus, b = self.bus, self.b
         self.plan_key = keys.zone_plan(b, self.zone)
-        self.plan_pub = bus.publisher(self.plan_key, remote_only=shared)
-        self.cmd_pub = bus.publisher(keys.zone_command(b, self.zone), priority="real_time")
+        # a host's zones publish in bursts (every zone's plan, then commands): batched, not express
+        self.plan_pub = bus.publisher(self.plan_key, remote_only=shared, express=not shared)
+        self.cmd_pub = bus.publisher(
+            keys.zone_command(b, self.zone), priority="real_time", express=not shared
+        )
         self.tel_pub = bus.publisher(keys.zone_telemetry(b, self.zone), priority="data_low", block=False)
-        if not shared:
-            bus.watch(keys.all_alive(b, "zone"), self.on_zone)
+        if shared:
+            return
+        bus.watch(keys.all_alive(b, "zone"), self.on_zone)
         for n in self.neighbours:
             bus.subscribe(keys.zone_plan(b, n), self.on_plan)
-        if not shared:
-            bus.subscribe(keys.plant_state(b), self.on_state)
+        bus.subscribe(keys.plant_state(b), self.on_state)
 
     def announce(self) -> None:
         """Declare the liveliness token: "ready" (after ``declare``)."""
@@ -382,25 +390,36 @@ class ZoneNode:
         """A neighbour's plan: store it; the last one awaited commands the step."""
         self.msgs_in += 1
         z = keys.zone_of(key)
-        book = self.plans.get(z)  # type: ignore[arg-type]
-        if book is None:
+        book = self.plans.get(z) if z is not None else None
+        if z is None or book is None:
             self.drops.drop("foreign", f"plan on unexpected key {key}")
             return
         try:
-            p = decode(Plan, payload, n_pred=self.nb_npred[z])  # type: ignore[index]
+            p = decode(Plan, payload, n_pred=self.nb_npred[z])
         except MessageError as exc:
             self.drops.drop("bad plan", str(exc))
             return
-        if p.zone != z:
-            self.drops.drop("foreign", f"plan of zone {p.zone!r} on key {key}")
+        problem = plan_problem(self.b, z, p)
+        if problem is not None:
+            self.drops.drop(*problem)
             return
-        if not _plausible(p.t_room_c) or not (
-            min(p.t_pred_c) >= T_AIR_MIN_C and max(p.t_pred_c) <= T_AIR_MAX_C
-        ):
-            self.drops.drop(
-                "implausible", f"plan of {z} for step {p.k} with a temperature outside the air range"
-            )
-            return
+        self._take_plan(z, book, p, None)
+
+    # a zone host's path: each plan decoded and checked once for all its readers (zone_controller.host)
+    def plan_dropped(self, reason: str, detail: str) -> None:
+        """A neighbour's plan the zone host dropped for this zone (``plan_problem``, or undecodable)."""
+        self.msgs_in += 1
+        self.drops.drop(reason, detail)
+
+    def take_plan(self, z: str, p: Plan, nb_plan: NeighbourPlan) -> None:
+        """A plan of neighbour ``z`` that passed ``plan_problem``, and ``nb_plan`` of it (shared by
+        the zone host's readers of ``z``: treated as immutable): as ``on_plan``."""
+        self.msgs_in += 1
+        self._take_plan(z, self.plans[z], p, nb_plan)
+
+    def _take_plan(
+        self, z: str, book: dict[int, NeighbourPlan], p: Plan, nb_plan: NeighbourPlan | None
+    ) -> None:
         k = p.k
         if p.run != self.run:
             self._plan_of_other_run(z, p)
@@ -415,9 +434,13 @@ class ZoneNode:
             else:
                 self.drops.drop("duplicate", f"second plan of {z} for step {k}")
         else:
-            book[k] = NeighbourPlan(k, p.t_room_c, p.t_pred_c)  # a tuple of floats: see NeighbourPlan
+            # t_pred_c a tuple of floats: see NeighbourPlan
+            book[k] = nb_plan if nb_plan is not None else NeighbourPlan(k, p.t_room_c, p.t_pred_c)
             if k == self.waiting_k:
-                self._try_finish()
+                blocking = self._blocking
+                blocking.discard(z)
+                if not blocking:  # the last one it waited for (the check itself: _try_finish)
+                    self._try_finish()
 
     def on_zone(self, key: str, state: bytes) -> None:
         """A zone's token came or went: a neighbour gone is no longer waited for."""
@@ -644,19 +667,22 @@ class ZoneNode:
         self._sent = (self.run, k, data)
         self.msgs_out += 1
         if self.local_plan is not None:  # a zone host's neighbours of this zone: handed over directly
-            self.local_plan(self.plan_key, data)
+            self.local_plan(self.zone, plan)
         self.waiting_k = k
         self.deadline = self.clock() + self.deadline_s
         self._try_finish()
 
     def _try_finish(self) -> None:
-        """Command the awaited step once every alive neighbour's plan of it is in."""
+        """Command the awaited step once every alive neighbour's plan of it is in (else keep the
+        neighbours it waits for in ``_blocking``: a plan of one of them comes back here when it was
+        the last)."""
         k = self.waiting_k
         if k is None:
             return
-        for n in self.neighbours:
-            if k not in self.plans[n] and (n in self.alive_nb or n not in self.seen_nb):
-                return
+        plans, alive, seen = self.plans, self.alive_nb, self.seen_nb
+        self._blocking = {n for n in self.neighbours if k not in plans[n] and (n in alive or n not in seen)}
+        if self._blocking:
+            return
         if self.finish_hook is not None and self.finish_hook(self):
             return  # deferred: the zone host commands it with others, then calls _finish_step
         self._finish_step()
@@ -753,6 +779,16 @@ class ZoneNode:
 
 def _nothing() -> None:
     pass
+
+
+def plan_problem(building: str, z: str, p: Plan) -> tuple[str, str] | None:
+    """Why a decoded plan arriving on neighbour ``z``'s key is dropped whatever the receiver's state
+    (``(reason, detail)``: another zone's plan, a temperature outside the air range), or None."""
+    if p.zone != z:
+        return "foreign", f"plan of zone {p.zone!r} on key {keys.zone_plan(building, z)}"
+    if not _plausible(p.t_room_c) or not (min(p.t_pred_c) >= T_AIR_MIN_C and max(p.t_pred_c) <= T_AIR_MAX_C):
+        return "implausible", f"plan of {z} for step {p.k} with a temperature outside the air range"
+    return None
 
 
 def _plausible(t_c: float) -> bool:

@@ -91,12 +91,20 @@ class Bus(Protocol):
     """What a node's state machine may do on the bus (see the module docstring for the callbacks)."""
 
     def publisher(
-        self, key: str, *, priority: Priority = "data", block: bool = True, remote_only: bool = False
+        self,
+        key: str,
+        *,
+        priority: Priority = "data",
+        block: bool = True,
+        remote_only: bool = False,
+        express: bool = True,
     ) -> Publisher:
         """Declare a publisher on ``key``: express, congestion control BLOCK (``block=False``: DROP,
         for best-effort streams only), at ``priority`` (docs/protocol.md, "Why this QoS").
         ``remote_only``: not delivered to this bus's own subscribers (a zone host hands its zones'
-        plans to each other itself)."""
+        plans to each other itself). ``express=False``: Zenoh may send it in one batch with the
+        messages published right before and after it (a zone host's burst of plans and commands: one
+        write for many messages instead of one each; a message alone still goes at once)."""
         ...
 
     def subscribe(
@@ -116,7 +124,10 @@ class Bus(Protocol):
         command key), each declared on its own so that senders name it by its declared id (Zenoh: a
         subscriber without a callback on each; without it a key under a wildcard goes as the prefix's
         id plus a suffix, for which Zenoh's access control looks its verdict up, and logs it, in full
-        for every message, not cached); ``fn`` still gets each sample once. The memory bus ignores it."""
+        for every message, not cached; and a peer matches a sample on a key nobody declared against
+        every key expression it knows, each time: at 1,000 zones 83 % of the plant's CPU, while a
+        declared key's route is computed once); ``fn`` still gets each sample once. The memory bus
+        ignores it."""
         ...
 
     def declare_token(self, key: str) -> Declared:
