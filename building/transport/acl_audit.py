@@ -41,6 +41,13 @@ counts nothing, so a change of format shows up as a failing test, not as silent 
 ``ZONEMPC_ACL_RAW=DIR`` (``ENV_RAW``) also appends every byte read from the pipe to
 ``DIR/acl-<pid>.raw``, to check or replay the counts.
 
+What the counts are worth: Zenoh writes a refused message's key raw, and a key may hold a newline, so a
+session past the TLS handshake (one with a certificate of the building's CA) can forge whole log lines
+through a key it knows will be refused — extra refusals charged to any name, or one real refusal hidden
+per forged message. Exact against the log; against a stolen zone key, evidence rather than proof
+(docs/deployment.md). A failing counter (``_handle``) or raw copy (``_tee``) is logged once and the
+pipe keeps draining: Zenoh's log thread never blocks on a pipe nobody reads.
+
 Cost: Zenoh formats and writes a line per message and link (about 225 bytes cached, 330 not; in the
 default building's lockstep the plant writes 13 a step, central 12, each other zone 4, every one of them
 cached since the plant declares the command keys); the reader takes them in batches (every 50 ms
@@ -283,6 +290,10 @@ class Audit:
         self.counter = DenialCounter(self._warn)
         self._lock = threading.Lock()
         self._tail = b""
+        self._failed = False
+        # the raw copy opens first: an error here must leave fd 1 as it was (nobody would read the pipe)
+        raw_dir = os.environ.get(ENV_RAW, "").strip()
+        self._raw = open(Path(raw_dir) / f"acl-{os.getpid()}.raw", "ab", buffering=0) if raw_dir else None  # noqa: SIM115
         sys.stdout.flush()
         self._orig = os.dup(1)
         r, w = os.pipe()
@@ -302,8 +313,6 @@ class Audit:
             errors="replace",
             line_buffering=True,
         )
-        raw_dir = os.environ.get(ENV_RAW, "").strip()
-        self._raw = open(Path(raw_dir) / f"acl-{os.getpid()}.raw", "ab", buffering=0) if raw_dir else None  # noqa: SIM115
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="acl-audit", daemon=True)
         self._thread.start()
@@ -326,16 +335,37 @@ class Audit:
                 if not data:
                     break
                 n += len(data)
-                if self._raw is not None:
-                    self._raw.write(data)
+                self._tee(data)
                 self._handle(data)
         return n
+
+    def _tee(self, data: bytes) -> None:
+        """The raw copy (``ENV_RAW``); a write that fails (a full disk) ends the copy, not the reader."""
+        if self._raw is None:
+            return
+        try:
+            self._raw.write(data)
+        except OSError as exc:
+            _log.warning("%s: the raw copy of the log pipe stopped: %s", ENV_RAW, exc)
+            with contextlib.suppress(OSError):
+                self._raw.close()
+            self._raw = None
 
     def _handle(self, data: bytes) -> None:
         buf = self._tail + data
         cut = buf.rfind(b"\n") + 1
         whole, self._tail = buf[:cut], buf[cut:]
-        out = self.counter.feed_chunk(whole) if whole else b""
+        if not whole:
+            return
+        if self._failed:  # the counter broke once: pass everything on, so the pipe keeps draining
+            self._write(whole)
+            return
+        try:
+            out = self.counter.feed_chunk(whole)
+        except Exception:  # a bug must not stop the reader: Zenoh's log would fill the pipe and block
+            _log.exception("access-control refusals no longer counted (the log is passed on as is)")
+            self._failed = True
+            out = whole
         if out:
             self._write(out)
 
@@ -360,8 +390,7 @@ class Audit:
         """What was refused so far (everything written to the pipe before the call)."""
         self._drain()
         with self._lock:
-            if self._raw is not None:
-                self._raw.write(b"# denials() read here\n")
+            self._tee(b"# denials() read here\n")
             return {s: dict(sorted(w.items())) for s, w in sorted(self.counter.counts.items())}
 
     def close(self) -> None:

@@ -196,6 +196,52 @@ def test_fd1_pipe_counts_a_flood_and_passes_the_rest_on(tmp_path: Path) -> None:
     assert b"native line passed on\n" in raw.read_bytes()
 
 
+BROKEN_CHILD = textwrap.dedent(
+    """
+    import os, sys
+    from building.transport import acl_audit
+    before = os.fstat(1).st_ino
+    audit = acl_audit.install()
+    if sys.argv[1] == "missing-raw-dir":  # nothing installed, and fd 1 left where it went
+        assert audit is None and not acl_audit.installed()
+        assert os.fstat(1).st_ino == before
+        os.write(1, b"x" * 2_000_000 + b"\\n")  # more than the pipe holds: would block on a pipe
+        print("wrote past the pipe", flush=True)
+    else:  # the counter breaks: the reader passes everything on and keeps the pipe draining
+        def boom(whole):
+            raise RuntimeError("counter bug")
+        audit.counter.feed_chunk = boom
+        line = sys.argv[2].encode()
+        for _ in range(20_000):  # about 5 MB: five times the pipe
+            os.write(1, line)
+        audit.close()
+        print("wrote past the pipe", flush=True)
+    """
+)
+
+
+@pytest.mark.parametrize("case", ["missing-raw-dir", "counter-error"])
+def test_a_broken_audit_never_leaves_fd1_on_a_pipe_nobody_reads(tmp_path: Path, case: str) -> None:
+    line = _cached(EAST, "Put (ingress)", f"{B}/plant/state", allowed=True)
+    out = tmp_path / "out.txt"
+    with out.open("wb") as fh:
+        r = subprocess.run(
+            [sys.executable, "-c", BROKEN_CHILD, case, line],
+            stdout=fh,
+            stderr=subprocess.PIPE,
+            timeout=120,
+            env={**os.environ, ENV_RAW: str(tmp_path / "no-such-dir") if case == "missing-raw-dir" else ""},
+        )
+    assert r.returncode == 0, r.stderr.decode()
+    data = out.read_bytes()
+    assert data.endswith(b"wrote past the pipe\n")
+    if case == "missing-raw-dir":
+        assert b"refusals not counted" in r.stderr
+    else:  # every line passed on unchanged, the error logged once
+        assert data.count(line.encode()) == 20_000
+        assert r.stderr.decode().count("no longer counted") == 1
+
+
 def _stream(seed: int, p_refused: float) -> list[str]:
     """A node's log as Zenoh writes it: mostly messages let through, cache computations, refusals here
     and there (cached and not), a line of another target now and then; two threads."""
