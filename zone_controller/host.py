@@ -131,8 +131,11 @@ class ZoneHost:
             for z in zones
         }
         self._nodes = list(self.nodes.values())
+        facts: list[Any] = [None, None]  # one State's facts for every zone (ZoneNode._state_facts)
         for node in self._nodes:
             node.names = self.names
+            node._facts = facts
+        self._clock = clock
         # a zone's token and its plans matter to the zones that have it as a neighbour
         self._watchers: dict[str, list[ZoneNode]] = {}
         for node in self._nodes:
@@ -235,7 +238,7 @@ class ZoneHost:
         by_sig: dict[tuple[object, ...] | None, list[int]] = {}
         for j, (node, args, _) in enumerate(pending):
             node.logic.begin(*args)
-            by_sig.setdefault(signature(node.logic, started_ok=True), []).append(j)
+            by_sig.setdefault(_signature(node), []).append(j)
         plans: dict[int, NeighbourPlan] = {}
         for sig, members in by_sig.items():
             logics = [pending[j][0].logic for j in members]
@@ -273,7 +276,7 @@ class ZoneHost:
         for node in ready:
             if node.waiting_k is None:  # commanded meanwhile (not expected: nothing runs in between)
                 continue
-            by_sig.setdefault(signature(node.logic, started_ok=True), []).append(node)
+            by_sig.setdefault(_signature(node), []).append(node)
         for sig, nodes in by_sig.items():
             zls = [n.logic for n in nodes if isinstance(n.logic, ZoneLogic)]
             if sig is not None and len(nodes) > 1 and len(zls) == len(nodes):
@@ -320,11 +323,14 @@ class ZoneHost:
             node.on_zone(key, state)
 
     def next_deadline(self) -> float:
-        return min(node.next_deadline() for node in self._nodes)
+        return min(map(ZoneNode.next_deadline, self._nodes))
 
     def tick(self) -> None:
+        """Tick the zones with a deadline due (``ZoneNode.tick`` does nothing for the others)."""
+        now = self._clock()
         for node in self._nodes:
-            node.tick()
+            if node.next_deadline() <= now:
+                node.tick()
 
     def stats(self) -> dict[str, dict[str, Any]]:
         """Each zone's statistics (``ZoneNode.stats``), by zone, each with the host's own under
@@ -337,6 +343,18 @@ class ZoneHost:
             "plans_handed": self.plans_handed,
         }
         return {z: {**node.stats(), "host": host} for z, node in self.nodes.items()}
+
+
+def _signature(node: ZoneNode) -> tuple[object, ...] | None:
+    """``batch.signature`` of the node's controller (once per controller: it does not change once
+    the controller is built; a new run's new controller gets its own)."""
+    logic = node.logic
+    cached = node._sig
+    if cached is not None and cached[0] is logic:
+        return cached[1]
+    sig = signature(logic, started_ok=True)
+    node._sig = (logic, sig)
+    return sig
 
 
 def _never() -> bool:

@@ -55,7 +55,7 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated, Any, Final
+from typing import Annotated, Any, Final, NamedTuple
 
 import msgspec
 import numpy as np
@@ -266,6 +266,10 @@ class ZoneNode:
         # (steps done, CPU [s], context switches) at the first step and at the last one sampled
         self._use0: tuple[int, float, int] | None = None
         self._use1: tuple[int, float, int] | None = None
+        # what every zone reads alike from one State, worked out once per State: a zone host gives
+        # its zones one shared cache (``_state_facts``)
+        self._facts: list[Any] = [None, None]
+        self._sig: tuple[object, tuple[object, ...] | None] | None = None  # (logic, batch signature)
 
     def _new_logic(self) -> ZoneController:
         return make_zone_controller(self.zone, self.scn)
@@ -339,6 +343,25 @@ class ZoneNode:
             return
         self._take_state(st)
 
+    def _state_facts(self, st: State) -> _StateFacts:
+        """``st``'s forecast as a read-only array and whether its temperatures are all in the air
+        range, once per State (shared by a zone host's zones, which take the same State object)."""
+        facts = self._facts
+        if facts[0] is st:
+            out: _StateFacts = facts[1]
+            return out
+        fc = st.t_out_forecast_c  # finite (decode checked): the range in two C calls
+        tr = st.t_room_c
+        fc_arr = np.array(fc, dtype=float)
+        fc_arr.flags.writeable = False  # one array for every zone of a host: nobody writes it
+        out = _StateFacts(
+            fc_arr,
+            min(fc) >= T_AIR_MIN_C and max(fc) <= T_AIR_MAX_C,
+            min(tr) >= T_AIR_MIN_C and max(tr) <= T_AIR_MAX_C,
+        )
+        facts[0], facts[1] = st, out
+        return out
+
     def _take_state(self, st: State) -> None:
         at = self._layout(st.zones)
         if at is None:
@@ -346,9 +369,9 @@ class ZoneNode:
             return
         i, nb = at
         tr = st.t_room_c
-        fc = st.t_out_forecast_c  # finite (decode checked): the range in two C calls
-        if not (_plausible(tr[i]) and all(_plausible(tr[j]) for j in nb)) or not (
-            min(fc) >= T_AIR_MIN_C and max(fc) <= T_AIR_MAX_C
+        facts = self._state_facts(st)
+        if not facts.fc_ok or not (
+            facts.rooms_ok or (_plausible(tr[i]) and all(_plausible(tr[j]) for j in nb))
         ):
             self.drops.drop("implausible", f"state of step {st.k} with a temperature outside the air range")
             return
@@ -646,16 +669,16 @@ class ZoneNode:
             self._use0 = (self.steps, *usage())
         logic = self.logic
         self._used = True
-        at = self._layout(st.zones)
-        assert at is not None  # checked in on_state
-        i, nb = at
-        tr = st.t_room_c  # a tuple of floats, in the order of st.zones
-        t_nb = np.array([tr[j] for j in nb], dtype=float)
         pre = self.planned.pop(k, None) if self.planned else None
         if pre is not None:  # begun and planned by the zone host's batch
             mine = pre
         else:
-            begin_args = (k, st.t_s, tr[i], t_nb, np.array(st.t_out_forecast_c))
+            at = self._layout(st.zones)
+            assert at is not None  # checked in on_state
+            i, nb = at
+            tr = st.t_room_c  # a tuple of floats, in the order of st.zones
+            t_nb = np.array([tr[j] for j in nb], dtype=float)
+            begin_args = (k, st.t_s, tr[i], t_nb, self._state_facts(st).fc)
             nb_plans = {n: self._newest_before(n, k) for n in self.neighbours}
             if self.plan_hook is not None and self.plan_hook(self, st, begin_args, nb_plans):
                 return
@@ -693,19 +716,22 @@ class ZoneNode:
         assert k is not None
         self.waiting_k = None
         self.deadline = float("inf")
-        plans: dict[str, NeighbourPlan | None] = {}
-        for n in self.neighbours:
-            p = self.plans[n].get(k)
-            if p is None:
-                p = self._newest_before(n, k)
-                self.stale_plans += 1
-            plans[n] = p
+        books = self.plans
         c = self.commanded.pop(k, None) if self.commanded else None  # commanded by a zone host's batch
         if c is None:
+            plans: dict[str, NeighbourPlan | None] = {}
+            for n in self.neighbours:
+                p = books[n].get(k)
+                if p is None:
+                    p = self._newest_before(n, k)
+                    self.stale_plans += 1
+                plans[n] = p
             c = self.logic.command(plans)
+        else:  # the batch took the same plans (ZoneHost._command_batch): count the missing ones
+            self.stale_plans += sum(1 for book in books.values() if k not in book)
         self.cmd_pub.put(_replace(c, run=self.run).to_bytes())
         self.msgs_out += 1
-        for book in self.plans.values():  # forget what is no longer needed (usually: step k−1) …
+        for book in books.values():  # forget what is no longer needed (usually: step k−1) …
             if k in book:
                 book.pop(k - 1, None)
                 if len(book) > 1:
@@ -775,6 +801,14 @@ class ZoneNode:
                 "ctx_switches": self._use1[2] - self._use0[2],
             },
         }
+
+
+class _StateFacts(NamedTuple):
+    """What every zone reads alike from one ``State`` (``ZoneNode._state_facts``)."""
+
+    fc: np.ndarray  # (n_fc,) the forecast, read-only
+    fc_ok: bool  # every forecast value in the air range
+    rooms_ok: bool  # every room temperature in the air range (else each zone checks its own)
 
 
 def _nothing() -> None:
