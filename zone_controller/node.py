@@ -679,7 +679,11 @@ class ZoneNode:
             tr = st.t_room_c  # a tuple of floats, in the order of st.zones
             t_nb = np.array([tr[j] for j in nb], dtype=float)
             begin_args = (k, st.t_s, tr[i], t_nb, self._state_facts(st).fc)
-            nb_plans = {n: self._newest_before(n, k) for n in self.neighbours}
+            books = self.plans
+            nb_plans: dict[str, NeighbourPlan | None] = {}
+            for n in self.neighbours:  # the usual case inline: the previous step's plan (_newest_before)
+                p = books[n].get(k - 1)
+                nb_plans[n] = p if p is not None else self._newest_before(n, k)
             if self.plan_hook is not None and self.plan_hook(self, st, begin_args, nb_plans):
                 return
             logic.begin(*begin_args)
