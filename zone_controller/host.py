@@ -14,7 +14,8 @@ dies), its own resync and drop counters. What the zones share:
   and still goes out to the others;
 * one subscriber per plan of a zone on another host that a zone here has as a neighbour (none for the
   zones of this host), decoded and checked once and handed to every zone here that reads it
-  (``ZoneNode.take_plan``, ``plan_dropped``);
+  (``ZoneNode.take_plan``, ``plan_dropped``), its prediction converted to an array once for all
+  of them;
 * the main loop: ``next_deadline()`` is the earliest of the zones', ``tick()`` ticks each;
 * the plan phase (``batch=True``): the zones that begin a step on a State are begun one by one and
   planned as one batch per shape (``zone_controller.batch.ZoneBatch.plan_zones``, equal to each
@@ -179,7 +180,12 @@ class ZoneHost:
             for node in readers:
                 node.plan_dropped(*problem)
             return
-        nb_plan = NeighbourPlan(p.k, p.t_room_c, p.t_pred_c)
+        # the prediction as one array for every reader: each reads it in its plan and its command
+        # phase (``ZoneLogic._neighbour_traj`` stacks its neighbours' plans: from arrays ~5x cheaper
+        # than from tuples of floats); the same float64 values, so the same results
+        t_pred = np.array(p.t_pred_c, dtype=float)
+        t_pred.flags.writeable = False
+        nb_plan = NeighbourPlan(p.k, p.t_room_c, t_pred)
         for node in readers:
             node.take_plan(z, p, nb_plan)
 
