@@ -5,7 +5,8 @@ telemetry publishers, its own liveliness token (so the plant gives it its own fa
 dies), its own resync and drop counters. What the zones share:
 
 * one subscriber to the plant's ``State``: decoded once per host, handed to every zone
-  (``ZoneNode.on_state_msg``; each zone still checks its own forecast length);
+  (``ZoneNode.on_state_msg``; each zone still checks its own forecast length), its forecast array and
+  range checks worked out once for all of them (``ZoneNode._state_facts``);
 * one watch of the zones' liveliness tokens, handed to the zones that have the token's zone as a
   neighbour;
 * the session: a plan published by a zone is handed to its neighbours on the same host directly, as

@@ -184,3 +184,29 @@ def test_a_bad_plan_from_another_host_is_dropped_by_each_of_its_readers() -> Non
     for z in ("west", "north"):
         assert h0.nodes[z].drops.counts() == {"bad plan": 2, "foreign": 1, "implausible": 1}, z
         assert h0.nodes[z].msgs_in == 4, z
+
+
+def test_a_host_drops_an_implausible_state_only_for_the_zones_that_read_the_bad_value() -> None:
+    # the host checks a State's ranges once for all its zones; with one room out of the air range each
+    # zone still checks its own room and its neighbours' (west: itself and central read it)
+    c = Campus([["central", "west", "east", "north", "above", "below"]])
+    h = c.hosts[0]
+    names = c.scn.zone_names
+    n_fc = max(z.controller.n_pred for z in c.scn.zones)
+    rooms = tuple(99.0 if z == "west" else 21.0 for z in names)
+    c.net.inject(STATE, State(7, 0, 0.0, names, rooms, (5.0,) * n_fc).to_bytes())
+    c.net.pump()
+    for z, node in h.nodes.items():
+        if z in ("west", "central"):
+            assert node.drops.counts() == {"implausible": 1}, z
+            assert node.k_cur == -1, z
+        else:
+            assert not node.drops.counts(), (z, node.drops.counts())
+            assert (node.run, node.k_cur) == (7, 0), z
+    # a forecast out of the range: every zone drops it
+    c2 = Campus([["central", "west", "east", "north", "above", "below"]])
+    hot = (5.0,) * (n_fc - 1) + (99.0,)
+    c2.net.inject(STATE, State(7, 0, 0.0, names, (21.0,) * len(names), hot).to_bytes())
+    c2.net.pump()
+    for z, node in c2.hosts[0].nodes.items():
+        assert node.drops.counts() == {"implausible": 1}, z
