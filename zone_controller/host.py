@@ -5,7 +5,8 @@ telemetry publishers, its own liveliness token (so the plant gives it its own fa
 dies), its own resync and drop counters. What the zones share:
 
 * one subscriber to the plant's ``State``: decoded once per host, handed to every zone
-  (``ZoneNode.on_state_msg``; each zone still checks its own forecast length);
+  (``ZoneNode.on_state_msg``; each zone still checks its own forecast length), its forecast array and
+  range checks worked out once for all of them (``ZoneNode._state_facts``);
 * one watch of the zones' liveliness tokens, handed to the zones that have the token's zone as a
   neighbour;
 * the session: a plan published by a zone is handed to its neighbours on the same host directly, as
@@ -14,7 +15,8 @@ dies), its own resync and drop counters. What the zones share:
   and still goes out to the others;
 * one subscriber per plan of a zone on another host that a zone here has as a neighbour (none for the
   zones of this host), decoded and checked once and handed to every zone here that reads it
-  (``ZoneNode.take_plan``, ``plan_dropped``);
+  (``ZoneNode.take_plan``, ``plan_dropped``), its prediction converted to an array once for all
+  of them;
 * the main loop: ``next_deadline()`` is the earliest of the zones', ``tick()`` ticks each;
 * the plan phase (``batch=True``): the zones that begin a step on a State are begun one by one and
   planned as one batch per shape (``zone_controller.batch.ZoneBatch.plan_zones``, equal to each
@@ -131,8 +133,11 @@ class ZoneHost:
             for z in zones
         }
         self._nodes = list(self.nodes.values())
+        facts: list[Any] = [None, None]  # one State's facts for every zone (ZoneNode._state_facts)
         for node in self._nodes:
             node.names = self.names
+            node._facts = facts
+        self._clock = clock
         # a zone's token and its plans matter to the zones that have it as a neighbour
         self._watchers: dict[str, list[ZoneNode]] = {}
         for node in self._nodes:
@@ -176,7 +181,12 @@ class ZoneHost:
             for node in readers:
                 node.plan_dropped(*problem)
             return
-        nb_plan = NeighbourPlan(p.k, p.t_room_c, p.t_pred_c)
+        # the prediction as one array for every reader: each reads it in its plan and its command
+        # phase (``ZoneLogic._neighbour_traj`` stacks its neighbours' plans: from arrays ~5x cheaper
+        # than from tuples of floats); the same float64 values, so the same results
+        t_pred = np.array(p.t_pred_c, dtype=float)
+        t_pred.flags.writeable = False
+        nb_plan = NeighbourPlan(p.k, p.t_room_c, t_pred)
         for node in readers:
             node.take_plan(z, p, nb_plan)
 
@@ -235,7 +245,7 @@ class ZoneHost:
         by_sig: dict[tuple[object, ...] | None, list[int]] = {}
         for j, (node, args, _) in enumerate(pending):
             node.logic.begin(*args)
-            by_sig.setdefault(signature(node.logic, started_ok=True), []).append(j)
+            by_sig.setdefault(_signature(node), []).append(j)
         plans: dict[int, NeighbourPlan] = {}
         for sig, members in by_sig.items():
             logics = [pending[j][0].logic for j in members]
@@ -273,7 +283,7 @@ class ZoneHost:
         for node in ready:
             if node.waiting_k is None:  # commanded meanwhile (not expected: nothing runs in between)
                 continue
-            by_sig.setdefault(signature(node.logic, started_ok=True), []).append(node)
+            by_sig.setdefault(_signature(node), []).append(node)
         for sig, nodes in by_sig.items():
             zls = [n.logic for n in nodes if isinstance(n.logic, ZoneLogic)]
             if sig is not None and len(nodes) > 1 and len(zls) == len(nodes):
@@ -320,11 +330,14 @@ class ZoneHost:
             node.on_zone(key, state)
 
     def next_deadline(self) -> float:
-        return min(node.next_deadline() for node in self._nodes)
+        return min(map(ZoneNode.next_deadline, self._nodes))
 
     def tick(self) -> None:
+        """Tick the zones with a deadline due (``ZoneNode.tick`` does nothing for the others)."""
+        now = self._clock()
         for node in self._nodes:
-            node.tick()
+            if node.next_deadline() <= now:
+                node.tick()
 
     def stats(self) -> dict[str, dict[str, Any]]:
         """Each zone's statistics (``ZoneNode.stats``), by zone, each with the host's own under
@@ -337,6 +350,18 @@ class ZoneHost:
             "plans_handed": self.plans_handed,
         }
         return {z: {**node.stats(), "host": host} for z, node in self.nodes.items()}
+
+
+def _signature(node: ZoneNode) -> tuple[object, ...] | None:
+    """``batch.signature`` of the node's controller (once per controller: it does not change once
+    the controller is built; a new run's new controller gets its own)."""
+    logic = node.logic
+    cached = node._sig
+    if cached is not None and cached[0] is logic:
+        return cached[1]
+    sig = signature(logic, started_ok=True)
+    node._sig = (logic, sig)
+    return sig
 
 
 def _never() -> bool:
