@@ -155,7 +155,8 @@ class ZoneHost:
         # the plan phase as batches: the zones deferred during on_state, and a batch per set of zones
         self._pending: list[tuple[ZoneNode, tuple[Any, ...], dict[str, NeighbourPlan | None]]] | None = None
         self._batches: dict[tuple[str, ...], ZoneBatch] = {}
-        self._ready: list[ZoneNode] | None = None  # the zones ready to command as the batch's plans go out
+        # the zones ready to command as the batch's plans go out, by id (a set: 250 zones a host)
+        self._ready: dict[int, ZoneNode] | None = None
         self.batched_plans = 0
         self.batched_commands = 0
         if batch and len(self._nodes) > 1:
@@ -258,13 +259,13 @@ class ZoneHost:
             for j, p in zip(members, b.plan_zones(zls, [pending[j][2] for j in members]), strict=True):
                 plans[j] = p
             self.batched_plans += len(members)
-        self._ready = []
+        self._ready = {}
         try:
             for j, (node, args, _) in enumerate(pending):
                 node.planned[args[0]] = plans[j]
                 node._start_step(st)
         finally:
-            ready, self._ready = self._ready, None
+            ready, self._ready = list(self._ready.values()), None
         if ready:
             self._command_batch(ready)
 
@@ -272,8 +273,7 @@ class ZoneHost:
         """ZoneNode.finish_hook: while the batch's plans go out, the zones they complete wait."""
         if self._ready is None:
             return False
-        if node not in self._ready:  # a plan sent again may complete it a second time
-            self._ready.append(node)
+        self._ready.setdefault(id(node), node)  # a plan sent again may complete it a second time
         return True
 
     def _command_batch(self, ready: list[ZoneNode]) -> None:

@@ -548,6 +548,8 @@ class ZoneNode:
         self.waiting_k = None
         self.deadline = float("inf")
         self._resync = None
+        self.planned.clear()  # a zone host's batch results are keyed by step only: not for this run
+        self.commanded.clear()
         if k == 0:
             self._start_step(st)
         else:
