@@ -28,6 +28,7 @@ from building.wire.messages import SCHEMA_VERSION, Command, History, HistoryRow,
 from orchestrator.simulate import simulate
 from plant_sim.node import PlantNode, PlantOptions
 from plant_sim.timeseries import NUM_FIELDS, Recorder
+from zone_controller.controller import NeighbourPlan
 from zone_controller.node import ZoneNode
 
 B = "unit"
@@ -217,6 +218,25 @@ def test_second_run_resets_the_zones_and_equals_simulate(caplog: pytest.LogCaptu
     for z, n in bld.zones.items():
         assert (n.run, n.runs_seen, n.steps, n.stale_plans) == (p2.run_id, 2, 2 * STEPS, 0), z
     assert sum("resetting" in r.getMessage() for r in caplog.records) == 6
+
+
+def test_a_new_run_forgets_a_zone_hosts_batch_results_of_the_run_before() -> None:
+    """A zone host's batch leaves a zone its plan and command of step k (``planned``, ``commanded``,
+    keyed by k only); one left behind (a host that failed between the batch and the zone's step) must
+    not be taken for step k of the next run, which starts at 0 again."""
+    bld = Building()
+    p1 = bld.new_plant()
+    bld.settle()
+    p1.bus.close()  # type: ignore[attr-defined]
+    west = bld.zones["west"]
+    west.planned[0] = NeighbourPlan(k=0, t_room_c=99.0, t_pred_c=np.full(west.logic.n_pred, 99.0))
+    west.commanded[0] = Command(p1.run_id, "west", 0, 60.0, 60.0, "gpc", 0, "skipped", 15.0, 35.0, 0, 0, 0.0)
+    p2 = bld.new_plant()
+    bld.settle()
+    assert p2.finished
+    assert_equals_simulate(p2.rec, _reference())
+    assert not west.planned
+    assert not west.commanded
 
 
 def test_late_and_duplicated_messages_are_dropped_and_change_nothing() -> None:
