@@ -136,7 +136,9 @@ def test_fuzz_of_ten_thousand_messages_against_an_insecure_run(tmp_path: Path) -
     out = tmp_path / "out"
     log = tmp_path / "run.log"
     argv = [sys.executable, "-m", "orchestrator", "run", str(scn_file), "--out", str(out), "--building", B]
-    argv += ["--insecure", "--no-report", "--deadline-s", "0.5"]
+    # paced (50 ms a step: the 691 steps take 35 s at least), so that the fuzzer's 10,000 messages go out
+    # during the run also on a loaded machine (unpaced, the run once ended after 7,323 of them)
+    argv += ["--insecure", "--no-report", "--deadline-s", "0.5", "--realtime", "--speed", "10000"]
     with log.open("wb") as fh:
         p = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
     try:
