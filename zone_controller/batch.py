@@ -504,6 +504,24 @@ class ZoneBatch:
         """Zone i's candidates' predictions (n, S) of the last plan (``ZoneLogic.y_cand``)."""
         return self.out[i][:, self.s_y].T if self.search else None
 
+    def _read_step(self, zones: Sequence[ZoneLogic]) -> None:
+        """The step's state both phases read from zones that keep their own (``plan_zones``,
+        ``command_zones``): the zones, k, the rooms, the free responses, the last moves and supply
+        air, the feed-forward and the neighbours' temperatures by group."""
+        self.zones = list(zones)
+        self.k = zones[0].k
+        self.t_room_c = np.array([zl.t_room_c for zl in zones])
+        self.base = np.stack([zl.gpc.base for zl in zones])
+        self.u_prev = np.array([zl.gpc.u_prev for zl in zones])
+        self.dist_mode = np.array([zl.gpc.dist_mode for zl in zones])
+        self.t_supply_prev_c = np.array([zl.t_supply_prev_c for zl in zones])
+        if self.ff:
+            self.tu_ff = np.stack([zl._tu_ff for zl in zones if zl._tu_ff is not None])
+        for gr in self.groups:
+            gr.t_nb_c = np.array([zones[i].t_nb_c for i in gr.rows], dtype=float).reshape(
+                gr.rows.size, gr.n_nb
+            )
+
     def plan_zones(
         self, zones: Sequence[ZoneLogic], nb_plans: list[Mapping[str, NeighbourPlan | None]]
     ) -> list[NeighbourPlan]:
@@ -514,21 +532,9 @@ class ZoneBatch:
         ``zones``: the zones of the batch in its order (the same zones, possibly new objects);
         ``nb_plans``: each one's neighbour plans."""
         t0 = time.perf_counter()
-        self.zones = list(zones)
-        self.k = zones[0].k
-        self.t_room_c = np.array([zl.t_room_c for zl in zones])
-        self.base = np.stack([zl.gpc.base for zl in zones])
-        self.u_prev = np.array([zl.gpc.u_prev for zl in zones])
-        self.dist_mode = np.array([zl.gpc.dist_mode for zl in zones])
-        self.t_supply_prev_c = np.array([zl.t_supply_prev_c for zl in zones])
+        self._read_step(zones)
         self.sp_win = np.stack([zl._sp_win for zl in zones])
         self.occ_win = np.stack([zl._occ_win for zl in zones])
-        if self.ff:
-            self.tu_ff = np.stack([zl._tu_ff for zl in zones if zl._tu_ff is not None])
-        for gr in self.groups:
-            gr.t_nb_c = np.array([zones[i].t_nb_c for i in gr.rows], dtype=float).reshape(
-                gr.rows.size, gr.n_nb
-            )
         self._busy_s = 0.0
         y_plan = self.plan(nb_plans)
         share = (time.perf_counter() - t0) / self.nz
@@ -559,17 +565,11 @@ class ZoneBatch:
         """``ZoneLogic.command`` of zones that keep their own state (``own_state=False``; each planned
         already): their step's state read, the batch's command, the commit written back as each
         zone's own ``command`` leaves it. ``zones`` and ``nb_plans`` as for :meth:`plan_zones`."""
-        self.zones = list(zones)
+        self._read_step(zones)
         gs = [zl.gpc for zl in zones]
-        self.k = zones[0].k
-        self.t_room_c = np.array([zl.t_room_c for zl in zones])
-        self.base = np.stack([g.base for g in gs])
-        self.u_prev = np.array([g.u_prev for g in gs])
         self.v_now = np.array([g._v_now for g in gs])
         self.hold = np.array([g.hold for g in gs])
         self.dist_seen = np.array([g.dist_seen for g in gs])
-        self.dist_mode = np.array([g.dist_mode for g in gs])
-        self.t_supply_prev_c = np.array([zl.t_supply_prev_c for zl in zones])
         self.du = np.stack([zl._du for zl in zones])
         self.w_sel = np.stack([zl._w_sel for zl in zones])
         self.y_pred = np.stack([zl._y_pred for zl in zones])
@@ -579,12 +579,6 @@ class ZoneBatch:
             self.dy_pred = np.stack([zl._dy_pred for zl in zones if zl._dy_pred is not None])
         self.shift = np.array([zl._shift for zl in zones])
         self.nb0 = np.array([zl._nb0 for zl in zones])
-        if self.ff:
-            self.tu_ff = np.stack([zl._tu_ff for zl in zones if zl._tu_ff is not None])
-        for gr in self.groups:
-            gr.t_nb_c = np.array([zones[i].t_nb_c for i in gr.rows], dtype=float).reshape(
-                gr.rows.size, gr.n_nb
-            )
         self._busy_s = float(sum(zl._busy_s for zl in zones))
         cmds = self.command(nb_plans)
         u, hold, tsp, nb0 = (
